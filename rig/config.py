@@ -1,0 +1,481 @@
+"""Typed models of the profiles under ``profiles/`` and their loading.
+
+Two kinds of profile:
+
+* a **rig profile** (``rig-mock.toml``, ``rig.toml``): the hardware, Table I's physical
+  parameters, limits, links and the loop rate;
+* an **experiment profile** (``pi.toml``, ``pi-half.toml``): the start angle, the moment profile,
+  the duration and the controllers with their gains.
+
+Every model forbids unknown keys. A bad value becomes one :class:`~rig.errors.ConfigError` line
+that names the file, the key, the value and what is allowed.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import tomllib
+from pathlib import Path
+from typing import Annotated, Any, Literal, TypeVar
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from rig.errors import ConfigError
+
+#: Folder of the profiles that ship with the project.
+PROFILES_DIR = Path(__file__).resolve().parent.parent / "profiles"
+
+PositiveFloat = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+NonNegFloat = Annotated[float, Field(ge=0, allow_inf_nan=False)]
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True)
+
+
+class CmgSection(_Model):
+    """Table I, the physical parameters of the rig's CMG ('exp' column by default).
+
+    Attributes:
+        Omega_rad_s: Nominal rotor speed Ω.
+        J_Ws: Rotor (flywheel) inertia about its spin axis, kg m².
+        J_Ts: Gimbal + rotor inertia about ĝ_s, kg m².
+        J_Tt: Gimbal + rotor inertia about ĝ_t, kg m².
+        J_Tg: Gimbal + rotor inertia about ĝ_g, kg m².
+    """
+
+    Omega_rad_s: float = Field(419.0, gt=0, le=2000)
+    J_Ws: float = Field(2.00e-2, gt=0, le=10)
+    J_Ts: float = Field(4.00e-2, gt=0, le=10)
+    J_Tt: float = Field(2.24e-2, gt=0, le=10)
+    J_Tg: float = Field(3.97e-2, gt=0, le=10)
+
+
+class LimitsSection(_Model):
+    """Hard limits enforced by the allocation law and checked by the safety layer.
+
+    Attributes:
+        u_max_nm: Gimbal torque limit (gimbal side), |u| ≤ u_max.
+        p_max_w: Gimbal mechanical power limit, |γ̇·u| ≤ p_max.
+        gimbal_rate_max_rad_s: Largest gimbal rate ever commanded; above 1.25× this the run stops.
+        rotor_speed_min_rad_s: Lower end of the rotor speed window while the profile runs.
+        rotor_speed_max_rad_s: Upper end of the rotor speed window (overspeed stops the run).
+        bus_voltage_min_v: Lowest acceptable drive bus voltage.
+        bus_voltage_max_v: Highest acceptable drive bus voltage.
+    """
+
+    u_max_nm: float = Field(10.0, gt=0, le=100)
+    p_max_w: float = Field(150.0, gt=0, le=5000)
+    gimbal_rate_max_rad_s: float = Field(12.0, gt=0, le=100)
+    rotor_speed_min_rad_s: float = Field(380.0, ge=0)
+    rotor_speed_max_rad_s: float = Field(460.0, gt=0, le=3000)
+    bus_voltage_min_v: float = Field(20.0, ge=0)
+    bus_voltage_max_v: float = Field(56.0, gt=0, le=100)
+
+    @model_validator(mode="after")
+    def _windows(self) -> LimitsSection:
+        if self.rotor_speed_min_rad_s >= self.rotor_speed_max_rad_s:
+            raise _field_error(
+                "rotor_speed_min_rad_s",
+                self.rotor_speed_min_rad_s,
+                f"must be below rotor_speed_max_rad_s = {self.rotor_speed_max_rad_s}",
+            )
+        if self.bus_voltage_min_v >= self.bus_voltage_max_v:
+            raise _field_error(
+                "bus_voltage_min_v",
+                self.bus_voltage_min_v,
+                f"must be below bus_voltage_max_v = {self.bus_voltage_max_v}",
+            )
+        return self
+
+
+class DriveSection(_Model):
+    """The gimbal motor: an ODrive on CAN (CAN Simple protocol).
+
+    Attributes:
+        interface: Any python-can interface (``socketcan``, ``pcan``, ``kvaser``, ``slcan``,
+            ``virtual`` ...). The mock backend always uses ``virtual``.
+        channel: The interface's channel (``can0``, ``PCAN_USBBUS1``, a serial port for slcan).
+        bitrate: CAN bit rate; 1 Mbit/s keeps the 500 Hz traffic near 20 % bus load.
+        node_id: ODrive axis node id.
+        firmware: CAN Simple layout, ``"0.6"`` (Pro, S1, Micro) or ``"0.5"`` (v3).
+        gear_ratio: Gimbal turns per motor turn inverted: motor turns = gear_ratio × gimbal turns.
+        motor_torque_max_nm: The drive's own motor-side torque limit.
+        control_mode: ``torque`` sends u/gear_ratio each tick (eq. 9 and 3); ``velocity`` sends
+            γ̇_ref to the drive's velocity loop (PAPER-NOTES point 11).
+        watchdog_timeout_s: The ODrive watchdog timeout the rig expects to be configured.
+        stale_after_s: A drive sample older than this is a fault, never silently reused.
+        heartbeat_lost_s: No heartbeat for this long is a fault.
+    """
+
+    interface: str = Field("virtual", min_length=1)
+    channel: str = Field("cmg-rig", min_length=1)
+    bitrate: int = Field(1_000_000, ge=10_000, le=1_000_000)
+    node_id: int = Field(0, ge=0, le=63)
+    firmware: Literal["0.5", "0.6"] = "0.6"
+    gear_ratio: float = Field(10.0, gt=0, le=200)
+    motor_torque_max_nm: float = Field(1.2, gt=0, le=50)
+    control_mode: Literal["torque", "velocity"] = "torque"
+    watchdog_timeout_s: float = Field(0.1, ge=0.005, le=2.0)
+    stale_after_s: float = Field(0.006, gt=0, le=1.0)
+    heartbeat_lost_s: float = Field(0.35, gt=0, le=5.0)
+
+
+class EscSection(_Model):
+    """The rotor ESC: a VESC on a UART.
+
+    Attributes:
+        port: Serial port path (or a pyserial URL).
+        baudrate: UART baud rate; see the link budget in docs/hardware.md.
+        pole_pairs: Rotor motor pole pairs (ERPM = mechanical rpm × pole pairs).
+        poll_rate_hz: Rate of the selective GET_VALUES poll; must divide the loop rate.
+        spin_up_rate_rad_s2: Ramp of the rotor speed command during spin-up and spin-down.
+        steady_tolerance: Relative speed band for "Ω is steady".
+        steady_time_s: How long Ω must stay in the band before the profile starts.
+        spin_down: ``brake`` (brake current) or ``ramp`` (speed ramp to zero) at the end.
+        brake_current_a: Brake current for the ``brake`` spin-down.
+        stale_after_s: An ESC sample older than this is a fault.
+    """
+
+    port: str = Field("mock", min_length=1)
+    baudrate: int = Field(115200, ge=9600, le=3_000_000)
+    pole_pairs: int = Field(7, ge=1, le=50)
+    poll_rate_hz: float = Field(50.0, gt=0, le=500)
+    spin_up_rate_rad_s2: float = Field(100.0, gt=0, le=5000)
+    steady_tolerance: float = Field(0.01, gt=0, le=0.2)
+    steady_time_s: float = Field(0.3, ge=0, le=30)
+    spin_down: Literal["brake", "ramp"] = "brake"
+    brake_current_a: float = Field(10.0, ge=0, le=200)
+    stale_after_s: float = Field(0.25, gt=0, le=5.0)
+
+
+class EncoderSection(_Model):
+    """The absolute encoder(s): CUI AMT21 on RS-485.
+
+    Attributes:
+        port: Serial port path of the RS-485 adapter.
+        baudrate: 2 Mbit/s for AMT21xA-xD parts.
+        gimbal_address: Node address of the gimbal encoder.
+        pendulum_address: Node address of the optional pendulum encoder.
+        bits: Resolution, 12 or 14.
+        echo: True when the adapter's lines are tied, so each request is echoed back.
+        angle_offset_rad: Added to the raw angle so that γ = 0 at the saturation singularity of
+            a positive command.
+        direction: +1 or -1, the sign of γ per raw count.
+        timeout_s: A missing reply after this is an error.
+        checkbit_errors_max: Consecutive check-bit failures tolerated before a fault.
+        max_jump_rad: A change between two readings larger than physically possible.
+    """
+
+    port: str = Field("mock", min_length=1)
+    baudrate: int = Field(2_000_000, ge=9600, le=2_000_000)
+    gimbal_address: int = Field(0x54, ge=0, le=0xFC)
+    pendulum_address: int | None = Field(None, ge=0, le=0xFC)
+    bits: Literal[12, 14] = 14
+    echo: bool = False
+    angle_offset_rad: float = Field(0.0, ge=-2 * math.pi, le=2 * math.pi)
+    direction: Literal[-1, 1] = 1
+    timeout_s: float = Field(0.001, gt=0, le=0.1)
+    checkbit_errors_max: int = Field(3, ge=1, le=100)
+    max_jump_rad: float = Field(0.2, gt=0, le=math.pi)
+
+    @model_validator(mode="after")
+    def _addresses(self) -> EncoderSection:
+        for name, addr in (("gimbal_address", self.gimbal_address),
+                           ("pendulum_address", self.pendulum_address)):
+            if addr is not None and addr % 4:
+                raise _field_error(name, hex(addr), "must be a multiple of 4 (AMT21 node address)")
+        if self.pendulum_address is not None and self.pendulum_address == self.gimbal_address:
+            raise _field_error("pendulum_address", hex(self.pendulum_address),
+                               "must differ from gimbal_address")
+        return self
+
+
+class LoopSection(_Model):
+    """The fixed-rate control loop.
+
+    Attributes:
+        rate_hz: Loop rate; the period must be a whole number of microseconds.
+        overruns_max: Overruns (ticks later than one period) tolerated before a safe stop.
+        realtime_priority: SCHED_FIFO priority to ask for (0 = do not ask).
+        cpu: CPU to pin the control thread to (None = do not pin).
+    """
+
+    rate_hz: float = Field(500.0, ge=10, le=10_000)
+    overruns_max: int = Field(25, ge=0)
+    realtime_priority: int = Field(50, ge=0, le=99)
+    cpu: int | None = Field(None, ge=0)
+
+    @model_validator(mode="after")
+    def _period(self) -> LoopSection:
+        period_us = 1e6 / self.rate_hz
+        if abs(period_us - round(period_us)) > 1e-9:
+            raise _field_error("rate_hz", self.rate_hz,
+                               "the period 1/rate_hz must be a whole number of microseconds "
+                               "(e.g. 250, 500, 1000, 2000)")
+        return self
+
+
+class RigProfile(_Model):
+    """A rig profile: everything about the hardware (or the mock of it).
+
+    Attributes:
+        name: A short name shown in logs.
+        backend: ``mock`` (device simulators and a plant) or ``hardware`` (real buses).
+        cmg: Table I physical parameters.
+        limits: Hard limits.
+        drive: The gimbal drive (ODrive, CAN).
+        esc: The rotor ESC (VESC, UART).
+        encoder: The absolute encoder(s) (AMT21, RS-485).
+        loop: The control loop.
+        mock: Parameters of the mock plant and simulators (see :mod:`rig.mock`).
+    """
+
+    name: str = Field("rig", min_length=1, max_length=64)
+    backend: Literal["mock", "hardware"] = "mock"
+    cmg: CmgSection = CmgSection()
+    limits: LimitsSection = LimitsSection()
+    drive: DriveSection = DriveSection()
+    esc: EscSection = EscSection()
+    encoder: EncoderSection = EncoderSection()
+    loop: LoopSection = LoopSection()
+    mock: dict[str, Any] = Field(default_factory=dict)
+
+    @model_validator(mode="after")
+    def _cross(self) -> RigProfile:
+        drive_max = self.drive.gear_ratio * self.drive.motor_torque_max_nm
+        if self.limits.u_max_nm > drive_max + 1e-9:
+            raise _field_error(
+                "limits.u_max_nm", self.limits.u_max_nm,
+                f"is above what the drive allows: gear_ratio × motor_torque_max_nm = "
+                f"{drive_max:g} N m",
+            )
+        ticks = self.loop.rate_hz / self.esc.poll_rate_hz
+        if abs(ticks - round(ticks)) > 1e-9:
+            raise _field_error("esc.poll_rate_hz", self.esc.poll_rate_hz,
+                               f"must divide loop.rate_hz = {self.loop.rate_hz:g}")
+        if not (self.limits.rotor_speed_min_rad_s < self.cmg.Omega_rad_s
+                < self.limits.rotor_speed_max_rad_s):
+            raise _field_error(
+                "cmg.Omega_rad_s", self.cmg.Omega_rad_s,
+                f"must lie inside the rotor speed window ({self.limits.rotor_speed_min_rad_s:g}, "
+                f"{self.limits.rotor_speed_max_rad_s:g}) rad/s",
+            )
+        if self.drive.stale_after_s < 1.0 / self.loop.rate_hz:
+            raise _field_error("drive.stale_after_s", self.drive.stale_after_s,
+                               f"must be at least one loop period ({1.0 / self.loop.rate_hz:g} s)")
+        return self
+
+
+class MomentProfile(_Model):
+    """The reference moment M_ref(t) along the tracked axis.
+
+    Attributes:
+        kind: ``ramp`` (the paper: ramp at ``rate_nm_s`` to ``peak_nm``, then hold), ``step`` or
+            ``sine``.
+        rate_nm_s: Ramp rate.
+        peak_nm: Final (ramp, step) or amplitude (sine) moment.
+        start_s: Time after the profile starts at which the moment begins.
+        frequency_hz: Frequency of the sine.
+        direction: The tracked axis of the moment (the rig tracks +x).
+    """
+
+    kind: Literal["ramp", "step", "sine"] = "ramp"
+    rate_nm_s: float = Field(280.0, gt=0, le=1e5)
+    peak_nm: float = Field(10.0, ge=-1e3, le=1e3)
+    start_s: float = Field(0.0, ge=0, le=60)
+    frequency_hz: float = Field(1.0, gt=0, le=100)
+    direction: tuple[Finite, Finite, Finite] = (1.0, 0.0, 0.0)
+
+    @model_validator(mode="after")
+    def _unit(self) -> MomentProfile:
+        n = math.sqrt(sum(c * c for c in self.direction))
+        if n < 1e-9:
+            raise _field_error("direction", list(self.direction), "must not be the zero vector")
+        return self
+
+
+#: Names of the allocation laws the experiments can run (see rig.control).
+CONTROLLERS = ("sw", "dsr", "sr", "sda")
+
+
+class ExperimentProfile(_Model):
+    """An experiment: where the gimbal starts, what moment is asked for, and with which laws.
+
+    Attributes:
+        name: Experiment name used in run folder names.
+        description: One line shown by ``rig list``.
+        start_angle_rad: γ(0), measured from the saturation singularity of a positive command.
+        duration_s: Length of the moment profile.
+        moment: The moment profile.
+        controllers: The laws to run, in order, when ``--controller`` is not given.
+        gains: Per law, overrides of the control parameters (Table I gains and the open
+            choices of docs/control.md), e.g. ``[gains.dsr] k_uns_tau = 5.0``.
+        move_rate_rad_s: Gimbal rate when moving slowly to the start angle.
+        settle_time_s: Hold time at the start angle before the profile.
+    """
+
+    name: str = Field(min_length=1, max_length=64)
+    description: str = ""
+    start_angle_rad: float = Field(ge=-2 * math.pi, le=2 * math.pi)
+    duration_s: float = Field(3.0, gt=0, le=600)
+    moment: MomentProfile = MomentProfile()
+    controllers: list[str] = Field(default_factory=lambda: ["sw", "dsr"], min_length=1)
+    gains: dict[str, dict[str, Any]] = Field(default_factory=dict)
+    move_rate_rad_s: float = Field(1.0, gt=0, le=5)
+    settle_time_s: float = Field(0.3, ge=0, le=10)
+
+    @model_validator(mode="after")
+    def _names(self) -> ExperimentProfile:
+        for c in self.controllers:
+            if c not in CONTROLLERS:
+                raise _field_error("controllers", c, f"allowed: {', '.join(CONTROLLERS)}")
+        for c in self.gains:
+            if c not in CONTROLLERS:
+                raise _field_error("gains", c, f"allowed: {', '.join(CONTROLLERS)}")
+        if not re.fullmatch(r"[A-Za-z0-9_.-]+", self.name):
+            raise _field_error("name", self.name, "letters, digits, '-', '_' and '.' only")
+        return self
+
+
+# --------------------------------------------------------------------------------------------
+# Loading and one-line errors
+
+M = TypeVar("M", bound=BaseModel)
+
+
+class _FieldError(ValueError):
+    """A validator's error that names its own field (pydantic reports the model as the loc)."""
+
+    def __init__(self, field: str, value: Any, allowed: str) -> None:
+        self.field = field
+        self.value = value
+        self.allowed = allowed
+        super().__init__(f"{field} = {value!r}: {allowed}")
+
+
+def _field_error(field: str, value: Any, allowed: str) -> _FieldError:
+    return _FieldError(field, value, allowed)
+
+
+def format_validation_error(source: str, err: ValidationError, model: type[BaseModel]) -> str:
+    """Turn the first error of a pydantic ``ValidationError`` into one line.
+
+    Args:
+        source: The file (or "command line") the data came from.
+        err: The validation error.
+        model: The model that was validated, used to list the allowed keys of a section.
+
+    Returns:
+        ``"<source>: key <a.b.c> = <value>: <what is allowed>"``.
+    """
+    e = err.errors(include_url=False)[0]
+    loc = [str(p) for p in e.get("loc", ())]
+    ctx = e.get("ctx") or {}
+    inner = ctx.get("error")
+    if isinstance(inner, _FieldError):
+        key = ".".join([*loc, inner.field]) if loc else inner.field
+        return f"{source}: key {key} = {inner.value!r}: {inner.allowed}"
+    key = ".".join(loc) or "(top level)"
+    kind = e.get("type", "")
+    value = e.get("input")
+    if kind == "missing":
+        return f"{source}: key {key} is missing (required)"
+    if kind == "extra_forbidden":
+        allowed = _allowed_keys(model, loc[:-1])
+        hint = f" (allowed: {', '.join(allowed)})" if allowed else ""
+        return f"{source}: unknown key {key}{hint}"
+    msg = e.get("msg", "invalid")
+    return f"{source}: key {key} = {value!r}: {msg}"
+
+
+def _allowed_keys(model: type[BaseModel], loc: list[str]) -> list[str]:
+    current: Any = model
+    for part in loc:
+        fields = getattr(current, "model_fields", None)
+        if not fields or part not in fields:
+            return []
+        current = fields[part].annotation
+    fields = getattr(current, "model_fields", None)
+    return sorted(fields) if fields else []
+
+
+def read_toml(path: Path) -> dict[str, Any]:
+    """Read a TOML file, turning every problem into a :class:`ConfigError`.
+
+    Raises:
+        ConfigError: The file is missing, unreadable or not valid TOML.
+    """
+    try:
+        with path.open("rb") as f:
+            return tomllib.load(f)
+    except FileNotFoundError as err:
+        raise ConfigError(f"{path}: no such profile") from err
+    except OSError as err:
+        raise ConfigError(f"{path}: cannot read ({err.strerror})") from err
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError(f"{path}: not valid TOML ({err})") from err
+    except UnicodeDecodeError as err:
+        raise ConfigError(f"{path}: not valid UTF-8 text") from err
+
+
+def validate(model: type[M], data: Any, source: str) -> M:
+    """Validate ``data`` against ``model``; errors become one-line :class:`ConfigError`.
+
+    Raises:
+        ConfigError: The data does not fit the model.
+    """
+    try:
+        return model.model_validate(data)
+    except ValidationError as err:
+        raise ConfigError(format_validation_error(source, err, model)) from err
+    except _FieldError as err:  # raised outside pydantic's wrapping (should not happen)
+        raise ConfigError(f"{source}: key {err.field} = {err.value!r}: {err.allowed}") from err
+
+
+def resolve_profile(name_or_path: str, prefix: str = "") -> Path:
+    """Find a profile by name in ``profiles/`` (``pi`` → ``profiles/pi.toml``) or by path.
+
+    Args:
+        name_or_path: A bare name or a path to a ``.toml`` file.
+        prefix: Prefix of bare names (``"rig-"`` for rig profiles).
+
+    Raises:
+        ConfigError: No such profile; the message lists the ones that exist.
+    """
+    p = Path(name_or_path)
+    if p.suffix == ".toml" or len(p.parts) > 1:
+        if not p.exists():
+            raise ConfigError(f"{p}: no such profile")
+        return p
+    for candidate in (PROFILES_DIR / f"{prefix}{name_or_path}.toml",
+                      PROFILES_DIR / f"{name_or_path}.toml"):
+        if candidate.exists():
+            return candidate
+    known = ", ".join(list_profiles(kind="rig" if prefix else "experiment"))
+    raise ConfigError(f"no profile named {name_or_path!r} in {PROFILES_DIR} (known: {known})")
+
+
+def list_profiles(kind: Literal["rig", "experiment"]) -> list[str]:
+    """Names of the shipped profiles of one kind."""
+    names = sorted(p.stem for p in PROFILES_DIR.glob("*.toml"))
+    if kind == "rig":
+        return [n.removeprefix("rig-") if n.startswith("rig-") else n
+                for n in names if n.startswith("rig")]
+    return [n for n in names if not n.startswith("rig")]
+
+
+def load_rig(name_or_path: str) -> tuple[RigProfile, Path]:
+    """Load and validate a rig profile."""
+    path = resolve_profile(name_or_path, prefix="rig-")
+    return validate(RigProfile, read_toml(path), str(path)), path
+
+
+def load_experiment(name_or_path: str) -> tuple[ExperimentProfile, Path]:
+    """Load and validate an experiment profile."""
+    path = resolve_profile(name_or_path)
+    data = read_toml(path)
+    data.setdefault("name", path.stem)
+    return validate(ExperimentProfile, data, str(path)), path

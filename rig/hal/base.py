@@ -1,0 +1,227 @@
+"""What a backend offers the control loop, whatever is behind it.
+
+Lifecycle: :meth:`Backend.open` → :meth:`Backend.configure` → :meth:`Backend.arm` → per tick
+:meth:`Backend.read` and :meth:`Backend.write` → :meth:`Backend.disarm` → :meth:`Backend.close`.
+:meth:`Backend.close` is idempotent and safe to call from any state (it is the last step of
+every safe stop).
+
+:class:`Measurements` and :class:`Command` are slotted records that the loop allocates once and
+the backend fills in place every tick, so the 500 Hz path allocates nothing.
+"""
+
+from __future__ import annotations
+
+import math
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+from typing import Literal
+
+from rig.errors import HardwareError
+
+NAN = math.nan
+
+
+@dataclass(slots=True)
+class Measurements:
+    """One tick's view of the rig, in SI units, gimbal side.
+
+    Every sample carries its age (``now - receive time``) so the loop tells a fresh sample from
+    a stale one; ``nan`` means "never received".
+
+    Attributes:
+        t: Clock time of the read, s.
+        gamma: Gimbal angle from the absolute encoder, rad, 0 at the saturation singularity of a
+            positive command, unwrapped (continuous across turns).
+        gamma_drive: Gimbal angle from the drive's motor encoder, rad (relative; for checks).
+        gamma_dot: Gimbal rate from the drive's velocity estimate, rad/s.
+        Omega: Rotor speed from the ESC, rad/s (mechanical).
+        torque_meas: The drive's torque estimate converted to the gimbal side, N m.
+        torque_target: The drive's torque target converted to the gimbal side, N m.
+        iq_a: Measured motor current (Iq), A.
+        bus_v: Drive bus voltage, V.
+        bus_a: Drive bus current, A.
+        esc_v: ESC input voltage, V.
+        esc_current_a: Rotor motor current, A.
+        theta: Pendulum angle (0 upright) if a pendulum encoder is fitted, rad.
+        theta_dot: Pendulum rate if known, rad/s.
+        age_encoder_s: Age of ``gamma``.
+        age_drive_s: Age of ``gamma_dot``.
+        age_esc_s: Age of ``Omega``.
+        age_heartbeat_s: Age of the drive's last heartbeat.
+        drive_state: ODrive axis state (8 = closed loop control).
+        drive_error: ODrive active axis error bits (0 = none).
+        esc_fault: VESC fault code (0 = none).
+        encoder_ok: False if the last encoder read failed (missing reply or check bits).
+        encoder_errors: Consecutive encoder read failures.
+    """
+
+    t: float = 0.0
+    gamma: float = NAN
+    gamma_drive: float = NAN
+    gamma_dot: float = NAN
+    Omega: float = NAN
+    torque_meas: float = NAN
+    torque_target: float = NAN
+    iq_a: float = NAN
+    bus_v: float = NAN
+    bus_a: float = NAN
+    esc_v: float = NAN
+    esc_current_a: float = NAN
+    theta: float = 0.0
+    theta_dot: float = 0.0
+    age_encoder_s: float = math.inf
+    age_drive_s: float = math.inf
+    age_esc_s: float = math.inf
+    age_heartbeat_s: float = math.inf
+    drive_state: int = 0
+    drive_error: int = 0
+    esc_fault: int = 0
+    encoder_ok: bool = False
+    encoder_errors: int = 0
+
+
+RotorMode = Literal["speed", "brake", "coast"]
+
+
+@dataclass(slots=True)
+class Command:
+    """What the loop asks of the rig this tick (gimbal side, SI units).
+
+    Attributes:
+        gimbal_mode: ``torque`` (send ``gimbal_torque_nm``) or ``velocity`` (send
+            ``gimbal_velocity_rad_s`` to the drive's velocity loop, with ``gimbal_torque_nm`` as
+            feed-forward).
+        gimbal_torque_nm: Gimbal torque setpoint (already within the limits).
+        gimbal_velocity_rad_s: Gimbal velocity setpoint.
+        rotor_mode: ``speed`` (hold ``rotor_speed_rad_s``), ``brake`` (brake current) or ``coast``.
+        rotor_speed_rad_s: Rotor speed setpoint for ``speed`` mode.
+    """
+
+    gimbal_mode: Literal["torque", "velocity"] = "torque"
+    gimbal_torque_nm: float = 0.0
+    gimbal_velocity_rad_s: float = 0.0
+    rotor_mode: RotorMode = "coast"
+    rotor_speed_rad_s: float = 0.0
+
+
+@dataclass(slots=True)
+class CheckResult:
+    """One row of the preflight table.
+
+    Attributes:
+        device: Which device or link.
+        check: What was checked.
+        ok: Whether it passed.
+        detail: The value seen (firmware version, voltage, error name, ...).
+    """
+
+    device: str
+    check: str
+    ok: bool
+    detail: str = ""
+
+
+@dataclass(slots=True)
+class BackendInfo:
+    """What the backend is, for the manifest and the banner."""
+
+    kind: str
+    description: str
+    details: dict[str, str] = field(default_factory=dict)
+
+
+class Backend(ABC):
+    """The one interface the control loop talks to.
+
+    The base class owns the lifecycle state; a backend implements the ``_do_*`` steps.
+    """
+
+    def __init__(self) -> None:
+        self._state: Literal["new", "open", "configured", "armed", "closed"] = "new"
+
+    @property
+    def state(self) -> str:
+        """Lifecycle state: new, open, configured, armed or closed."""
+        return self._state
+
+    @property
+    @abstractmethod
+    def info(self) -> BackendInfo:
+        """What this backend is."""
+
+    def open(self) -> None:
+        """Open buses and ports (and start simulators for the mock)."""
+        self._require("new", "open")
+        try:
+            self._do_open()
+        except BaseException:
+            self.close()
+            raise
+        self._state = "open"
+
+    def configure(self) -> None:
+        """Put every device in the configuration the run needs (modes, rates, watchdog)."""
+        self._require("open", "configure")
+        self._do_configure()
+        self._state = "configured"
+
+    def arm(self) -> None:
+        """Enter closed-loop control on the gimbal drive (zero setpoint first)."""
+        self._require("configured", "arm")
+        self._do_arm()
+        self._state = "armed"
+
+    def disarm(self) -> None:
+        """Zero the gimbal setpoint and idle the drive. Safe to call in any open state."""
+        if self._state in ("armed", "configured", "open"):
+            self._do_disarm()
+            if self._state == "armed":
+                self._state = "configured"
+
+    def close(self) -> None:
+        """Release every bus and port. Idempotent."""
+        if self._state == "closed":
+            return
+        self._state = "closed"
+        self._do_close()
+
+    def __enter__(self) -> Backend:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def _require(self, state: str, action: str) -> None:
+        if self._state != state:
+            raise HardwareError(f"cannot {action} the backend in state {self._state!r}")
+
+    @abstractmethod
+    def preflight(self) -> list[CheckResult]:
+        """Check that every device answers and is healthy; one row per check."""
+
+    @abstractmethod
+    def read(self, m: Measurements) -> None:
+        """Fill ``m`` with this tick's measurements (non-blocking beyond explicit timeouts)."""
+
+    @abstractmethod
+    def write(self, cmd: Command) -> None:
+        """Send this tick's command (and feed the drive watchdog)."""
+
+    @abstractmethod
+    def service(self) -> None:
+        """Slow housekeeping between ticks' hot work (ESC keep-alive and polls); cheap."""
+
+    @abstractmethod
+    def _do_open(self) -> None: ...
+
+    @abstractmethod
+    def _do_configure(self) -> None: ...
+
+    @abstractmethod
+    def _do_arm(self) -> None: ...
+
+    @abstractmethod
+    def _do_disarm(self) -> None: ...
+
+    @abstractmethod
+    def _do_close(self) -> None: ...

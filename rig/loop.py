@@ -1,0 +1,190 @@
+"""The fixed-rate control loop: clock injected, deadline statistics, overrun accounting.
+
+The loop itself knows nothing about CMGs: each tick it waits for the deadline on its
+:class:`~rig.clock.Clock`, calls the tick function and records how late the tick started and how
+long it took. Deadlines are ``t0 + k·period`` with integer ``k``, so time never drifts; a tick
+that starts more than one period late is an overrun, and the missed deadlines are skipped rather
+than run back to back.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import gc
+import os
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from rig.clock import Clock
+
+#: ``tick(k, t_deadline, t_start) -> keep_going``.
+TickFn = Callable[[int, float, float], bool]
+
+
+class LoopStats:
+    """Lateness and compute time of every tick, in preallocated arrays.
+
+    Args:
+        capacity: Ticks to keep; later ticks overwrite the oldest (the statistics then cover
+            the most recent ``capacity`` ticks; the telemetry files keep every tick).
+    """
+
+    def __init__(self, capacity: int) -> None:
+        self.late_s = np.zeros(capacity)
+        self.compute_s = np.zeros(capacity)
+        self.n = 0
+        self.overruns = 0
+        self.skipped = 0
+
+    def record(self, late_s: float, compute_s: float) -> None:
+        """Store one tick's figures."""
+        i = self.n % self.late_s.shape[0]
+        self.late_s[i] = late_s
+        self.compute_s[i] = compute_s
+        self.n += 1
+
+    def summary(self) -> dict[str, float]:
+        """p50/p99/max of lateness and compute time, overruns and skipped deadlines."""
+        k = min(self.n, self.late_s.shape[0])
+        if k == 0:
+            return {"ticks": 0.0, "overruns": float(self.overruns)}
+        late = self.late_s[:k]
+        comp = self.compute_s[:k]
+        return {
+            "ticks": float(self.n),
+            "late_p50_s": float(np.percentile(late, 50)),
+            "late_p99_s": float(np.percentile(late, 99)),
+            "late_max_s": float(late.max()),
+            "compute_p50_s": float(np.percentile(comp, 50)),
+            "compute_p99_s": float(np.percentile(comp, 99)),
+            "compute_max_s": float(comp.max()),
+            "overruns": float(self.overruns),
+            "skipped": float(self.skipped),
+        }
+
+
+class FixedRateLoop:
+    """Run a tick function at a fixed rate on an injected clock.
+
+    Args:
+        clock: Where time comes from and how to wait.
+        rate_hz: Tick rate.
+        stats_capacity: Ticks of lateness statistics to keep.
+    """
+
+    def __init__(self, clock: Clock, rate_hz: float, stats_capacity: int = 600_000) -> None:
+        self.clock = clock
+        self.rate_hz = rate_hz
+        self.period_s = 1.0 / rate_hz
+        self.stats = LoopStats(stats_capacity)
+        self.k = 0
+        self._t0: float | None = None
+
+    @property
+    def t0(self) -> float:
+        """Time of tick 0 (set by the first :meth:`run`)."""
+        if self._t0 is None:
+            self._t0 = self.clock.now()
+        return self._t0
+
+    def deadline(self, k: int) -> float:
+        """Deadline of tick ``k``."""
+        return self.t0 + k * self.period_s
+
+    def run(self, tick: TickFn, max_ticks: int | None = None) -> int:
+        """Tick until ``tick`` returns False (or ``max_ticks`` ticks ran).
+
+        Consecutive calls continue the same tick numbering and time base, so an experiment's
+        phases form one continuous time line.
+
+        Returns:
+            The number of ticks run by this call.
+        """
+        clock = self.clock
+        period = self.period_s
+        ran = 0
+        while max_ticks is None or ran < max_ticks:
+            k = self.k
+            deadline = self.deadline(k)
+            clock.sleep_until(deadline)
+            t_start = clock.now()
+            late = t_start - deadline
+            keep_going = tick(k, deadline, t_start)
+            compute = clock.now() - t_start
+            self.stats.record(late, compute)
+            ran += 1
+            self.k = k + 1
+            if late > period:
+                # Missed at least one deadline: count it and resume at the next future one.
+                self.stats.overruns += 1
+                behind = int((clock.now() - self.t0) / period) + 1
+                if behind > self.k:
+                    self.stats.skipped += behind - self.k
+                    self.k = behind
+            if not keep_going:
+                break
+        return ran
+
+
+@dataclass
+class RealtimeGrant:
+    """What the operating system granted the control thread (written to the run log)."""
+
+    notes: list[str] = field(default_factory=list)
+
+
+@contextlib.contextmanager
+def realtime_section(priority: int, cpu: int | None, enabled: bool) -> Iterator[RealtimeGrant]:
+    """Make the calling thread as real-time as the process is allowed, then undo it.
+
+    Freezes the objects allocated so far out of the collector's reach and turns the collector
+    off; asks for SCHED_FIFO at ``priority`` and pins to ``cpu`` where allowed. Everything not
+    granted is noted, never fatal.
+
+    Args:
+        priority: SCHED_FIFO priority (0 skips the request).
+        cpu: CPU to pin to, or None.
+        enabled: False (lockstep runs) only manages the garbage collector.
+    """
+    grant = RealtimeGrant()
+    gc.collect()
+    gc.freeze()
+    was_enabled = gc.isenabled()
+    gc.disable()
+    grant.notes.append("garbage collector frozen and disabled during the run")
+    old_policy: tuple[int, os.sched_param] | None = None
+    old_affinity: set[int] | None = None
+    if enabled and priority > 0:
+        if hasattr(os, "sched_setscheduler"):
+            try:
+                old_policy = (os.sched_getscheduler(0), os.sched_getparam(0))
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+                grant.notes.append(f"SCHED_FIFO priority {priority} granted")
+            except (PermissionError, OSError) as err:
+                old_policy = None
+                grant.notes.append(f"SCHED_FIFO not granted ({err.strerror or err}); "
+                                   "running with normal scheduling")
+        else:
+            grant.notes.append("SCHED_FIFO not available on this platform")
+    if enabled and cpu is not None and hasattr(os, "sched_setaffinity"):
+        try:
+            old_affinity = os.sched_getaffinity(0)
+            os.sched_setaffinity(0, {cpu})
+            grant.notes.append(f"pinned to CPU {cpu}")
+        except (PermissionError, OSError, ValueError) as err:
+            old_affinity = None
+            grant.notes.append(f"CPU affinity {cpu} not granted ({err})")
+    try:
+        yield grant
+    finally:
+        if old_policy is not None:
+            with contextlib.suppress(OSError):
+                os.sched_setscheduler(0, old_policy[0], old_policy[1])
+        if old_affinity is not None:
+            with contextlib.suppress(OSError):
+                os.sched_setaffinity(0, old_affinity)
+        gc.unfreeze()
+        if was_enabled:
+            gc.enable()
