@@ -1,0 +1,126 @@
+"""What every device class shares: transport ownership, idempotent close, stamped samples, the tap.
+
+The device classes in this package take an already-open transport (a python-can bus or a pyserial
+port) and own it from then on. :class:`DeviceBase` holds the open/closed state, the context
+manager and the idempotent :meth:`DeviceBase.close`; a device implements only
+:meth:`DeviceBase._close_transport`.
+
+Time is injected: every received sample is stamped with ``time_fn()`` (default
+:func:`time.monotonic`) so that a lockstep run has deterministic sample ages. Blocking helpers with
+an explicit ``timeout_s`` measure their deadline with :func:`time.monotonic` instead, because they
+bound real waiting and a virtual clock would never advance while the caller blocks.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from abc import ABC, abstractmethod
+from collections.abc import Callable
+from dataclasses import dataclass
+from types import TracebackType
+from typing import Generic, Self, TypeVar
+
+from drivers.errors import LinkLostError
+
+#: Traffic tap: called with ``("tx", obj)`` / ``("rx", obj)`` for every CAN frame or serial chunk
+#: the driver moves. It must be cheap; it runs on the caller's (control) thread.
+Tap = Callable[[str, object], None]
+
+#: A source of time in seconds (monotonic, or a lockstep clock's ``now``).
+TimeFn = Callable[[], float]
+
+T = TypeVar("T")
+
+
+@dataclass(frozen=True, slots=True)
+class Sample(Generic[T]):
+    """A decoded value with its receive time and age.
+
+    Attributes:
+        value: The decoded record.
+        t_rx_s: When the driver received it, from the driver's ``time_fn`` [s].
+        age_s: ``time_fn() - t_rx_s`` at the moment the sample was handed out [s].
+        stale: True when ``age_s`` exceeds the driver's staleness limit for this message.
+    """
+
+    value: T
+    t_rx_s: float
+    age_s: float
+    stale: bool
+
+
+@dataclass(slots=True)
+class Stamped(Generic[T]):
+    """Internal store entry: the latest value of one message type and when it arrived."""
+
+    value: T
+    t_rx_s: float
+
+    def sample(self, now_s: float, stale_after_s: float) -> Sample[T]:
+        """Return the public :class:`Sample` as seen at ``now_s``."""
+        age = now_s - self.t_rx_s
+        return Sample(self.value, self.t_rx_s, age, age > stale_after_s)
+
+
+class DeviceBase(ABC):
+    """Base of every device class: owns the transport, closes it once, is a context manager.
+
+    Args:
+        name: How the device is named in error messages (e.g. ``"odrive node 3 on can0"``).
+        time_fn: Stamps received samples [s].
+        tap: Optional traffic tap, see :data:`Tap`.
+    """
+
+    def __init__(self, name: str, time_fn: TimeFn, tap: Tap | None) -> None:
+        self.name = name
+        self._time_fn = time_fn
+        self._tap = tap
+        self._closed = False
+
+    @property
+    def closed(self) -> bool:
+        """True once :meth:`close` has been called."""
+        return self._closed
+
+    def close(self) -> None:
+        """Close the transport. Safe to call more than once."""
+        if self._closed:
+            return
+        self._closed = True
+        self._close_transport()
+
+    @abstractmethod
+    def _close_transport(self) -> None:
+        """Close (shut down) the owned bus or port; called exactly once."""
+
+    def _check_open(self) -> None:
+        if self._closed:
+            raise LinkLostError(f"{self.name}: used after close()")
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
+
+def deadline(timeout_s: float) -> float:
+    """Return the wall-clock deadline ``time.monotonic() + timeout_s``.
+
+    Raises:
+        ValueError: ``timeout_s`` is negative or not finite.
+    """
+    if not (timeout_s >= 0.0 and math.isfinite(timeout_s)):
+        raise ValueError(f"timeout_s must be a finite number >= 0, got {timeout_s!r}")
+    return time.monotonic() + timeout_s
+
+
+def remaining(deadline_s: float) -> float:
+    """Return the wall-clock time left until ``deadline_s`` (never negative) [s]."""
+    return max(0.0, deadline_s - time.monotonic())
