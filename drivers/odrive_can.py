@@ -66,6 +66,9 @@ __all__ = [
     "ClearErrors",
     "Cmd",
     "Cmd05",
+    "DEVICE_MESSAGES",
+    "ONLY_V0_6",
+    "VALID_CMDS",
     "ControlMode",
     "ControllerError05",
     "ControllerErrorReport",
@@ -235,6 +238,14 @@ ONLY_V0_6: frozenset[int] = frozenset(
         Cmd.ENTER_DFU_MODE,
     }
 )
+
+
+#: Every command id each firmware line defines.
+VALID_CMDS: dict[Firmware, frozenset[int]] = {
+    Firmware.V0_6: frozenset(int(c) for c in Cmd),
+    Firmware.V0_5: frozenset(int(c) for c in Cmd if c not in ONLY_V0_6)
+    | frozenset(int(c) for c in Cmd05),
+}
 
 
 class AxisState(IntEnum):
@@ -786,10 +797,16 @@ def _u8(name: str, value: int) -> int:
     return value
 
 
-def _payload(msg: can.Message, cmd: int, nbytes: int, fw: Firmware) -> bytes:
-    """Check a received frame against the expected message and return its data bytes."""
+def _payload(
+    msg: can.Message, cmd: int, nbytes: int, fw: Firmware, only06: bool = False
+) -> bytes:
+    """Check a received frame against the expected message and return its data bytes.
+
+    ``only06`` marks a message that exists only in 0.6 (the caller knows the meaning of
+    ``cmd``; the numbers overlap with different 0.5 messages).
+    """
     data = bytes(msg.data)
-    if fw is Firmware.V0_5 and cmd in ONLY_V0_6:
+    if only06 and fw is Firmware.V0_5:
         raise ProtocolError(
             f"ODrive: {_cmd_name(cmd, fw)} (0x{cmd:02x}) does not exist in firmware 0.5", data
         )
@@ -825,9 +842,10 @@ def encode_request(node_id: int, cmd: int, *, fw: Firmware = Firmware.V0_6) -> c
     The DLC is 8, the length of every reply, as the CAN standard recommends for remote frames.
 
     Raises:
-        ValueError: Bad node/cmd, or a 0.6-only message with ``fw=V0_5``.
+        ValueError: Bad node/cmd, or a command the firmware line does not define.
     """
-    _check_fw(cmd, fw)
+    if cmd not in VALID_CMDS[fw]:
+        raise ValueError(f"ODrive: cmd 0x{cmd:02x} is not defined in firmware {fw.value}")
     return can.Message(
         arbitration_id=make_arbitration_id(node_id, cmd),
         is_extended_id=False,
@@ -1047,7 +1065,7 @@ def encode_rxsdo(
 
 def decode_rxsdo(msg: can.Message, *, fw: Firmware = Firmware.V0_6) -> SdoRequest:
     """Decode RxSdo (0x04, 0.6)."""
-    data = _payload(msg, Cmd.RXSDO, 8, fw)
+    data = _payload(msg, Cmd.RXSDO, 8, fw, only06=True)
     opcode, endpoint, _, value = _SDO.unpack_from(data)
     return SdoRequest(opcode, endpoint, value)
 
@@ -1074,7 +1092,7 @@ def encode_version(node_id: int, version: Version, *, fw: Firmware = Firmware.V0
 
 def decode_version(msg: can.Message, *, fw: Firmware = Firmware.V0_6) -> Version:
     """Decode Get_Version (0x00, 0.6)."""
-    d = _payload(msg, Cmd.GET_VERSION, 8, fw)
+    d = _payload(msg, Cmd.GET_VERSION, 8, fw, only06=True)
     return Version(d[0], d[1], d[2], d[3], d[4], d[5], d[6], d[7])
 
 
@@ -1144,7 +1162,7 @@ def encode_error_status(
 
 def decode_error_status(msg: can.Message, *, fw: Firmware = Firmware.V0_6) -> ErrorStatus:
     """Decode Get_Error (0x03, 0.6)."""
-    data = _payload(msg, Cmd.GET_ERROR, 8, fw)
+    data = _payload(msg, Cmd.GET_ERROR, 8, fw, only06=True)
     active, reason = _U32X2.unpack_from(data)
     return ErrorStatus(active, reason)
 
@@ -1222,7 +1240,7 @@ def encode_txsdo(node_id: int, reply: SdoReply, *, fw: Firmware = Firmware.V0_6)
 
 def decode_txsdo(msg: can.Message, *, fw: Firmware = Firmware.V0_6) -> SdoReply:
     """Decode TxSdo (0x05, 0.6)."""
-    data = _payload(msg, Cmd.TXSDO, 8, fw)
+    data = _payload(msg, Cmd.TXSDO, 8, fw, only06=True)
     _, endpoint, _, value = _SDO.unpack_from(data)
     return SdoReply(endpoint, value)
 
@@ -1233,7 +1251,8 @@ def _encode_f32_pair(node_id: int, cmd: int, a: float, b: float, fw: Firmware) -
 
 
 def _decode_f32_pair(msg: can.Message, cmd: int, fw: Firmware) -> tuple[float, float]:
-    data = _payload(msg, cmd, 8, fw)
+    # Callers pass 0.6 meanings (temperature, torques, powers) or ids common to both lines.
+    data = _payload(msg, cmd, 8, fw, only06=cmd in ONLY_V0_6)
     a, b = _F32X2.unpack_from(data)
     return a, b
 
@@ -1454,8 +1473,8 @@ def decode_message(msg: can.Message, *, fw: Firmware = Firmware.V0_6) -> tuple[i
         )
     node_id, cmd = split_arbitration_id(msg.arbitration_id)
     if msg.is_remote_frame:
-        if fw is Firmware.V0_5 and cmd in ONLY_V0_6:
-            raise ProtocolError(f"ODrive: RTR for 0x{cmd:02x}, which firmware 0.5 lacks")
+        if cmd not in VALID_CMDS[fw]:
+            raise ProtocolError(f"ODrive: RTR for 0x{cmd:02x}, undefined in firmware {fw.value}")
         return node_id, RtrRequest(cmd)
     decoder = _DECODERS[fw].get(cmd)
     if decoder is None:
