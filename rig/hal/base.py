@@ -53,6 +53,9 @@ class Measurements:
         esc_fault: VESC fault code (0 = none).
         encoder_ok: False if the last encoder read failed (missing reply or check bits).
         encoder_errors: Consecutive encoder read failures.
+        drive_link_ok: False once the CAN link failed (bus-off, adapter gone).
+        esc_link_ok: False once the ESC's serial link failed.
+        link_error: The last link failure, for the log (empty when none).
     """
 
     t: float = 0.0
@@ -78,6 +81,9 @@ class Measurements:
     esc_fault: int = 0
     encoder_ok: bool = False
     encoder_errors: int = 0
+    drive_link_ok: bool = True
+    esc_link_ok: bool = True
+    link_error: str = ""
 
 
 RotorMode = Literal["speed", "brake", "coast"]
@@ -201,11 +207,18 @@ class Backend(ABC):
 
     @abstractmethod
     def read(self, m: Measurements) -> None:
-        """Fill ``m`` with this tick's measurements (non-blocking beyond explicit timeouts)."""
+        """Fill ``m`` with this tick's measurements (non-blocking beyond explicit timeouts).
+
+        A failing device does not raise here: its link flag, ages and error counters in ``m``
+        say what failed, so the caller decides (and a safe stop can go on without it).
+        """
 
     @abstractmethod
     def write(self, cmd: Command) -> None:
-        """Send this tick's command (and feed the drive watchdog)."""
+        """Send this tick's command (and feed the drive watchdog).
+
+        Like :meth:`read`, a failing link is recorded in the next measurements, not raised.
+        """
 
     @abstractmethod
     def service(self) -> None:

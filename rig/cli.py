@@ -1,0 +1,215 @@
+"""The ``rig`` command line (typer). It parses, loads profiles and calls the runner; nothing else.
+
+Every :class:`~rig.errors.RigError` becomes one line on stderr and the error's exit code
+(2 for bad input); any other exception becomes one line too, with the traceback only under
+``--debug``.
+"""
+
+from __future__ import annotations
+
+import sys
+import traceback
+from collections.abc import Callable
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+from rig.errors import ConfigError, RigError
+
+app = typer.Typer(
+    add_completion=False,
+    pretty_exceptions_enable=False,
+    no_args_is_help=True,
+    help="Run the DSR/SW control moment gyroscope experiments on a rig or its mock.",
+)
+run_app = typer.Typer(no_args_is_help=True, help="Run something on the rig.")
+app.add_typer(run_app, name="run")
+sim_app = typer.Typer(no_args_is_help=True, help="The paper's N = 2 simulation (no rig needed).")
+app.add_typer(sim_app, name="sim")
+
+_state: dict[str, bool] = {"debug": False}
+
+
+@app.callback()
+def _main(
+    debug: Annotated[bool, typer.Option("--debug", help="Show tracebacks.")] = False,
+) -> None:
+    _state["debug"] = debug
+
+
+def _guarded(fn: Callable[[], Any]) -> Any:
+    """Run ``fn``; turn errors into one line and an exit code."""
+    try:
+        return fn()
+    except RigError as err:
+        if _state["debug"]:
+            traceback.print_exc()
+        typer.echo(f"error: {err}", err=True)
+        raise typer.Exit(err.exit_code) from None
+    except KeyboardInterrupt:
+        typer.echo("interrupted", err=True)
+        raise typer.Exit(130) from None
+    except (typer.Exit, typer.Abort):
+        raise
+    except Exception as err:
+        if _state["debug"]:
+            traceback.print_exc()
+        typer.echo(f"internal error: {type(err).__name__}: {err} (run with --debug for details)",
+                   err=True)
+        raise typer.Exit(1) from None
+
+
+@run_app.command("experiment")
+def run_experiment(
+    name: Annotated[str, typer.Argument(help="Experiment profile: pi, pi-half, or a .toml path.")],
+    controller: Annotated[str | None, typer.Option(
+        help="sw, dsr, sr, sda, or all (default: the profile's list).")] = None,
+    rig: Annotated[str, typer.Option(help="Rig profile name or path.")] = "mock",
+    backend: Annotated[str | None, typer.Option(
+        help="mock or hardware (overrides the rig profile).")] = None,
+    lockstep: Annotated[bool | None, typer.Option(
+        "--lockstep/--realtime",
+        help="Mock only: virtual time (fast, deterministic) or wall-clock time. "
+             "Default: lockstep, or real time with --view/--serve.")] = None,
+    duration: Annotated[float | None, typer.Option(help="Profile duration, s.")] = None,
+    seed: Annotated[int, typer.Option(help="Seed of the mock's noise.")] = 0,
+    out: Annotated[Path, typer.Option(help="Parent folder of the run folders.")] = Path("logs"),
+    view: Annotated[bool, typer.Option(help="Open the native rerun viewer live.")] = False,
+    serve: Annotated[bool, typer.Option(
+        help="Serve rerun's web viewer and print its URL.")] = False,
+    bind: Annotated[str, typer.Option(help="Address the served viewer listens on.")] = "127.0.0.1",
+    fault: Annotated[list[str] | None, typer.Option(
+        help="Mock fault to inject, e.g. encoder-missing@2.0 (repeatable).")] = None,
+    debug: Annotated[bool, typer.Option("--debug", help="Show tracebacks.")] = False,
+) -> None:
+    """Run an experiment: preflight, spin-up, the moment profile with each law, safe stop."""
+    if debug:
+        _state["debug"] = True
+
+    def go() -> None:
+        from rig.experiments.runner import RunRequest, run_request
+
+        request = RunRequest.from_cli(
+            experiment=name, controller=controller, rig=rig, backend=backend,
+            lockstep=lockstep, duration=duration, seed=seed, out=out, view=view, serve=serve,
+            bind=bind, faults=fault or [],
+        )
+        results = run_request(request, echo=typer.echo)
+        if any(r.outcome != "completed" for r in results):
+            raise typer.Exit(3)
+
+    _guarded(go)
+
+
+@app.command("list")
+def list_cmd() -> None:
+    """List experiments, controllers and rig profiles."""
+
+    def go() -> None:
+        from rig.config import CONTROLLERS, list_profiles, load_experiment, load_rig
+
+        typer.echo("experiments:")
+        for n in list_profiles("experiment"):
+            try:
+                exp, _ = load_experiment(n)
+                typer.echo(f"  {n:<10} {exp.description}")
+            except ConfigError as err:
+                typer.echo(f"  {n:<10} (invalid: {err})")
+        typer.echo("controllers:")
+        from rig.experiments.laws import describe_controllers
+
+        for c in CONTROLLERS:
+            typer.echo(f"  {c:<10} {describe_controllers()[c]}")
+        typer.echo("rig profiles:")
+        for n in list_profiles("rig"):
+            try:
+                prof, path = load_rig(n)
+                typer.echo(f"  {n:<10} backend={prof.backend} ({path.name})")
+            except ConfigError as err:
+                typer.echo(f"  {n:<10} (invalid: {err})")
+
+    _guarded(go)
+
+
+@app.command("check")
+def check_cmd(
+    rig: Annotated[str, typer.Option(help="Rig profile name or path.")] = "mock",
+    backend: Annotated[str | None, typer.Option(help="mock or hardware.")] = None,
+) -> None:
+    """Preflight: every device answers, firmware, faults, bus voltage, encoder."""
+
+    def go() -> None:
+        from rig.experiments.runner import run_check
+
+        rows = run_check(rig, backend)
+        width = max(len(r.device) for r in rows)
+        for r in rows:
+            mark = "ok  " if r.ok else "FAIL"
+            typer.echo(f"{mark} {r.device:<{width}}  {r.check:<28} {r.detail}")
+        if not all(r.ok for r in rows):
+            raise RigError("preflight failed")
+
+    _guarded(go)
+
+
+@app.command("logs")
+def logs_cmd(
+    out: Annotated[Path, typer.Option(help="Folder of the run folders.")] = Path("logs"),
+    last: Annotated[int, typer.Option("-n", help="How many recent runs.")] = 20,
+) -> None:
+    """Recent runs with their outcome and headline metrics."""
+
+    def go() -> None:
+        from rig.experiments.runs import list_runs
+
+        rows = list_runs(out, last)
+        if not rows:
+            typer.echo(f"no runs in {out}")
+            return
+        for line in rows:
+            typer.echo(line)
+
+    _guarded(go)
+
+
+@app.command("view")
+def view_cmd(
+    runs: Annotated[list[Path], typer.Argument(help="Run folders (or recording.rrd files).")],
+) -> None:
+    """Open recorded runs in the rerun viewer (several: compare on one time axis)."""
+
+    def go() -> None:
+        from rig.telemetry.viewer import open_runs
+
+        open_runs(runs)
+
+    _guarded(go)
+
+
+@app.command("report")
+def report_cmd(
+    runs: Annotated[list[Path], typer.Argument(help="Run folders to compare.")],
+    out: Annotated[Path | None, typer.Option(
+        help="Where to write (default: the run folder).")] = None,
+) -> None:
+    """Write paper-style figures (PNG) and a Markdown table of the headline metrics."""
+
+    def go() -> None:
+        from rig.telemetry.report import write_report
+
+        for p in write_report(runs, out):
+            typer.echo(f"wrote {p}")
+
+    _guarded(go)
+
+
+def main() -> None:
+    """Console-script entry point."""
+    try:
+        app()
+    except SystemExit:
+        raise
+    except BaseException as err:  # pragma: no cover - last resort, never a bare traceback
+        print(f"internal error: {err}", file=sys.stderr)
+        sys.exit(1)

@@ -1,0 +1,467 @@
+"""``rig run experiment``: one run per allocation law, in order, each in its own run folder.
+
+One run: preflight → configure → arm → (the loop: ARM, MOVE, SPINUP, STEADY, PROFILE, ARREST,
+SPINDOWN; see :mod:`rig.experiments.session`) → disarm → close → write the logs → summary.
+Every failure ends in the session's safe stop, or, if the loop itself failed, in the backend's
+emergency stop; the manifest then says ``aborted`` with the reason and the tick. A manifest
+marked ``running`` is written before the loop starts, so even a SIGKILL leaves a run folder
+that says what it was.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import datetime as dt
+import math
+import signal
+import threading
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import FrameType
+from typing import Any, Literal
+
+import numpy as np
+
+from rig.clock import Clock, LockstepClock, RealtimeClock
+from rig.config import (
+    CONTROLLERS,
+    ExperimentProfile,
+    RigProfile,
+    load_experiment,
+    load_rig,
+)
+from rig.errors import ConfigError, HardwareError, RigError
+from rig.experiments.laws import LawAdapter
+from rig.experiments.metrics import run_metrics
+from rig.experiments.runs import (
+    git_revision,
+    make_run_dir,
+    package_versions,
+    utc_stamp,
+    write_manifest,
+)
+from rig.experiments.session import COLUMNS, Phase, Session
+from rig.hal import make_backend
+from rig.hal.base import CheckResult
+from rig.hal.rig_backend import DriverBackend
+from rig.hal.traffic import TrafficLog
+from rig.loop import FixedRateLoop, realtime_section
+from rig.telemetry.ring import TelemetryRing
+from rig.telemetry.writer import TelemetryWriter
+
+Echo = Callable[[str], None]
+
+
+@dataclass
+class RunRequest:
+    """Everything one ``rig run experiment`` needs, validated."""
+
+    experiment: ExperimentProfile
+    experiment_path: Path
+    rig: RigProfile
+    rig_path: Path
+    controllers: list[str]
+    backend: Literal["mock", "hardware"]
+    lockstep: bool
+    duration_s: float
+    seed: int
+    out: Path
+    view: bool = False
+    serve: bool = False
+    bind: str = "127.0.0.1"
+    faults: list[Any] = field(default_factory=list)
+
+    @classmethod
+    def from_cli(
+        cls, *, experiment: str, controller: str | None, rig: str, backend: str | None,
+        lockstep: bool | None, duration: float | None, seed: int, out: Path, view: bool,
+        serve: bool, bind: str, faults: list[str],
+    ) -> RunRequest:
+        """Load the profiles and check the command-line values (one-line errors, exit 2).
+
+        Raises:
+            ConfigError: A bad profile or option.
+        """
+        exp, exp_path = load_experiment(experiment)
+        rig_prof, rig_path = load_rig(rig)
+        if backend is not None and backend not in ("mock", "hardware"):
+            raise ConfigError(f"command line: --backend = {backend!r}: allowed: mock, hardware")
+        kind: Literal["mock", "hardware"] = (
+            rig_prof.backend if backend is None else ("mock" if backend == "mock" else "hardware")
+        )
+        if controller is None:
+            controllers = list(exp.controllers)
+        elif controller == "all":
+            controllers = list(CONTROLLERS)
+        elif controller in CONTROLLERS:
+            controllers = [controller]
+        else:
+            raise ConfigError(f"command line: --controller = {controller!r}: allowed: "
+                              f"{', '.join(CONTROLLERS)}, all")
+        if duration is not None and not (0 < duration <= 600) or (
+                duration is not None and math.isnan(duration)):
+            raise ConfigError(f"command line: --duration = {duration}: allowed: 0 < duration "
+                              "<= 600 s")
+        if not 0 <= seed < 2**32:
+            raise ConfigError(f"command line: --seed = {seed}: allowed: 0 <= seed < 2**32")
+        if view and serve:
+            raise ConfigError("command line: --view and --serve: choose one")
+        if kind == "hardware" and lockstep:
+            raise ConfigError("command line: --lockstep: only the mock backend has virtual time")
+        if kind == "hardware" and faults:
+            raise ConfigError("command line: --fault: fault injection needs the mock backend")
+        if not bind.strip():
+            raise ConfigError("command line: --bind = '': give an address, e.g. 127.0.0.1")
+        fault_specs: list[Any] = []
+        if faults:
+            from rig.mock.faults import parse_fault
+
+            for text in faults:
+                try:
+                    fault_specs.append(parse_fault(text))
+                except ValueError as err:
+                    raise ConfigError(f"command line: --fault = {text!r}: {err}") from err
+        use_lockstep = (kind == "mock") and (lockstep if lockstep is not None
+                                             else not (view or serve))
+        return cls(
+            experiment=exp, experiment_path=exp_path, rig=rig_prof, rig_path=rig_path,
+            controllers=controllers, backend=kind, lockstep=use_lockstep,
+            duration_s=duration if duration is not None else exp.duration_s, seed=seed,
+            out=out, view=view, serve=serve, bind=bind, faults=fault_specs,
+        )
+
+
+@dataclass
+class RunResult:
+    """What one run produced."""
+
+    controller: str
+    run_dir: Path
+    outcome: Literal["completed", "aborted"]
+    reason: str | None
+    metrics: dict[str, Any]
+
+
+# ---------------------------------------------------------------------------------- signals
+
+
+class _StopFlag:
+    """Operator stop requests (SIGINT, SIGTERM) as a flag the loop reads every tick.
+
+    The handler only records the request; the safe stop runs in the loop, and a second Ctrl-C
+    during it changes nothing (it cannot skip the stop).
+    """
+
+    def __init__(self) -> None:
+        self.reason: str | None = None
+        self.count = 0
+
+    def handler(self, signum: int, frame: FrameType | None) -> None:
+        self.count += 1
+        if self.reason is None:
+            self.reason = f"operator: {signal.Signals(signum).name}"
+
+
+@contextlib.contextmanager
+def _signals(flag: _StopFlag) -> Iterator[None]:
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = {s: signal.signal(s, flag.handler) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+
+
+# ---------------------------------------------------------------------------------- progress
+
+
+class _Progress(threading.Thread):
+    """Prints phase changes off the control thread (the loop only appends to a list)."""
+
+    def __init__(self, session: Session, echo: Echo, label: str) -> None:
+        super().__init__(name="progress", daemon=True)
+        self.session = session
+        self.echo = echo
+        self.label = label
+        self.stop_event = threading.Event()
+        self._shown = 0
+
+    def flush(self) -> None:
+        prog = self.session.progress
+        while self._shown < len(prog):
+            phase, t = prog[self._shown]
+            self._shown += 1
+            self.echo(f"  [{self.label}] t={t:7.3f} s  {PHASE_TEXT[phase]}")
+
+    def run(self) -> None:
+        while not self.stop_event.wait(0.1):
+            self.flush()
+
+
+PHASE_TEXT = {
+    Phase.ARM: "arming the gimbal drive",
+    Phase.MOVE: "moving the gimbal to the start angle",
+    Phase.SPINUP: "spinning the rotor up",
+    Phase.STEADY: "waiting for a steady rotor speed",
+    Phase.PROFILE: "running the moment profile",
+    Phase.ARREST: "arresting the gimbal",
+    Phase.SPINDOWN: "spinning the rotor down",
+    Phase.SAFE_STOP: "SAFE STOP: gimbal torque zero, rotor spinning down",
+    Phase.DONE: "done",
+}
+
+
+# ---------------------------------------------------------------------------------- one run
+
+
+def _truth_filler(backend: DriverBackend) -> Callable[[np.ndarray], None] | None:
+    fill = getattr(backend, "fill_truth", None)
+    return fill if callable(fill) else None
+
+
+def run_one(req: RunRequest, controller: str, echo: Echo,
+            stop: _StopFlag | None = None) -> RunResult:
+    """Run the experiment once with one law; always leaves a complete run folder."""
+    exp, rig = req.experiment, req.rig
+    stamp = utc_stamp()
+    run_dir = make_run_dir(req.out, exp.name, controller, stamp)
+    started = dt.datetime.now(dt.UTC)
+    clock: Clock = LockstepClock() if req.lockstep else RealtimeClock()
+    stop = stop or _StopFlag()
+    law = LawAdapter(controller, rig, exp)
+    manifest: dict[str, Any] = {
+        "experiment": exp.name,
+        "controller": controller,
+        "start_angle_rad": exp.start_angle_rad,
+        "duration_s": req.duration_s,
+        "backend": req.backend,
+        "clock": "lockstep" if req.lockstep else "realtime",
+        "seed": req.seed,
+        "faults": [str(f) for f in req.faults],
+        "outcome": "running",
+        "reason": None,
+        "fault_tick": None,
+        "started_utc": started.isoformat(),
+        "ended_utc": None,
+        "git_revision": git_revision(),
+        "packages": package_versions(),
+        "profiles": {
+            "rig": {"path": str(req.rig_path), "values": rig.model_dump(mode="json")},
+            "experiment": {"path": str(req.experiment_path),
+                           "values": exp.model_dump(mode="json")},
+        },
+        "control_params": law.params_dump(),
+        "columns": list(COLUMNS),
+        "metrics": {},
+    }
+    write_manifest(run_dir, manifest)
+    traffic = TrafficLog(run_dir, clock)
+    rate = rig.loop.rate_hz
+    capacity = int((req.duration_s + 180.0) * rate)
+    ring = TelemetryRing(COLUMNS, capacity)
+    meta = {
+        "experiment": exp.name, "controller": controller, "rate_hz": rate,
+        "gimbal_axes": [[0.0, 0.0, 1.0]], "spin_axes0": [[1.0, 0.0, 0.0]],
+        "command_axis": list(exp.moment.direction), "J_Ws": rig.cmg.J_Ws,
+    }
+    live = _live_sink(req, run_dir, echo)
+    writer = TelemetryWriter(ring, run_dir, meta=meta, live=live)
+    writer.start()
+    backend = make_backend(req.backend, rig, clock, traffic, seed=req.seed, faults=req.faults,
+                           lockstep=req.lockstep)
+    echo(f"run {run_dir}  [{controller}] backend: {backend.info.kind} "
+         f"({backend.info.description}); clock: {manifest['clock']}")
+    outcome: Literal["completed", "aborted"] = "aborted"
+    reason: str | None = None
+    fault_tick: int | None = None
+    session: Session | None = None
+    loop = FixedRateLoop(clock, rate)
+    progress: _Progress | None = None
+    grant_notes: list[str] = []
+
+    def checks() -> None:
+        writer.check()
+        traffic.check()
+        if stop.reason is not None and session is not None and session.stop_request is None:
+            session.stop_request = stop.reason
+
+    try:
+        backend.open()
+        rows = backend.preflight()
+        manifest["preflight"] = [
+            {"device": r.device, "check": r.check, "ok": r.ok, "detail": r.detail} for r in rows
+        ]
+        failed = [r for r in rows if not r.ok]
+        if failed:
+            raise HardwareError("preflight failed: " + "; ".join(
+                f"{r.device} {r.check}: {r.detail}" for r in failed))
+        backend.configure()
+        backend.arm()
+        session = Session(rig, exp, law, backend, ring.push, checks, loop.stats, clock.now,
+                          _truth_filler(backend), req.duration_s)
+        progress = _Progress(session, echo, controller)
+        progress.start()
+        with _signals(stop), realtime_section(rig.loop.realtime_priority, rig.loop.cpu,
+                                              enabled=not req.lockstep) as grant:
+            grant_notes = grant.notes
+            loop.run(session.tick)
+        if session.fault is None:
+            outcome = "completed"
+        else:
+            reason = session.fault.reason
+            fault_tick = session.fault.tick
+    except RigError as err:
+        reason = str(err)
+    except Exception as err:  # a bug or a library failure outside the drivers: still stop safely
+        reason = f"internal error: {type(err).__name__}: {err}"
+        if session is not None:
+            fault_tick = loop.k
+    finally:
+        if isinstance(backend, DriverBackend) and outcome != "completed":
+            backend.emergency_stop()
+        try:
+            backend.disarm()
+        finally:
+            backend.close()
+        if progress is not None:
+            progress.stop_event.set()
+            progress.join(timeout=1.0)
+            progress.flush()
+        stats = writer.close()
+        traffic.close()
+    metrics = _metrics(run_dir, exp, loop, stats, session)
+    manifest.update(
+        outcome=outcome, reason=reason, fault_tick=fault_tick,
+        ended_utc=dt.datetime.now(dt.UTC).isoformat(), metrics=metrics,
+        realtime=grant_notes, telemetry={
+            "rows": stats.rows_written, "ring_overflow_rows": stats.ring_overflow_rows,
+            "live": None if stats.live is None else vars(stats.live),
+        },
+        phases=[{"phase": p.name, "t": t} for p, t in (session.progress if session else [])],
+    )
+    write_manifest(run_dir, manifest)
+    if outcome == "completed":
+        echo(f"  [{controller}] completed; logs in {run_dir}")
+    else:
+        echo(f"  [{controller}] ABORTED: {reason}; logs kept in {run_dir}")
+    return RunResult(controller, run_dir, outcome, reason, metrics)
+
+
+def _live_sink(req: RunRequest, run_dir: Path, echo: Echo) -> Any:
+    if not (req.view or req.serve):
+        return None
+    from rig.telemetry.rerun_sink import open_live_sink
+
+    sink = open_live_sink(view=req.view, serve=req.serve, bind=req.bind)
+    url = getattr(sink, "url", None)
+    if url:
+        echo(f"live viewer: {url}")
+    return sink
+
+
+def _metrics(run_dir: Path, exp: ExperimentProfile, loop: FixedRateLoop, stats: Any,
+             session: Session | None) -> dict[str, Any]:
+    from rig.telemetry.runs import load_run
+
+    out: dict[str, Any] = {}
+    try:
+        run = load_run(run_dir)
+    except Exception as err:  # noqa: BLE001 - metrics must not hide the outcome
+        out["metrics_error"] = f"{type(err).__name__}: {err}"
+        return out
+    cols = run.columns
+    if "phase" in cols and cols["phase"].size:
+        sel = cols["phase"] == float(Phase.PROFILE)
+        prof = {k: v[sel] for k, v in cols.items()}
+        if prof["t"].size:
+            prof["t"] = prof["t_profile"]
+            out.update(run_metrics(prof, exp.moment.peak_nm))
+    ls = loop.stats.summary()
+    for key in ("late_p50_s", "late_p99_s", "late_max_s", "compute_p50_s", "compute_p99_s",
+                "compute_max_s", "overruns"):
+        out[key] = ls.get(key)
+    if session is not None:
+        out["limit_active_ticks"] = float(session.limit_ticks)
+        out["rate_clipped_ticks"] = float(session.rate_clips)
+    return out
+
+
+# ---------------------------------------------------------------------------------- commands
+
+
+def run_request(req: RunRequest, echo: Echo) -> list[RunResult]:
+    """Run every requested law in turn and print the side-by-side summary."""
+    if req.backend == "mock":
+        echo(f"backend: mock (no hardware: rig profile '{req.rig.name}' uses the mock; "
+             f"device simulators + physics model, {'lockstep' if req.lockstep else 'real-time'}"
+             " clock)")
+    else:
+        echo(f"backend: hardware (rig profile '{req.rig.name}' from {req.rig_path})")
+    stop = _StopFlag()
+    results = []
+    for c in req.controllers:
+        results.append(run_one(req, c, echo, stop))
+        if stop.reason is not None:
+            echo(f"stopped by the operator ({stop.reason}); remaining runs skipped")
+            break
+    echo("")
+    for line in summary_table(req, results):
+        echo(line)
+    return results
+
+
+SUMMARY_ROWS: tuple[tuple[str, str, str], ...] = (
+    ("escape_time_10_s", "escape time 10 %", "s"),
+    ("escape_time_50_s", "escape time 50 %", "s"),
+    ("rms_error_nm", "RMS tracking error", "N m"),
+    ("peak_u_nm", "peak |u_est|", "N m"),
+    ("peak_p_w", "peak |p_est|", "W"),
+    ("energy_j", "energy ∫|p|dt", "J"),
+    ("t_saturation_s", "arrival at saturation", "s"),
+    ("overshoot_rad", "overshoot past saturation", "rad"),
+    ("gamma_dot_sign_changes_last_s", "γ̇ sign changes, last 1 s", ""),
+    ("m_est_p2p_last_s", "M_est peak-to-peak, last 1 s", "N m"),
+    ("late_p50_s", "tick lateness p50", "s"),
+    ("late_p99_s", "tick lateness p99", "s"),
+    ("late_max_s", "tick lateness max", "s"),
+    ("overruns", "overruns", ""),
+)
+
+
+def summary_table(req: RunRequest, results: list[RunResult]) -> list[str]:
+    """The summary printed after the runs: one column per law."""
+    if not results:
+        return []
+    head = f"{req.experiment.name}: {'metric':<30}" + "".join(
+        f"{r.controller:>14}" for r in results)
+    lines = [head, "-" * len(head)]
+    lines.append(f"{'':{len(req.experiment.name) + 2}}{'outcome':<30}" + "".join(
+        f"{r.outcome:>14}" for r in results))
+    for key, label, unit in SUMMARY_ROWS:
+        cells = []
+        for r in results:
+            v = r.metrics.get(key)
+            cells.append(f"{'-' if v is None else f'{v:.4g}':>14}")
+        name = f"{label} [{unit}]" if unit else label
+        lines.append(f"{'':{len(req.experiment.name) + 2}}{name:<30}" + "".join(cells))
+    return lines
+
+
+def run_check(rig: str, backend: str | None) -> list[CheckResult]:
+    """``rig check``: open the backend, run the preflight, close."""
+    prof, _ = load_rig(rig)
+    if backend is not None and backend not in ("mock", "hardware"):
+        raise ConfigError(f"command line: --backend = {backend!r}: allowed: mock, hardware")
+    kind: Literal["mock", "hardware"] = prof.backend if backend is None else (
+        "mock" if backend == "mock" else "hardware")
+    clock: Clock = LockstepClock() if kind == "mock" else RealtimeClock()
+    b = make_backend(kind, prof, clock, None, seed=0, faults=[], lockstep=kind == "mock")
+    try:
+        b.open()
+        return b.preflight()
+    finally:
+        b.close()

@@ -1,0 +1,435 @@
+"""The rig backend: the real drivers (ODrive on CAN, VESC on a UART, AMT21 on RS-485).
+
+The same class serves real hardware and the mock: only where the bus and the ports come from
+differs (:meth:`DriverBackend._open_transports`). Units are converted here, once: the loop sees
+gimbal-side SI units (rad, rad/s, N m); the drive speaks motor turns and motor torque.
+
+Per tick, :meth:`read` sends the encoder request first, drains the CAN bus and the ESC's serial
+buffer while the reply is on the wire, then collects the encoder reply. :meth:`write` sends one
+CAN setpoint (which feeds the ODrive watchdog) and, every ``loop.rate_hz / esc.poll_rate_hz``
+ticks, one coalesced serial write to the ESC: its speed (or brake) command plus a selective
+GET_VALUES poll. A failing device never raises out of :meth:`read` or :meth:`write`: its link flag
+and error counters in :class:`~rig.hal.base.Measurements` tell the loop, which stops safely.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import can
+import serial
+
+from drivers.amt21 import Amt21Bus, EncoderSpec
+from drivers.errors import DeviceTimeoutError, DriverError, ProtocolError
+from drivers.odrive_can import (
+    AxisState,
+    ControlMode,
+    Firmware,
+    InputMode,
+    OdriveCan,
+    ODriveError,
+    error_names,
+)
+from drivers.vesc_uart import (
+    ValuesField,
+    VescUart,
+    encode_get_values_selective,
+    encode_set_current,
+    encode_set_current_brake,
+    encode_set_rpm,
+    erpm_from_rad_s,
+    fault_name,
+    rad_s_from_erpm,
+)
+from rig.clock import Clock
+from rig.config import RigProfile
+from rig.errors import HardwareError
+from rig.hal.base import Backend, BackendInfo, CheckResult, Command, Measurements
+from rig.hal.traffic import TrafficLog
+
+TWO_PI = 2.0 * math.pi
+
+#: Fields of the ESC's fast selective poll (22-byte reply).
+ESC_POLL_MASK = int(ValuesField.CURRENT_MOTOR | ValuesField.RPM | ValuesField.V_IN
+                    | ValuesField.FAULT | ValuesField.STATUS)
+
+
+@dataclass(slots=True)
+class Transports:
+    """The opened links a backend hands to the drivers."""
+
+    bus: can.BusABC
+    esc_port: serial.Serial
+    encoder_port: serial.Serial
+
+
+class DriverBackend(Backend):
+    """Backend over the real drivers; subclasses say where the links come from.
+
+    Args:
+        profile: The rig profile.
+        clock: The run's clock; stamps every sample (lockstep runs are deterministic).
+        traffic: Where raw traffic is logged, or None.
+        encoder_timeout_s: Override of the encoder reply timeout (the mock in lockstep uses a
+            generous one, since wall-clock time does not matter there).
+    """
+
+    kind = "hardware"
+
+    def __init__(self, profile: RigProfile, clock: Clock, traffic: TrafficLog | None = None,
+                 encoder_timeout_s: float | None = None) -> None:
+        super().__init__()
+        self.profile = profile
+        self.clock = clock
+        self.traffic = traffic
+        self._encoder_timeout_s = encoder_timeout_s or profile.encoder.timeout_s
+        self.odrive: OdriveCan | None = None
+        self.vesc: VescUart | None = None
+        self.encoders: Amt21Bus | None = None
+        fw = Firmware.V0_6 if profile.drive.firmware == "0.6" else Firmware.V0_5
+        self._fw = fw
+        self._gear = profile.drive.gear_ratio
+        self._poll_every = max(1, round(profile.loop.rate_hz / profile.esc.poll_rate_hz))
+        self._tick = 0
+        self._gamma_unwrapped = math.nan
+        self._encoder_errors = 0
+        self._esc_link_ok = True
+        self._drive_link_ok = True
+        self._link_error = ""
+        self._rotor_released = False
+        self._armed_requested = False
+
+    # ------------------------------------------------------------------------------ lifecycle
+
+    @property
+    def info(self) -> BackendInfo:
+        """What this backend is."""
+        p = self.profile
+        return BackendInfo(
+            kind=self.kind,
+            description=(f"ODrive node {p.drive.node_id} on {p.drive.interface}:{p.drive.channel}, "
+                         f"VESC on {p.esc.port}, AMT21 0x{p.encoder.gimbal_address:02x} on "
+                         f"{p.encoder.port}"),
+        )
+
+    def _open_transports(self) -> Transports:
+        p = self.profile
+        try:
+            bus = can.Bus(interface=p.drive.interface, channel=p.drive.channel,
+                          bitrate=p.drive.bitrate)
+        except (can.CanError, OSError, ValueError, ImportError) as err:
+            raise HardwareError(f"CAN {p.drive.interface}:{p.drive.channel}: cannot open "
+                                f"({err})") from err
+        ports: list[serial.Serial] = []
+        try:
+            for port, baud in ((p.esc.port, p.esc.baudrate),
+                               (p.encoder.port, p.encoder.baudrate)):
+                try:
+                    ports.append(serial.serial_for_url(port, baudrate=baud, timeout=0,
+                                                       write_timeout=0.01))
+                except (serial.SerialException, OSError, ValueError) as err:
+                    raise HardwareError(f"serial port {port}: cannot open ({err})") from err
+        except HardwareError:
+            bus.shutdown()
+            for s in ports:
+                s.close()
+            raise
+        return Transports(bus=bus, esc_port=ports[0], encoder_port=ports[1])
+
+    def _do_open(self) -> None:
+        p = self.profile
+        links = self._open_transports()
+        now = self.clock.now
+        tr = self.traffic
+        self.odrive = OdriveCan(
+            links.bus, p.drive.node_id, firmware=self._fw, time_fn=now,
+            tap=tr.can_tap() if tr else None, stale_after_s=p.drive.stale_after_s,
+            slow_stale_after_s=p.drive.heartbeat_lost_s,
+        )
+        self.vesc = VescUart(
+            links.esc_port, pole_pairs=p.esc.pole_pairs, time_fn=now,
+            tap=tr.serial_tap("esc") if tr else None, keepalive_period_s=0.1,
+            stale_after_s=p.esc.stale_after_s,
+        )
+        specs = [EncoderSpec(address=p.encoder.gimbal_address, bits=p.encoder.bits, name="gimbal")]
+        if p.encoder.pendulum_address is not None:
+            specs.append(EncoderSpec(address=p.encoder.pendulum_address, bits=p.encoder.bits,
+                                     name="pendulum"))
+        self.encoders = Amt21Bus(
+            links.encoder_port, encoders=specs, echo=p.encoder.echo, time_fn=now,
+            tap=tr.serial_tap("encoder") if tr else None, timeout_s=self._encoder_timeout_s,
+            stale_after_s=p.drive.stale_after_s,
+        )
+
+    def _devices(self) -> tuple[OdriveCan, VescUart, Amt21Bus]:
+        if self.odrive is None or self.vesc is None or self.encoders is None:
+            raise HardwareError("backend is not open")
+        return self.odrive, self.vesc, self.encoders
+
+    def _do_configure(self) -> None:
+        od, vesc, _ = self._devices()
+        p = self.profile
+        try:
+            od.clear_errors()
+            mode = (ControlMode.VELOCITY_CONTROL if p.drive.control_mode == "velocity"
+                    else ControlMode.TORQUE_CONTROL)
+            od.set_controller_mode(mode, InputMode.PASSTHROUGH)
+            vel_limit_rev_s = 1.5 * p.limits.gimbal_rate_max_rad_s * self._gear / TWO_PI
+            od.set_limits(vel_limit_rev_s, 60.0)
+            vesc.release()
+        except DriverError as err:
+            raise HardwareError(f"configure: {err}") from err
+
+    def _do_arm(self) -> None:
+        od, _, _ = self._devices()
+        try:
+            od.set_input_torque(0.0) if self.profile.drive.control_mode == "torque" \
+                else od.set_input_vel(0.0, 0.0)
+            od.set_axis_state(AxisState.CLOSED_LOOP_CONTROL)
+        except DriverError as err:
+            raise HardwareError(f"arm: {err}") from err
+        self._armed_requested = True
+
+    def _do_disarm(self) -> None:
+        od = self.odrive
+        if od is None or od.closed:
+            return
+        try:
+            od.set_input_torque(0.0)
+            od.set_axis_state(AxisState.IDLE)
+        except DriverError as err:
+            self._link_error = f"disarm: {err}"
+
+    def _do_close(self) -> None:
+        for dev in (self.odrive, self.vesc, self.encoders):
+            if dev is not None:
+                dev.close()
+
+    # ------------------------------------------------------------------------------ preflight
+
+    def preflight(self) -> list[CheckResult]:
+        """Listen for a moment, then check every device; one row per check."""
+        od, vesc, enc = self._devices()
+        p = self.profile
+        rows: list[CheckResult] = []
+        try:
+            vesc.request_values()
+        except DriverError as err:
+            rows.append(CheckResult("VESC", "link", False, str(err)))
+        # Let cyclic messages and replies arrive (the lockstep clock advances the mock here).
+        t_end = self.clock.now() + 0.25
+        while self.clock.now() < t_end:
+            self.clock.sleep_until(min(t_end, self.clock.now() + 0.01))
+            try:
+                od.poll()
+            except DriverError as err:
+                rows.append(CheckResult("ODrive", "CAN link", False, str(err)))
+                break
+        try:
+            vesc.poll()
+        except DriverError as err:
+            rows.append(CheckResult("VESC", "link", False, str(err)))
+        if self._fw is Firmware.V0_6:
+            try:
+                v = od.get_version(timeout_s=0.2)
+                rows.append(CheckResult("ODrive", "firmware version", True,
+                                        f"{v.fw_version_major}.{v.fw_version_minor}."
+                                        f"{v.fw_version_revision}, hw {v.hw_version_major}."
+                                        f"{v.hw_version_minor}"))
+            except DriverError as err:
+                rows.append(CheckResult("ODrive", "firmware version", False, str(err)))
+        hb = od.latest_heartbeat()
+        if hb is None:
+            rows.append(CheckResult("ODrive", "heartbeat", False,
+                                    f"none received (node {p.drive.node_id}, "
+                                    f"{p.drive.bitrate} bit/s?)"))
+        else:
+            rows.append(CheckResult("ODrive", "heartbeat", True,
+                                    f"state {AxisState(hb.value.axis_state).name}"))
+            names = error_names(hb.value.axis_error, ODriveError)
+            rows.append(CheckResult("ODrive", "no active errors", hb.value.axis_error == 0,
+                                    "|".join(names) or "none"))
+        bus = od.latest_bus()
+        if bus is None:
+            rows.append(CheckResult("ODrive", "bus voltage", False, "no Get_Bus_Voltage_Current"))
+        else:
+            volts = bus.value.bus_voltage_v
+            ok = p.limits.bus_voltage_min_v <= volts <= p.limits.bus_voltage_max_v
+            rows.append(CheckResult("ODrive", "bus voltage", ok,
+                                    f"{volts:.1f} V (allowed {p.limits.bus_voltage_min_v:g}-"
+                                    f"{p.limits.bus_voltage_max_v:g} V)"))
+        vals = vesc.latest_values()
+        if vals is None:
+            rows.append(CheckResult("VESC", "GET_VALUES reply", False, f"none from {p.esc.port}"))
+        else:
+            fault = vals.value.fault or 0
+            rows.append(CheckResult("VESC", "GET_VALUES reply", True,
+                                    f"v_in {vals.value.v_in_v} V, "
+                                    f"rpm {vals.value.erpm} erpm"))
+            rows.append(CheckResult("VESC", "no fault", fault == 0, fault_name(fault)))
+        for spec in enc.encoders:
+            try:
+                pos = enc.read_position(spec.address, timeout_s=max(0.05, self._encoder_timeout_s))
+                rows.append(CheckResult(f"AMT21 {spec.name}", "position valid", True,
+                                        f"0x{spec.address:02x}: {math.degrees(pos.rad):.2f} deg "
+                                        f"({spec.bits}-bit)"))
+            except DriverError as err:
+                rows.append(CheckResult(f"AMT21 {spec.name}", "position valid", False, str(err)))
+        return rows
+
+    # ------------------------------------------------------------------------------ per tick
+
+    def _gamma_from_count(self, rad_raw: float) -> float:
+        p = self.profile.encoder
+        g = p.direction * rad_raw + p.angle_offset_rad
+        prev = self._gamma_unwrapped
+        if math.isnan(prev):
+            g = (g + math.pi) % TWO_PI - math.pi
+        else:
+            g = prev + ((g - prev + math.pi) % TWO_PI - math.pi)
+        self._gamma_unwrapped = g
+        return g
+
+    def read(self, m: Measurements) -> None:
+        """Fill ``m``: encoder, drive and ESC samples with their ages."""
+        od, vesc, enc = self._devices()
+        now = self.clock.now()
+        m.t = now
+        gimbal = self.profile.encoder.gimbal_address
+        request_sent = False
+        try:
+            enc.send_position_request(gimbal)
+            request_sent = True
+        except DriverError as err:
+            self._encoder_errors += 1
+            self._link_error = str(err)
+        # While the encoder reply is on the wire: CAN and ESC.
+        if self._drive_link_ok:
+            try:
+                od.poll()
+            except DriverError as err:
+                self._drive_link_ok = False
+                self._link_error = str(err)
+        if self._esc_link_ok:
+            try:
+                vesc.poll()
+            except DriverError as err:
+                self._esc_link_ok = False
+                self._link_error = str(err)
+        m.encoder_ok = False
+        if request_sent:
+            try:
+                pos = enc.receive_position(gimbal)
+                m.gamma = self._gamma_from_count(pos.rad)
+                m.encoder_ok = True
+                self._encoder_errors = 0
+            except (DeviceTimeoutError, ProtocolError) as err:
+                self._encoder_errors += 1
+                self._link_error = str(err)
+            except DriverError as err:
+                self._encoder_errors += 1
+                self._link_error = str(err)
+        s = enc.latest(gimbal)
+        m.age_encoder_s = math.inf if s is None else now - s.t_rx_s
+        m.encoder_errors = self._encoder_errors
+        g = self._gear
+        es = od.latest_encoder()
+        if es is not None:
+            m.gamma_drive = es.value.pos_rev * TWO_PI / g
+            m.gamma_dot = es.value.vel_rev_s * TWO_PI / g
+            m.age_drive_s = now - es.t_rx_s
+        tq = od.latest_torques() if self._fw is Firmware.V0_6 else None
+        if tq is not None:
+            m.torque_meas = tq.value.torque_estimate_nm * g
+            m.torque_target = tq.value.torque_target_nm * g
+        iq = od.latest_iq()
+        if iq is not None:
+            m.iq_a = iq.value.iq_measured_a
+        bus = od.latest_bus()
+        if bus is not None:
+            m.bus_v = bus.value.bus_voltage_v
+            m.bus_a = bus.value.bus_current_a
+        hb = od.latest_heartbeat()
+        if hb is not None:
+            m.age_heartbeat_s = now - hb.t_rx_s
+            m.drive_state = hb.value.axis_state
+            m.drive_error = hb.value.axis_error
+        vals = vesc.latest_values()
+        if vals is not None:
+            v = vals.value
+            if v.erpm is not None:
+                m.Omega = rad_s_from_erpm(v.erpm, self.profile.esc.pole_pairs)
+            if v.v_in_v is not None:
+                m.esc_v = v.v_in_v
+            if v.current_motor_a is not None:
+                m.esc_current_a = v.current_motor_a
+            m.esc_fault = v.fault or 0
+            m.age_esc_s = now - vals.t_rx_s
+        if self.profile.encoder.pendulum_address is not None:
+            ps = enc.latest(self.profile.encoder.pendulum_address)
+            if ps is not None:
+                m.theta = ps.value.rad
+        m.drive_link_ok = self._drive_link_ok
+        m.esc_link_ok = self._esc_link_ok
+        m.link_error = self._link_error
+
+    def write(self, cmd: Command) -> None:
+        """Send the gimbal setpoint every tick and the rotor command at the ESC poll rate."""
+        od, vesc, _ = self._devices()
+        g = self._gear
+        if self._drive_link_ok:
+            try:
+                if cmd.gimbal_mode == "velocity":
+                    od.set_input_vel(cmd.gimbal_velocity_rad_s * g / TWO_PI,
+                                     cmd.gimbal_torque_nm / g)
+                else:
+                    od.set_input_torque(cmd.gimbal_torque_nm / g)
+            except DriverError as err:
+                self._drive_link_ok = False
+                self._link_error = str(err)
+        tick = self._tick
+        self._tick = tick + 1
+        if not self._esc_link_ok or tick % self._poll_every:
+            return
+        frames = []
+        if cmd.rotor_mode == "speed":
+            frames.append(encode_set_rpm(erpm_from_rad_s(cmd.rotor_speed_rad_s,
+                                                         self.profile.esc.pole_pairs)))
+            self._rotor_released = False
+        elif cmd.rotor_mode == "brake":
+            frames.append(encode_set_current_brake(self.profile.esc.brake_current_a))
+            self._rotor_released = False
+        elif not self._rotor_released:
+            frames.append(encode_set_current(0.0))
+            self._rotor_released = True
+        frames.append(encode_get_values_selective(ESC_POLL_MASK))
+        try:
+            vesc.send_frames(frames)
+        except DriverError as err:
+            self._esc_link_ok = False
+            self._link_error = str(err)
+
+    def service(self) -> None:
+        """ESC keep-alive (never lets its own timeout lapse while the rotor should spin)."""
+        vesc = self.vesc
+        if vesc is None or not self._esc_link_ok:
+            return
+        try:
+            vesc.service()
+        except DriverError as err:
+            self._esc_link_ok = False
+            self._link_error = str(err)
+
+    def emergency_stop(self) -> None:
+        """Best effort when the loop itself has failed: zero torque, idle, brake the rotor."""
+        for action in (self._do_disarm, self._brake_now):
+            try:
+                action()
+            except (DriverError, HardwareError):
+                pass
+
+    def _brake_now(self) -> None:
+        vesc = self.vesc
+        if vesc is not None and not vesc.closed:
+            vesc.send_current_brake(self.profile.esc.brake_current_a)
