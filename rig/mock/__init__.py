@@ -1,1 +1,32 @@
-"""mock."""
+"""The mock backend: a physics plant of the CMG on a pendulum and byte-exact device simulators.
+
+* :mod:`rig.mock.plant` — the plant ``(t, x, u, params)`` and its RK4 integrator.
+* :mod:`rig.mock.odrive_sim` — an ODrive on python-can's ``virtual`` bus (CAN Simple).
+* :mod:`rig.mock.vesc_sim` — a VESC on a pty (VESC UART).
+* :mod:`rig.mock.amt21_sim` — AMT21 encoders on a pty (RS-485).
+* :mod:`rig.mock.faults` — fault injection (``kind@at[+duration][*count][:value]``).
+* :mod:`rig.mock.rig` — :class:`MockRig`, which owns and advances all of them.
+
+The real drivers of :mod:`drivers` talk to the simulators; only the wire and the hardware are
+replaced.
+"""
+
+from rig.mock.faults import FAULT_KINDS, FaultSchedule, FaultSpec, parse_fault, parse_faults
+from rig.mock.plant import Plant, PlantParams, Truth
+from rig.mock.rig import MockRig, MockRigParams
+from rig.mock.serial_sim import CountingSerial, SettleTimeoutError
+
+__all__ = [
+    "FAULT_KINDS",
+    "CountingSerial",
+    "FaultSchedule",
+    "FaultSpec",
+    "MockRig",
+    "MockRigParams",
+    "Plant",
+    "PlantParams",
+    "SettleTimeoutError",
+    "Truth",
+    "parse_fault",
+    "parse_faults",
+]

@@ -1,0 +1,194 @@
+"""Simulated CUI AMT21 encoders sharing one RS-485 pty, speaking the protocol byte for byte.
+
+Requests are decoded and replies built with the codec of :mod:`drivers.amt21`
+(:func:`~drivers.amt21.decode_request`, :func:`~drivers.amt21.decode_extended_request`,
+:func:`~drivers.amt21.encode_position_reply`, :func:`~drivers.amt21.encode_turns_reply`).
+
+Each encoder answers only its own address. It measures the gimbal angle γ on the gimbal side
+(after the gear, so backlash shows between it and the ODrive's motor-side estimate) or the
+pendulum angle θ. The reading is ``direction·angle + offset_rad − zero`` quantised to 12 or
+14 bits (floor, plus seeded noise in counts), with valid check bits; multi-turn parts answer the
+turns command with the signed 14-bit turn count. Set-zero makes the present angle read 0;
+after set-zero or reset the part is silent for ``restart_s`` (the datasheet's ~250 ms).
+With ``echo`` (tied RS-485 lines) every request byte is echoed back before the reply, as the
+transceiver does, whether or not an encoder answers.
+
+Fault injection: ``encoder-checkbit`` corrupts K0 of the next N replies, ``encoder-missing``
+silences the encoder(s) for a while.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+from drivers import amt21 as am
+from drivers.errors import ProtocolError
+from rig.mock.faults import FaultEdge, FaultSpec
+from rig.mock.noise import NoiseStream
+from rig.mock.plant import GAMMA, THETA, TWO_PI, Plant
+from rig.mock.serial_sim import PtySim
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True)
+
+
+class Amt21EncoderParams(_Model):
+    """One simulated encoder.
+
+    Attributes:
+        address: Node address (default 0x54, two low bits clear).
+        bits: Resolution, 12 or 14.
+        multi_turn: Answers the turns command.
+        measures: ``gimbal`` (γ, gimbal side) or ``pendulum`` (θ).
+        offset_rad: The reading at angle 0 (mounting offset).
+        direction: +1 or −1: sign of counts per angle.
+        noise_counts: Standard deviation of the reading's noise, in counts.
+    """
+
+    address: int = Field(am.DEFAULT_ADDRESS, ge=0, le=0xFC)
+    bits: Literal[12, 14] = 14
+    multi_turn: bool = False
+    measures: Literal["gimbal", "pendulum"] = "gimbal"
+    offset_rad: float = Field(0.0, ge=-TWO_PI, le=TWO_PI)
+    direction: Literal[-1, 1] = 1
+    noise_counts: float = Field(0.3, ge=0, le=1000)
+
+    @field_validator("address")
+    @classmethod
+    def _aligned(cls, v: int) -> int:
+        if v & 0x03:
+            raise ValueError(f"address 0x{v:02x} must have its two low bits clear")
+        return v
+
+
+class Amt21SimParams(_Model):
+    """The encoder bus.
+
+    Attributes:
+        encoders: The encoders on the bus (the gimbal encoder at 0x54 by default).
+        echo: The adapter echoes every request byte (tied RS-485 lines).
+        restart_s: Silence after set-zero or reset.
+    """
+
+    encoders: tuple[Amt21EncoderParams, ...] = (Amt21EncoderParams(),)
+    echo: bool = False
+    restart_s: float = Field(0.25, ge=0, le=10)
+
+    @model_validator(mode="after")
+    def _unique(self) -> Amt21SimParams:
+        seen = [e.address for e in self.encoders]
+        if len(set(seen)) != len(seen):
+            raise ValueError(f"encoder addresses must differ, got {[hex(a) for a in seen]}")
+        return self
+
+
+class _Encoder:
+    """Runtime state of one encoder."""
+
+    def __init__(self, p: Amt21EncoderParams, noise: NoiseStream) -> None:
+        self.p = p
+        self.noise = noise
+        self.zero_rad = 0.0
+        self.silent_until = -math.inf
+        self.bad_checkbits = 0
+        self.missing = False
+        self.replies = 0
+
+
+class Amt21Sim(PtySim):
+    """AMT21 encoders on one pty (see the module docstring).
+
+    Args:
+        params: The encoders and the bus.
+        plant: The plant (γ, θ).
+        lock: The rig lock.
+        noise_rng: Generator for the readings' noise.
+    """
+
+    def __init__(self, params: Amt21SimParams, plant: Plant, *, lock: threading.RLock,
+                 noise_rng: Any) -> None:
+        super().__init__("amt21", lock)
+        self.params = params
+        self.plant = plant
+        self.encoders = {e.address: _Encoder(e, NoiseStream(noise_rng, e.noise_counts))
+                         for e in params.encoders}
+        self._pending_ext: int | None = None
+        self.requests = 0
+        self.bad_requests = 0
+
+    def after_advance(self, t: float) -> None:
+        """Nothing is time-driven on the bus itself (silence windows are times)."""
+
+    def apply_fault(self, spec: FaultSpec, edge: FaultEdge) -> None:
+        """Start or end ``encoder-checkbit`` / ``encoder-missing`` (VALUE = address)."""
+        targets = list(self.encoders.values())
+        if spec.value is not None:
+            targets = [e for e in targets if e.p.address == int(spec.value)]
+        for enc in targets:
+            if spec.kind == "encoder-checkbit" and edge == "start":
+                enc.bad_checkbits += spec.count or 1
+            elif spec.kind == "encoder-missing":
+                enc.missing = edge == "start"
+
+    def _angle(self, enc: _Encoder) -> float:
+        raw = self.plant.x[GAMMA] if enc.p.measures == "gimbal" else self.plant.x[THETA]
+        return enc.p.direction * raw + enc.p.offset_rad - enc.zero_rad
+
+    def _counts(self, enc: _Encoder) -> tuple[int, int]:
+        """(position count, turns) of the present reading."""
+        n = 1 << enc.p.bits
+        c = self._angle(enc) / TWO_PI * n + enc.noise.sample()
+        total = math.floor(c)
+        return total % n, total // n
+
+    def handle(self, data: bytes) -> bytes:
+        """Answer the requests in ``data`` (echo first, if the lines are tied)."""
+        out = bytearray()
+        t = self.plant.t
+        for b in data:
+            if self.params.echo:
+                out.append(b)
+            if self._pending_ext is not None:
+                first, self._pending_ext = self._pending_ext, None
+                try:
+                    req = am.decode_extended_request(bytes((first, b)))
+                except ProtocolError:
+                    self.bad_requests += 1
+                    continue
+                enc = self.encoders.get(req.address)
+                if enc is not None and not enc.missing and t >= enc.silent_until:
+                    if req.extended == am.ExtendedCommand.SET_ZERO:
+                        enc.zero_rad += self._angle(enc)
+                    enc.silent_until = t + self.params.restart_s
+                continue
+            try:
+                req = am.decode_request(b)
+            except ProtocolError:
+                self.bad_requests += 1
+                continue
+            self.requests += 1
+            if req.command == am.Command.EXTENDED:
+                self._pending_ext = b
+                continue
+            enc = self.encoders.get(req.address)
+            if enc is None or enc.missing or t < enc.silent_until:
+                continue
+            if req.command == am.Command.TURNS and not enc.p.multi_turn:
+                continue
+            pos, turns = self._counts(enc)
+            if req.command == am.Command.POSITION:
+                reply = am.encode_position_reply(pos, enc.p.bits)
+            else:
+                wrapped = (turns + (1 << 13)) % (1 << 14) - (1 << 13)
+                reply = am.encode_turns_reply(wrapped)
+            if enc.bad_checkbits > 0:
+                enc.bad_checkbits -= 1
+                reply = bytes((reply[0], reply[1] ^ 0x40))  # flip K0: the check fails
+            enc.replies += 1
+            out += reply
+        return bytes(out)

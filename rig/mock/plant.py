@@ -1,0 +1,752 @@
+"""The physics plant of the mock rig: one CMG on a one-degree-of-freedom (inverted) pendulum.
+
+Geometry (docs/architecture.md): the pendulum turns about the inertial +x axis by θ (θ = 0
+upright). On the pendulum the gimbal axis is ĝ_g = +z; the gimbal angle γ turns the spin axis
+about it, ĝ_s(γ) = cos γ x̂ + sin γ ŷ, and ĝ_t = ĝ_g × ĝ_s = −sin γ x̂ + cos γ ŷ, so ĝ_s(0) = +x,
+ĝ_t(0) = +y and γ = 0 is the saturation singularity of a positive M_x command. Ω is the rotor
+speed relative to the gimbal frame, positive about +ĝ_s.
+
+Generalised coordinates q = (θ, γ, φ) with φ̇ = Ω, plus the motor angle γ_m (gimbal-side units,
+γ_m = motor angle / gear_ratio) when the gear has backlash. With J_T = diag(J_Ts, J_Tt, J_Tg) the
+gimbal frame + rotor inertia in gimbal axes, the gimbal-fixed components of the pendulum rate
+are ω_s = θ̇ cos γ, ω_t = −θ̇ sin γ, ω_g = 0, and the Lagrangian is
+
+    T = ½ I(γ) θ̇² + ½ J_g γ̇² + J_Ws Ω θ̇ cos γ + ½ J_Ws Ω²  [+ ½ J_mr γ̇_m²]
+    I(γ) = J_p + J_Ts cos²γ + J_Tt sin²γ,      V = m g l cos θ  [+ ½ k dz(γ_m − γ)²]
+
+where J_p is the pendulum's inertia about the pivot (arm, CMG mass as a point, motor housings),
+J_g = J_Tg + N² J_m for a rigid gear (N = gear_ratio, J_m the motor rotor) or J_g = J_Tg and
+J_mr = N² J_m with backlash. Lagrange's equations give
+
+    θ:  I θ̈ + I'(γ) γ̇ θ̇ + J_Ws(Ω̇ cos γ − Ω γ̇ sin γ) − m g l sin θ = Q_θ
+    γ:  J_g γ̈ = Q_γ + (J_Tt − J_Ts) sin γ cos γ θ̇² − J_Ws Ω θ̇ sin γ
+    φ:  J_Ws (Ω̇ + θ̈ cos γ − θ̇ γ̇ sin γ) = τ_r − f_r(Ω)
+
+The γ equation is eq. (3) of the paper solved for γ̈ (u = Q_γ). The pendulum receives −M with
+M = Aγ̇ + Bγ̈ + d of eq. (1)-(2); with the rotor speed changing it also receives the
+reaction-wheel moment, so :attr:`Truth.moment_nm` is eq. (1) + J_Ws Ω̇ ĝ_s. With the pendulum
+held (the paper's experiment) θ̇ = θ̈ = 0, the gimbal and rotor decouple and the holding torque
+is M_x − m g l sin θ (see :attr:`Truth.holding_torque_nm`).
+
+Non-conservative forces: gimbal viscous + Coulomb friction (gimbal side, tanh-smoothed sign
+``tanh(γ̇ / v_s)`` so RK4 stays accurate through zero velocity), rotor viscous + Coulomb friction,
+pivot viscous friction; the gimbal drive torque N·τ_m (rigid) or the gear contact torque
+(backlash: a stiff spring k with damping c acting outside a dead band of total width
+``backlash_rad``, ``dz``). The rotor and gimbal motor torques come from the device simulators and
+pass through :func:`electrical` (supply sag, current limit, back-EMF headroom), which is
+evaluated once per sub-step (zero-order hold, like the drives' own discrete current loops).
+
+The plant is the pure function :func:`dynamics` ``(t, x, u, params) -> ẋ`` (python-control
+style) and the stateful RK4 integrator :class:`Plant`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import NamedTuple, Self
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+TWO_PI = 2.0 * math.pi
+
+# State vector indices.
+THETA, THETA_DOT, GAMMA, GAMMA_DOT, GAMMA_M, GAMMA_M_DOT, PHI, OMEGA = range(8)
+STATE_SIZE = 8
+
+State = tuple[float, float, float, float, float, float, float, float]
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True)
+
+
+class CmgParams(_Model):
+    """Table I, 'exp' column: the CMG's inertias (names as in the paper and ``rig.config``).
+
+    Attributes:
+        J_Ws: Rotor (flywheel) inertia about its spin axis, kg m².
+        J_Ts: Gimbal frame + rotor inertia about ĝ_s, kg m².
+        J_Tt: Gimbal frame + rotor inertia about ĝ_t, kg m².
+        J_Tg: Gimbal frame + rotor inertia about ĝ_g, kg m² (without the gimbal motor's rotor).
+    """
+
+    J_Ws: float = Field(2.00e-2, gt=0, le=10)
+    J_Ts: float = Field(4.00e-2, gt=0, le=10)
+    J_Tt: float = Field(2.24e-2, gt=0, le=10)
+    J_Tg: float = Field(3.97e-2, gt=0, le=10)
+
+    @model_validator(mode="after")
+    def _combined(self) -> Self:
+        if self.J_Ts < self.J_Ws:
+            raise ValueError(
+                f"J_Ts = {self.J_Ts} must be at least J_Ws = {self.J_Ws} "
+                "(J_Ts is the gimbal frame plus the rotor about the spin axis)"
+            )
+        return self
+
+
+class GimbalDriveParams(_Model):
+    """The gimbal motor, its gear and the gimbal bearing friction.
+
+    Attributes:
+        gear_ratio: Motor turns per gimbal turn; gimbal torque = gear_ratio × motor torque.
+        motor_inertia_kg_m2: Gimbal motor rotor inertia about its own axis (reflected to the
+            gimbal as gear_ratio² × this). Needed (> 0) when ``backlash_rad`` > 0.
+        motor_kt_nm_a: Motor torque constant (equivalent DC motor: back-EMF = Kt·ω).
+        motor_resistance_ohm: Motor winding resistance (copper loss, voltage headroom).
+        viscous_nm_s_rad: Viscous friction of gimbal bearing + gear, gimbal side.
+        coulomb_nm: Coulomb friction of gimbal bearing + gear, gimbal side.
+        friction_velocity_scale_rad_s: Velocity scale of the tanh that smooths sign(γ̇).
+        backlash_rad: Total play of the gear, gimbal side (0 = rigid gear).
+        gear_stiffness_nm_rad: Gear stiffness outside the dead band, gimbal side.
+        gear_damping_nm_s_rad: Gear contact damping (acts only while the teeth touch).
+    """
+
+    gear_ratio: float = Field(10.0, gt=0, le=200)
+    motor_inertia_kg_m2: float = Field(2.0e-5, ge=0, le=1e-2)
+    motor_kt_nm_a: float = Field(0.08, gt=0, le=10)
+    motor_resistance_ohm: float = Field(0.05, gt=0, le=100)
+    viscous_nm_s_rad: float = Field(0.01, ge=0, le=100)
+    coulomb_nm: float = Field(0.05, ge=0, le=100)
+    friction_velocity_scale_rad_s: float = Field(0.005, gt=0, le=10)
+    backlash_rad: float = Field(0.0, ge=0, le=0.2)
+    gear_stiffness_nm_rad: float = Field(2000.0, gt=0, le=1e6)
+    gear_damping_nm_s_rad: float = Field(1.0, ge=0, le=1e4)
+
+    @model_validator(mode="after")
+    def _backlash_needs_inertia(self) -> Self:
+        if self.backlash_rad > 0 and self.motor_inertia_kg_m2 <= 0:
+            raise ValueError("backlash_rad > 0 needs motor_inertia_kg_m2 > 0 (the motor side "
+                             "moves on its own inside the dead band)")
+        return self
+
+
+class RotorParams(_Model):
+    """The rotor motor (driven by the VESC) and the rotor bearing friction.
+
+    Attributes:
+        pole_pairs: Rotor motor pole pairs (ERPM = mechanical rpm × pole_pairs).
+        kt_nm_a: Rotor motor torque constant (equivalent DC motor).
+        resistance_ohm: Rotor motor winding resistance.
+        viscous_nm_s_rad: Rotor viscous friction (bearings, air drag linearised).
+        coulomb_nm: Rotor Coulomb friction.
+        friction_velocity_scale_rad_s: Velocity scale of the tanh that smooths sign(Ω).
+    """
+
+    pole_pairs: int = Field(7, ge=1, le=50)
+    kt_nm_a: float = Field(0.035, gt=0, le=10)
+    resistance_ohm: float = Field(0.04, gt=0, le=100)
+    viscous_nm_s_rad: float = Field(5.0e-5, ge=0, le=10)
+    coulomb_nm: float = Field(0.005, ge=0, le=10)
+    friction_velocity_scale_rad_s: float = Field(0.5, gt=0, le=100)
+
+
+class PendulumParams(_Model):
+    """The one-degree-of-freedom pendulum that carries the CMG (pivot axis +x).
+
+    Attributes:
+        held: True: the pendulum is clamped at ``theta0_rad`` (the paper's experiment).
+            False: it swings freely under gravity and the CMG's reaction.
+        theta0_rad: Initial (or clamped) angle, 0 = upright.
+        mass_kg: Total moving mass (pendulum + CMG), for gravity.
+        com_m: Pivot to centre of mass; gravity torque m g l sin θ tips it over.
+        inertia_kg_m2: Inertia about the pivot axis of everything except the gimbal frame and
+            rotor's own rotational inertia (which the plant adds through J_T(γ)).
+        viscous_nm_s_rad: Pivot viscous friction.
+        gravity_m_s2: Gravitational acceleration.
+    """
+
+    held: bool = True
+    theta0_rad: float = Field(0.0, ge=-math.pi, le=math.pi)
+    mass_kg: float = Field(6.0, ge=0, le=1000)
+    com_m: float = Field(0.3, ge=-5, le=5)
+    inertia_kg_m2: float = Field(0.8, ge=0, le=1000)
+    viscous_nm_s_rad: float = Field(0.0, ge=0, le=1000)
+    gravity_m_s2: float = Field(9.81, ge=0, le=100)
+
+
+class SupplyParams(_Model):
+    """The bench power supply shared by the ODrive and the VESC.
+
+    A voltage source with series resistance and a current limit (constant-current mode). The
+    paper blames poor gimbal rate tracking on power-supply dynamics; a weak supply (low
+    ``current_limit_a``, high ``resistance_ohm``) reproduces the sag and the torque limiting.
+
+    Attributes:
+        enabled: False: an ideal source at ``voltage_v`` (still with back-EMF headroom).
+        voltage_v: Open-circuit voltage.
+        resistance_ohm: Series resistance (wires, connectors, source).
+        current_limit_a: Current limit; above it both drives are scaled back together.
+        max_duty: Largest modulation the drives reach: |R·i + Kt·ω| ≤ max_duty × V_bus.
+    """
+
+    enabled: bool = True
+    voltage_v: float = Field(24.0, gt=0, le=100)
+    resistance_ohm: float = Field(0.02, ge=0, le=100)
+    current_limit_a: float = Field(20.0, gt=0, le=1000)
+    max_duty: float = Field(0.95, gt=0, le=1.0)
+
+
+class InitialState(_Model):
+    """Where the plant starts (the pendulum angle is ``PendulumParams.theta0_rad``).
+
+    Attributes:
+        gamma_rad: Gimbal angle γ(0).
+        gamma_dot_rad_s: Gimbal rate.
+        omega_rad_s: Rotor speed Ω (0: the rotor must be spun up through the VESC).
+        theta_dot_rad_s: Pendulum rate (ignored when held).
+    """
+
+    gamma_rad: float = Field(0.0, ge=-100, le=100)
+    gamma_dot_rad_s: float = Field(0.0, ge=-100, le=100)
+    omega_rad_s: float = Field(0.0, ge=-3000, le=3000)
+    theta_dot_rad_s: float = Field(0.0, ge=-100, le=100)
+
+
+class PlantParams(_Model):
+    """All parameters of the plant; defaults represent the paper's rig (Table I 'exp').
+
+    Attributes:
+        cmg: Inertias (Table I).
+        gimbal: Gimbal motor, gear, friction, backlash.
+        rotor: Rotor motor and friction.
+        pendulum: The pendulum (held by default).
+        supply: The power supply.
+        initial: Initial state.
+    """
+
+    cmg: CmgParams = CmgParams()
+    gimbal: GimbalDriveParams = GimbalDriveParams()
+    rotor: RotorParams = RotorParams()
+    pendulum: PendulumParams = PendulumParams()
+    supply: SupplyParams = SupplyParams()
+    initial: InitialState = InitialState()
+
+
+class PlantConstants:
+    """The plant parameters as plain floats, for the inner loop (attribute access is cheap).
+
+    Build with :meth:`from_params`; :func:`dynamics` takes this.
+    """
+
+    __slots__ = (
+        "J_Ws", "J_Ts", "J_Tt", "J_Tg", "N", "J_g", "J_mr", "backlash", "half_play", "k_gear",
+        "c_gear", "b_g", "F_g", "v_g", "b_r", "F_r", "v_r", "held", "J_p", "mgl", "b_p",
+        "kt_m", "R_m", "kt_r", "R_r", "pole_pairs", "supply", "V_s", "R_s", "I_lim", "duty",
+        "P_allow", "theta0",
+    )
+
+    def __init__(self, p: PlantParams) -> None:
+        c, g, r, pe, s = p.cmg, p.gimbal, p.rotor, p.pendulum, p.supply
+        self.J_Ws, self.J_Ts, self.J_Tt, self.J_Tg = c.J_Ws, c.J_Ts, c.J_Tt, c.J_Tg
+        self.N = g.gear_ratio
+        self.backlash = g.backlash_rad > 0
+        reflected = g.gear_ratio**2 * g.motor_inertia_kg_m2
+        self.J_g = c.J_Tg if self.backlash else c.J_Tg + reflected
+        self.J_mr = reflected
+        self.half_play = 0.5 * g.backlash_rad
+        self.k_gear, self.c_gear = g.gear_stiffness_nm_rad, g.gear_damping_nm_s_rad
+        self.b_g, self.F_g, self.v_g = (g.viscous_nm_s_rad, g.coulomb_nm,
+                                        g.friction_velocity_scale_rad_s)
+        self.b_r, self.F_r, self.v_r = (r.viscous_nm_s_rad, r.coulomb_nm,
+                                        r.friction_velocity_scale_rad_s)
+        self.held = pe.held
+        self.theta0 = pe.theta0_rad
+        self.J_p = pe.inertia_kg_m2
+        self.mgl = pe.mass_kg * pe.gravity_m_s2 * pe.com_m
+        self.b_p = pe.viscous_nm_s_rad
+        self.kt_m, self.R_m = g.motor_kt_nm_a, g.motor_resistance_ohm
+        self.kt_r, self.R_r = r.kt_nm_a, r.resistance_ohm
+        self.pole_pairs = r.pole_pairs
+        self.supply = s.enabled
+        self.V_s, self.R_s, self.I_lim, self.duty = (s.voltage_v, s.resistance_ohm,
+                                                     s.current_limit_a, s.max_duty)
+        # Largest power the supply delivers: at its current limit, or at the maximum-power
+        # point V_s/2 if the limit lies beyond it.
+        p_at_limit = (s.voltage_v - s.resistance_ohm * s.current_limit_a) * s.current_limit_a
+        p_max = s.voltage_v**2 / (4 * s.resistance_ohm) if s.resistance_ohm > 0 else math.inf
+        if s.resistance_ohm > 0 and s.current_limit_a > s.voltage_v / (2 * s.resistance_ohm):
+            p_at_limit = p_max
+        self.P_allow = min(p_at_limit, p_max)
+
+    @classmethod
+    def from_params(cls, p: PlantParams) -> PlantConstants:
+        """Return the constants of ``p``."""
+        return cls(p)
+
+
+class PlantInput(NamedTuple):
+    """Inputs of :func:`dynamics`, held constant over one sub-step.
+
+    Attributes:
+        motor_torque_nm: Gimbal motor torque actually produced, motor side.
+        rotor_torque_nm: Rotor motor torque actually produced (about +ĝ_s).
+        rotor_locked: The rotor is mechanically locked (fault injection): Ω ≡ 0.
+        pendulum_torque_nm: External torque on the pendulum about +x (disturbance).
+    """
+
+    motor_torque_nm: float = 0.0
+    rotor_torque_nm: float = 0.0
+    rotor_locked: bool = False
+    pendulum_torque_nm: float = 0.0
+
+
+ZERO_INPUT = PlantInput()
+
+
+def _gear_torque(k: PlantConstants, x: State) -> float:
+    """Torque the gear transmits to the gimbal (backlash mode), gimbal side, N m."""
+    d = x[GAMMA_M] - x[GAMMA]
+    hp = k.half_play
+    if d > hp:
+        return k.k_gear * (d - hp) + k.c_gear * (x[GAMMA_M_DOT] - x[GAMMA_DOT])
+    if d < -hp:
+        return k.k_gear * (d + hp) + k.c_gear * (x[GAMMA_M_DOT] - x[GAMMA_DOT])
+    return 0.0
+
+
+def gimbal_friction(k: PlantConstants, gamma_dot: float) -> float:
+    """Gimbal friction torque (opposes motion), gimbal side, N m."""
+    return k.b_g * gamma_dot + k.F_g * math.tanh(gamma_dot / k.v_g)
+
+
+def rotor_friction(k: PlantConstants, omega: float) -> float:
+    """Rotor friction torque (opposes spin), N m."""
+    return k.b_r * omega + k.F_r * math.tanh(omega / k.v_r)
+
+
+def dynamics(t: float, x: State, u: PlantInput, params: PlantConstants) -> State:
+    """The plant's state derivative ẋ = f(t, x, u) (see the module docstring for the equations).
+
+    Args:
+        t: Time, s (the plant is time-invariant; kept for the python-control signature).
+        x: State (θ, θ̇, γ, γ̇, γ_m, γ̇_m, φ, Ω): rad and rad/s, γ_m gimbal-side units.
+        u: Inputs, held over the step.
+        params: Plant constants (:meth:`PlantConstants.from_params`).
+
+    Returns:
+        ẋ in the same order.
+    """
+    del t
+    k = params
+    gd = x[GAMMA_DOT]
+    om = 0.0 if u.rotor_locked else x[OMEGA]
+    # Drive torque on the gimbal and the motor-side acceleration.
+    if k.backlash:
+        tau_c = _gear_torque(k, x)
+        gmdd = (k.N * u.motor_torque_nm - tau_c) / k.J_mr
+        q_gamma = tau_c - gimbal_friction(k, gd)
+    else:
+        q_gamma = k.N * u.motor_torque_nm - gimbal_friction(k, gd)
+        gmdd = 0.0  # replaced by γ̈ below
+    q_phi = u.rotor_torque_nm - rotor_friction(k, om)
+
+    if k.held:
+        gdd = q_gamma / k.J_g
+        thdd = 0.0
+        omd = 0.0 if u.rotor_locked else q_phi / k.J_Ws
+        thd = 0.0
+    else:
+        th, thd = x[THETA], x[THETA_DOT]
+        s, c = math.sin(x[GAMMA]), math.cos(x[GAMMA])
+        dJ = k.J_Tt - k.J_Ts
+        inertia = k.J_p + k.J_Ts * c * c + k.J_Tt * s * s
+        d_inertia = 2.0 * dJ * s * c
+        gdd = (q_gamma + dJ * s * c * thd * thd - k.J_Ws * om * thd * s) / k.J_g
+        q_theta = u.pendulum_torque_nm - k.b_p * thd + k.mgl * math.sin(th)
+        if u.rotor_locked:
+            thdd = (q_theta - d_inertia * gd * thd) / inertia
+            omd = 0.0
+        else:
+            # θ and φ equations: [[I, J_Ws c], [J_Ws c, J_Ws]] [θ̈, Ω̇] = [r_θ, r_φ].
+            r_theta = q_theta - d_inertia * gd * thd + k.J_Ws * om * gd * s
+            r_phi = q_phi + k.J_Ws * thd * gd * s
+            thdd = (r_theta - c * r_phi) / (inertia - k.J_Ws * c * c)
+            omd = r_phi / k.J_Ws - thdd * c
+    if not k.backlash:
+        return (thd, thdd, gd, gdd, gd, gdd, om, omd)
+    return (thd, thdd, gd, gdd, x[GAMMA_M_DOT], gmdd, om, omd)
+
+
+def energy(x: State, params: PlantConstants) -> float:
+    """Total mechanical energy of the plant (kinetic + gravity + gear spring), J.
+
+    Conserved by :func:`dynamics` when no friction, no pendulum damping and no motor torques act.
+    """
+    k = params
+    thd, gd, om = x[THETA_DOT], x[GAMMA_DOT], x[OMEGA]
+    if k.held:
+        thd = 0.0
+    s, c = math.sin(x[GAMMA]), math.cos(x[GAMMA])
+    inertia = k.J_p + k.J_Ts * c * c + k.J_Tt * s * s
+    e = (0.5 * inertia * thd * thd + 0.5 * k.J_g * gd * gd + k.J_Ws * om * thd * c
+         + 0.5 * k.J_Ws * om * om)
+    if not k.held:
+        e += k.mgl * math.cos(x[THETA])
+    if k.backlash:
+        e += 0.5 * k.J_mr * x[GAMMA_M_DOT] ** 2
+        d = x[GAMMA_M] - x[GAMMA]
+        dz = d - k.half_play if d > k.half_play else (d + k.half_play if d < -k.half_play else 0.0)
+        e += 0.5 * k.k_gear * dz * dz
+    return e
+
+
+def pivot_momentum(x: State, params: PlantConstants) -> float:
+    """Angular momentum of the whole pendulum + CMG about the pivot axis, N m s.
+
+    Its rate equals the external torque on the pendulum (gravity, pivot friction, holding).
+    """
+    k = params
+    s, c = math.sin(x[GAMMA]), math.cos(x[GAMMA])
+    inertia = k.J_p + k.J_Ts * c * c + k.J_Tt * s * s
+    return inertia * x[THETA_DOT] + k.J_Ws * x[OMEGA] * c
+
+
+def cmg_moment(
+    gamma: float, gamma_dot: float, gamma_ddot: float, omega: float, omega_dot: float,
+    theta_dot: float, params: PlantConstants,
+) -> tuple[float, float, float]:
+    """Moment M on the CMG assembly, eq. (1)-(2) plus the reaction-wheel term, pendulum frame.
+
+    ``M = A γ̇ + B γ̈ + d + J_Ws Ω̇ ĝ_s`` with the body rate ω = θ̇ x̂ (so ω_s = θ̇ cos γ,
+    ω_t = −θ̇ sin γ, ω_g = 0). The pendulum receives −M.
+
+    Returns:
+        (M_x, M_y, M_z) in N m, in the pendulum frame (x = pivot axis, z = gimbal axis).
+    """
+    k = params
+    s, c = math.sin(gamma), math.cos(gamma)
+    gs = (c, s, 0.0)
+    gt = (-s, c, 0.0)
+    w_s, w_t = theta_dot * c, -theta_dot * s
+    a_s = (k.J_Ts - k.J_Tt + k.J_Tg) * w_t
+    a_t = (k.J_Ts - k.J_Tt - k.J_Tg) * w_s + k.J_Ws * omega
+    # d = J_Ws Ω (ĝ_t ω_g − ĝ_g ω_t), ω_g = 0.
+    d_g = -k.J_Ws * omega * w_t
+    m_s = a_s * gamma_dot + k.J_Ws * omega_dot
+    m_t = a_t * gamma_dot
+    m_g = k.J_Tg * gamma_ddot + d_g
+    return (m_s * gs[0] + m_t * gt[0], m_s * gs[1] + m_t * gt[1], m_g)
+
+
+class Electrical(NamedTuple):
+    """What :func:`electrical` returns: actual currents and bus state.
+
+    Attributes:
+        motor_current_a: Gimbal motor current actually flowing (torque = Kt × this).
+        rotor_current_a: Rotor motor current actually flowing.
+        bus_voltage_v: DC bus voltage.
+        bus_current_a: Total supply current.
+        odrive_bus_current_a: The ODrive's share of the bus current.
+        vesc_input_current_a: The VESC's share of the bus current.
+        limited: True when the supply or the voltage headroom reduced a current.
+    """
+
+    motor_current_a: float
+    rotor_current_a: float
+    bus_voltage_v: float
+    bus_current_a: float
+    odrive_bus_current_a: float
+    vesc_input_current_a: float
+    limited: bool
+
+
+def _headroom(i: float, r: float, emf: float, v_max: float) -> float:
+    """Limit a current so that |R·i + emf| ≤ v_max, never reversing it (reduces |i| only)."""
+    v = r * i + emf
+    if v > v_max and i > 0:
+        return max(0.0, (v_max - emf) / r)
+    if v < -v_max and i < 0:
+        return min(0.0, (-v_max - emf) / r)
+    return i
+
+
+def electrical(
+    x: State, motor_current_a: float, rotor_current_a: float, params: PlantConstants,
+    rotor_locked: bool = False,
+) -> Electrical:
+    """Supply and motor electrics: from demanded currents to actual currents and the bus.
+
+    Equivalent DC motors (v = R·i + Kt·ω) on one supply (V_s, R_s, I_lim). The demanded bus
+    power P = Σ v·i is delivered at V = (V_s + √(V_s² − 4 R_s P)) / 2; if P exceeds what the
+    supply can give (its current limit, or its maximum-power point) both currents are scaled by
+    the same factor until it fits. Regenerated power (P < 0) is dumped (brake resistor): the bus
+    stays at V_s. Then each motor's current is limited by the voltage headroom
+    |R·i + Kt·ω| ≤ max_duty·V.
+
+    Args:
+        x: Plant state (uses γ̇_m and Ω).
+        motor_current_a: Current the ODrive asks for (after its own limits).
+        rotor_current_a: Current the VESC asks for (after its own limits).
+        params: Plant constants.
+        rotor_locked: The rotor is locked (no back-EMF).
+
+    Returns:
+        The actual currents and bus figures.
+    """
+    k = params
+    w_m = k.N * x[GAMMA_M_DOT]
+    w_r = 0.0 if rotor_locked else x[OMEGA]
+    i_m, i_r = motor_current_a, rotor_current_a
+    emf_m, emf_r = k.kt_m * w_m, k.kt_r * w_r
+    limited = False
+    v_bus = k.V_s
+    if k.supply:
+        a = k.R_m * i_m * i_m + k.R_r * i_r * i_r
+        b = emf_m * i_m + emf_r * i_r
+        p = a + b
+        if p > k.P_allow:
+            limited = True
+            if a > 0:
+                sc = (-b + math.sqrt(b * b + 4.0 * a * k.P_allow)) / (2.0 * a)
+            else:
+                sc = k.P_allow / b
+            sc = min(1.0, max(0.0, sc))
+            i_m *= sc
+            i_r *= sc
+            p = k.P_allow
+        if p > 0 and k.R_s > 0:
+            v_bus = 0.5 * (k.V_s + math.sqrt(max(0.0, k.V_s * k.V_s - 4.0 * k.R_s * p)))
+    v_max = k.duty * v_bus
+    j_m = _headroom(i_m, k.R_m, emf_m, v_max)
+    j_r = _headroom(i_r, k.R_r, emf_r, v_max)
+    if j_m != i_m or j_r != i_r:
+        limited = True
+    p_m = (k.R_m * j_m + emf_m) * j_m
+    p_r = (k.R_r * j_r + emf_r) * j_r
+    i_od, i_ve = p_m / v_bus, p_r / v_bus
+    return Electrical(j_m, j_r, v_bus, max(0.0, i_od + i_ve), i_od, i_ve, limited)
+
+
+@dataclass(slots=True)
+class Truth:
+    """A snapshot of the plant for logging and tests (SI units, gimbal side unless noted).
+
+    Attributes:
+        t: Plant time, s.
+        theta: Pendulum angle (0 upright), rad.
+        theta_dot: Pendulum rate, rad/s.
+        theta_ddot: Pendulum acceleration, rad/s².
+        gamma: Gimbal angle (continuous), rad.
+        gamma_dot: Gimbal rate, rad/s.
+        gamma_ddot: Gimbal acceleration, rad/s².
+        gamma_motor: Motor angle / gear_ratio (differs from γ by the backlash), rad.
+        gamma_motor_dot: Its rate, rad/s.
+        rotor_angle: Rotor angle relative to the gimbal frame, rad.
+        Omega: Rotor speed relative to the gimbal frame, rad/s.
+        Omega_dot: Rotor acceleration, rad/s².
+        motor_torque_nm: Gimbal motor torque actually produced, motor side.
+        gimbal_torque_nm: Torque the drive puts on the gimbal (gear_ratio × motor torque, or
+            the gear contact torque with backlash), gimbal side.
+        gimbal_friction_nm: Friction torque on the gimbal (opposing motion).
+        rotor_torque_nm: Rotor motor torque actually produced.
+        rotor_friction_nm: Rotor friction torque.
+        moment_nm: M on the CMG assembly, eq. (1) + J_Ws Ω̇ ĝ_s, pendulum frame (x, y, z).
+        holding_torque_nm: Torque the clamp applies to the held pendulum about x (0 if free).
+        motor_current_a: Gimbal motor current.
+        rotor_current_a: Rotor motor current.
+        bus_voltage_v: DC bus voltage.
+        bus_current_a: Total supply current.
+        supply_limited: True when the supply or headroom limited a current in the last step.
+        energy_j: Mechanical energy (:func:`energy`).
+        rotor_locked: The rotor-stall fault is active.
+    """
+
+    t: float
+    theta: float
+    theta_dot: float
+    theta_ddot: float
+    gamma: float
+    gamma_dot: float
+    gamma_ddot: float
+    gamma_motor: float
+    gamma_motor_dot: float
+    rotor_angle: float
+    Omega: float
+    Omega_dot: float
+    motor_torque_nm: float
+    gimbal_torque_nm: float
+    gimbal_friction_nm: float
+    rotor_torque_nm: float
+    rotor_friction_nm: float
+    moment_nm: tuple[float, float, float]
+    holding_torque_nm: float
+    motor_current_a: float
+    rotor_current_a: float
+    bus_voltage_v: float
+    bus_current_a: float
+    supply_limited: bool
+    energy_j: float
+    rotor_locked: bool
+
+    def as_dict(self) -> dict[str, float]:
+        """Flatten to ``name -> float`` (moment as ``moment_x_nm`` ...), for logging."""
+        out: dict[str, float] = {}
+        for name in self.__slots__:
+            v = getattr(self, name)
+            if name == "moment_nm":
+                out["moment_x_nm"], out["moment_y_nm"], out["moment_z_nm"] = v
+            else:
+                out[name] = float(v)
+        return out
+
+
+def initial_state(p: PlantParams) -> State:
+    """The state vector at t = 0 from ``p.initial`` and ``p.pendulum``."""
+    i = p.initial
+    thd = 0.0 if p.pendulum.held else i.theta_dot_rad_s
+    return (p.pendulum.theta0_rad, thd, i.gamma_rad, i.gamma_dot_rad_s, i.gamma_rad,
+            i.gamma_dot_rad_s, 0.0, i.omega_rad_s)
+
+
+def rk4_step(x: State, u: PlantInput, h: float, k: PlantConstants, t: float = 0.0) -> State:
+    """One classical Runge-Kutta step of :func:`dynamics` with ``u`` held."""
+    k1 = dynamics(t, x, u, k)
+    hh = 0.5 * h
+    x2 = tuple([a + hh * b for a, b in zip(x, k1, strict=True)])
+    k2 = dynamics(t + hh, x2, u, k)  # type: ignore[arg-type]
+    x3 = tuple([a + hh * b for a, b in zip(x, k2, strict=True)])
+    k3 = dynamics(t + hh, x3, u, k)  # type: ignore[arg-type]
+    x4 = tuple([a + h * b for a, b in zip(x, k3, strict=True)])
+    k4 = dynamics(t + h, x4, u, k)  # type: ignore[arg-type]
+    h6 = h / 6.0
+    return tuple([  # type: ignore[return-value]
+        a + h6 * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
+        for a, b1, b2, b3, b4 in zip(x, k1, k2, k3, k4, strict=True)
+    ])
+
+
+def _rk4_held_rigid(x: State, u: PlantInput, h: float, k: PlantConstants) -> State:
+    """:func:`rk4_step` specialised to a held pendulum and a rigid gear (the default rig).
+
+    The gimbal and rotor then decouple into two independent velocity ODEs, so this does the
+    same arithmetic as the general step on four numbers instead of eight (same result to
+    rounding, about 5x faster).
+    """
+    hh = 0.5 * h
+    h6 = h / 6.0
+    # Gimbal: γ̈ = (N τ_m − b γ̇ − F tanh(γ̇/v)) / J_g.
+    drive = k.N * u.motor_torque_nm
+    b, F, v, J = k.b_g, k.F_g, k.v_g, k.J_g
+    tanh = math.tanh
+    w1 = x[GAMMA_DOT]
+    a1 = (drive - b * w1 - F * tanh(w1 / v)) / J
+    w2 = w1 + hh * a1
+    a2 = (drive - b * w2 - F * tanh(w2 / v)) / J
+    w3 = w1 + hh * a2
+    a3 = (drive - b * w3 - F * tanh(w3 / v)) / J
+    w4 = w1 + h * a3
+    a4 = (drive - b * w4 - F * tanh(w4 / v)) / J
+    g = x[GAMMA] + h6 * (w1 + 2.0 * w2 + 2.0 * w3 + w4)
+    gd = w1 + h6 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
+    # Rotor: Ω̇ = (τ_r − b Ω − F tanh(Ω/v)) / J_Ws.
+    if u.rotor_locked:
+        phi, om = x[PHI], 0.0
+    else:
+        tr = u.rotor_torque_nm
+        b, F, v, J = k.b_r, k.F_r, k.v_r, k.J_Ws
+        o1 = x[OMEGA]
+        c1 = (tr - b * o1 - F * tanh(o1 / v)) / J
+        o2 = o1 + hh * c1
+        c2 = (tr - b * o2 - F * tanh(o2 / v)) / J
+        o3 = o1 + hh * c2
+        c3 = (tr - b * o3 - F * tanh(o3 / v)) / J
+        o4 = o1 + h * c3
+        c4 = (tr - b * o4 - F * tanh(o4 / v)) / J
+        phi = x[PHI] + h6 * (o1 + 2.0 * o2 + 2.0 * o3 + o4)
+        om = o1 + h6 * (c1 + 2.0 * c2 + 2.0 * c3 + c4)
+    return (x[THETA], 0.0, g, gd, g, gd, phi, om)
+
+
+class Plant:
+    """Stateful RK4 integrator of :func:`dynamics` with the electrics in the loop.
+
+    Each :meth:`step` evaluates :func:`electrical` once (zero-order hold over the sub-step), then
+    takes one RK4 step. Not thread-safe: the mock rig guards it with its lock.
+
+    Args:
+        params: Plant parameters.
+    """
+
+    def __init__(self, params: PlantParams | None = None) -> None:
+        self.params = params or PlantParams()
+        self.k = PlantConstants.from_params(self.params)
+        self.t = 0.0
+        self.x: State = initial_state(self.params)
+        self.rotor_locked = False
+        self.pendulum_torque_nm = 0.0
+        self._fast = self.k.held and not self.k.backlash
+        self.u = ZERO_INPUT
+        self.elec = electrical(self.x, 0.0, 0.0, self.k)
+
+    def step(self, h: float, motor_current_a: float, rotor_current_a: float) -> None:
+        """Advance by ``h`` seconds with the drives asking for these currents.
+
+        Args:
+            h: Step, s (keep it ≤ 0.5 ms for accuracy with the default parameters).
+            motor_current_a: Gimbal motor current demanded by the ODrive.
+            rotor_current_a: Rotor motor current demanded by the VESC.
+        """
+        k = self.k
+        e = electrical(self.x, motor_current_a, rotor_current_a, k, self.rotor_locked)
+        self.elec = e
+        u = PlantInput(k.kt_m * e.motor_current_a, k.kt_r * e.rotor_current_a,
+                       self.rotor_locked, self.pendulum_torque_nm)
+        self.u = u
+        if self._fast and u.pendulum_torque_nm == 0.0:
+            self.x = _rk4_held_rigid(self.x, u, h, k)
+        else:
+            self.x = rk4_step(self.x, u, h, k, self.t)
+            if self.rotor_locked:
+                x = list(self.x)
+                x[OMEGA] = 0.0
+                self.x = tuple(x)  # type: ignore[assignment]
+        self.t += h
+
+    def set_state(self, **values: float) -> None:
+        """Overwrite named state entries (``theta``, ``gamma``, ``Omega`` ...), for tests.
+
+        ``gamma`` and ``gamma_dot`` also set the motor side (no gear deflection).
+
+        Raises:
+            KeyError: For an unknown name.
+        """
+        names = {"theta": THETA, "theta_dot": THETA_DOT, "gamma": GAMMA, "gamma_dot": GAMMA_DOT,
+                 "gamma_motor": GAMMA_M, "gamma_motor_dot": GAMMA_M_DOT, "rotor_angle": PHI,
+                 "Omega": OMEGA}
+        x = list(self.x)
+        for name, v in values.items():
+            if name not in names:
+                raise KeyError(f"unknown state {name!r}; valid: {', '.join(names)}")
+            x[names[name]] = float(v)
+            if name == "gamma" and "gamma_motor" not in values:
+                x[GAMMA_M] = float(v)
+            if name == "gamma_dot" and "gamma_motor_dot" not in values:
+                x[GAMMA_M_DOT] = float(v)
+        self.x = tuple(x)  # type: ignore[assignment]
+
+    def truth(self) -> Truth:
+        """Snapshot of the plant (accelerations from :func:`dynamics` at the current state)."""
+        k, x, u, e = self.k, self.x, self.u, self.elec
+        xd = dynamics(self.t, x, u, k)
+        if k.backlash:
+            tau_g = _gear_torque(k, x)
+        else:
+            tau_g = k.N * u.motor_torque_nm
+        om = x[OMEGA]
+        moment = cmg_moment(x[GAMMA], x[GAMMA_DOT], xd[GAMMA_DOT], om, xd[OMEGA], x[THETA_DOT], k)
+        hold = moment[0] - k.mgl * math.sin(x[THETA]) if k.held else 0.0
+        return Truth(
+            t=self.t, theta=x[THETA], theta_dot=x[THETA_DOT], theta_ddot=xd[THETA_DOT],
+            gamma=x[GAMMA], gamma_dot=x[GAMMA_DOT], gamma_ddot=xd[GAMMA_DOT],
+            gamma_motor=x[GAMMA_M], gamma_motor_dot=x[GAMMA_M_DOT], rotor_angle=x[PHI],
+            Omega=om, Omega_dot=xd[OMEGA], motor_torque_nm=u.motor_torque_nm,
+            gimbal_torque_nm=tau_g, gimbal_friction_nm=gimbal_friction(k, x[GAMMA_DOT]),
+            rotor_torque_nm=u.rotor_torque_nm,
+            rotor_friction_nm=0.0 if self.rotor_locked else rotor_friction(k, om),
+            moment_nm=moment, holding_torque_nm=hold, motor_current_a=e.motor_current_a,
+            rotor_current_a=e.rotor_current_a, bus_voltage_v=e.bus_voltage_v,
+            bus_current_a=e.bus_current_a, supply_limited=e.limited, energy_j=energy(x, k),
+            rotor_locked=self.rotor_locked,
+        )

@@ -1,0 +1,377 @@
+"""The mock rig: the plant and the device simulators, advanced together.
+
+:class:`MockRig` owns the plant (:mod:`rig.mock.plant`), a simulated ODrive on a unique python-can
+``virtual`` channel (:mod:`rig.mock.odrive_sim`), a simulated VESC on a pty
+(:mod:`rig.mock.vesc_sim`) and simulated AMT21 encoders on another pty
+(:mod:`rig.mock.amt21_sim`), plus the fault schedule (:mod:`rig.mock.faults`). The real drivers
+connect to it::
+
+    rig = MockRig(MockRigParams(), seed=1, clock=clock)
+    rig.start()
+    bus = can.Bus(interface="virtual", channel=rig.can_channel)
+    odrive = OdriveCan(bus, node_id=rig.params.odrive.node_id, time_fn=clock.now)
+    vesc = VescUart(rig.open_port("vesc", baudrate=115200), pole_pairs=7, time_fn=clock.now)
+    enc = Amt21Bus(rig.open_port("encoder", baudrate=2_000_000), time_fn=clock.now)
+    ...
+    rig.close()
+
+Time. With a :class:`~rig.clock.LockstepClock`, :meth:`MockRig.start` registers
+:meth:`MockRig.advance_to` as the clock's advance hook: every ``sleep_until`` first settles the
+serial ports (every byte the drivers wrote is handled before the plant moves), then steps the
+plant from the last time to the new one with RK4 sub-steps (``substeps`` per ``tick_s``), runs
+the drives' controllers every sub-step, applies due fault edges, checks the ODrive watchdog and
+the VESC timeout and emits the due cyclic CAN frames. With a real-time clock a background thread
+calls ``advance_to(clock.now())`` at ``realtime_rate_hz``; its exception (and those of the serial
+simulators' threads) is stored and raised by :meth:`MockRig.check`. Without a clock, call
+:meth:`MockRig.advance_to` yourself.
+
+Determinism (lockstep): everything the simulators do happens either inside ``advance_to`` or in
+answer to a driver's bytes; call :meth:`MockRig.settle` before reading a serial reply that is
+not read blockingly (the VESC's ``poll()``), so that it is complete. Same seed, same commands →
+the same bytes and the same truth, bit for bit.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+import uuid
+from collections.abc import Iterable
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from rig.clock import Clock
+from rig.errors import ConfigError, HardwareError
+from rig.mock.amt21_sim import Amt21Sim, Amt21SimParams
+from rig.mock.faults import FaultEdge, FaultSchedule, FaultSpec, parse_faults
+from rig.mock.noise import child_generators
+from rig.mock.odrive_sim import OdriveSim, OdriveSimParams
+from rig.mock.plant import OMEGA, Plant, PlantParams, Truth
+from rig.mock.serial_sim import CountingSerial, PtySim
+from rig.mock.vesc_sim import VescSim, VescSimParams
+
+PortName = Literal["vesc", "encoder"]
+
+
+class MockRigParams(BaseModel):
+    """Everything about the mock rig (the ``[mock]`` table of a rig profile).
+
+    Attributes:
+        plant: The physics.
+        odrive: The simulated ODrive.
+        vesc: The simulated VESC.
+        encoders: The simulated AMT21 bus.
+        tick_s: The loop period the sub-steps are counted in.
+        substeps: RK4 sub-steps per ``tick_s`` (the largest step is ``tick_s / substeps``).
+        realtime_rate_hz: Rate of the background advance thread with a real-time clock.
+        settle_timeout_s: Default wall-clock limit of :meth:`MockRig.settle`.
+        faults: Injected faults (CLI strings or tables, see :mod:`rig.mock.faults`).
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True)
+
+    plant: PlantParams = PlantParams()
+    odrive: OdriveSimParams = OdriveSimParams()
+    vesc: VescSimParams = VescSimParams()
+    encoders: Amt21SimParams = Amt21SimParams()
+    tick_s: float = Field(0.002, gt=0, le=1.0)
+    substeps: int = Field(8, ge=1, le=1000)
+    realtime_rate_hz: float = Field(2000.0, gt=0, le=20_000)
+    settle_timeout_s: float = Field(1.0, gt=0, le=60)
+    faults: tuple[FaultSpec, ...] = ()
+
+    @model_validator(mode="before")
+    @classmethod
+    def _fault_strings(cls, data: Any) -> Any:
+        if isinstance(data, dict) and "faults" in data:
+            data = dict(data)
+            data["faults"] = tuple(parse_faults(data["faults"]))
+        return data
+
+
+class MockRig:
+    """The plant plus the ODrive, VESC and AMT21 simulators (see the module docstring).
+
+    Args:
+        params: Parameters (defaults: the paper's rig).
+        seed: Seed of every noise generator (None: fresh entropy, not reproducible).
+        clock: Lockstep clock (hook), real-time clock (background thread), or None (manual
+            :meth:`advance_to`).
+        faults: More faults, added to ``params.faults`` (CLI strings or specs).
+
+    Raises:
+        ConfigError: An invalid fault string.
+    """
+
+    def __init__(
+        self,
+        params: MockRigParams | None = None,
+        *,
+        seed: int | None = None,
+        clock: Clock | None = None,
+        faults: Iterable[str | FaultSpec] = (),
+    ) -> None:
+        self.params = params or MockRigParams()
+        self.seed = seed
+        self.clock = clock
+        self.lock = threading.RLock()
+        specs = list(self.params.faults) + parse_faults(faults)
+        self.schedule = FaultSchedule(specs)
+        self.can_channel = f"cmg-mock-{uuid.uuid4().hex[:12]}"
+        self.plant = Plant(self.params.plant)
+        rng_odrive, rng_vesc, rng_enc = child_generators(seed, 3)
+        p = self.params
+        self.odrive = OdriveSim(p.odrive, self.plant, channel=self.can_channel, lock=self.lock,
+                                noise_rng=rng_odrive, tick_s=p.tick_s)
+        self.vesc = VescSim(p.vesc, self.plant, lock=self.lock, noise_rng=rng_vesc)
+        self.encoders = Amt21Sim(p.encoders, self.plant, lock=self.lock, noise_rng=rng_enc)
+        self._h_max = p.tick_s / p.substeps
+        self._ports: dict[str, CountingSerial] = {}
+        self._state: Literal["new", "started", "closed"] = "new"
+        self._rt_thread: threading.Thread | None = None
+        self._rt_stop = threading.Event()
+        self._error: BaseException | None = None
+        self._fault_log: list[tuple[float, FaultSpec, FaultEdge]] = []
+        self.ticks = 0
+        #: Wall-clock seconds spent in the plant and in the simulators (for the benchmark).
+        self.time_plant_s = 0.0
+        self.time_devices_s = 0.0
+        self.time_settle_s = 0.0
+
+    # -- lifecycle ---------------------------------------------------------------------------
+
+    def start(self) -> MockRig:
+        """Join the CAN channel, start the serial simulators and hook into the clock.
+
+        Returns:
+            ``self``, for chaining.
+
+        Raises:
+            HardwareError: The rig was closed.
+        """
+        if self._state == "closed":
+            raise HardwareError("mock rig: start() after close()")
+        if self._state == "started":
+            return self
+        self.odrive.start()
+        self.vesc.start()
+        self.encoders.start()
+        self._state = "started"
+        clk = self.clock
+        if clk is not None:
+            if clk.virtual:
+                add_hook = getattr(clk, "add_hook", None)
+                if add_hook is None:
+                    raise ConfigError("mock rig: a virtual clock must offer add_hook()")
+                add_hook(self.advance_to)
+            else:
+                self._rt_thread = threading.Thread(target=self._realtime, name="mock-advance",
+                                                   daemon=True)
+                self._rt_thread.start()
+        return self
+
+    def close(self) -> None:
+        """Stop the background thread, close the ptys and leave the CAN channel (idempotent).
+
+        Ports opened with :meth:`open_port` are closed too (a driver closing them first is
+        fine).
+        """
+        if self._state == "closed":
+            return
+        self._state = "closed"
+        self._rt_stop.set()
+        t = self._rt_thread
+        if t is not None and t is not threading.current_thread():
+            t.join(timeout=2.0)
+        for port in self._ports.values():
+            try:
+                port.close()
+            except Exception:  # noqa: BLE001 - closing must not raise
+                pass
+        self._ports.clear()
+        self.vesc.close()
+        self.encoders.close()
+        self.odrive.close()
+
+    @property
+    def closed(self) -> bool:
+        """True after :meth:`close`."""
+        return self._state == "closed"
+
+    def __enter__(self) -> MockRig:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # -- ports -------------------------------------------------------------------------------
+
+    @property
+    def vesc_port_path(self) -> str:
+        """Path of the VESC's pty (open it with :class:`CountingSerial`)."""
+        return self.vesc.path
+
+    @property
+    def encoder_port_path(self) -> str:
+        """Path of the encoder bus' pty."""
+        return self.encoders.path
+
+    def _sim(self, name: str) -> PtySim:
+        if name == "vesc":
+            return self.vesc
+        if name == "encoder":
+            return self.encoders
+        raise ValueError(f"mock rig: unknown port {name!r}; valid: vesc, encoder")
+
+    def register_port(self, name: PortName, port: CountingSerial) -> None:
+        """Tell :meth:`settle` which driver port talks to simulator ``name``.
+
+        Raises:
+            ValueError: Unknown name, or ``port`` is not a :class:`CountingSerial`.
+        """
+        self._sim(name)
+        if not isinstance(port, CountingSerial):
+            raise ValueError("mock rig: settle() needs a CountingSerial port "
+                             f"(got {type(port).__name__})")
+        self._ports[name] = port
+
+    def open_port(self, name: PortName, **serial_kwargs: Any) -> CountingSerial:
+        """Open the driver side of a simulator's pty as a :class:`CountingSerial` and register it.
+
+        Args:
+            name: ``vesc`` or ``encoder``.
+            **serial_kwargs: Passed to :class:`serial.Serial` (``baudrate``, ``timeout`` ...).
+        """
+        port = CountingSerial(self._sim(name).path, **serial_kwargs)
+        self.register_port(name, port)
+        return port
+
+    def settle(self, timeout_s: float | None = None) -> None:
+        """Wait until the registered ports and their simulators agree on every byte.
+
+        Settled: every simulator has handled every byte its port wrote, and every byte it
+        produced is readable on that port.
+
+        Raises:
+            SettleTimeoutError: Not settled within ``timeout_s`` (default
+                ``params.settle_timeout_s``); the message names the port and the byte counts.
+            HardwareError: A simulator thread failed.
+        """
+        limit = self.params.settle_timeout_s if timeout_s is None else timeout_s
+        t0 = time.perf_counter()
+        for name, port in self._ports.items():
+            self._sim(name).wait_settled(port, limit)
+        self.time_settle_s += time.perf_counter() - t0
+
+    # -- time --------------------------------------------------------------------------------
+
+    def advance_to(self, t: float) -> None:
+        """Advance the plant and the simulators to time ``t`` [s] (no-op if ``t`` is not later).
+
+        Raises:
+            SettleTimeoutError: With a lockstep clock, the serial ports did not settle.
+        """
+        if self._state != "started":
+            return
+        if self.clock is not None and self.clock.virtual and self._ports:
+            self.settle()
+        disconnect: list[PtySim] = []
+        with self.lock:
+            plant = self.plant
+            dt = t - plant.t
+            if dt <= 0:
+                return
+            w0 = time.perf_counter()
+            n = max(1, math.ceil(dt / self._h_max - 1e-9))
+            h = dt / n
+            od, ve = self.odrive, self.vesc
+            step = plant.step
+            for _ in range(n):
+                step(h, od.motor_current(h), ve.rotor_current(h))
+            plant.t = t
+            w1 = time.perf_counter()
+            for spec, edge in self.schedule.due(t):
+                self._fault_log.append((t, spec, edge))
+                sim = self._apply_fault(spec, edge)
+                if sim is not None:
+                    disconnect.append(sim)
+            od.after_advance(t)
+            ve.after_advance(t, dt)
+            self.encoders.after_advance(t)
+            self.ticks += 1
+            w2 = time.perf_counter()
+            self.time_plant_s += w1 - w0
+            self.time_devices_s += w2 - w1
+        for sim in disconnect:
+            sim.disconnect()
+
+    def _apply_fault(self, spec: FaultSpec, edge: FaultEdge) -> PtySim | None:
+        k = spec.kind
+        if k in ("can-drop", "can-delay", "odrive-error", "odrive-disarm"):
+            self.odrive.apply_fault(spec, edge)
+        elif k in ("encoder-checkbit", "encoder-missing"):
+            self.encoders.apply_fault(spec, edge)
+        elif k == "vesc-fault":
+            self.vesc.apply_fault(spec, edge)
+        elif k == "rotor-stall":
+            self.plant.rotor_locked = edge == "start"
+            if edge == "start":
+                self.plant.set_state(Omega=0.0)
+        elif k == "serial-disconnect" and edge == "start":
+            return self._sim(str(spec.value))
+        return None
+
+    def _realtime(self) -> None:
+        clk = self.clock
+        if clk is None:  # pragma: no cover - only started with a clock
+            return
+        period = 1.0 / self.params.realtime_rate_hz
+        t0 = clk.now()
+        with self.lock:
+            self.plant.t = max(self.plant.t, t0)
+        try:
+            while not self._rt_stop.is_set():
+                self.advance_to(clk.now())
+                self._rt_stop.wait(period)
+        except BaseException as err:  # stored; check() raises it
+            self._error = err
+
+    def check(self) -> None:
+        """Raise the first exception of a background thread, if any.
+
+        Raises:
+            HardwareError: Naming the thread's exception (chained).
+        """
+        for what, err in (("advance thread", self._error), ("vesc simulator", self.vesc.error),
+                          ("encoder simulator", self.encoders.error)):
+            if err is not None:
+                raise HardwareError(f"mock rig: {what} failed: {err!r}") from err
+
+    # -- inspection --------------------------------------------------------------------------
+
+    @property
+    def t(self) -> float:
+        """Plant time [s]."""
+        return self.plant.t
+
+    def truth(self) -> Truth:
+        """A snapshot of the plant (for logging beside the measurements, and tests)."""
+        with self.lock:
+            return self.plant.truth()
+
+    @property
+    def fault_log(self) -> list[tuple[float, FaultSpec, FaultEdge]]:
+        """Fault edges applied so far: (rig time, spec, start/end)."""
+        return list(self._fault_log)
+
+    def set_state(self, **values: float) -> None:
+        """Overwrite plant state entries (``gamma``, ``Omega`` ...), e.g. to start at speed."""
+        with self.lock:
+            self.plant.set_state(**values)
+
+    @property
+    def rotor_speed_rad_s(self) -> float:
+        """Ω (truth)."""
+        return self.plant.x[OMEGA]

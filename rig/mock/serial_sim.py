@@ -1,0 +1,248 @@
+"""Serial transport of the simulators: a raw pty pair per port, a reader thread, byte counting.
+
+The simulator owns the pty master; the driver opens the slave path (``path``) with pyserial,
+preferably as a :class:`CountingSerial`. Both ends are put in raw mode first: in cooked mode the
+line discipline would eat the VESC stop byte 0x03 (VINTR), translate CR/LF and echo input.
+Baud rate and parity are ignored by a pty, so there is no wire time.
+
+**Settling (lockstep determinism).** Bytes through a pty arrive asynchronously (the kernel
+pushes them through a work queue) and the simulator answers on its own thread. Each simulator
+counts the bytes it consumed and produced; :class:`CountingSerial` counts what the driver wrote
+and read. A port is settled when ``sim.consumed == port.write_count`` (every request handled)
+and ``port.read_count + port.discarded_count + port.in_waiting == sim.produced`` (every reply
+readable). :meth:`PtySim.wait_settled` waits for that; the mock rig's ``settle()`` does it for
+every registered port.
+"""
+
+from __future__ import annotations
+
+import errno
+import os
+import select
+import threading
+import time
+import tty
+from typing import Any
+
+import serial
+
+from rig.errors import HardwareError
+
+
+class SettleTimeoutError(HardwareError, TimeoutError):
+    """The simulators and the driver ports did not settle in time."""
+
+
+class CountingSerial(serial.Serial):  # type: ignore[misc]
+    """A :class:`serial.Serial` that counts the bytes written, read and discarded.
+
+    Open the driver's port with it (same arguments as :class:`serial.Serial`), hand it to the
+    driver, and register it with the mock rig (``MockRig.register_port``) so ``settle()`` can
+    tell when every byte has been handled.
+
+    ``reset_input_buffer()`` first reads what is already buffered (counted in
+    ``discarded_count``) so the counts stay exact.
+
+    Attributes:
+        write_count: Bytes written so far.
+        read_count: Bytes returned by :meth:`read` so far.
+        discarded_count: Bytes dropped by :meth:`reset_input_buffer`.
+    """
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        self.write_count = 0
+        self.read_count = 0
+        self.discarded_count = 0
+        super().__init__(*args, **kwargs)
+
+    def read(self, size: int = 1) -> bytes:
+        """Read as :meth:`serial.Serial.read`, counting the bytes."""
+        data: bytes = super().read(size)
+        self.read_count += len(data)
+        return data
+
+    def write(self, data: bytes) -> int | None:
+        """Write as :meth:`serial.Serial.write`, counting the bytes."""
+        n: int | None = super().write(data)
+        self.write_count += len(data) if n is None else n
+        return n
+
+    def reset_input_buffer(self) -> None:
+        """Discard buffered input, counting it."""
+        n = self.in_waiting
+        if n:
+            got = serial.Serial.read(self, n)
+            self.discarded_count += len(got)
+        super().reset_input_buffer()
+
+    @property
+    def consumed_count(self) -> int:
+        """``read_count + discarded_count``."""
+        return self.read_count + self.discarded_count
+
+
+class PtySim:
+    """Base of a serial device simulator: a raw pty pair and a reader thread.
+
+    A subclass implements :meth:`handle` (bytes in → bytes out), called on the reader thread
+    with the rig lock held. Exceptions on the thread are stored in :attr:`error` (the rig's
+    ``check()`` raises them) and end the thread.
+
+    Args:
+        name: Device name for messages and the thread name.
+        lock: The rig lock.
+    """
+
+    def __init__(self, name: str, lock: threading.RLock) -> None:
+        self.name = name
+        self.lock = lock
+        self.consumed = 0
+        self.produced = 0
+        self.error: BaseException | None = None
+        self.disconnected = False
+        self._master, self._slave = os.openpty()
+        tty.setraw(self._master)
+        tty.setraw(self._slave)
+        self.path = os.ttyname(self._slave)
+        self._wake_r, self._wake_w = os.pipe()
+        self._stop = False
+        self._thread: threading.Thread | None = None
+        self._closed = False
+
+    # -- lifecycle ---------------------------------------------------------------------------
+
+    def start(self) -> None:
+        """Start the reader thread (once)."""
+        if self._thread is None and not self._closed:
+            self._thread = threading.Thread(target=self._run, name=f"mock-{self.name}",
+                                            daemon=True)
+            self._thread.start()
+
+    def _stop_thread(self) -> None:
+        self._stop = True
+        try:
+            os.write(self._wake_w, b"x")
+        except OSError:
+            pass
+        t = self._thread
+        if t is not None and t is not threading.current_thread():
+            t.join(timeout=2.0)
+
+    def disconnect(self) -> None:
+        """Close the pty master (fault injection): the driver's next read/write fails.
+
+        Do not call with the rig lock held (it joins the reader thread).
+        """
+        if self.disconnected or self._closed:
+            return
+        self._stop_thread()
+        self.disconnected = True
+        _close_fd(self._master)
+        self._master = -1
+
+    def close(self) -> None:
+        """Stop the thread and close every descriptor (idempotent)."""
+        if self._closed:
+            return
+        self._stop_thread()
+        self._closed = True
+        for fd in (self._master, self._slave, self._wake_r, self._wake_w):
+            _close_fd(fd)
+        self._master = self._slave = self._wake_r = self._wake_w = -1
+
+    @property
+    def closed(self) -> bool:
+        """True after :meth:`close`."""
+        return self._closed
+
+    # -- I/O ---------------------------------------------------------------------------------
+
+    def _run(self) -> None:
+        master, wake = self._master, self._wake_r
+        try:
+            while not self._stop:
+                ready, _, _ = select.select([master, wake], [], [])
+                if self._stop:
+                    break
+                if master not in ready:
+                    continue
+                try:
+                    data = os.read(master, 4096)
+                except OSError as err:
+                    if err.errno == errno.EIO:  # no slave open: wait for one
+                        time.sleep(0.001)
+                        continue
+                    raise
+                if not data:
+                    continue
+                with self.lock:
+                    out = self.handle(data)
+                    if out:
+                        self.produced += len(out)
+                        self._write_all(out)
+                    self.consumed += len(data)
+        except BaseException as err:  # stored and raised by the rig's check()
+            self.error = err
+
+    def _write_all(self, data: bytes) -> None:
+        view = memoryview(data)
+        while view:
+            n = os.write(self._master, view)
+            view = view[n:]
+
+    def handle(self, data: bytes) -> bytes:
+        """Process bytes the driver wrote; return the bytes to send back (may be empty)."""
+        raise NotImplementedError
+
+    # -- settling ----------------------------------------------------------------------------
+
+    def settled_with(self, port: CountingSerial) -> bool:
+        """True when every byte ``port`` wrote was handled and every reply is readable."""
+        if self.disconnected or self._closed or not port.is_open:
+            return True
+        if self.consumed != port.write_count:
+            return False
+        try:
+            waiting = port.in_waiting
+        except (OSError, serial.SerialException):
+            return True
+        return bool(port.consumed_count + waiting == self.produced)
+
+    def wait_settled(self, port: CountingSerial, timeout_s: float) -> None:
+        """Wait until :meth:`settled_with` holds.
+
+        Raises:
+            SettleTimeoutError: Not settled within ``timeout_s`` (wall clock); the message gives
+                the byte counts.
+            HardwareError: The reader thread failed.
+        """
+        deadline = time.monotonic() + timeout_s
+        spins = 0
+        while not self.settled_with(port):
+            if self.error is not None:
+                raise HardwareError(f"mock {self.name}: simulator thread failed: "
+                                    f"{self.error!r}") from self.error
+            if time.monotonic() > deadline:
+                raise SettleTimeoutError(
+                    f"mock {self.name} on {self.path}: not settled within {timeout_s} s "
+                    f"(driver wrote {port.write_count} B, simulator consumed {self.consumed} B; "
+                    f"simulator produced {self.produced} B, driver read {port.read_count} B + "
+                    f"discarded {port.discarded_count} B + {_waiting(port)} B waiting)"
+                )
+            spins += 1
+            time.sleep(0 if spins < 50 else 2e-5)
+
+
+def _waiting(port: CountingSerial) -> int | str:
+    try:
+        return int(port.in_waiting)
+    except (OSError, serial.SerialException):
+        return "?"
+
+
+def _close_fd(fd: int) -> None:
+    if fd >= 0:
+        try:
+            os.close(fd)
+        except OSError:
+            pass
