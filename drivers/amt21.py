@@ -310,6 +310,13 @@ class Position:
 _SERIAL_ERRORS = (serial.SerialException, OSError)
 
 
+def _close_quietly(port: serial.Serial) -> None:
+    try:
+        port.close()
+    except _SERIAL_ERRORS as err:  # closing must not raise; the port is gone either way
+        _log.debug("port close failed: %s", err)
+
+
 class Amt21Bus(DeviceBase):
     """One or more AMT21 encoders on one half-duplex RS-485 port.
 
@@ -332,7 +339,8 @@ class Amt21Bus(DeviceBase):
         name: Device name for messages; default ``"amt21 on <port>"``.
 
     Raises:
-        ValueError: No encoders, duplicate or invalid addresses, or bits not 12/14.
+        ValueError: No encoders, duplicate or invalid addresses, or bits not 12/14 (the port
+            is closed: ownership starts with the call).
     """
 
     def __init__(
@@ -349,17 +357,21 @@ class Amt21Bus(DeviceBase):
         rs485: bool = False,
         name: str | None = None,
     ) -> None:
-        if not encoders:
-            raise ValueError("AMT21: at least one encoder is needed")
-        specs: dict[int, EncoderSpec] = {}
-        for spec in encoders:
-            _check_address(spec.address)
-            _check_bits(spec.bits)
-            if spec.address in specs:
-                raise ValueError(f"AMT21: address 0x{spec.address:02x} given twice")
-            specs[spec.address] = spec
-        if not timeout_s > 0:
-            raise ValueError(f"AMT21: timeout_s must be > 0, got {timeout_s}")
+        try:
+            if not encoders:
+                raise ValueError("AMT21: at least one encoder is needed")
+            specs: dict[int, EncoderSpec] = {}
+            for spec in encoders:
+                _check_address(spec.address)
+                _check_bits(spec.bits)
+                if spec.address in specs:
+                    raise ValueError(f"AMT21: address 0x{spec.address:02x} given twice")
+                specs[spec.address] = spec
+            if not timeout_s > 0:
+                raise ValueError(f"AMT21: timeout_s must be > 0, got {timeout_s}")
+        except ValueError:
+            _close_quietly(port)  # ownership starts with the call, even when it fails
+            raise
         super().__init__(name or f"amt21 on {port.port}", time_fn, tap)
         self._port = port
         self._specs = specs
@@ -399,10 +411,7 @@ class Amt21Bus(DeviceBase):
     # -- transport ---------------------------------------------------------------------------
 
     def _close_transport(self) -> None:
-        try:
-            self._port.close()
-        except _SERIAL_ERRORS as err:
-            _log.debug("%s: close failed: %s", self.name, err)
+        _close_quietly(self._port)
 
     def _set_timeout(self, timeout_s: float) -> None:
         if self._port.timeout != timeout_s:

@@ -1,9 +1,9 @@
-"""What every device class shares: transport ownership, idempotent close, stamped samples, the tap.
+"""What every device class shares: transport ownership, idempotent close, samples, the tap.
 
 The device classes in this package take an already-open transport (a python-can bus or a pyserial
-port) and own it from then on. :class:`DeviceBase` holds the open/closed state, the context
-manager and the idempotent :meth:`DeviceBase.close`; a device implements only
-:meth:`DeviceBase._close_transport`.
+port) and own it from the call on: if the constructor itself raises, it closes the transport too.
+:class:`DeviceBase` holds the open/closed state, the context manager and the idempotent
+:meth:`DeviceBase.close`; a device implements only :meth:`DeviceBase._close_transport`.
 
 Time is injected: every received sample is stamped with ``time_fn()`` (default
 :func:`time.monotonic`) so that a lockstep run has deterministic sample ages. Blocking helpers with

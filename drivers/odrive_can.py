@@ -797,9 +797,7 @@ def _u8(name: str, value: int) -> int:
     return value
 
 
-def _payload(
-    msg: can.Message, cmd: int, nbytes: int, fw: Firmware, only06: bool = False
-) -> bytes:
+def _payload(msg: can.Message, cmd: int, nbytes: int, fw: Firmware, only06: bool = False) -> bytes:
     """Check a received frame against the expected message and return its data bytes.
 
     ``only06`` marks a message that exists only in 0.6 (the caller knows the meaning of
@@ -1490,6 +1488,14 @@ def decode_message(msg: can.Message, *, fw: Firmware = Firmware.V0_6) -> tuple[i
 
 R = TypeVar("R")
 
+
+def _shutdown_quietly(bus: can.BusABC) -> None:
+    try:
+        bus.shutdown()
+    except can.CanError as err:  # closing must not raise; the bus is gone either way
+        _log.debug("bus shutdown failed: %s", err)
+
+
 _FAST_CMDS = frozenset({Cmd.GET_ENCODER_ESTIMATES, Cmd.GET_TORQUES, Cmd.GET_IQ})
 
 
@@ -1517,7 +1523,8 @@ class OdriveCan(DeviceBase):
         name: Device name for error messages; default ``"odrive node <id>"``.
 
     Raises:
-        ValueError: ``node_id`` outside 0-63.
+        ValueError: ``node_id`` outside 0-63 (the bus is shut down: ownership starts with the
+            call).
     """
 
     def __init__(
@@ -1533,7 +1540,11 @@ class OdriveCan(DeviceBase):
         send_timeout_s: float = 0.001,
         name: str | None = None,
     ) -> None:
-        make_arbitration_id(node_id, 0)  # validates node_id
+        try:
+            make_arbitration_id(node_id, 0)  # validates node_id
+        except ValueError:
+            _shutdown_quietly(bus)  # ownership starts with the call, even when it fails
+            raise
         super().__init__(name or f"odrive node {node_id}", time_fn, tap)
         self._bus = bus
         self.node_id = node_id
@@ -1555,10 +1566,7 @@ class OdriveCan(DeviceBase):
     # -- transport ---------------------------------------------------------------------------
 
     def _close_transport(self) -> None:
-        try:
-            self._bus.shutdown()
-        except can.CanError as err:  # closing must not raise; the bus is gone either way
-            _log.debug("%s: bus shutdown failed: %s", self.name, err)
+        _shutdown_quietly(self._bus)
 
     def _translate(self, err: can.CanError, what: str) -> DriverError:
         if isinstance(err, can.CanOperationError) and (

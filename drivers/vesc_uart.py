@@ -806,6 +806,13 @@ def rad_s_from_erpm(erpm: float, pole_pairs: int) -> float:
 _SERIAL_ERRORS = (serial.SerialException, OSError)
 
 
+def _close_quietly(port: serial.Serial) -> None:
+    try:
+        port.close()
+    except _SERIAL_ERRORS as err:  # closing must not raise; the port is gone either way
+        _log.debug("port close failed: %s", err)
+
+
 class VescUart(DeviceBase):
     """A VESC on a serial port: non-blocking sends, non-blocking :meth:`poll`, keep-alive.
 
@@ -832,7 +839,8 @@ class VescUart(DeviceBase):
         name: Device name for messages; default ``"vesc on <port>"``.
 
     Raises:
-        ValueError: ``pole_pairs`` < 1 or a non-positive period.
+        ValueError: ``pole_pairs`` < 1 or a non-positive period (the port is closed:
+            ownership starts with the call).
     """
 
     def __init__(
@@ -849,17 +857,22 @@ class VescUart(DeviceBase):
         low_latency: bool = True,
         name: str | None = None,
     ) -> None:
-        if pole_pairs < 1:
-            raise ValueError(f"VESC: pole_pairs must be >= 1, got {pole_pairs}")
-        if not keepalive_period_s > 0:
-            raise ValueError(f"VESC: keepalive_period_s must be > 0, got {keepalive_period_s}")
+        try:
+            if pole_pairs < 1:
+                raise ValueError(f"VESC: pole_pairs must be >= 1, got {pole_pairs}")
+            if not keepalive_period_s > 0:
+                raise ValueError(f"VESC: keepalive_period_s must be > 0, got {keepalive_period_s}")
+            decoder = FrameDecoder(max_payload_len)
+        except ValueError:
+            _close_quietly(port)  # ownership starts with the call, even when it fails
+            raise
         super().__init__(name or f"vesc on {port.port}", time_fn, tap)
         self._port = port
         self.pole_pairs = pole_pairs
         self.keepalive_period_s = keepalive_period_s
         self.keepalive = keepalive
         self.stale_after_s = stale_after_s
-        self.decoder = FrameDecoder(max_payload_len)
+        self.decoder = decoder
         self._values: Stamped[Values] | None = None
         self._last_set_t: float | None = None
         self._keepalive_frame: bytes | None = None
@@ -877,10 +890,7 @@ class VescUart(DeviceBase):
     # -- transport ---------------------------------------------------------------------------
 
     def _close_transport(self) -> None:
-        try:
-            self._port.close()
-        except _SERIAL_ERRORS as err:
-            _log.debug("%s: close failed: %s", self.name, err)
+        _close_quietly(self._port)
 
     def _write(self, data: bytes) -> None:
         self._check_open()

@@ -18,16 +18,17 @@ class Resources:
     """Every bus, port and fd a test opened, so the autouse check can find leaks."""
 
     def __init__(self) -> None:
-        self.buses: list[can.BusABC] = []
+        self.buses: list[can.BusABC] = []  # handed to drivers: must be closed by them
+        self.peer_buses: list[can.BusABC] = []  # the tests' own side: closed here
         self.ports: list[serial.Serial] = []
         self.fds: list[int] = []
 
     def channel(self) -> str:
         return f"drivers-test-{os.getpid()}-{next(_counter)}"
 
-    def bus(self, channel: str) -> can.BusABC:
+    def bus(self, channel: str, *, peer: bool = False) -> can.BusABC:
         bus = can.Bus(interface="virtual", channel=channel)
-        self.buses.append(bus)
+        (self.peer_buses if peer else self.buses).append(bus)
         return bus
 
     def pty(self) -> tuple[int, str]:
@@ -53,12 +54,16 @@ class Resources:
 
 @pytest.fixture(autouse=True)
 def resources() -> Iterator[Resources]:
-    """Hand out buses and ports; afterwards fail the test if any was left open."""
+    """Hand out buses and ports; afterwards fail the test if a driver left one open.
+
+    Buses and ports handed to a driver must have been closed (by the driver's ``close()``);
+    the peers' ends are closed here.
+    """
     res = Resources()
     yield res
     leaked = [repr(b.channel_info) for b in res.buses if not b._is_shutdown]
     leaked += [p.port for p in res.ports if p.is_open]
-    for b in res.buses:
+    for b in res.buses + res.peer_buses:
         b.shutdown()
     for p in res.ports:
         p.close()
@@ -71,7 +76,7 @@ def resources() -> Iterator[Resources]:
 def can_pair(resources: Resources) -> tuple[can.BusABC, can.BusABC]:
     """(driver bus, peer bus) on a fresh virtual channel."""
     ch = resources.channel()
-    return resources.bus(ch), resources.bus(ch)
+    return resources.bus(ch), resources.bus(ch, peer=True)
 
 
 @pytest.fixture

@@ -58,21 +58,27 @@ def _specs() -> list[Spec]:
     for fw in (V5, V6):
         specs += [
             Spec(
-                "Set_Axis_State", od.Cmd.SET_AXIS_STATE, fw,
+                "Set_Axis_State",
+                od.Cmd.SET_AXIS_STATE,
+                fw,
                 st.builds(od.AxisStateRequest, u32),
                 lambda n, r, fw: od.encode_set_axis_state(n, r.requested_state, fw=fw),
                 lambda m, fw: od.decode_set_axis_state(m, fw=fw),
                 lambda r: {"Axis_Requested_State": r.requested_state},
             ),
             Spec(
-                "Get_Encoder_Estimates", od.Cmd.GET_ENCODER_ESTIMATES, fw,
+                "Get_Encoder_Estimates",
+                od.Cmd.GET_ENCODER_ESTIMATES,
+                fw,
                 st.builds(od.EncoderEstimates, f32, f32),
                 lambda n, r, fw: od.encode_encoder_estimates(n, r, fw=fw),
                 lambda m, fw: od.decode_encoder_estimates(m, fw=fw),
                 lambda r: {"Pos_Estimate": r.pos_rev, "Vel_Estimate": r.vel_rev_s},
             ),
             Spec(
-                "Set_Controller_Mode", od.Cmd.SET_CONTROLLER_MODE, fw,
+                "Set_Controller_Mode",
+                od.Cmd.SET_CONTROLLER_MODE,
+                fw,
                 st.builds(od.ControllerMode, u32, u32),
                 lambda n, r, fw: od.encode_set_controller_mode(
                     n, r.control_mode, r.input_mode, fw=fw
@@ -81,21 +87,27 @@ def _specs() -> list[Spec]:
                 lambda r: {"Control_Mode": r.control_mode, "Input_Mode": r.input_mode},
             ),
             Spec(
-                "Set_Input_Vel", od.Cmd.SET_INPUT_VEL, fw,
+                "Set_Input_Vel",
+                od.Cmd.SET_INPUT_VEL,
+                fw,
                 st.builds(od.InputVel, f32, f32),
                 lambda n, r, fw: od.encode_set_input_vel(n, r.vel_rev_s, r.torque_ff_nm, fw=fw),
                 lambda m, fw: od.decode_set_input_vel(m, fw=fw),
                 lambda r: {"Input_Vel": r.vel_rev_s, "Input_Torque_FF": r.torque_ff_nm},
             ),
             Spec(
-                "Set_Input_Torque", od.Cmd.SET_INPUT_TORQUE, fw,
+                "Set_Input_Torque",
+                od.Cmd.SET_INPUT_TORQUE,
+                fw,
                 st.builds(od.InputTorque, f32),
                 lambda n, r, fw: od.encode_set_input_torque(n, r.torque_nm, fw=fw),
                 lambda m, fw: od.decode_set_input_torque(m, fw=fw),
                 lambda r: {"Input_Torque": r.torque_nm},
             ),
             Spec(
-                "Set_Limits", od.Cmd.SET_LIMITS, fw,
+                "Set_Limits",
+                od.Cmd.SET_LIMITS,
+                fw,
                 st.builds(od.Limits, f32, f32),
                 lambda n, r, fw: od.encode_set_limits(
                     n, r.vel_limit_rev_s, r.current_limit_a, fw=fw
@@ -104,14 +116,18 @@ def _specs() -> list[Spec]:
                 lambda r: {"Velocity_Limit": r.vel_limit_rev_s, "Current_Limit": r.current_limit_a},
             ),
             Spec(
-                "Get_Iq", od.Cmd.GET_IQ, fw,
+                "Get_Iq",
+                od.Cmd.GET_IQ,
+                fw,
                 st.builds(od.Iq, f32, f32),
                 lambda n, r, fw: od.encode_iq(n, r, fw=fw),
                 lambda m, fw: od.decode_iq(m, fw=fw),
                 lambda r: {"Iq_Setpoint": r.iq_setpoint_a, "Iq_Measured": r.iq_measured_a},
             ),
             Spec(
-                "Get_Bus_Voltage_Current", od.Cmd.GET_BUS_VOLTAGE_CURRENT, fw,
+                "Get_Bus_Voltage_Current",
+                od.Cmd.GET_BUS_VOLTAGE_CURRENT,
+                fw,
                 st.builds(od.BusVoltageCurrent, f32, f32),
                 lambda n, r, fw: od.encode_bus_voltage_current(n, r, fw=fw),
                 lambda m, fw: od.decode_bus_voltage_current(m, fw=fw),
@@ -120,7 +136,9 @@ def _specs() -> list[Spec]:
         ]
     specs += [
         Spec(
-            "Get_Version", od.Cmd.GET_VERSION, V6,
+            "Get_Version",
+            od.Cmd.GET_VERSION,
+            V6,
             st.builds(od.Version, u8, u8, u8, u8, u8, u8, u8, u8),
             lambda n, r, fw: od.encode_version(n, r, fw=fw),
             lambda m, fw: od.decode_version(m, fw=fw),
@@ -136,7 +154,9 @@ def _specs() -> list[Spec]:
             },
         ),
         Spec(
-            "Heartbeat", od.Cmd.HEARTBEAT, V6,
+            "Heartbeat",
+            od.Cmd.HEARTBEAT,
+            V6,
             st.builds(od.Heartbeat, u32, u8, u8, st.booleans()),
             lambda n, r, fw: od.encode_heartbeat(n, r, fw=fw),
             lambda m, fw: od.decode_heartbeat(m, fw=fw),
@@ -148,9 +168,17 @@ def _specs() -> list[Spec]:
             },
         ),
         Spec(
-            "Heartbeat", od.Cmd.HEARTBEAT, V5,
+            "Heartbeat",
+            od.Cmd.HEARTBEAT,
+            V5,
             st.builds(
-                od.Heartbeat, u32, u8, st.just(0), st.booleans(), st.booleans(), st.booleans(),
+                od.Heartbeat,
+                u32,
+                u8,
+                st.just(0),
+                st.booleans(),
+                st.booleans(),
+                st.booleans(),
                 st.booleans(),
             ),
             lambda n, r, fw: od.encode_heartbeat(n, r, fw=fw),
@@ -165,14 +193,18 @@ def _specs() -> list[Spec]:
             },
         ),
         Spec(
-            "Get_Error", od.Cmd.GET_ERROR, V6,
+            "Get_Error",
+            od.Cmd.GET_ERROR,
+            V6,
             st.builds(od.ErrorStatus, u32, u32),
             lambda n, r, fw: od.encode_error_status(n, r, fw=fw),
             lambda m, fw: od.decode_error_status(m, fw=fw),
             lambda r: {"Active_Errors": r.active_errors, "Disarm_Reason": r.disarm_reason},
         ),
         Spec(
-            "RxSdo", od.Cmd.RXSDO, V6,
+            "RxSdo",
+            od.Cmd.RXSDO,
+            V6,
             st.builds(od.SdoRequest, st.integers(0, 1), st.integers(0, 0xFFFF), four),
             lambda n, r, fw: od.encode_rxsdo(n, r.opcode, r.endpoint_id, r.value, fw=fw),
             lambda m, fw: od.decode_rxsdo(m, fw=fw),
@@ -184,7 +216,9 @@ def _specs() -> list[Spec]:
             },
         ),
         Spec(
-            "TxSdo", od.Cmd.TXSDO, V6,
+            "TxSdo",
+            od.Cmd.TXSDO,
+            V6,
             st.builds(od.SdoReply, st.integers(0, 0xFFFF), four),
             lambda n, r, fw: od.encode_txsdo(n, r, fw=fw),
             lambda m, fw: od.decode_txsdo(m, fw=fw),
@@ -196,7 +230,9 @@ def _specs() -> list[Spec]:
             },
         ),
         Spec(
-            "Get_Temperature", od.Cmd.GET_TEMPERATURE, V6,
+            "Get_Temperature",
+            od.Cmd.GET_TEMPERATURE,
+            V6,
             st.builds(od.Temperature, f32, f32),
             lambda n, r, fw: od.encode_temperature(n, r, fw=fw),
             lambda m, fw: od.decode_temperature(m, fw=fw),
@@ -206,21 +242,27 @@ def _specs() -> list[Spec]:
             },
         ),
         Spec(
-            "Reboot", od.Cmd.REBOOT, V6,
+            "Reboot",
+            od.Cmd.REBOOT,
+            V6,
             st.builds(od.Reboot, st.integers(0, 3)),
             lambda n, r, fw: od.encode_reboot(n, r.action, fw=fw),
             lambda m, fw: od.decode_reboot(m, fw=fw),
             lambda r: {"Action": r.action},
         ),
         Spec(
-            "Clear_Errors", od.Cmd.CLEAR_ERRORS, V6,
+            "Clear_Errors",
+            od.Cmd.CLEAR_ERRORS,
+            V6,
             st.builds(od.ClearErrors, st.booleans()),
             lambda n, r, fw: od.encode_clear_errors(n, r.identify, fw=fw),
             lambda m, fw: od.decode_clear_errors(m, fw=fw),
             lambda r: {"Identify": int(r.identify)},
         ),
         Spec(
-            "Get_Torques", od.Cmd.GET_TORQUES, V6,
+            "Get_Torques",
+            od.Cmd.GET_TORQUES,
+            V6,
             st.builds(od.Torques, f32, f32),
             lambda n, r, fw: od.encode_torques(n, r, fw=fw),
             lambda m, fw: od.decode_torques(m, fw=fw),
@@ -230,7 +272,9 @@ def _specs() -> list[Spec]:
             },
         ),
         Spec(
-            "Get_Powers", od.Cmd.GET_POWERS, V6,
+            "Get_Powers",
+            od.Cmd.GET_POWERS,
+            V6,
             st.builds(od.Powers, f32, f32),
             lambda n, r, fw: od.encode_powers(n, r, fw=fw),
             lambda m, fw: od.decode_powers(m, fw=fw),
@@ -240,42 +284,54 @@ def _specs() -> list[Spec]:
             },
         ),
         Spec(
-            "Estop", od.Cmd.ESTOP, V6,
+            "Estop",
+            od.Cmd.ESTOP,
+            V6,
             st.just(od.Estop()),
             lambda n, r, fw: od.encode_estop(n, fw=fw),
             lambda m, fw: od.decode_estop(m, fw=fw),
             lambda r: {},
         ),
         Spec(
-            "Get_Motor_Error", od.Cmd05.GET_MOTOR_ERROR, V5,
+            "Get_Motor_Error",
+            od.Cmd05.GET_MOTOR_ERROR,
+            V5,
             st.builds(od.MotorErrorReport, u32),  # the DBC declares 32 bits
             lambda n, r, fw: od.encode_motor_error(n, r, fw=fw),
             lambda m, fw: od.decode_motor_error(m, fw=fw),
             lambda r: {"Motor_Error": r.motor_error},
         ),
         Spec(
-            "Get_Encoder_Error", od.Cmd05.GET_ENCODER_ERROR, V5,
+            "Get_Encoder_Error",
+            od.Cmd05.GET_ENCODER_ERROR,
+            V5,
             st.builds(od.EncoderErrorReport, u32),
             lambda n, r, fw: od.encode_encoder_error(n, r, fw=fw),
             lambda m, fw: od.decode_encoder_error(m, fw=fw),
             lambda r: {"Encoder_Error": r.encoder_error},
         ),
         Spec(
-            "Get_Controller_Error", od.Cmd05.GET_CONTROLLER_ERROR, V5,
+            "Get_Controller_Error",
+            od.Cmd05.GET_CONTROLLER_ERROR,
+            V5,
             st.builds(od.ControllerErrorReport, u32),
             lambda n, r, fw: od.encode_controller_error(n, r, fw=fw),
             lambda m, fw: od.decode_controller_error(m, fw=fw),
             lambda r: {"Controller_Error": r.controller_error},
         ),
         Spec(
-            "Clear_Errors", od.Cmd.CLEAR_ERRORS, V5,
+            "Clear_Errors",
+            od.Cmd.CLEAR_ERRORS,
+            V5,
             st.just(od.ClearErrors(False)),
             lambda n, r, fw: od.encode_clear_errors(n, fw=fw),
             lambda m, fw: od.decode_clear_errors(m, fw=fw),
             lambda r: {},
         ),
         Spec(
-            "Reboot", od.Cmd.REBOOT, V5,
+            "Reboot",
+            od.Cmd.REBOOT,
+            V5,
             st.just(od.Reboot(0)),
             lambda n, r, fw: od.encode_reboot(n, fw=fw),
             lambda m, fw: od.decode_reboot(m, fw=fw),
@@ -310,10 +366,22 @@ def _same(a: float | int, b: float | int) -> bool:
 def test_every_dbc_message_has_a_spec_or_is_out_of_scope() -> None:
     covered = {(s.fw, s.name) for s in SPECS}
     out_of_scope = {  # messages the rig never uses; no codec on purpose
-        "Address", "Set_Input_Pos", "Set_Traj_Vel_Limit", "Set_Traj_Accel_Limits",
-        "Set_Traj_Inertia", "Set_Absolute_Position", "Set_Pos_Gain", "Set_Vel_Gains",
-        "Enter_DFU_Mode", "Get_Sensorless_Error", "Set_Axis_Node_ID", "Get_Encoder_Count",
-        "Start_Anticogging", "Get_Sensorless_Estimates", "Set_Linear_Count", "Get_ADC_Voltage",
+        "Address",
+        "Set_Input_Pos",
+        "Set_Traj_Vel_Limit",
+        "Set_Traj_Accel_Limits",
+        "Set_Traj_Inertia",
+        "Set_Absolute_Position",
+        "Set_Pos_Gain",
+        "Set_Vel_Gains",
+        "Enter_DFU_Mode",
+        "Get_Sensorless_Error",
+        "Set_Axis_Node_ID",
+        "Get_Encoder_Count",
+        "Start_Anticogging",
+        "Get_Sensorless_Estimates",
+        "Set_Linear_Count",
+        "Get_ADC_Voltage",
     }
     for fw, db in DBC.items():
         for m in db.messages:
@@ -352,9 +420,7 @@ def test_dbc_frames_decode_the_same_with_our_codec(spec: Spec, data: st.DataObje
     record = data.draw(spec.record)
     dbc_msg = _dbc_message(spec, node)
     payload = dbc_msg.encode(spec.signals(record), strict=True) if dbc_msg.signals else b""
-    msg = can.Message(
-        arbitration_id=node << 5 | spec.cmd, data=payload, is_extended_id=False
-    )
+    msg = can.Message(arbitration_id=node << 5 | spec.cmd, data=payload, is_extended_id=False)
     ours = spec.decode(msg, spec.fw)
     assert type(ours) is type(record)
     for k, v in vars_of(record).items():
@@ -395,8 +461,9 @@ def test_golden_set_input_torque_bytes() -> None:
 def test_golden_heartbeat_layouts() -> None:
     hb = od.Heartbeat(axis_error=0x01000000, axis_state=8, procedure_result=3, trajectory_done=True)
     assert bytes(od.encode_heartbeat(0, hb).data) == bytes.fromhex("0000000108030100")
-    hb5 = od.Heartbeat(0x800, 8, trajectory_done=True, motor_error_flag=True,
-                       controller_error_flag=True)
+    hb5 = od.Heartbeat(
+        0x800, 8, trajectory_done=True, motor_error_flag=True, controller_error_flag=True
+    )
     assert bytes(od.encode_heartbeat(0, hb5, fw=V5).data) == bytes.fromhex("0008000008010081")
 
 
