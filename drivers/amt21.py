@@ -33,7 +33,7 @@ from enum import IntEnum
 
 import serial
 
-from drivers.base import DeviceBase, Sample, Stamped, Tap, TimeFn
+from drivers.base import SERIAL_ERRORS, DeviceBase, Sample, Stamped, Tap, TimeFn
 from drivers.errors import DeviceTimeoutError, LinkLostError, ProtocolError
 
 __all__ = [
@@ -307,7 +307,7 @@ class Position:
         return self.count * (2.0 * math.pi) / (1 << self.bits)
 
 
-_SERIAL_ERRORS = (serial.SerialException, OSError)
+_SERIAL_ERRORS = SERIAL_ERRORS
 
 
 def _close_quietly(port: serial.Serial) -> None:

@@ -21,7 +21,20 @@ from dataclasses import dataclass
 from types import TracebackType
 from typing import Generic, Self, TypeVar
 
+import serial
+
 from drivers.errors import LinkLostError
+
+try:  # POSIX: tcflush/tcsetattr on a vanished tty raise termios.error, not OSError
+    import termios
+
+    _TERMIOS_ERRORS: tuple[type[Exception], ...] = (termios.error,)
+except ImportError:  # pragma: no cover - Windows
+    _TERMIOS_ERRORS = ()
+
+#: What a pyserial port can raise when the device or adapter is gone; drivers translate these
+#: into :class:`~drivers.errors.LinkLostError`.
+SERIAL_ERRORS: tuple[type[Exception], ...] = (serial.SerialException, OSError, *_TERMIOS_ERRORS)
 
 #: Traffic tap: called with ``("tx", obj)`` / ``("rx", obj)`` for every CAN frame or serial chunk
 #: the driver moves. It must be cheap; it runs on the caller's (control) thread.

@@ -37,7 +37,7 @@ from typing import Literal
 
 import serial
 
-from drivers.base import DeviceBase, Sample, Stamped, Tap, TimeFn
+from drivers.base import SERIAL_ERRORS, DeviceBase, Sample, Stamped, Tap, TimeFn
 from drivers.errors import LinkLostError, ProtocolError
 
 __all__ = [
@@ -803,7 +803,7 @@ def rad_s_from_erpm(erpm: float, pole_pairs: int) -> float:
 # ---------------------------------------------------------------------------------------------
 # Device class
 
-_SERIAL_ERRORS = (serial.SerialException, OSError)
+_SERIAL_ERRORS = SERIAL_ERRORS
 
 
 def _close_quietly(port: serial.Serial) -> None:

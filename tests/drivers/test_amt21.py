@@ -1,0 +1,253 @@
+"""AMT21 codec (check bits, golden bytes) and Amt21Bus against scripted encoders on a pty."""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from collections.abc import Callable, Iterator
+
+import pytest
+import serial
+from _drivers_support import FUZZ, FakeAmt21, read_fd, wait_until
+from conftest import Resources
+from hypothesis import given
+from hypothesis import strategies as st
+
+from drivers import DeviceTimeoutError, DriverError, LinkLostError, ProtocolError
+from drivers import amt21 as a
+
+PtyFactory = Callable[..., tuple[int, serial.Serial]]
+
+# -- codec --------------------------------------------------------------------------------------
+
+
+def test_golden_position_reply() -> None:  # PROTOCOLS.md, measured
+    assert a.encode_word(0x1234) == 0x9234
+    assert a.encode_position_reply(0x1234, 14) == bytes.fromhex("34 92")
+    assert a.decode_position_reply(bytes.fromhex("34 92"), 14) == 0x1234
+
+
+def test_check_bits_definition() -> None:
+    # K0 = !(b0^b2^...^b12), K1 = !(b1^b3^...^b13), straight from the datasheet wording.
+    for data in (0, 1, 2, 0x3FFF, 0x2AAA, 0x1555, 0x1234):
+        bits = [(data >> i) & 1 for i in range(14)]
+        k0 = 1 ^ (sum(bits[0::2]) & 1)
+        k1 = 1 ^ (sum(bits[1::2]) & 1)
+        assert a.encode_word(data) == data | k0 << 14 | k1 << 15
+
+
+def test_every_value_round_trips_and_every_single_bit_flip_is_caught() -> None:
+    for data in range(0, 1 << 14, 7):
+        reply = a.encode_position_reply(data, 14)
+        assert a.decode_position_reply(reply, 14) == data
+        word = reply[0] | reply[1] << 8
+        for bit in range(16):
+            assert not a.check_bits_ok(word ^ (1 << bit))
+
+
+def test_12_bit_parts_use_bits_13_to_2() -> None:
+    reply = a.encode_position_reply(4095, 12)
+    assert (reply[0] | reply[1] << 8) & 0x3FFF == 4095 << 2
+    assert a.decode_position_reply(reply, 12) == 4095
+    with pytest.raises(ValueError):
+        a.encode_position_reply(4096, 12)
+
+
+@pytest.mark.parametrize(
+    ("turns", "data"), [(0, 0), (1, 1), (-1, 0x3FFF), (8191, 0x1FFF), (-8192, 0x2000)]
+)
+def test_turns_are_14_bit_signed(turns: int, data: int) -> None:
+    reply = a.encode_turns_reply(turns)
+    assert (reply[0] | reply[1] << 8) & 0x3FFF == data
+    assert a.decode_turns_reply(reply) == turns
+
+
+def test_requests() -> None:
+    assert a.encode_position_request() == b"\x54"
+    assert a.encode_turns_request(0x54) == b"\x55"
+    assert a.encode_set_zero(0x54) == b"\x56\x5e"
+    assert a.encode_reset(0x54) == b"\x56\x75"
+    assert a.decode_request(0x55) == a.Request(0x54, a.Command.TURNS)
+    assert a.decode_request(b"\x54") == a.Request(0x54, a.Command.POSITION)
+    assert a.decode_extended_request(b"\x56\x5e") == a.Request(
+        0x54, a.Command.EXTENDED, a.ExtendedCommand.SET_ZERO
+    )
+    with pytest.raises(ProtocolError, match="undefined command"):
+        a.decode_request(0x57)
+    with pytest.raises(ProtocolError, match="unknown extended"):
+        a.decode_extended_request(b"\x56\x00")
+    with pytest.raises(ValueError, match="low bits"):
+        a.encode_position_request(0x55)
+
+
+def test_check_bit_failure_shows_the_bytes() -> None:
+    with pytest.raises(ProtocolError, match=r"check-bit.*bytes: 35 92"):
+        a.decode_position_reply(bytes.fromhex("35 92"))
+
+
+def test_every_two_byte_reply_decodes_or_raises_protocol_error() -> None:
+    ok = 0
+    for word in range(1 << 16):
+        try:
+            a.decode_position_reply(bytes((word & 0xFF, word >> 8)))
+            ok += 1
+        except ProtocolError:
+            pass
+    assert ok == 1 << 14  # exactly one valid word per data value
+
+
+@FUZZ
+@given(data=st.binary(max_size=4), bits=st.sampled_from([12, 14]))
+def test_fuzz_reply_decoders_raise_only_driver_errors(data: bytes, bits: int) -> None:
+    for fn in (
+        lambda d: a.decode_position_reply(d, bits),
+        a.decode_turns_reply,
+        a.decode_extended_request,
+    ):
+        try:
+            fn(data)
+        except DriverError:
+            pass
+
+
+# -- Amt21Bus -----------------------------------------------------------------------------------
+
+
+class FakeClock:
+    def __init__(self) -> None:
+        self.t = 5.0
+
+    def __call__(self) -> float:
+        return self.t
+
+
+@pytest.fixture
+def peer(pty_port: PtyFactory) -> Iterator[tuple[FakeAmt21, serial.Serial]]:
+    master, port = pty_port()
+    fake = FakeAmt21(master, {0x54: 0x1234, 0x58: 100}, bits={0x54: 14, 0x58: 12}, turns={0x54: -3})
+    yield fake, port
+    fake.stop()
+
+
+GIMBAL = a.EncoderSpec(0x54, 14, multi_turn=True, name="gimbal")
+PENDULUM = a.EncoderSpec(0x58, 12, name="pendulum")
+
+
+def test_read_position_and_several_encoders(peer: tuple[FakeAmt21, serial.Serial]) -> None:
+    fake, port = peer
+    clock = FakeClock()
+    with a.Amt21Bus(port, encoders=[GIMBAL, PENDULUM], time_fn=clock, timeout_s=0.5) as bus:
+        pos = bus.read_position()
+        assert pos == a.Position(0x54, 0x1234, 14)
+        assert pos.rad == pytest.approx(0x1234 / 16384 * 2 * math.pi)
+        assert bus.read_all() == {0x54: pos, 0x58: a.Position(0x58, 100, 12)}
+        assert fake.requests == [b"\x54", b"\x54", b"\x58"]
+        s = bus.latest(0x58)
+        assert s is not None and s.t_rx_s == 5.0 and not s.stale
+        clock.t += 0.02
+        s = bus.latest(0x58)
+        assert s is not None and s.stale
+        with pytest.raises(ValueError, match="no encoder at address 0x5c"):
+            bus.read_position(0x5C)
+
+
+def test_split_request_and_receive(peer: tuple[FakeAmt21, serial.Serial]) -> None:
+    _, port = peer
+    with a.Amt21Bus(port, encoders=[GIMBAL], timeout_s=0.5) as bus:
+        bus.send_position_request()
+        # ... the loop does other work here ...
+        assert bus.receive_position().count == 0x1234
+        with pytest.raises(ValueError, match="no position request pending"):
+            bus.receive_position()
+
+
+def test_turns(peer: tuple[FakeAmt21, serial.Serial]) -> None:
+    _, port = peer
+    with a.Amt21Bus(port, encoders=[GIMBAL, PENDULUM], timeout_s=0.5) as bus:
+        assert bus.read_turns() == -3
+        with pytest.raises(ValueError, match="not a multi-turn"):
+            bus.read_turns(0x58)
+
+
+def test_echo_is_discarded_and_checked(pty_port: PtyFactory) -> None:
+    master, port = pty_port()
+    fake = FakeAmt21(master, {0x54: 777}, echo=True)
+    try:
+        with a.Amt21Bus(port, echo=True, timeout_s=0.5) as bus:
+            assert bus.read_position().count == 777
+            bus.set_zero()
+            bus.reset()
+            wait_until(lambda: len(fake.requests) == 3)
+            assert fake.requests[1:] == [b"\x56\x5e", b"\x56\x75"]
+            fake.bad_echo = True
+            with pytest.raises(ProtocolError, match="echo 50 does not match request 54"):
+                bus.read_position()
+    finally:
+        fake.stop()
+
+
+def test_check_bit_failure_raises_with_bytes(peer: tuple[FakeAmt21, serial.Serial]) -> None:
+    fake, port = peer
+    with a.Amt21Bus(port, timeout_s=0.5) as bus:
+        fake.corrupt = True
+        with pytest.raises(ProtocolError, match=r"encoder 0x54.*check-bit.*bytes: 35 92"):
+            bus.read_position()
+        assert bus.rx_error_count == 1
+        fake.corrupt = False
+        assert bus.read_position().count == 0x1234
+
+
+def test_missing_reply_times_out(peer: tuple[FakeAmt21, serial.Serial]) -> None:
+    fake, port = peer
+    fake.mute.add(0x54)
+    with a.Amt21Bus(port, timeout_s=0.02) as bus:
+        t0 = time.monotonic()
+        with pytest.raises(DeviceTimeoutError, match="no reply to 0x54 within 0.02 s"):
+            bus.read_position()
+        assert time.monotonic() - t0 < 0.5
+        assert bus.timeout_count == 1
+
+
+def test_partial_reply_is_shown_and_late_bytes_are_flushed(pty_port: PtyFactory) -> None:
+    master, port = pty_port()
+    with a.Amt21Bus(port, timeout_s=0.05) as bus:
+        bus.send_position_request()
+        assert read_fd(master, 1) == b"\x54"
+        os.write(master, b"\x34")
+        with pytest.raises(DeviceTimeoutError, match="got 34"):
+            bus.receive_position()
+        os.write(master, b"\x92")  # the late second byte, and a whole stale reply
+        os.write(master, a.encode_position_reply(1, 14))
+        wait_until(lambda: port.in_waiting == 3)
+        bus.send_position_request()  # drops the leftovers first
+        assert read_fd(master, 1) == b"\x54"
+        os.write(master, a.encode_position_reply(42, 14))
+        assert bus.receive_position().count == 42
+
+
+def test_vanished_peer_is_link_lost(pty_port: PtyFactory, resources: Resources) -> None:
+    master, port = pty_port()
+    with a.Amt21Bus(port, timeout_s=0.05) as bus:
+        resources.close_fd(master)
+        with pytest.raises(LinkLostError):
+            bus.read_position()
+
+
+def test_configuration_errors_close_the_port(pty_port: PtyFactory) -> None:
+    _, port = pty_port()
+    with pytest.raises(ValueError, match="given twice"):
+        a.Amt21Bus(port, encoders=[GIMBAL, GIMBAL])
+    assert not port.is_open
+    _, port2 = pty_port()
+    with pytest.raises(ValueError, match="12 or 14"):
+        a.Amt21Bus(port2, encoders=[a.EncoderSpec(0x54, 10)])
+
+
+def test_close_is_idempotent(pty_port: PtyFactory) -> None:
+    _, port = pty_port()
+    bus = a.Amt21Bus(port)
+    assert not bus.low_latency_enabled and not bus.rs485_enabled
+    bus.close()
+    bus.close()
+    assert not port.is_open
