@@ -40,7 +40,7 @@ def run_metrics(
     cols: Mapping[str, Array],
     peak_ref_nm: float,
     *,
-    sat_band_rad: float = math.radians(3.0),
+    sat_band_rad: float = 0.15,
     rate_deadband: float = 0.05,
 ) -> dict[str, float | None]:
     """Compute the headline metrics of one profile.

@@ -122,6 +122,10 @@ class RunRequest:
                     fault_specs.append(parse_fault(text))
                 except ValueError as err:
                     raise ConfigError(f"command line: --fault = {text!r}: {err}") from err
+        from rig.experiments.laws import control_params
+
+        for c in controllers:
+            control_params(c, rig_prof, exp, str(exp_path))
         use_lockstep = (kind == "mock") and (lockstep if lockstep is not None
                                              else not (view or serve))
         return cls(

@@ -246,6 +246,7 @@ class Session:
         m = self.meas
         row = self.row
         row.fill(math.nan)
+        phase = self.phase  # the phase whose logic runs this tick is the one logged
         try:
             self.backend.read(m)
             self._checks()  # type: ignore[operator]
@@ -262,7 +263,7 @@ class Session:
         # Telemetry row (same layout every tick).
         row[COL["t"]] = t
         row[COL["t_profile"]] = (t - self.t_profile0) if self.t_profile0 is not None else math.nan
-        row[COL["phase"]] = float(self.phase)
+        row[COL["phase"]] = float(phase)
         row[COL["tick"]] = float(k)
         row[COL["gamma"]] = m.gamma
         row[COL["gamma_dot"]] = m.gamma_dot

@@ -1,0 +1,128 @@
+"""The bridge from the experiment runner to the control core, for the single-CMG rig.
+
+:class:`LawAdapter` builds the control parameters (Table I 'exp' column, with the rig profile's
+physical values and limits and the experiment's per-law gains on top), the rig geometry and the
+moment reference, and turns one tick's scalar measurements into one allocation step, exposing
+the outputs as plain floats for the session and the telemetry row.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from rig.config import ExperimentProfile, RigProfile, validate
+from rig.control.geometry import rig_geometry
+from rig.control.laws import make_law
+from rig.control.params import TABLE_I_EXP, ControlParams
+from rig.control.reference import RampHoldSpec, SineSpec, StepSpec, make_reference
+
+_DESCRIPTIONS = {
+    "sw": "static weights, eq. (9)-(18), with the hard limits of eq. (19)",
+    "dsr": "directional singularity-robust law, eq. (21)-(27), with eq. (19)",
+    "sr": "Bedrossian's singularity-robust inverse (baseline), with eq. (19)",
+    "sda": "Ford & Hall's singular direction avoidance (baseline), with eq. (19)",
+}
+
+
+def describe_controllers() -> dict[str, str]:
+    """One line per controller for ``rig list``."""
+    return dict(_DESCRIPTIONS)
+
+
+def control_params(name: str, rig: RigProfile, exp: ExperimentProfile,
+                   source: str = "experiment profile") -> ControlParams:
+    """Table I 'exp' with the rig's physics and limits and the experiment's gains for ``name``.
+
+    Raises:
+        ConfigError: A gain override is unknown or out of range (names ``gains.<law>.<key>``).
+    """
+    base = TABLE_I_EXP.model_dump()
+    base.update(
+        Omega_rad_s=rig.cmg.Omega_rad_s, J_Ws=rig.cmg.J_Ws, J_Ts=rig.cmg.J_Ts,
+        J_Tt=rig.cmg.J_Tt, J_Tg=rig.cmg.J_Tg, u_max_nm=rig.limits.u_max_nm,
+        p_max_w=rig.limits.p_max_w,
+    )
+    overrides = exp.gains.get(name, {})
+    base.update(overrides)
+    return validate(ControlParams, base, f"{source}: gains.{name}")
+
+
+class LawAdapter:
+    """One allocation law on the rig (N = 1, tracked axis +x), fed with scalars.
+
+    Args:
+        name: ``sw``, ``dsr``, ``sr`` or ``sda``.
+        rig: The rig profile.
+        exp: The experiment profile (moment reference, gains).
+    """
+
+    def __init__(self, name: str, rig: RigProfile, exp: ExperimentProfile) -> None:
+        self.name = name
+        self.params = control_params(name, rig, exp, f"experiment {exp.name}")
+        self.geometry = rig_geometry()
+        self.law = make_law(name, self.params, self.geometry)
+        self.state = self.law.new_state()
+        self.result = self.law.result
+        m = exp.moment
+        spec: RampHoldSpec | StepSpec | SineSpec
+        if m.kind == "ramp":
+            spec = RampHoldSpec(rate_nm_s=m.rate_nm_s, peak_nm=m.peak_nm, start_s=m.start_s,
+                                direction=m.direction)
+        elif m.kind == "step":
+            spec = StepSpec(peak_nm=m.peak_nm, start_s=m.start_s, direction=m.direction)
+        else:
+            spec = SineSpec(peak_nm=m.peak_nm, frequency_hz=m.frequency_hz, start_s=m.start_s,
+                            direction=m.direction)
+        self.reference = make_reference(spec)
+        d = np.asarray(m.direction, dtype=float)
+        self.axis = d / np.linalg.norm(d)
+        self._ax = (float(self.axis[0]), float(self.axis[1]), float(self.axis[2]))
+        self.M_ref_vec = np.zeros(3)
+        self.k_gamma = self.params.k_gamma_dot
+        self.reset()
+
+    def params_dump(self) -> dict[str, Any]:
+        """The resolved control parameters, for the manifest."""
+        return self.params.model_dump(mode="json")
+
+    def reset(self) -> None:
+        """Zero the outputs (before a profile starts)."""
+        self.M_ref = 0.0
+        self.gamma_dot_ref = 0.0
+        self.u_cmd = 0.0
+        self.delta_O = self.delta_sat = self.delta_uns = self.delta_SR = 0.0
+        self.w_sat_inv = self.W_uns = 0.0
+        self.limit_active = False
+
+    def step(self, t: float, gamma: float, gamma_dot: float, Omega: float,
+             theta_dot: float = 0.0) -> None:
+        """One allocation step at profile time ``t`` (outputs in the attributes).
+
+        Args:
+            t: Time since the profile started, s.
+            gamma: Gimbal angle, rad (0 at the saturation singularity).
+            gamma_dot: Measured gimbal rate, rad/s.
+            Omega: Measured rotor speed, rad/s.
+            theta_dot: Pendulum rate about +x (0 when held), rad/s.
+        """
+        st = self.state
+        st.t = t
+        st.gamma[0] = gamma
+        st.gamma_dot[0] = gamma_dot
+        st.Omega[0] = Omega
+        st.omega[0] = theta_dot
+        M = self.reference.evaluate(t, self.M_ref_vec)
+        r = self.law.step(st, M)
+        ax, ay, az = self._ax
+        self.M_ref = float(M[0]) * ax + float(M[1]) * ay + float(M[2]) * az
+        self.gamma_dot_ref = float(r.gamma_dot_ref[0])
+        self.u_cmd = float(r.u[0])
+        self.delta_O = r.delta_O
+        self.delta_sat = r.delta_sat
+        self.delta_uns = r.delta_uns
+        self.delta_SR = r.delta_SR
+        self.w_sat_inv = r.w_sat_inv
+        self.W_uns = r.w_uns
+        self.limit_active = r.clipped

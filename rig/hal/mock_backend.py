@@ -1,0 +1,152 @@
+"""The mock backend: the same drivers as on hardware, talking to device simulators.
+
+Only the wire and the hardware are replaced. The ODrive driver gets a python-can ``virtual`` bus
+on the mock rig's unique channel; the VESC and AMT21 drivers get the driver ends of the
+simulators' pty pairs (as :class:`~rig.mock.serial_sim.CountingSerial`, so that a lockstep run can
+wait until every byte has been handled). Behind the simulators the plant of
+:mod:`rig.mock.plant` is advanced by the lockstep clock's hook or, in real time, by the mock
+rig's own thread.
+
+The mock's parameters come from the rig profile's ``[mock]`` table (see
+:class:`~rig.mock.rig.MockRigParams`); what the rig profile already says (Table I inertias, gear
+ratio, the drive's torque limit, node id, firmware, watchdog, pole pairs, encoder address,
+resolution and echo, the loop period) is filled in from it so that the two cannot disagree.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import can
+import numpy as np
+
+from rig.clock import Clock
+from rig.config import RigProfile, validate
+from rig.hal.base import BackendInfo
+from rig.hal.rig_backend import DriverBackend, Transports
+from rig.hal.traffic import TrafficLog
+from rig.mock.rig import MockRig, MockRigParams
+
+
+def _merge(base: dict[str, Any], extra: dict[str, Any]) -> dict[str, Any]:
+    out = copy.deepcopy(base)
+    for k, v in extra.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = _merge(out[k], v)
+        else:
+            out[k] = v
+    return out
+
+
+def mock_params(profile: RigProfile) -> MockRigParams:
+    """The mock rig's parameters: the profile's ``[mock]`` table, tied to the rest of it.
+
+    Raises:
+        ConfigError: The ``[mock]`` table is invalid (names ``mock.<key>``).
+    """
+    p = profile
+    derived: dict[str, Any] = {
+        "tick_s": 1.0 / p.loop.rate_hz,
+        "plant": {
+            "cmg": {"J_Ws": p.cmg.J_Ws, "J_Ts": p.cmg.J_Ts, "J_Tt": p.cmg.J_Tt,
+                    "J_Tg": p.cmg.J_Tg},
+            "gimbal": {"gear_ratio": p.drive.gear_ratio},
+            "rotor": {"pole_pairs": p.esc.pole_pairs},
+        },
+        "odrive": {"node_id": p.drive.node_id, "firmware": p.drive.firmware,
+                   "torque_limit_nm": p.drive.motor_torque_max_nm,
+                   "watchdog_timeout_s": p.drive.watchdog_timeout_s},
+        "encoders": {
+            "echo": p.encoder.echo,
+            "encoders": [{"address": p.encoder.gimbal_address, "bits": p.encoder.bits,
+                          "measures": "gimbal",
+                          "offset_rad": -p.encoder.direction * p.encoder.angle_offset_rad,
+                          "direction": p.encoder.direction}]
+            + ([{"address": p.encoder.pendulum_address, "bits": p.encoder.bits,
+                 "measures": "pendulum"}] if p.encoder.pendulum_address is not None else []),
+        },
+    }
+    # The user's [mock] table wins where it says something (e.g. a different initial state).
+    data = _merge(derived, p.mock)
+    return validate(MockRigParams, data, "rig profile: mock")
+
+
+class MockBackend(DriverBackend):
+    """:class:`DriverBackend` whose links lead to a :class:`~rig.mock.rig.MockRig`.
+
+    Args:
+        profile: The rig profile.
+        clock: Lockstep (deterministic; the plant advances in the clock's hook) or real time.
+        traffic: Traffic log, or None.
+        seed: Seed of the simulators' noise.
+        faults: Faults to inject (:class:`~rig.mock.faults.FaultSpec`).
+        lockstep: True with a lockstep clock.
+    """
+
+    kind = "mock"
+
+    def __init__(self, profile: RigProfile, clock: Clock, traffic: TrafficLog | None = None, *,
+                 seed: int = 0, faults: Sequence[Any] = (), lockstep: bool = True) -> None:
+        # In lockstep, wall-clock waits do not matter; only a wedged simulator should time out.
+        super().__init__(profile, clock, traffic,
+                         encoder_timeout_s=0.5 if lockstep else None)
+        self.params = mock_params(profile)
+        self.seed = seed
+        self.faults = list(faults)
+        self.lockstep = lockstep
+        self.mock: MockRig | None = None
+
+    @property
+    def info(self) -> BackendInfo:
+        """What this backend is."""
+        return BackendInfo(
+            kind="mock",
+            description=("real drivers on a virtual CAN bus and pty pairs, byte-exact ODrive/"
+                         "VESC/AMT21 simulators, CMG-on-pendulum physics"),
+            details={"seed": str(self.seed)},
+        )
+
+    def _open_transports(self) -> Transports:
+        mock = MockRig(self.params, seed=self.seed, clock=self.clock, faults=self.faults)
+        self.mock = mock
+        mock.start()
+        p = self.profile
+        bus = can.Bus(interface="virtual", channel=mock.can_channel)
+        esc = mock.open_port("vesc", baudrate=p.esc.baudrate, timeout=0)
+        enc = mock.open_port("encoder", baudrate=p.encoder.baudrate, timeout=0)
+        return Transports(bus=bus, esc_port=esc, encoder_port=enc)
+
+    def read(self, m: Any) -> None:
+        """As on hardware, after checking the simulators' threads."""
+        mock = self.mock
+        if mock is not None:
+            mock.check()
+        super().read(m)
+
+    def fill_truth(self, row: np.ndarray) -> None:
+        """Write the plant's truth into the telemetry row (mock only)."""
+        from rig.experiments.session import COL
+
+        mock = self.mock
+        if mock is None:
+            return
+        tr = mock.truth()
+        row[COL["gamma_true"]] = tr.gamma
+        row[COL["gamma_dot_true"]] = tr.gamma_dot
+        row[COL["Omega_true"]] = tr.Omega
+        row[COL["M_true"]] = float(tr.moment_nm[0])
+
+    def _do_close(self) -> None:
+        try:
+            super()._do_close()
+        finally:
+            if self.mock is not None:
+                self.mock.close()
+
+    def start_angle(self, gamma_rad: float) -> None:
+        """Put the (resting) gimbal at ``gamma_rad`` before the run (tests, demos)."""
+        if self.mock is not None and math.isfinite(gamma_rad):
+            self.mock.set_state(gamma=gamma_rad)
