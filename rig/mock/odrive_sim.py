@@ -175,18 +175,27 @@ class SimBus(VirtualBus):
         return None, False
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        """Deliver ``msg`` to every other bus on the channel."""
+        """Deliver ``msg`` to every other bus on the channel.
+
+        The first receiver gets ``msg`` itself (the simulator never reuses a sent message),
+        every further receiver a copy.
+        """
         self._check_if_open()
-        data = bytes(msg.data)
+        first = True
         for q in list(self.channel):
             if q is self.queue:
                 continue
-            copy = can.Message(
-                timestamp=msg.timestamp, arbitration_id=msg.arbitration_id,
-                is_extended_id=msg.is_extended_id, is_remote_frame=msg.is_remote_frame,
-                is_error_frame=msg.is_error_frame, dlc=msg.dlc, data=data,
-                channel=self.channel_id, is_rx=True,
-            )
+            if first:
+                copy = msg
+                first = False
+            else:
+                copy = can.Message(
+                    timestamp=msg.timestamp, arbitration_id=msg.arbitration_id,
+                    is_extended_id=msg.is_extended_id, is_remote_frame=msg.is_remote_frame,
+                    is_error_frame=msg.is_error_frame, dlc=msg.dlc, data=bytes(msg.data),
+                )
+            copy.channel = self.channel_id
+            copy.is_rx = True
             q.put(copy, block=True, timeout=timeout)
 
 
@@ -254,6 +263,8 @@ class OdriveSim:
         self._bus: SimBus | None = None
         self._kt = plant.k.kt_m
         self._turns_per_rad = plant.k.N / TWO_PI
+        self._torque_lim_param = params.torque_limit_nm
+        self._torque_mode_vel_limit = params.enable_torque_mode_vel_limit
         # Axis and controller state.
         self.axis_state = IDLE
         self.active_errors = 0
@@ -319,7 +330,9 @@ class OdriveSim:
         return self.axis_state == CLOSED_LOOP
 
     def _torque_limit(self) -> float:
-        return min(self.params.torque_limit_nm, self.current_limit_a * self._kt)
+        lim = self.current_limit_a * self._kt
+        t = self._torque_lim_param
+        return t if t < lim else lim
 
     def motor_current(self, h: float) -> float:
         """Run the drive's controller for one sub-step and return the current it asks for [A].
@@ -333,28 +346,34 @@ class OdriveSim:
             return 0.0
         vel = self.plant.x[GAMMA_M_DOT] * self._turns_per_rad
         torque = self.input_torque_nm
-        v_err = 0.0
-        velocity_mode = self.control_mode == VELOCITY_CONTROL
-        if velocity_mode:
-            vel_des = max(-self.vel_limit_rev_s, min(self.vel_limit_rev_s, self.input_vel_rev_s))
+        vel_lim = self.vel_limit_rev_s
+        if self.control_mode == VELOCITY_CONTROL:
+            vel_des = self.input_vel_rev_s
+            if vel_des > vel_lim:
+                vel_des = vel_lim
+            elif vel_des < -vel_lim:
+                vel_des = -vel_lim
             v_err = vel_des - vel
             torque += self.vel_gain * v_err + self.vel_integrator_nm
-        elif self.params.enable_torque_mode_vel_limit:
-            t_max = (self.vel_limit_rev_s - vel) * self.vel_gain
-            t_min = (-self.vel_limit_rev_s - vel) * self.vel_gain
-            torque = max(t_min, min(t_max, torque))
-        lim = self._torque_limit()
-        limited = False
-        if torque > lim:
-            torque, limited = lim, True
-        elif torque < -lim:
-            torque, limited = -lim, True
-        if velocity_mode:
-            if limited:
+            lim = self._torque_limit()
+            if torque > lim or torque < -lim:
+                torque = lim if torque > 0 else -lim
                 self.vel_integrator_nm *= 0.99
             else:
                 self.vel_integrator_nm += self.vel_integrator_gain * h * v_err
         else:
+            if self._torque_mode_vel_limit:
+                t_max = (vel_lim - vel) * self.vel_gain
+                t_min = (-vel_lim - vel) * self.vel_gain
+                if torque > t_max:
+                    torque = t_max
+                elif torque < t_min:
+                    torque = t_min
+            lim = self._torque_limit()
+            if torque > lim:
+                torque = lim
+            elif torque < -lim:
+                torque = -lim
             self.vel_integrator_nm = 0.0
         self.torque_setpoint_nm = torque
         return torque / self._kt

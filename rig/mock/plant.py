@@ -452,16 +452,6 @@ class Electrical(NamedTuple):
     limited: bool
 
 
-def _headroom(i: float, r: float, emf: float, v_max: float) -> float:
-    """Limit a current so that |R·i + emf| ≤ v_max, never reversing it (reduces |i| only)."""
-    v = r * i + emf
-    if v > v_max and i > 0:
-        return max(0.0, (v_max - emf) / r)
-    if v < -v_max and i < 0:
-        return min(0.0, (-v_max - emf) / r)
-    return i
-
-
 def electrical(
     x: State, motor_current_a: float, rotor_current_a: float, params: PlantConstants,
     rotor_locked: bool = False,
@@ -473,7 +463,7 @@ def electrical(
     supply can give (its current limit, or its maximum-power point) both currents are scaled by
     the same factor until it fits. Regenerated power (P < 0) is dumped (brake resistor): the bus
     stays at V_s. Then each motor's current is limited by the voltage headroom
-    |R·i + Kt·ω| ≤ max_duty·V.
+    |R·i + Kt·ω| ≤ max_duty·V, reducing |i| only (never reversing it).
 
     Args:
         x: Plant state (uses γ̇_m and Ω).
@@ -486,14 +476,16 @@ def electrical(
         The actual currents and bus figures.
     """
     k = params
-    w_m = k.N * x[GAMMA_M_DOT]
-    w_r = 0.0 if rotor_locked else x[OMEGA]
     i_m, i_r = motor_current_a, rotor_current_a
-    emf_m, emf_r = k.kt_m * w_m, k.kt_r * w_r
+    if i_m == 0.0 and i_r == 0.0:
+        return Electrical(0.0, 0.0, k.V_s, 0.0, 0.0, 0.0, False)
+    emf_m = k.kt_m * k.N * x[GAMMA_M_DOT]
+    emf_r = 0.0 if rotor_locked else k.kt_r * x[OMEGA]
+    R_m, R_r = k.R_m, k.R_r
     limited = False
     v_bus = k.V_s
     if k.supply:
-        a = k.R_m * i_m * i_m + k.R_r * i_r * i_r
+        a = R_m * i_m * i_m + R_r * i_r * i_r
         b = emf_m * i_m + emf_r * i_r
         p = a + b
         if p > k.P_allow:
@@ -502,21 +494,37 @@ def electrical(
                 sc = (-b + math.sqrt(b * b + 4.0 * a * k.P_allow)) / (2.0 * a)
             else:
                 sc = k.P_allow / b
-            sc = min(1.0, max(0.0, sc))
+            sc = 1.0 if sc > 1.0 else (0.0 if sc < 0.0 else sc)
             i_m *= sc
             i_r *= sc
             p = k.P_allow
         if p > 0 and k.R_s > 0:
-            v_bus = 0.5 * (k.V_s + math.sqrt(max(0.0, k.V_s * k.V_s - 4.0 * k.R_s * p)))
+            disc = k.V_s * k.V_s - 4.0 * k.R_s * p
+            v_bus = 0.5 * (k.V_s + math.sqrt(disc if disc > 0 else 0.0))
     v_max = k.duty * v_bus
-    j_m = _headroom(i_m, k.R_m, emf_m, v_max)
-    j_r = _headroom(i_r, k.R_r, emf_r, v_max)
-    if j_m != i_m or j_r != i_r:
+    # Voltage headroom, motor by motor.
+    v_m = R_m * i_m + emf_m
+    if v_m > v_max and i_m > 0:
+        i_m = max(0.0, (v_max - emf_m) / R_m)
+        v_m = R_m * i_m + emf_m
         limited = True
-    p_m = (k.R_m * j_m + emf_m) * j_m
-    p_r = (k.R_r * j_r + emf_r) * j_r
-    i_od, i_ve = p_m / v_bus, p_r / v_bus
-    return Electrical(j_m, j_r, v_bus, max(0.0, i_od + i_ve), i_od, i_ve, limited)
+    elif v_m < -v_max and i_m < 0:
+        i_m = min(0.0, (-v_max - emf_m) / R_m)
+        v_m = R_m * i_m + emf_m
+        limited = True
+    v_r = R_r * i_r + emf_r
+    if v_r > v_max and i_r > 0:
+        i_r = max(0.0, (v_max - emf_r) / R_r)
+        v_r = R_r * i_r + emf_r
+        limited = True
+    elif v_r < -v_max and i_r < 0:
+        i_r = min(0.0, (-v_max - emf_r) / R_r)
+        v_r = R_r * i_r + emf_r
+        limited = True
+    i_od = v_m * i_m / v_bus
+    i_ve = v_r * i_r / v_bus
+    i_bus = i_od + i_ve
+    return Electrical(i_m, i_r, v_bus, i_bus if i_bus > 0 else 0.0, i_od, i_ve, limited)
 
 
 @dataclass(slots=True)
@@ -617,7 +625,10 @@ def rk4_step(x: State, u: PlantInput, h: float, k: PlantConstants, t: float = 0.
     ])
 
 
-def _rk4_held_rigid(x: State, u: PlantInput, h: float, k: PlantConstants) -> State:
+def _rk4_held_rigid(
+    x: State, motor_torque_nm: float, rotor_torque_nm: float, rotor_locked: bool, h: float,
+    k: PlantConstants,
+) -> State:
     """:func:`rk4_step` specialised to a held pendulum and a rigid gear (the default rig).
 
     The gimbal and rotor then decouple into two independent velocity ODEs, so this does the
@@ -627,7 +638,7 @@ def _rk4_held_rigid(x: State, u: PlantInput, h: float, k: PlantConstants) -> Sta
     hh = 0.5 * h
     h6 = h / 6.0
     # Gimbal: γ̈ = (N τ_m − b γ̇ − F tanh(γ̇/v)) / J_g.
-    drive = k.N * u.motor_torque_nm
+    drive = k.N * motor_torque_nm
     b, F, v, J = k.b_g, k.F_g, k.v_g, k.J_g
     tanh = math.tanh
     w1 = x[GAMMA_DOT]
@@ -641,10 +652,10 @@ def _rk4_held_rigid(x: State, u: PlantInput, h: float, k: PlantConstants) -> Sta
     g = x[GAMMA] + h6 * (w1 + 2.0 * w2 + 2.0 * w3 + w4)
     gd = w1 + h6 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
     # Rotor: Ω̇ = (τ_r − b Ω − F tanh(Ω/v)) / J_Ws.
-    if u.rotor_locked:
+    if rotor_locked:
         phi, om = x[PHI], 0.0
     else:
-        tr = u.rotor_torque_nm
+        tr = rotor_torque_nm
         b, F, v, J = k.b_r, k.F_r, k.v_r, k.J_Ws
         o1 = x[OMEGA]
         c1 = (tr - b * o1 - F * tanh(o1 / v)) / J
@@ -677,7 +688,7 @@ class Plant:
         self.rotor_locked = False
         self.pendulum_torque_nm = 0.0
         self._fast = self.k.held and not self.k.backlash
-        self.u = ZERO_INPUT
+        self._tau = (0.0, 0.0)
         self.elec = electrical(self.x, 0.0, 0.0, self.k)
 
     def step(self, h: float, motor_current_a: float, rotor_current_a: float) -> None:
@@ -689,20 +700,27 @@ class Plant:
             rotor_current_a: Rotor motor current demanded by the VESC.
         """
         k = self.k
-        e = electrical(self.x, motor_current_a, rotor_current_a, k, self.rotor_locked)
+        locked = self.rotor_locked
+        e = electrical(self.x, motor_current_a, rotor_current_a, k, locked)
         self.elec = e
-        u = PlantInput(k.kt_m * e.motor_current_a, k.kt_r * e.rotor_current_a,
-                       self.rotor_locked, self.pendulum_torque_nm)
-        self.u = u
-        if self._fast and u.pendulum_torque_nm == 0.0:
-            self.x = _rk4_held_rigid(self.x, u, h, k)
+        tau_m = k.kt_m * e.motor_current_a
+        tau_r = k.kt_r * e.rotor_current_a
+        self._tau = (tau_m, tau_r)
+        if self._fast and self.pendulum_torque_nm == 0.0:
+            self.x = _rk4_held_rigid(self.x, tau_m, tau_r, locked, h, k)
         else:
+            u = PlantInput(tau_m, tau_r, locked, self.pendulum_torque_nm)
             self.x = rk4_step(self.x, u, h, k, self.t)
-            if self.rotor_locked:
+            if locked:
                 x = list(self.x)
                 x[OMEGA] = 0.0
                 self.x = tuple(x)  # type: ignore[assignment]
         self.t += h
+
+    @property
+    def last_input(self) -> PlantInput:
+        """The inputs of the last step (actual torques after the electrics)."""
+        return PlantInput(self._tau[0], self._tau[1], self.rotor_locked, self.pendulum_torque_nm)
 
     def set_state(self, **values: float) -> None:
         """Overwrite named state entries (``theta``, ``gamma``, ``Omega`` ...), for tests.
@@ -728,7 +746,8 @@ class Plant:
 
     def truth(self) -> Truth:
         """Snapshot of the plant (accelerations from :func:`dynamics` at the current state)."""
-        k, x, u, e = self.k, self.x, self.u, self.elec
+        k, x, e = self.k, self.x, self.elec
+        u = self.last_input
         xd = dynamics(self.t, x, u, k)
         if k.backlash:
             tau_g = _gear_torque(k, x)

@@ -105,6 +105,7 @@ class PtySim:
         tty.setraw(self._slave)
         self.path = os.ttyname(self._slave)
         self._wake_r, self._wake_w = os.pipe()
+        self._handled = threading.Condition(threading.Lock())
         self._stop = False
         self._thread: threading.Thread | None = None
         self._closed = False
@@ -177,12 +178,17 @@ class PtySim:
                     continue
                 with self.lock:
                     out = self.handle(data)
-                    if out:
-                        self.produced += len(out)
-                        self._write_all(out)
+                    # Count before writing: once the driver sees the reply, the counts are final.
+                    self.produced += len(out)
                     self.consumed += len(data)
+                    if out:
+                        self._write_all(out)
+                with self._handled:
+                    self._handled.notify_all()
         except BaseException as err:  # stored and raised by the rig's check()
             self.error = err
+            with self._handled:
+                self._handled.notify_all()
 
     def _write_all(self, data: bytes) -> None:
         view = memoryview(data)
@@ -202,6 +208,8 @@ class PtySim:
             return True
         if self.consumed != port.write_count:
             return False
+        if port.consumed_count == self.produced:
+            return True  # everything produced was already read: nothing can be waiting
         try:
             waiting = port.in_waiting
         except (OSError, serial.SerialException):
@@ -217,20 +225,29 @@ class PtySim:
             HardwareError: The reader thread failed.
         """
         deadline = time.monotonic() + timeout_s
-        spins = 0
         while not self.settled_with(port):
             if self.error is not None:
                 raise HardwareError(f"mock {self.name}: simulator thread failed: "
                                     f"{self.error!r}") from self.error
-            if time.monotonic() > deadline:
+            left = deadline - time.monotonic()
+            if left <= 0:
                 raise SettleTimeoutError(
                     f"mock {self.name} on {self.path}: not settled within {timeout_s} s "
                     f"(driver wrote {port.write_count} B, simulator consumed {self.consumed} B; "
                     f"simulator produced {self.produced} B, driver read {port.read_count} B + "
                     f"discarded {port.discarded_count} B + {_waiting(port)} B waiting)"
                 )
-            spins += 1
-            time.sleep(0 if spins < 50 else 2e-5)
+            if self.consumed != port.write_count:
+                # The simulator has not handled every request yet: wait for its next handle().
+                with self._handled:
+                    if self.consumed != port.write_count and self.error is None:
+                        self._handled.wait(min(left, 0.01))
+            else:
+                # Every request handled; the reply is on its way through the pty.
+                try:
+                    select.select([port.fileno()], [], [], min(left, 0.0002))
+                except (OSError, ValueError):
+                    return
 
 
 def _waiting(port: CountingSerial) -> int | str:

@@ -118,6 +118,9 @@ class VescSim(PtySim):
         self.target_duty = 0.0
         self._i_term = 0.0
         self._prev_err = 0.0
+        self._kp20 = params.speed_kp / 20.0
+        self._ki20 = params.speed_ki / 20.0
+        self._kd20 = params.speed_kd / 20.0
         self.last_reset_s = 0.0
         self.timed_out = False
         self.fault = 0
@@ -134,23 +137,28 @@ class VescSim(PtySim):
 
     def rotor_current(self, h: float) -> float:
         """Run the ESC's control for one sub-step; return the motor current it asks for [A]."""
-        p = self.params
         if self.fault:
             self.current_request_a = 0.0
             return 0.0
-        omega = self.plant.x[OMEGA]
         mode = self.mode
+        p = self.params
         if self.timed_out:
             mode = "brake" if p.timeout_brake_current_a > 0 else "released"
+        if mode == "released":
+            self.current_request_a = 0.0
+            return 0.0
+        omega = self.plant.x[OMEGA]
         i = 0.0
         if mode == "rpm":
-            erpm = omega * self._erpm_per_rad_s
-            err = self.target_erpm - erpm
-            p_term = err * p.speed_kp / 20.0
-            self._i_term = max(-1.0, min(1.0, self._i_term + err * p.speed_ki * h / 20.0))
-            d_term = (err - self._prev_err) * p.speed_kd / (20.0 * h) if h > 0 else 0.0
+            err = self.target_erpm - omega * self._erpm_per_rad_s
+            i_term = self._i_term + err * self._ki20 * h
+            i_term = 1.0 if i_term > 1.0 else (-1.0 if i_term < -1.0 else i_term)
+            self._i_term = i_term
+            out = err * self._kp20 + i_term
+            if h > 0:
+                out += (err - self._prev_err) * self._kd20 / h
             self._prev_err = err
-            out = max(-1.0, min(1.0, p_term + self._i_term + d_term))
+            out = 1.0 if out > 1.0 else (-1.0 if out < -1.0 else out)
             i = out * p.current_max_a
         elif mode == "current":
             i = self.target_current_a
@@ -162,18 +170,21 @@ class VescSim(PtySim):
             k = self.plant.k
             v = self.target_duty * self.plant.elec.bus_voltage_v
             i = (v - k.kt_r * omega) / k.R_r
-        i = max(p.current_min_a, min(p.current_max_a, i))
-        i = self._input_limit(i, omega)
-        self.current_request_a = i
-        return i
-
-    def _input_limit(self, i: float, omega: float) -> float:
+        if i > p.current_max_a:
+            i = p.current_max_a
+        elif i < p.current_min_a:
+            i = p.current_min_a
+        # Input current limit: i ≤ I_in,max·V / |R·i + Kt·ω| (one fixed-point step).
         k = self.plant.k
         v_motor = abs(k.R_r * i + k.kt_r * omega)
-        if v_motor <= 1e-9:
-            return i
-        i_max = self.params.in_current_max_a * self.plant.elec.bus_voltage_v / v_motor
-        return math.copysign(min(abs(i), i_max), i)
+        if v_motor > 1e-9:
+            i_max = p.in_current_max_a * self.plant.elec.bus_voltage_v / v_motor
+            if i > i_max:
+                i = i_max
+            elif i < -i_max:
+                i = -i_max
+        self.current_request_a = i
+        return i
 
     # -- time-driven behaviour ---------------------------------------------------------------
 

@@ -1,0 +1,137 @@
+"""Benchmark: the mock rig in lockstep, driven through the real drivers by a do-nothing controller.
+
+Each 2 ms tick (500 Hz): advance the lockstep clock (plant sub-steps, cyclic CAN frames), poll the
+ODrive (drain the virtual bus), read the gimbal encoder (request → pty → simulator thread →
+reply), send a zero torque; every 10 ticks (50 Hz) send a selective VESC poll, settle, and decode
+the reply. Prints simulated seconds per wall second and the per-tick cost of each part.
+
+    python benchmarks/bench_mock.py [--seconds 10] [--substeps 8] [--free] [--profile]
+"""
+
+from __future__ import annotations
+
+import argparse
+import cProfile
+import gc
+import pstats
+import statistics
+import time
+
+import can
+
+from drivers.amt21 import Amt21Bus
+from drivers.odrive_can import AxisState, OdriveCan
+from drivers.vesc_uart import ValuesField, VescUart
+from rig.clock import LockstepClock
+from rig.mock import MockRig, MockRigParams
+from rig.mock.plant import InitialState, PendulumParams, PlantParams
+
+MASK = ValuesField.RPM | ValuesField.CURRENT_MOTOR | ValuesField.V_IN | ValuesField.FAULT
+
+
+def run(seconds: float, substeps: int, free: bool) -> dict[str, float]:
+    tick = 0.002
+    params = MockRigParams(
+        plant=PlantParams(initial=InitialState(omega_rad_s=419.0, gamma_rad=3.14159),
+                          pendulum=PendulumParams(held=not free)),
+        substeps=substeps,
+    )
+    clock = LockstepClock()
+    rig = MockRig(params, seed=1, clock=clock).start()
+    bus = can.Bus(interface="virtual", channel=rig.can_channel)
+    odrive = OdriveCan(bus, 0, time_fn=clock.now)
+    vesc = VescUart(rig.open_port("vesc", baudrate=115200, timeout=0), pole_pairs=7,
+                    time_fn=clock.now)
+    enc = Amt21Bus(rig.open_port("encoder", baudrate=2_000_000), time_fn=clock.now,
+                   timeout_s=0.2)
+    try:
+        odrive.set_input_torque(0.0)
+        odrive.set_axis_state(AxisState.CLOSED_LOOP_CONTROL)
+        vesc.send_speed_rad_s(419.0)
+        n = round(seconds / tick)
+        t_adv = t_can = t_enc = t_vesc = 0.0
+        per_tick: list[float] = []
+        gc.collect()
+        gc.freeze()
+        pc = time.perf_counter
+        w_start = pc()
+        t = 0.0
+        for k in range(n):
+            w0 = pc()
+            t = (k + 1) * tick
+            clock.sleep_until(t)
+            w1 = pc()
+            odrive.poll()
+            odrive.set_input_torque(0.0)
+            w2 = pc()
+            enc.read_position()
+            w3 = pc()
+            if k % 10 == 0:
+                vesc.request_values_selective(MASK)
+                rig.settle()
+                vesc.poll()
+            vesc.service()
+            w4 = pc()
+            t_adv += w1 - w0
+            t_can += w2 - w1
+            t_enc += w3 - w2
+            t_vesc += w4 - w3
+            per_tick.append(w4 - w0)
+        wall = pc() - w_start
+        gc.unfreeze()
+        truth = rig.truth()
+        rig.check()
+        us = 1e6 / n
+        return {
+            "ticks": n,
+            "sim_s": n * tick,
+            "wall_s": wall,
+            "realtime_factor": n * tick / wall,
+            "tick_us_mean": wall * us,
+            "tick_us_p50": statistics.median(per_tick) * 1e6,
+            "tick_us_p99": sorted(per_tick)[int(0.99 * n)] * 1e6,
+            "advance_us": t_adv * us,
+            "  plant_us": rig.time_plant_s * us,
+            "  devices_us": rig.time_devices_s * us,
+            "  settle_us": rig.time_settle_s * us,
+            "can_us": t_can * us,
+            "encoder_us": t_enc * us,
+            "vesc_us": t_vesc * us,
+            "odrive_frames_per_tick": rig.odrive.frames_sent / n,
+            "Omega_end": truth.Omega,
+        }
+    finally:
+        odrive.close()
+        vesc.close()
+        enc.close()
+        rig.close()
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=10.0, help="simulated seconds")
+    ap.add_argument("--substeps", type=int, default=8, help="RK4 sub-steps per 2 ms tick")
+    ap.add_argument("--free", action="store_true", help="free pendulum (general RK4 path)")
+    ap.add_argument("--profile", action="store_true", help="cProfile the run")
+    args = ap.parse_args()
+    if args.profile:
+        prof = cProfile.Profile()
+        prof.enable()
+    r = run(args.seconds, args.substeps, args.free)
+    if args.profile:
+        prof.disable()
+        pstats.Stats(prof).sort_stats("tottime").print_stats(25)
+    mode = "free pendulum" if args.free else "held pendulum"
+    print(f"mock rig, lockstep, 500 Hz, {args.substeps} RK4 sub-steps/tick, {mode}")
+    print(f"  {r['sim_s']:.1f} simulated s in {r['wall_s']:.2f} wall s: "
+          f"{r['realtime_factor']:.1f}x real time (goal >= 10x)")
+    print("  per tick (us):")
+    for key in ("tick_us_mean", "tick_us_p50", "tick_us_p99", "advance_us", "  plant_us",
+                "  devices_us", "  settle_us", "can_us", "encoder_us", "vesc_us"):
+        print(f"    {key:<16} {r[key]:8.1f}")
+    print(f"  ODrive frames sent per tick: {r['odrive_frames_per_tick']:.2f}; "
+          f"Omega at the end {r['Omega_end']:.1f} rad/s")
+
+
+if __name__ == "__main__":
+    main()
