@@ -1,0 +1,155 @@
+"""Profiles: every shipped file validates; bad values give one line naming file, key and range."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from typer.testing import CliRunner
+
+from rig.cli import app
+from rig.config import (
+    PROFILES_DIR,
+    ExperimentProfile,
+    RigProfile,
+    load_experiment,
+    load_rig,
+    read_toml,
+    validate,
+)
+from rig.errors import ConfigError
+
+
+@pytest.mark.parametrize("path", sorted(PROFILES_DIR.glob("*.toml")), ids=lambda p: p.name)
+def test_every_shipped_profile_validates(path: Path) -> None:
+    data = read_toml(path)
+    if path.stem.startswith("rig"):
+        validate(RigProfile, data, str(path))
+    else:
+        data.setdefault("name", path.stem)
+        validate(ExperimentProfile, data, str(path))
+
+
+def test_paper_values_in_the_shipped_profiles() -> None:
+    rig, _ = load_rig("mock")
+    assert (rig.cmg.Omega_rad_s, rig.cmg.J_Ws, rig.cmg.J_Ts, rig.cmg.J_Tt, rig.cmg.J_Tg) == (
+        419.0, 0.02, 0.04, 0.0224, 0.0397)
+    assert (rig.limits.u_max_nm, rig.limits.p_max_w, rig.loop.rate_hz) == (10.0, 150.0, 500.0)
+    pi, _ = load_experiment("pi")
+    half, _ = load_experiment("pi-half")
+    assert pi.start_angle_rad == pytest.approx(3.141592653589793)
+    assert half.start_angle_rad == pytest.approx(1.5707963267948966)
+    for e in (pi, half):
+        assert (e.moment.kind, e.moment.rate_nm_s, e.moment.peak_nm) == ("ramp", 280.0, 10.0)
+        assert e.controllers == ["sw", "dsr"]
+
+
+def _write(tmp_path: Path, text: str, name: str = "rig-bad.toml") -> Path:
+    p = tmp_path / name
+    p.write_text(text, encoding="utf-8")
+    return p
+
+
+@pytest.mark.parametrize(
+    ("text", "expected"),
+    [
+        ("[limits]\nu_max_nm = 25.0\n", "key limits.u_max_nm = 25.0"),
+        ("[limits]\nu_max_nm = 'ten'\n", "key limits.u_max_nm = 'ten'"),
+        ("[cmg]\nJ_Tg = -0.1\n", "key cmg.J_Tg = -0.1: Input should be greater than 0"),
+        ("[loop]\nrate_hz = 3000\n", "key loop.rate_hz = 3000.0: the period"),
+        ("[esc]\npoll_rate_hz = 300\n", "key esc.poll_rate_hz = 300.0: must divide"),
+        ("[drive]\nnode = 3\n", "unknown key drive.node (allowed: bitrate"),
+        ("[drive]\nnode_id = 64\n", "key drive.node_id = 64: Input should be less than or equal to 63"),
+        ("limitz = 1\n", "unknown key limitz"),
+        ("[encoder]\ngimbal_address = 0x55\n", "must be a multiple of 4"),
+        ("this is = not toml [", "not valid TOML"),
+    ],
+)
+def test_bad_rig_profile_one_line(tmp_path: Path, text: str, expected: str) -> None:
+    path = _write(tmp_path, text)
+    with pytest.raises(ConfigError) as info:
+        load_rig(str(path))
+    msg = str(info.value)
+    assert "\n" not in msg
+    assert msg.startswith(str(path))
+    assert expected in msg
+
+
+def test_missing_key_in_experiment(tmp_path: Path) -> None:
+    path = _write(tmp_path, "duration_s = 3.0\n", "exp.toml")
+    with pytest.raises(ConfigError, match=r"exp.toml: key start_angle_rad is missing"):
+        load_experiment(str(path))
+
+
+def test_unknown_controller(tmp_path: Path) -> None:
+    path = _write(tmp_path, "start_angle_rad = 1.0\ncontrollers = ['sw', 'pid']\n", "e.toml")
+    with pytest.raises(ConfigError, match=r"key controllers = 'pid': allowed: sw, dsr"):
+        load_experiment(str(path))
+
+
+def test_cli_bad_profile_exit_2_one_line(tmp_path: Path) -> None:
+    path = _write(tmp_path, "[limits]\np_max_w = -5\n")
+    result = CliRunner().invoke(app, ["run", "experiment", "pi", "--rig", str(path)])
+    assert result.exit_code == 2
+    lines = [ln for ln in result.output.splitlines() if ln.strip()]
+    assert len(lines) == 1, result.output
+    assert "limits.p_max_w = -5" in lines[0]
+    assert "Traceback" not in result.output
+
+
+def test_cli_unknown_experiment(tmp_path: Path) -> None:
+    result = CliRunner().invoke(app, ["run", "experiment", "nope"])
+    assert result.exit_code == 2
+    assert "no profile named 'nope'" in result.output
+    assert "known: pi, pi-half" in result.output
+
+
+@pytest.mark.parametrize(
+    ("args", "expected"),
+    [
+        (["--duration", "-1"], "--duration = -1.0"),
+        (["--duration", "1e9"], "--duration = 1000000000.0"),
+        (["--seed", "-3"], "--seed = -3"),
+        (["--controller", "pid"], "--controller = 'pid'"),
+        (["--backend", "fpga"], "--backend = 'fpga'"),
+        (["--view", "--serve"], "choose one"),
+        (["--fault", "meteor@1.0"], "--fault = 'meteor@1.0'"),
+    ],
+)
+def test_cli_bad_arguments(args: list[str], expected: str) -> None:
+    result = CliRunner().invoke(app, ["run", "experiment", "pi", *args])
+    assert result.exit_code == 2, result.output
+    assert expected in result.output
+    assert "Traceback" not in result.output
+
+
+# Property test: random corruptions of a valid rig profile never escape as a traceback.
+_KEYS = [
+    ("limits", "u_max_nm"), ("limits", "p_max_w"), ("cmg", "J_Ws"), ("cmg", "Omega_rad_s"),
+    ("loop", "rate_hz"), ("drive", "node_id"), ("drive", "gear_ratio"), ("esc", "pole_pairs"),
+    ("esc", "poll_rate_hz"), ("encoder", "bits"), ("encoder", "gimbal_address"),
+]
+_values = st.one_of(
+    st.integers(-10**9, 10**9), st.floats(allow_nan=True, allow_infinity=True),
+    st.text(max_size=8), st.booleans(), st.lists(st.integers(), max_size=3),
+)
+
+
+@settings(max_examples=150, derandomize=True, deadline=None,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(key=st.sampled_from(_KEYS), value=_values, extra=st.booleans())
+def test_invalid_profiles_property(key: tuple[str, str], value: object, extra: bool) -> None:
+    data: dict[str, dict[str, object]] = {key[0]: {key[1]: value}}
+    if extra:
+        data[key[0]]["not_a_key"] = 1
+    try:
+        validate(RigProfile, data, "gen.toml")
+    except ConfigError as err:
+        msg = str(err)
+        assert msg.startswith("gen.toml: ")
+        assert "\n" not in msg
+        assert key[0] in msg or "not_a_key" in msg
+    else:
+        assert not extra
