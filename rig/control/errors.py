@@ -1,0 +1,15 @@
+"""Errors raised by the control core (subclasses of :class:`~rig.errors.RigError`)."""
+
+from __future__ import annotations
+
+from rig.errors import RigError
+
+__all__ = ["ControlInputError"]
+
+
+class ControlInputError(RigError, ValueError):
+    """A state or reference fed to an allocation step is not finite (NaN or inf).
+
+    The step refuses it rather than command the gimbals from garbage; the runner should treat this
+    as a reason for a safe stop.
+    """
