@@ -1,0 +1,84 @@
+"""Fixtures for the mock-backend tests: rigs and driver ports that are always closed.
+
+The autouse fixture fails a test that leaves a pty, pipe, virtual CAN channel or simulator
+thread behind (after the other fixtures have closed what they made).
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+from collections.abc import Callable, Iterator
+from typing import Any
+
+import can
+import pytest
+from can.interfaces import virtual
+
+from rig.clock import LockstepClock
+from rig.mock import MockRig, MockRigParams
+
+
+def _open_fds() -> dict[int, str]:
+    out: dict[int, str] = {}
+    for name in os.listdir("/proc/self/fd"):
+        try:
+            out[int(name)] = os.readlink(f"/proc/self/fd/{name}")
+        except OSError:
+            pass
+    return out
+
+
+@pytest.fixture(autouse=True)
+def no_leaks() -> Iterator[None]:
+    """Fail the test if it leaked a pty, a pipe, a virtual channel or a simulator thread."""
+    fds = _open_fds()
+    yield
+    new = {fd: target for fd, target in _open_fds().items()
+           if fd not in fds and ("pts" in target or "ptmx" in target or "pipe:" in target)}
+    channels = [c for c in virtual.channels if str(c).startswith(("cmg-mock-", "mock-test-"))]
+    threads = [t.name for t in threading.enumerate() if t.name.startswith("mock-")
+               and t.is_alive()]
+    assert not new, f"test left descriptors open: {new}"
+    assert not channels, f"test left virtual CAN channels open: {channels}"
+    assert not threads, f"test left simulator threads running: {threads}"
+
+
+class RigFactory:
+    """Makes mock rigs (and driver-side buses) and closes them all at teardown."""
+
+    def __init__(self) -> None:
+        self.rigs: list[MockRig] = []
+        self.buses: list[can.BusABC] = []
+        self.closers: list[Callable[[], None]] = []
+
+    def __call__(self, params: MockRigParams | None = None, *, seed: int | None = 1,
+                 clock: Any = "lockstep", faults: Any = ()) -> MockRig:
+        clk = LockstepClock() if clock == "lockstep" else clock
+        rig = MockRig(params, seed=seed, clock=clk, faults=faults)
+        self.rigs.append(rig)
+        return rig.start()
+
+    def bus(self, rig: MockRig) -> can.BusABC:
+        bus = can.Bus(interface="virtual", channel=rig.can_channel)
+        self.buses.append(bus)
+        return bus
+
+    def close_later(self, fn: Callable[[], None]) -> None:
+        self.closers.append(fn)
+
+    def close(self) -> None:
+        for fn in reversed(self.closers):
+            fn()
+        for bus in self.buses:
+            bus.shutdown()
+        for rig in self.rigs:
+            rig.close()
+
+
+@pytest.fixture
+def make_rig() -> Iterator[RigFactory]:
+    """``make_rig(params, seed=..., clock=..., faults=...)`` → a started MockRig."""
+    factory = RigFactory()
+    yield factory
+    factory.close()
