@@ -2,13 +2,16 @@
 
 from __future__ import annotations
 
+import itertools
 import os
 import select
 import threading
 import time
+import tty
 from collections.abc import Callable
 
 import can
+import serial
 from hypothesis import HealthCheck, settings
 
 from drivers import amt21
@@ -27,6 +30,47 @@ FEW = settings(
     deadline=None,
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],
 )
+
+
+_counter = itertools.count()
+
+
+class Resources:
+    """Every bus, port and fd a test opened, so the autouse check can find leaks."""
+
+    def __init__(self) -> None:
+        self.buses: list[can.BusABC] = []  # handed to drivers: must be closed by them
+        self.peer_buses: list[can.BusABC] = []  # the tests' own side: closed here
+        self.ports: list[serial.Serial] = []
+        self.fds: list[int] = []
+
+    def channel(self) -> str:
+        return f"drivers-test-{os.getpid()}-{next(_counter)}"
+
+    def bus(self, channel: str, *, peer: bool = False) -> can.BusABC:
+        bus = can.Bus(interface="virtual", channel=channel)
+        (self.peer_buses if peer else self.buses).append(bus)
+        return bus
+
+    def pty(self) -> tuple[int, str]:
+        """Return (master fd, slave path); both ends raw. The peer owns the master fd."""
+        master, slave = os.openpty()
+        tty.setraw(master)
+        tty.setraw(slave)
+        path = os.ttyname(slave)
+        self.fds.append(master)
+        self.fds.append(slave)  # held open until teardown so the pty stays alive
+        return master, path
+
+    def close_fd(self, fd: int) -> None:
+        """Close one fd now (e.g. the peer's master, to make the peer vanish)."""
+        self.fds.remove(fd)
+        os.close(fd)
+
+    def serial(self, path: str, **kwargs: object) -> serial.Serial:
+        port = serial.Serial(path, **kwargs)  # type: ignore[arg-type]
+        self.ports.append(port)
+        return port
 
 
 def wait_until(pred: Callable[[], bool], timeout_s: float = 2.0) -> None:

@@ -2,54 +2,27 @@
 
 from __future__ import annotations
 
-import itertools
 import os
-import tty
+import sys
 from collections.abc import Callable, Iterator
+from pathlib import Path
 
-import can
-import pytest
-import serial
+# Other test folders are packages (they have __init__.py) while tests/ is not, so pytest puts
+# tests/ itself on sys.path; this folder, tests/drivers/, would then shadow the real `drivers`
+# package as a namespace package (the editable install's finder comes after the path finder).
+# Put the project root first and drop a namespace `drivers` imported by mistake. A project-level
+# `pythonpath = ["."]` in [tool.pytest.ini_options] would make this unnecessary.
+_ROOT = str(Path(__file__).resolve().parents[2])
+if _ROOT not in sys.path:
+    sys.path.insert(0, _ROOT)
+if getattr(sys.modules.get("drivers"), "__file__", "") is None:
+    for _name in [m for m in sys.modules if m == "drivers" or m.startswith("drivers.")]:
+        del sys.modules[_name]
 
-_counter = itertools.count()
-
-
-class Resources:
-    """Every bus, port and fd a test opened, so the autouse check can find leaks."""
-
-    def __init__(self) -> None:
-        self.buses: list[can.BusABC] = []  # handed to drivers: must be closed by them
-        self.peer_buses: list[can.BusABC] = []  # the tests' own side: closed here
-        self.ports: list[serial.Serial] = []
-        self.fds: list[int] = []
-
-    def channel(self) -> str:
-        return f"drivers-test-{os.getpid()}-{next(_counter)}"
-
-    def bus(self, channel: str, *, peer: bool = False) -> can.BusABC:
-        bus = can.Bus(interface="virtual", channel=channel)
-        (self.peer_buses if peer else self.buses).append(bus)
-        return bus
-
-    def pty(self) -> tuple[int, str]:
-        """Return (master fd, slave path); both ends raw. The peer owns the master fd."""
-        master, slave = os.openpty()
-        tty.setraw(master)
-        tty.setraw(slave)
-        path = os.ttyname(slave)
-        self.fds.append(master)
-        self.fds.append(slave)  # held open until teardown so the pty stays alive
-        return master, path
-
-    def close_fd(self, fd: int) -> None:
-        """Close one fd now (e.g. the peer's master, to make the peer vanish)."""
-        self.fds.remove(fd)
-        os.close(fd)
-
-    def serial(self, path: str, **kwargs: object) -> serial.Serial:
-        port = serial.Serial(path, **kwargs)  # type: ignore[arg-type]
-        self.ports.append(port)
-        return port
+import can  # noqa: E402
+import pytest  # noqa: E402
+import serial  # noqa: E402
+from _drivers_support import Resources  # noqa: E402
 
 
 @pytest.fixture(autouse=True)

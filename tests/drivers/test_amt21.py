@@ -9,8 +9,7 @@ from collections.abc import Callable, Iterator
 
 import pytest
 import serial
-from _drivers_support import FUZZ, FakeAmt21, read_fd, wait_until
-from conftest import Resources
+from _drivers_support import FUZZ, FakeAmt21, Resources, read_fd, wait_until
 from hypothesis import given
 from hypothesis import strategies as st
 

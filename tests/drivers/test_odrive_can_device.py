@@ -8,9 +8,8 @@ from collections.abc import Iterator
 
 import can
 import pytest
-from _drivers_support import FakeOdrive, wait_until
+from _drivers_support import FakeOdrive, Resources, wait_until
 from can.interfaces.virtual import VirtualBus
-from conftest import Resources
 
 from drivers import DeviceFaultError, DeviceTimeoutError, DriverError, LinkLostError
 from drivers import odrive_can as od

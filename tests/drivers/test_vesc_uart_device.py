@@ -7,8 +7,7 @@ from collections.abc import Callable
 
 import pytest
 import serial
-from _drivers_support import read_fd, wait_until
-from conftest import Resources
+from _drivers_support import Resources, read_fd, wait_until
 
 from drivers import LinkLostError
 from drivers import vesc_uart as v
