@@ -579,3 +579,27 @@ def test_fuzz_decode_message_raises_only_driver_errors(
         od.decode_message(msg, fw=fw)
     except DriverError:
         pass
+
+
+@pytest.mark.parametrize(
+    ("fw", "message", "signal", "enum"),
+    [
+        (V6, "Axis0_Heartbeat", "Axis_Error", od.ODriveError),
+        (V6, "Axis0_Get_Error", "Disarm_Reason", od.ODriveError),
+        (V6, "Axis0_Heartbeat", "Axis_State", od.AxisState),
+        (V6, "Axis0_Heartbeat", "Procedure_Result", od.ProcedureResult),
+        (V6, "Axis0_Set_Controller_Mode", "Control_Mode", od.ControlMode),
+        (V6, "Axis0_Set_Controller_Mode", "Input_Mode", od.InputMode),
+        (V5, "Axis0_Heartbeat", "Axis_Error", od.AxisError05),
+        (V5, "Axis0_Get_Motor_Error", "Motor_Error", od.MotorError05),
+        (V5, "Axis0_Get_Encoder_Error", "Encoder_Error", od.EncoderError05),
+        (V5, "Axis0_Get_Controller_Error", "Controller_Error", od.ControllerError05),
+    ],
+)
+def test_enums_match_the_dbc_value_tables(
+    fw: od.Firmware, message: str, signal: str, enum: Any
+) -> None:
+    choices = DBC[fw].get_message_by_name(message).get_signal_by_name(signal).choices
+    table = {int(k): str(v) for k, v in choices.items()}
+    ours = {int(m): str(m.name) for m in enum.__members__.values()}
+    assert ours == table
