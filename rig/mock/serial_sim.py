@@ -103,6 +103,10 @@ class PtySim:
         self._master, self._slave = os.openpty()
         tty.setraw(self._master)
         tty.setraw(self._slave)
+        # Never block on a full pty (a driver that stops reading): the bytes are lost, as on a
+        # real UART whose receiver overflows, and counted in overflow_bytes.
+        os.set_blocking(self._master, False)
+        self.overflow_bytes = 0
         self.path = os.ttyname(self._slave)
         self._wake_r, self._wake_w = os.pipe()
         self._handled = threading.Condition(threading.Lock())
@@ -169,6 +173,8 @@ class PtySim:
                     continue
                 try:
                     data = os.read(master, 4096)
+                except BlockingIOError:
+                    continue
                 except OSError as err:
                     if err.errno == errno.EIO:  # no slave open: wait for one
                         time.sleep(0.001)
@@ -191,10 +197,15 @@ class PtySim:
                 self._handled.notify_all()
 
     def _write_all(self, data: bytes) -> None:
-        view = memoryview(data)
-        while view:
-            n = os.write(self._master, view)
-            view = view[n:]
+        """Write without blocking; what does not fit is lost (and no longer counted)."""
+        try:
+            n = os.write(self._master, data)
+        except BlockingIOError:
+            n = 0
+        if n < len(data):
+            lost = len(data) - n
+            self.overflow_bytes += lost
+            self.produced -= lost
 
     def handle(self, data: bytes) -> bytes:
         """Process bytes the driver wrote; return the bytes to send back (may be empty)."""

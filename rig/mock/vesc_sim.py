@@ -8,9 +8,10 @@ what the codec (checked against golden frames) defines.
 
 Modelled (bldc firmware 5.x/6.x behaviour):
 
-* SET_RPM: speed PID on ERPM as ``mcpwm_foc.c`` runs it: ``p = e·kp/20``,
-  ``i += e·ki·dt/20`` (clamped to ±1), ``d = Δe·kd/(20·dt)``, output clamped to ±1 and scaled by
-  the motor current limit; below ``speed_min_erpm`` the motor is released.
+* SET_RPM: speed PID on ERPM as ``mcpwm_foc.c`` runs it: the set point ramps towards the target
+  at ``speed_ramp_erpm_s``; ``p = e·kp/20`` (clamped to ±1), ``i += e·ki·dt/20`` clamped to
+  ±(1 − |p|) (the firmware's wind-up protection), ``d = Δe·kd/(20·dt)``, output clamped to ±1
+  and scaled by the motor current limit; below ``speed_min_erpm`` the motor is released.
 * SET_CURRENT (0 releases the motor), SET_CURRENT_BRAKE (brakes towards standstill, never
   reverses), SET_DUTY (motor voltage = duty·V_in), ALIVE, REBOOT, GET_VALUES (full 74-byte
   payload), GET_VALUES_SELECTIVE (mask echoed, selected groups only), FW_VERSION (a minimal
@@ -53,10 +54,14 @@ class VescSimParams(BaseModel):
         current_min_a: ``l_current_min``: largest braking (negative) motor current.
         in_current_max_a: ``l_in_current_max``: largest input (battery) current.
         erpm_max: ``l_max_erpm``: SET_RPM targets are clamped to ±this.
-        speed_kp: ``s_pid_kp``.
+        speed_kp: ``s_pid_kp``. The defaults (0.02, 0.01, 0) are tuned for the rig's flywheel
+            (J_Ws = 0.02 kg m², 50 A, Kt = 0.035 N m/A: no overshoot from a step); the VESC Tool
+            defaults (0.004, 0.004, 0.0001) overshoot by about 25 % on it.
         speed_ki: ``s_pid_ki``.
         speed_kd: ``s_pid_kd``.
         speed_min_erpm: ``s_pid_min_erpm``: below this target the motor is released.
+        speed_ramp_erpm_s: ``s_pid_ramp_erpms_s``: the speed set point ramps towards the
+            SET_RPM target at this rate (0: steps).
         timeout_ms: ``app_conf.timeout_msec``; 0 disables the timeout.
         timeout_brake_current_a: ``app_conf.timeout_brake_current``.
         temp_fet_c: Reported MOSFET temperature.
@@ -74,10 +79,11 @@ class VescSimParams(BaseModel):
     current_min_a: float = Field(-50.0, ge=-500, lt=0)
     in_current_max_a: float = Field(30.0, gt=0, le=500)
     erpm_max: float = Field(100_000.0, gt=0, le=1e6)
-    speed_kp: float = Field(0.004, ge=0, le=10)
-    speed_ki: float = Field(0.004, ge=0, le=10)
-    speed_kd: float = Field(0.0001, ge=0, le=10)
+    speed_kp: float = Field(0.02, ge=0, le=10)
+    speed_ki: float = Field(0.01, ge=0, le=10)
+    speed_kd: float = Field(0.0, ge=0, le=10)
     speed_min_erpm: float = Field(900.0, ge=0, le=1e5)
+    speed_ramp_erpm_s: float = Field(25_000.0, ge=0, le=1e7)
     timeout_ms: int = Field(1000, ge=0, le=600_000)
     timeout_brake_current_a: float = Field(0.0, ge=0, le=500)
     temp_fet_c: float = 32.0
@@ -118,6 +124,7 @@ class VescSim(PtySim):
         self.target_duty = 0.0
         self._i_term = 0.0
         self._prev_err = 0.0
+        self._setpoint_erpm = 0.0
         self._kp20 = params.speed_kp / 20.0
         self._ki20 = params.speed_ki / 20.0
         self._kd20 = params.speed_kd / 20.0
@@ -150,11 +157,23 @@ class VescSim(PtySim):
         omega = self.plant.x[OMEGA]
         i = 0.0
         if mode == "rpm":
-            err = self.target_erpm - omega * self._erpm_per_rad_s
+            # The set point ramps towards the target (s_pid_ramp_erpms_s).
+            sp, target = self._setpoint_erpm, self.target_erpm
+            ramp = p.speed_ramp_erpm_s * h
+            if ramp <= 0 or abs(target - sp) <= ramp:
+                sp = target
+            else:
+                sp += ramp if target > sp else -ramp
+            self._setpoint_erpm = sp
+            err = sp - omega * self._erpm_per_rad_s
+            p_term = err * self._kp20
+            p_term = 1.0 if p_term > 1.0 else (-1.0 if p_term < -1.0 else p_term)
+            # I-term wind-up protection: |i| ≤ 1 − |p|.
+            i_lim = 1.0 - abs(p_term)
             i_term = self._i_term + err * self._ki20 * h
-            i_term = 1.0 if i_term > 1.0 else (-1.0 if i_term < -1.0 else i_term)
+            i_term = i_lim if i_term > i_lim else (-i_lim if i_term < -i_lim else i_term)
             self._i_term = i_term
-            out = err * self._kp20 + i_term
+            out = p_term + i_term
             if h > 0:
                 out += (err - self._prev_err) * self._kd20 / h
             self._prev_err = err
@@ -252,9 +271,10 @@ class VescSim(PtySim):
             if abs(target) < p.speed_min_erpm:
                 self.mode = "released"
             else:
-                if self.mode != "rpm":
+                if self.mode != "rpm" or self.timed_out:
                     self._i_term = 0.0
-                    self._prev_err = target - self.plant.x[OMEGA] * self._erpm_per_rad_s
+                    self._setpoint_erpm = self.plant.x[OMEGA] * self._erpm_per_rad_s
+                    self._prev_err = 0.0
                 self.mode = "rpm"
             self.target_erpm = target
         elif isinstance(cmd, vu.SetCurrent):

@@ -1,4 +1,4 @@
-"""The simulated ODrive: frames byte for byte (hand-built and DBC-checked), states, watchdog, rates."""
+"""The simulated ODrive: frames byte for byte (by hand and via the DBC), watchdog, rates."""
 
 from __future__ import annotations
 

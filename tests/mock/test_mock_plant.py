@@ -9,9 +9,9 @@ import pytest
 from pydantic import ValidationError
 
 from rig.mock.plant import (
-    GAMMA,
     GAMMA_DOT,
     OMEGA,
+    ZERO_INPUT,
     CmgParams,
     GimbalDriveParams,
     InitialState,
@@ -46,7 +46,7 @@ def _free(**kw: object) -> PlantParams:
     return PlantParams(pendulum=pend, initial=init, **{**FRICTIONLESS, **kw})  # type: ignore[arg-type]
 
 
-def _integrate(p: PlantParams, seconds: float, u: PlantInput = PlantInput(),
+def _integrate(p: PlantParams, seconds: float, u: PlantInput = ZERO_INPUT,
                h: float = H) -> list[tuple[float, ...]]:
     k = PlantConstants.from_params(p)
     x = initial_state(p)

@@ -1,0 +1,205 @@
+"""MockRig: lifecycle, lockstep determinism, real-time advance, settle, background errors."""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import can
+import numpy as np
+import pytest
+from _mock_support import step
+
+from drivers import amt21 as am
+from drivers import odrive_can as oc
+from drivers import vesc_uart as vu
+from drivers.errors import DeviceTimeoutError, ProtocolError
+from rig.clock import LockstepClock, RealtimeClock
+from rig.errors import HardwareError
+from rig.mock import MockRig, MockRigParams, SettleTimeoutError
+from rig.mock.plant import InitialState, PlantParams
+
+
+def test_start_and_close_are_idempotent(make_rig: Any) -> None:
+    rig = make_rig()
+    assert rig.start() is rig
+    paths = (rig.vesc_port_path, rig.encoder_port_path)
+    assert all(p.startswith("/dev/pts/") for p in paths) and paths[0] != paths[1]
+    rig.close()
+    rig.close()
+    assert rig.closed
+    rig.advance_to(1.0)  # no-op after close
+    with pytest.raises(HardwareError, match="after close"):
+        rig.start()
+
+
+def test_channels_are_unique_and_released() -> None:
+    with MockRig(seed=1) as a, MockRig(seed=1) as b:
+        assert a.can_channel != b.can_channel
+        assert a.can_channel in can.interfaces.virtual.channels
+    assert a.can_channel not in can.interfaces.virtual.channels
+
+
+def _run(make_rig: Any, seed: int, ticks: int = 300) -> tuple[np.ndarray, list[bytes]]:
+    """A small closed loop through all three drivers; returns truth rows and received bytes."""
+    p = MockRigParams(plant=PlantParams(initial=InitialState(omega_rad_s=300.0, gamma_rad=1.0)))
+    rig: MockRig = make_rig(p, seed=seed, faults=["encoder-checkbit@0.2*2"])
+    clock = rig.clock
+    rx: list[bytes] = []
+
+    def tap(direction: str, obj: object) -> None:
+        if direction == "rx":
+            rx.append(bytes(obj.data) if isinstance(obj, can.Message) else bytes(obj))  # type: ignore[call-overload]
+
+    odrive = oc.OdriveCan(can.Bus(interface="virtual", channel=rig.can_channel), 0,
+                          time_fn=clock.now, tap=tap)
+    vesc = vu.VescUart(rig.open_port("vesc", baudrate=115200, timeout=0), pole_pairs=7,
+                       time_fn=clock.now, tap=tap)
+    enc = am.Amt21Bus(rig.open_port("encoder", baudrate=2_000_000), time_fn=clock.now,
+                      timeout_s=0.5, tap=tap)
+    for d in (odrive, vesc, enc):
+        make_rig.close_later(d.close)
+    odrive.set_controller_mode(oc.ControlMode.VELOCITY_CONTROL)
+    odrive.set_axis_state(oc.AxisState.CLOSED_LOOP_CONTROL)
+    vesc.send_speed_rad_s(300.0)
+    rows = []
+    k = 0
+
+    def tick() -> None:
+        nonlocal k
+        odrive.poll()
+        try:
+            gamma = enc.read_position().rad
+        except (ProtocolError, DeviceTimeoutError):
+            gamma = 0.0
+        odrive.set_input_vel(0.5 * np.sin(gamma + 0.01 * k))  # feedback from measurements
+        if k % 10 == 0:
+            vesc.request_values_selective(vu.ValuesField.RPM | vu.ValuesField.CURRENT_MOTOR)
+            rig.settle()
+            vesc.poll()
+        vesc.service()
+        tr = rig.truth()
+        rows.append([tr.t, tr.gamma, tr.gamma_dot, tr.Omega, tr.motor_torque_nm,
+                     tr.rotor_current_a, tr.moment_nm[0]])
+        k += 1
+
+    step(rig, ticks, before=tick)
+    rig.check()
+    return np.array(rows), rx
+
+
+def test_lockstep_is_deterministic(make_rig: Any) -> None:
+    a_rows, a_rx = _run(make_rig, seed=7)
+    b_rows, b_rx = _run(make_rig, seed=7)
+    c_rows, c_rx = _run(make_rig, seed=8)
+    assert np.ptp(a_rows[:, 2]) > 0.1  # the gimbal moved
+    np.testing.assert_array_equal(a_rows, b_rows)  # bit for bit
+    assert a_rx == b_rx
+    assert c_rx != a_rx  # other noise in the bytes ...
+    assert not np.array_equal(c_rows, a_rows)  # ... and so another trajectory
+
+
+def test_realtime_thread_advances_and_reports_errors(make_rig: Any) -> None:
+    rig = make_rig(clock=RealtimeClock())
+    deadline = time.monotonic() + 5.0
+    while rig.t < 0.02 and time.monotonic() < deadline:
+        time.sleep(0.005)
+    assert rig.t >= 0.02
+    rig.check()
+
+    def boom(*_: object) -> None:
+        raise RuntimeError("plant exploded")
+
+    rig.plant.step = boom  # type: ignore[method-assign]
+    while rig._error is None and time.monotonic() < deadline:
+        time.sleep(0.005)
+    with pytest.raises(HardwareError, match="plant exploded"):
+        rig.check()
+
+
+def test_settle_times_out_with_a_clear_message(make_rig: Any) -> None:
+    rig = make_rig()
+    port = rig.open_port("encoder", baudrate=2_000_000, timeout=0)
+    with rig.lock:  # the simulator thread cannot handle the request while we hold the lock
+        port.write(b"\x54")
+        with pytest.raises(SettleTimeoutError, match=r"driver wrote 1 B, simulator consumed 0 B"):
+            rig.settle(timeout_s=0.05)
+    rig.settle()
+    assert len(port.read(2)) == 2
+
+
+def test_serial_thread_error_is_raised_by_check(make_rig: Any) -> None:
+    rig = make_rig()
+    port = rig.open_port("vesc", baudrate=115200, timeout=0)
+
+    def broken(data: bytes) -> bytes:
+        raise ValueError("decoder bug")
+
+    rig.vesc.handle = broken  # type: ignore[method-assign]
+    port.write(vu.encode_alive())
+    with pytest.raises(HardwareError, match="decoder bug"):
+        rig.settle(timeout_s=2.0)
+    with pytest.raises(HardwareError, match="vesc simulator"):
+        rig.check()
+
+
+def test_lockstep_hook_settles_before_stepping(make_rig: Any) -> None:
+    rig = make_rig()
+    port = rig.open_port("vesc", baudrate=115200, timeout=0)
+    port.write(vu.encode_set_current(5.0))
+    step(rig, 1)  # the command is handled before the plant moves: it acts in this very tick
+    assert rig.truth().rotor_current_a == pytest.approx(5.0)
+
+
+def test_manual_advance_without_a_clock() -> None:
+    rig = MockRig(seed=1, clock=None).start()
+    try:
+        rig.advance_to(0.0105)  # not a whole number of ticks: sub-steps adapt
+        assert rig.t == 0.0105
+        rig.advance_to(0.001)  # earlier: ignored
+        assert rig.t == 0.0105
+    finally:
+        rig.close()
+
+
+def test_truth_fault_log_and_state_override(make_rig: Any) -> None:
+    rig = make_rig(faults=["odrive-disarm@0.004"])
+    rig.set_state(Omega=100.0, gamma=2.0)
+    step(rig, 3)
+    tr = rig.truth()
+    assert tr.gamma == 2.0 and tr.Omega < 100.0 and rig.rotor_speed_rad_s == tr.Omega
+    assert [(round(t, 6), s.kind, e) for t, s, e in rig.fault_log] == [
+        (0.004, "odrive-disarm", "start")]
+
+
+def test_params_forbid_unknown_keys() -> None:
+    with pytest.raises(ValueError, match="extra"):
+        MockRigParams.model_validate({"plant": {"gimbal": {"gear_ration": 10}}})
+    p = MockRigParams.model_validate({"plant": {"gimbal": {"gear_ratio": 12}}, "substeps": 4})
+    assert p.plant.gimbal.gear_ratio == 12 and p.substeps == 4
+
+
+def test_register_port_needs_a_counting_serial(make_rig: Any) -> None:
+    rig = make_rig()
+    with pytest.raises(ValueError, match="valid: vesc, encoder"):
+        rig.open_port("odrive")
+    import serial
+
+    plain = serial.Serial(rig.vesc_port_path)
+    try:
+        with pytest.raises(ValueError, match="CountingSerial"):
+            rig.register_port("vesc", plain)
+    finally:
+        plain.close()
+
+
+def test_lockstep_clock_hook_is_registered() -> None:
+    clock = LockstepClock()
+    rig = MockRig(seed=1, clock=clock).start()
+    try:
+        clock.sleep_until(0.01)
+        assert rig.t == 0.01
+    finally:
+        rig.close()
+    clock.sleep_until(0.02)  # the hook of a closed rig does nothing
+    assert rig.t == 0.01
