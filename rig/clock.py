@@ -13,11 +13,26 @@ from abc import ABC, abstractmethod
 from collections.abc import Callable
 
 
+AdvanceHook = Callable[[float], None]
+
+
 class Clock(ABC):
-    """Time source and sleeper for the loop (seconds, monotonic)."""
+    """Time source and sleeper for the loop (seconds, monotonic).
+
+    Advance hooks (:meth:`add_hook`) let a simulated world keep pace with the loop: each is called
+    with the upcoming deadline before :meth:`sleep_until` returns, on the loop's thread, so the
+    world is at the deadline when the loop wakes. A clock without simulated world has no hooks.
+    """
 
     #: True when time is virtual and advances only through :meth:`sleep_until`.
     virtual: bool = False
+
+    def __init__(self) -> None:
+        self._hooks: list[AdvanceHook] = []
+
+    def add_hook(self, hook: AdvanceHook) -> None:
+        """Run ``hook(deadline)`` in every :meth:`sleep_until`, in registration order."""
+        self._hooks.append(hook)
 
     @abstractmethod
     def now(self) -> float:
@@ -33,13 +48,19 @@ class RealtimeClock(Clock):
 
     ``time.sleep`` alone wakes 50-250 µs late on a stock kernel; sleeping until ``spin_s`` before
     the deadline and busy-waiting the rest brings the lateness down to a few microseconds.
+    Advance hooks run ``hook_lead_s`` before the deadline (the mock's plant is computed up to the
+    deadline ahead of it, so the loop neither waits for it nor shares the interpreter with a
+    thread that would).
 
     Args:
         spin_s: How long before the deadline to stop sleeping and start spinning.
+        hook_lead_s: How long before the deadline the advance hooks run.
     """
 
-    def __init__(self, spin_s: float = 3e-4) -> None:
+    def __init__(self, spin_s: float = 3e-4, hook_lead_s: float = 8e-4) -> None:
+        super().__init__()
         self.spin_s = spin_s
+        self.hook_lead_s = hook_lead_s
         self._t0 = time.perf_counter()
 
     def now(self) -> float:
@@ -47,15 +68,18 @@ class RealtimeClock(Clock):
         return time.perf_counter() - self._t0
 
     def sleep_until(self, deadline_s: float) -> None:
-        """Sleep, then spin, until ``deadline_s``."""
+        """Sleep, run the advance hooks, spin until ``deadline_s``."""
+        if self._hooks:
+            ahead = deadline_s - self.hook_lead_s - self.now()
+            if ahead > 0:
+                time.sleep(ahead)
+            for hook in self._hooks:
+                hook(deadline_s)
         remaining = deadline_s - self.now()
         if remaining > self.spin_s:
             time.sleep(remaining - self.spin_s)
         while self.now() < deadline_s:
             pass
-
-
-AdvanceHook = Callable[[float], None]
 
 
 class LockstepClock(Clock):
@@ -71,12 +95,8 @@ class LockstepClock(Clock):
     virtual = True
 
     def __init__(self, start_s: float = 0.0) -> None:
+        super().__init__()
         self._t = start_s
-        self._hooks: list[AdvanceHook] = []
-
-    def add_hook(self, hook: AdvanceHook) -> None:
-        """Run ``hook(t)`` every time virtual time advances."""
-        self._hooks.append(hook)
 
     def now(self) -> float:
         """Return the virtual time."""

@@ -12,6 +12,7 @@ from __future__ import annotations
 import contextlib
 import gc
 import os
+import sys
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 
@@ -154,6 +155,12 @@ def realtime_section(priority: int, cpu: int | None, enabled: bool) -> Iterator[
     was_enabled = gc.isenabled()
     gc.disable()
     grant.notes.append("garbage collector frozen and disabled during the run")
+    old_switch = sys.getswitchinterval()
+    if enabled:
+        # Other Python threads (telemetry writer, the mock's simulators) must get the GIL often
+        # enough to keep up, and give it back quickly: 5 ms is the default, 2.5 ticks at 500 Hz.
+        sys.setswitchinterval(1e-4)
+        grant.notes.append("interpreter switch interval 100 µs")
     old_policy: tuple[int, os.sched_param] | None = None
     old_affinity: set[int] | None = None
     if enabled and priority > 0:
@@ -185,6 +192,7 @@ def realtime_section(priority: int, cpu: int | None, enabled: bool) -> Iterator[
         if old_affinity is not None:
             with contextlib.suppress(OSError):
                 os.sched_setaffinity(0, old_affinity)
+        sys.setswitchinterval(old_switch)
         gc.unfreeze()
         if was_enabled:
             gc.enable()

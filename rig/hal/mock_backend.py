@@ -110,9 +110,21 @@ class MockBackend(DriverBackend):
         )
 
     def _open_transports(self) -> Transports:
-        mock = MockRig(self.params, seed=self.seed, clock=self.clock, faults=self.faults)
+        # The mock rig is advanced from the run clock's hook in both modes: in lockstep at every
+        # virtual tick (after the serial links have settled, so the run is deterministic); in
+        # real time just before every deadline, on the loop's thread, so that the plant and the
+        # cyclic CAN frames keep pace without a thread competing for the interpreter.
+        mock = MockRig(self.params, seed=self.seed, clock=None, faults=self.faults)
         self.mock = mock
         mock.start()
+        lockstep = self.lockstep
+
+        def advance(t: float) -> None:
+            if lockstep:
+                mock.settle()
+            mock.advance_to(t)
+
+        self.clock.add_hook(advance)
         p = self.profile
         bus = can.Bus(interface="virtual", channel=mock.can_channel)
         esc = mock.open_port("vesc", baudrate=p.esc.baudrate, timeout=0)

@@ -4,11 +4,13 @@ The same class serves real hardware and the mock: only where the bus and the por
 differs (:meth:`DriverBackend._open_transports`). Units are converted here, once: the loop sees
 gimbal-side SI units (rad, rad/s, N m); the drive speaks motor turns and motor torque.
 
-Per tick, :meth:`read` sends the encoder request first, drains the CAN bus and the ESC's serial
-buffer while the reply is on the wire, then collects the encoder reply. :meth:`write` sends one
-CAN setpoint (which feeds the ODrive watchdog) and, every ``loop.rate_hz / esc.poll_rate_hz``
-ticks, one coalesced serial write to the ESC: its speed (or brake) command plus a selective
-GET_VALUES poll. A failing device never raises out of :meth:`read` or :meth:`write`: its link flag
+Per tick, :meth:`read` drains the CAN bus and the ESC's serial buffer and collects the encoder
+reply to the request sent at the end of the previous tick (so the adapter's latency, about 1 ms
+for an FTDI cable at latency_timer 1, overlaps the wait for the next deadline instead of
+blocking the tick; the angle is then one period old, and its age says so). :meth:`write` sends
+one CAN setpoint (which feeds the ODrive watchdog), the next encoder request and, every
+``loop.rate_hz / esc.poll_rate_hz`` ticks, one coalesced serial write to the ESC: its speed (or
+brake) command plus a selective GET_VALUES poll. A failing device never raises out of :meth:`read` or :meth:`write`: its link flag
 and error counters in :class:`~rig.hal.base.Measurements` tell the loop, which stops safely.
 """
 
@@ -21,7 +23,7 @@ import can
 import serial
 
 from drivers.amt21 import Amt21Bus, EncoderSpec
-from drivers.errors import DeviceTimeoutError, DriverError, ProtocolError
+from drivers.errors import DriverError
 from drivers.odrive_can import (
     AxisState,
     ControlMode,
@@ -71,8 +73,9 @@ class DriverBackend(Backend):
         profile: The rig profile.
         clock: The run's clock; stamps every sample (lockstep runs are deterministic).
         traffic: Where raw traffic is logged, or None.
-        encoder_timeout_s: Override of the encoder reply timeout (the mock in lockstep uses a
-            generous one, since wall-clock time does not matter there).
+        encoder_timeout_s: Override of the wait for an encoder reply that is still arriving when
+            the tick reads it (the mock in lockstep uses a generous one: wall-clock time does not
+            matter there, and a reply is complete before the tick starts).
     """
 
     kind = "hardware"
@@ -84,6 +87,7 @@ class DriverBackend(Backend):
         self.clock = clock
         self.traffic = traffic
         self._encoder_timeout_s = encoder_timeout_s or profile.encoder.timeout_s
+        self._encoder_pending = False
         self.odrive: OdriveCan | None = None
         self.vesc: VescUart | None = None
         self.encoders: Amt21Bus | None = None
@@ -189,6 +193,7 @@ class DriverBackend(Backend):
             od.set_axis_state(AxisState.CLOSED_LOOP_CONTROL)
         except DriverError as err:
             raise HardwareError(f"arm: {err}") from err
+        self._request_encoder()
         self._armed_requested = True
 
     def _do_disarm(self) -> None:
@@ -297,14 +302,6 @@ class DriverBackend(Backend):
         now = self.clock.now()
         m.t = now
         gimbal = self.profile.encoder.gimbal_address
-        request_sent = False
-        try:
-            enc.send_position_request(gimbal)
-            request_sent = True
-        except DriverError as err:
-            self._encoder_errors += 1
-            self._link_error = str(err)
-        # While the encoder reply is on the wire: CAN and ESC.
         if self._drive_link_ok:
             try:
                 od.poll()
@@ -318,18 +315,18 @@ class DriverBackend(Backend):
                 self._esc_link_ok = False
                 self._link_error = str(err)
         m.encoder_ok = False
-        if request_sent:
+        if self._encoder_pending:
+            self._encoder_pending = False
             try:
-                pos = enc.receive_position(gimbal)
+                pos = enc.receive_position(gimbal, self._encoder_timeout_s)
                 m.gamma = self._gamma_from_count(pos.rad)
                 m.encoder_ok = True
                 self._encoder_errors = 0
-            except (DeviceTimeoutError, ProtocolError) as err:
+            except DriverError as err:  # timeout, check bits, echo, link
                 self._encoder_errors += 1
                 self._link_error = str(err)
-            except DriverError as err:
-                self._encoder_errors += 1
-                self._link_error = str(err)
+        else:
+            self._encoder_errors += 1
         s = enc.latest(gimbal)
         m.age_encoder_s = math.inf if s is None else now - s.t_rx_s
         m.encoder_errors = self._encoder_errors
@@ -388,6 +385,7 @@ class DriverBackend(Backend):
             except DriverError as err:
                 self._drive_link_ok = False
                 self._link_error = str(err)
+        self._request_encoder()
         tick = self._tick
         self._tick = tick + 1
         if not self._esc_link_ok or tick % self._poll_every:
@@ -408,6 +406,16 @@ class DriverBackend(Backend):
             vesc.send_frames(frames)
         except DriverError as err:
             self._esc_link_ok = False
+            self._link_error = str(err)
+
+    def _request_encoder(self) -> None:
+        enc = self.encoders
+        if enc is None or self._encoder_pending:
+            return
+        try:
+            enc.send_position_request(self.profile.encoder.gimbal_address)
+            self._encoder_pending = True
+        except DriverError as err:
             self._link_error = str(err)
 
     def service(self) -> None:
