@@ -5,7 +5,10 @@ ODrive (drain the virtual bus), read the gimbal encoder (request → pty → sim
 reply), send a zero torque; every 10 ticks (50 Hz) send a selective VESC poll, settle, and decode
 the reply. Prints simulated seconds per wall second and the per-tick cost of each part.
 
-    python benchmarks/bench_mock.py [--seconds 10] [--substeps 8] [--free] [--profile]
+    python benchmarks/bench_mock.py [--seconds 10] [--substeps 8] [--free] [--repeat 3] [--profile]
+
+Wall-clock figures depend on the machine's load: the encoder round trip is two thread hand-offs
+through a pty, which a busy scheduler delays. Compare runs on a quiet machine.
 """
 
 from __future__ import annotations
@@ -13,6 +16,7 @@ from __future__ import annotations
 import argparse
 import cProfile
 import gc
+import os
 import pstats
 import statistics
 import time
@@ -54,6 +58,7 @@ def run(seconds: float, substeps: int, free: bool) -> dict[str, float]:
         gc.collect()
         gc.freeze()
         pc = time.perf_counter
+        cpu_start = time.process_time()
         w_start = pc()
         t = 0.0
         for k in range(n):
@@ -78,6 +83,7 @@ def run(seconds: float, substeps: int, free: bool) -> dict[str, float]:
             t_vesc += w4 - w3
             per_tick.append(w4 - w0)
         wall = pc() - w_start
+        cpu = time.process_time() - cpu_start
         gc.unfreeze()
         truth = rig.truth()
         rig.check()
@@ -87,6 +93,8 @@ def run(seconds: float, substeps: int, free: bool) -> dict[str, float]:
             "sim_s": n * tick,
             "wall_s": wall,
             "realtime_factor": n * tick / wall,
+            "cpu_factor": n * tick / cpu,
+            "cpu_us_per_tick": cpu * us,
             "tick_us_mean": wall * us,
             "tick_us_p50": statistics.median(per_tick) * 1e6,
             "tick_us_p99": sorted(per_tick)[int(0.99 * n)] * 1e6,
@@ -112,19 +120,28 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=10.0, help="simulated seconds")
     ap.add_argument("--substeps", type=int, default=8, help="RK4 sub-steps per 2 ms tick")
     ap.add_argument("--free", action="store_true", help="free pendulum (general RK4 path)")
+    ap.add_argument("--repeat", type=int, default=3, help="runs; the median run is shown")
     ap.add_argument("--profile", action="store_true", help="cProfile the run")
     args = ap.parse_args()
     if args.profile:
         prof = cProfile.Profile()
         prof.enable()
-    r = run(args.seconds, args.substeps, args.free)
+    runs = [run(args.seconds, args.substeps, args.free) for _ in range(max(1, args.repeat))]
     if args.profile:
         prof.disable()
         pstats.Stats(prof).sort_stats("tottime").print_stats(25)
+    runs.sort(key=lambda x: x["realtime_factor"])
+    r = runs[len(runs) // 2]
     mode = "free pendulum" if args.free else "held pendulum"
-    print(f"mock rig, lockstep, 500 Hz, {args.substeps} RK4 sub-steps/tick, {mode}")
+    load = os.getloadavg()[0]
+    print(f"mock rig, lockstep, 500 Hz, {args.substeps} RK4 sub-steps/tick, {mode} "
+          f"({os.cpu_count()} CPUs, load average {load:.1f} at the end)")
+    factors = ", ".join(f"{x['realtime_factor']:.1f}x" for x in runs)
     print(f"  {r['sim_s']:.1f} simulated s in {r['wall_s']:.2f} wall s: "
-          f"{r['realtime_factor']:.1f}x real time (goal >= 10x)")
+          f"{r['realtime_factor']:.1f}x real time, median of {len(runs)} runs ({factors}); "
+          f"goal >= 10x")
+    print(f"  CPU time of this process (all threads): {r['cpu_us_per_tick']:.0f} us per tick, "
+          f"i.e. {r['cpu_factor']:.1f}x real time per CPU second (independent of other load)")
     print("  per tick (us):")
     for key in ("tick_us_mean", "tick_us_p50", "tick_us_p99", "advance_us", "  plant_us",
                 "  devices_us", "  settle_us", "can_us", "encoder_us", "vesc_us"):

@@ -670,6 +670,58 @@ def _rk4_held_rigid(
     return (x[THETA], 0.0, g, gd, g, gd, phi, om)
 
 
+def _rk4_free_rigid(
+    x: State, u: PlantInput, h: float, k: PlantConstants,
+) -> State:
+    """:func:`rk4_step` specialised to a free pendulum and a rigid gear.
+
+    The same arithmetic as :func:`dynamics`, unrolled on scalars (about twice as fast).
+    """
+    sin, cos, tanh = math.sin, math.cos, math.tanh
+    J_Ws, J_Ts, J_Tt, J_p, J_g = k.J_Ws, k.J_Ts, k.J_Tt, k.J_p, k.J_g
+    dJ = J_Tt - J_Ts
+    drive = k.N * u.motor_torque_nm
+    tr, tp, locked = u.rotor_torque_nm, u.pendulum_torque_nm, u.rotor_locked
+    b_g, F_g, v_g, b_r, F_r, v_r = k.b_g, k.F_g, k.v_g, k.b_r, k.F_r, k.v_r
+    mgl, b_p = k.mgl, k.b_p
+
+    def f(th: float, thd: float, g: float, gd: float, om: float) -> tuple[float, float, float]:
+        s, c = sin(g), cos(g)
+        sc = s * c
+        gdd = (drive - b_g * gd - F_g * tanh(gd / v_g) + dJ * sc * thd * thd
+               - J_Ws * om * thd * s) / J_g
+        inertia = J_p + J_Ts * c * c + J_Tt * s * s
+        q_theta = tp - b_p * thd + mgl * sin(th) - 2.0 * dJ * sc * gd * thd
+        if locked:
+            return q_theta / inertia, gdd, 0.0
+        r_theta = q_theta + J_Ws * om * gd * s
+        r_phi = tr - b_r * om - F_r * tanh(om / v_r) + J_Ws * thd * gd * s
+        thdd = (r_theta - c * r_phi) / (inertia - J_Ws * c * c)
+        return thdd, gdd, r_phi / J_Ws - thdd * c
+
+    hh, h6 = 0.5 * h, h / 6.0
+    th1, thd1, g1, gd1, om1 = x[THETA], x[THETA_DOT], x[GAMMA], x[GAMMA_DOT], x[OMEGA]
+    if locked:
+        om1 = 0.0
+    a1, b1, c1 = f(th1, thd1, g1, gd1, om1)
+    th2, thd2, g2, gd2, om2 = (th1 + hh * thd1, thd1 + hh * a1, g1 + hh * gd1, gd1 + hh * b1,
+                               om1 + hh * c1)
+    a2, b2, c2 = f(th2, thd2, g2, gd2, om2)
+    th3, thd3, g3, gd3, om3 = (th1 + hh * thd2, thd1 + hh * a2, g1 + hh * gd2, gd1 + hh * b2,
+                               om1 + hh * c2)
+    a3, b3, c3 = f(th3, thd3, g3, gd3, om3)
+    th4, thd4, g4, gd4, om4 = (th1 + h * thd3, thd1 + h * a3, g1 + h * gd3, gd1 + h * b3,
+                               om1 + h * c3)
+    a4, b4, c4 = f(th4, thd4, g4, gd4, om4)
+    th = th1 + h6 * (thd1 + 2.0 * thd2 + 2.0 * thd3 + thd4)
+    thd = thd1 + h6 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
+    g = g1 + h6 * (gd1 + 2.0 * gd2 + 2.0 * gd3 + gd4)
+    gd = gd1 + h6 * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
+    phi = x[PHI] + h6 * (om1 + 2.0 * om2 + 2.0 * om3 + om4)
+    om = om1 + h6 * (c1 + 2.0 * c2 + 2.0 * c3 + c4)
+    return (th, thd, g, gd, g, gd, phi, om)
+
+
 class Plant:
     """Stateful RK4 integrator of :func:`dynamics` with the electrics in the loop.
 
@@ -688,6 +740,7 @@ class Plant:
         self.rotor_locked = False
         self.pendulum_torque_nm = 0.0
         self._fast = self.k.held and not self.k.backlash
+        self._free_rigid = not self.k.held and not self.k.backlash
         self._tau = (0.0, 0.0)
         self.elec = electrical(self.x, 0.0, 0.0, self.k)
 
@@ -710,7 +763,10 @@ class Plant:
             self.x = _rk4_held_rigid(self.x, tau_m, tau_r, locked, h, k)
         else:
             u = PlantInput(tau_m, tau_r, locked, self.pendulum_torque_nm)
-            self.x = rk4_step(self.x, u, h, k, self.t)
+            if self._free_rigid:
+                self.x = _rk4_free_rigid(self.x, u, h, k)
+            else:
+                self.x = rk4_step(self.x, u, h, k, self.t)
             if locked:
                 x = list(self.x)
                 x[OMEGA] = 0.0

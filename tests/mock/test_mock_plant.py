@@ -22,6 +22,7 @@ from rig.mock.plant import (
     PlantParams,
     RotorParams,
     SupplyParams,
+    _rk4_free_rigid,
     _rk4_held_rigid,
     dynamics,
     electrical,
@@ -169,6 +170,20 @@ def test_gimbal_equation_is_eq3() -> None:
         ws, wt = th_d * math.cos(gam), -th_d * math.sin(gam)
         u_eq3 = k.J_Tg * xd[GAMMA_DOT] - (k.J_Ts - k.J_Tt) * ws * wt - k.J_Ws * om * wt
         assert u_eq3 == pytest.approx(k.N * u.motor_torque_nm, rel=1e-9, abs=1e-12)
+
+
+def test_fast_free_path_equals_general_rk4() -> None:
+    gimbal = GimbalDriveParams(viscous_nm_s_rad=0.02, coulomb_nm=0.1)
+    p = _free(gimbal=gimbal, pendulum=PendulumParams(held=False, theta0_rad=0.3,
+                                                      viscous_nm_s_rad=0.5))
+    k = PlantConstants.from_params(p)
+    x = initial_state(p)
+    for u in (PlantInput(), PlantInput(0.5, 0.2, False, 1.0), PlantInput(-1.2, 0.0, True, 0.0)):
+        fast = _rk4_free_rigid(x, u, H, k)
+        slow = list(rk4_step(x, u, H, k))
+        if u.rotor_locked:
+            slow[OMEGA] = 0.0  # Plant.step holds Ω at 0 after the general step
+        np.testing.assert_allclose(fast, slow, rtol=1e-12, atol=1e-12)
 
 
 def test_fast_held_path_equals_general_rk4() -> None:
