@@ -1,1 +1,74 @@
-"""telemetry."""
+"""Telemetry: ring buffer (control thread) -> writer thread -> Arrow IPC, Parquet, rerun.
+
+The control thread only touches :class:`TelemetryRing` (``push``) and
+:meth:`TelemetryWriter.check`. Everything else runs on the writer thread, the live-viewer thread,
+or after the run (``load_run``, ``write_report``, ``open_runs``). See ``docs/telemetry.md``.
+
+Names are imported lazily, so ``import rig.telemetry.ring`` does not pull in rerun or matplotlib.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from rig.telemetry.errors import (
+        RunFolderError,
+        TelemetryError,
+        TelemetryOverflowError,
+        TelemetryWriterError,
+        ViewerUnavailableError,
+    )
+    from rig.telemetry.report import write_report
+    from rig.telemetry.rerun_sink import LiveSink, LiveStats, make_blueprint
+    from rig.telemetry.ring import TelemetryRing
+    from rig.telemetry.runs import Run, load_run
+    from rig.telemetry.viewer import ViewerHandle, open_runs, serve_runs
+    from rig.telemetry.writer import TelemetryWriter, WriterStats
+
+_WHERE = {
+    "RunFolderError": "errors",
+    "TelemetryError": "errors",
+    "TelemetryOverflowError": "errors",
+    "TelemetryWriterError": "errors",
+    "ViewerUnavailableError": "errors",
+    "write_report": "report",
+    "LiveSink": "rerun_sink",
+    "LiveStats": "rerun_sink",
+    "make_blueprint": "rerun_sink",
+    "TelemetryRing": "ring",
+    "Run": "runs",
+    "load_run": "runs",
+    "ViewerHandle": "viewer",
+    "open_runs": "viewer",
+    "serve_runs": "viewer",
+    "TelemetryWriter": "writer",
+    "WriterStats": "writer",
+}
+
+__all__ = [
+    "LiveSink",
+    "LiveStats",
+    "Run",
+    "RunFolderError",
+    "TelemetryError",
+    "TelemetryOverflowError",
+    "TelemetryRing",
+    "TelemetryWriter",
+    "TelemetryWriterError",
+    "ViewerHandle",
+    "ViewerUnavailableError",
+    "WriterStats",
+    "load_run",
+    "make_blueprint",
+    "open_runs",
+    "serve_runs",
+    "write_report",
+]
+
+
+def __getattr__(name: str) -> Any:
+    if name in _WHERE:
+        return getattr(importlib.import_module(f"rig.telemetry.{_WHERE[name]}"), name)
+    raise AttributeError(f"module 'rig.telemetry' has no attribute {name!r}")

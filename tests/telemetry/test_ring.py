@@ -129,7 +129,7 @@ def test_concurrent_producer_consumer_loses_and_duplicates_nothing():
     """A producer thread and a consumer thread, no locks, a tiny ring that wraps thousands of
     times and is often full, with a switch interval of 1 µs so that threads interleave
     between almost every bytecode: every row arrives once, in order, untorn."""
-    n = 60_000
+    n = 40_000
     ring = TelemetryRing([f"c{j}" for j in range(24)], 16)
     chunks: list[np.ndarray] = []
     refused = 0

@@ -1,0 +1,90 @@
+from __future__ import annotations
+
+import re
+
+import matplotlib.image as mpimg
+import numpy as np
+import pytest
+
+from rig.telemetry.errors import RunFolderError
+from rig.telemetry.report import angle_label, write_report
+from rig.telemetry.runs import METRIC_KEYS, load_run
+
+from ._support import write_run
+
+
+def _table_values(md: str) -> dict[str, list[str]]:
+    rows = {}
+    for line in md.splitlines():
+        m = re.match(r"\| `(\w+)`[^|]*\|[^|]*\|(.*)\|$", line)
+        if m and m.group(1) in METRIC_KEYS:
+            rows[m.group(1)] = [c.strip() for c in m.group(2).split("|")]
+    return rows
+
+
+def test_report_on_two_start_angles(runs_pi, tmp_path):
+    sw_half = write_run(tmp_path / "sw_half", controller="sw", start_angle_rad=np.pi / 2,
+                        metrics={"overshoot_rad": 0.61, "gamma_dot_sign_changes_last_s": 6})
+    dsr_half = write_run(tmp_path / "dsr_half", controller="dsr", start_angle_rad=np.pi / 2,
+                         escape=False, metrics={"overshoot_rad": 0.0123,
+                                                "gamma_dot_sign_changes_last_s": 0})
+    runs = [*runs_pi, sw_half, dsr_half]
+    out = tmp_path / "report"
+    paths = write_report(runs, out)
+    figs = [p for p in paths if p.suffix == ".png"]
+    assert [p.name for p in figs] == ["report_start_pi.png", "report_start_pi-2.png"]
+    images = [mpimg.imread(p) for p in figs]
+    for p, img in zip(figs, images, strict=True):
+        assert img.shape[:2] == (9 * 150, 7 * 150)  # 7 x 9 in at 150 dpi
+        assert p.stat().st_size > 50_000
+        assert np.std(img[..., :3]) > 0.05  # not blank
+    assert images[0].shape == images[1].shape and not np.array_equal(images[0], images[1])
+
+    md = (out / "report.md").read_text(encoding="utf-8")
+    assert "![report_start_pi](report_start_pi.png)" in md
+    values = _table_values(md)
+    for j, run_dir in enumerate(runs):
+        metrics = load_run(run_dir).metrics
+        for key in METRIC_KEYS:
+            cell = values[key][j]
+            want = metrics.get(key)
+            if want is None:
+                assert cell == "–", (key, cell)
+            else:
+                assert float(cell) == pytest.approx(want, rel=1e-5), (key, cell, want)
+
+
+def test_one_run_reports_into_its_folder_and_figures_differ_between_runs(runs_pi):
+    sw, dsr = runs_pi
+    a = write_report([sw])
+    b = write_report([dsr])
+    assert a[0].parent == sw and a[-1] == sw / "report.md"
+    img_a, img_b = mpimg.imread(a[0]), mpimg.imread(b[0])
+    assert img_a.shape == img_b.shape
+    assert np.mean(np.abs(img_a - img_b)) > 1e-3  # SW stays locked, DSR escapes: other curves
+
+
+def test_report_from_a_killed_run_without_manifest_or_parquet(runs_pi, tmp_path):
+    sw, _ = runs_pi
+    (sw / "telemetry.parquet").unlink()
+    (sw / "manifest.json").unlink()
+    paths = write_report([sw], tmp_path / "out")
+    assert paths[0].name == "report_start_unknown.png"
+    assert "unknown" in paths[-1].read_text(encoding="utf-8")
+
+
+def test_report_needs_runs(tmp_path):
+    with pytest.raises(RunFolderError):
+        write_report([])
+    with pytest.raises(RunFolderError):
+        write_report([tmp_path / "nope"])
+
+
+@pytest.mark.parametrize(
+    ("angle", "text", "ascii_"),
+    [(np.pi, "π rad", "pi"), (np.pi / 2, "π/2 rad", "pi-2"), (3 * np.pi / 2, "3π/2 rad", "3pi-2"),
+     (0.0, "0 rad", "0"), (1.2345, "1.234 rad", "1.234rad"), (None, "an unknown angle", "unknown")],
+)  # fmt: skip
+def test_angle_labels(angle, text, ascii_):
+    assert angle_label(angle) == text
+    assert angle_label(angle, ascii_only=True) == ascii_
