@@ -11,22 +11,30 @@ The real drivers of :mod:`drivers` talk to the simulators; only the wire and the
 replaced.
 """
 
+from rig.mock.amt21_sim import Amt21EncoderParams, Amt21SimParams
 from rig.mock.faults import FAULT_KINDS, FaultSchedule, FaultSpec, parse_fault, parse_faults
+from rig.mock.odrive_sim import CyclicRates, OdriveSimParams
 from rig.mock.plant import Plant, PlantParams, Truth
 from rig.mock.rig import MockRig, MockRigParams
 from rig.mock.serial_sim import CountingSerial, SettleTimeoutError
+from rig.mock.vesc_sim import VescSimParams
 
 __all__ = [
     "FAULT_KINDS",
+    "Amt21EncoderParams",
+    "Amt21SimParams",
     "CountingSerial",
+    "CyclicRates",
     "FaultSchedule",
     "FaultSpec",
     "MockRig",
     "MockRigParams",
+    "OdriveSimParams",
     "Plant",
     "PlantParams",
     "SettleTimeoutError",
     "Truth",
+    "VescSimParams",
     "parse_fault",
     "parse_faults",
 ]

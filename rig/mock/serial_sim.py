@@ -68,12 +68,12 @@ class CountingSerial(serial.Serial):  # type: ignore[misc]
         return n
 
     def reset_input_buffer(self) -> None:
-        """Discard buffered input, counting it."""
+        """Discard buffered input, counting it (no flush needed when nothing is buffered)."""
         n = self.in_waiting
         if n:
             got = serial.Serial.read(self, n)
             self.discarded_count += len(got)
-        super().reset_input_buffer()
+            super().reset_input_buffer()
 
     @property
     def consumed_count(self) -> int:

@@ -73,6 +73,12 @@ def test_energy_is_conserved_without_friction() -> None:
     exchanged = np.ptp([0.5 * k.J_Ws * x[OMEGA] ** 2 for x in xs])
     assert exchanged > 1e-3
     assert drift < 1e-6 * exchanged
+    # The same through the stateful integrator (its unrolled free-pendulum RK4, zero currents).
+    plant = Plant(p)
+    for _ in range(round(2.0 / H)):
+        plant.step(H, 0.0, 0.0)
+    assert abs(plant.truth().energy_j - e[0]) < 1e-6 * exchanged
+    np.testing.assert_allclose(plant.x, xs[-1], rtol=1e-9, atol=1e-9)
 
 
 def test_energy_is_conserved_with_backlash_and_no_damping() -> None:
