@@ -39,8 +39,11 @@ import numpy.typing as npt
 
 from rig.control.errors import ControlInputError
 from rig.control.geometry import CmgGeometry
+from rig.control.measures import P_TIE_RTOL as _P_TIE_RTOL
 from rig.control.params import ControlParams
 from rig.control.records import AllocationResult, CmgState
+from rig.control.reference_impl import SDA_TIE_ATOL as _SDA_TIE_ATOL
+from rig.control.reference_impl import SDA_TIE_RTOL as _SDA_TIE_RTOL
 from rig.control.reference_impl import reference_step
 from rig.errors import ConfigError
 
@@ -392,7 +395,9 @@ class AllocationLaw:
             dO = r * r / (tau2 + kO)
             if dO > 1.0:
                 dO = 1.0
-            pb = 1.0 if JO * (gsx * tmx + gsy * tmy + gsz * tmz) >= 0.0 else 0.0
+            # p: h·Pτ ≥ 0 within P_TIE_RTOL·‖h‖·‖Pτ‖ (measures.P_TIE_RTOL, same rule).
+            tol = _P_TIE_RTOL * math.sqrt(tau2)
+            pb = 1.0 if JO * (gsx * tmx + gsy * tmy + gsz * tmz) >= -tol * abs(JO) else 0.0
         if pb:
             dsat = dO
             duns = 1.0
@@ -605,10 +610,12 @@ class AllocationLaw:
             dO = (r1 * r1 + r2 * r2) / (tau2 + kO)
             if dO > 1.0:
                 dO = 1.0
+            # p: h_i·Pτ ≥ 0 within P_TIE_RTOL·‖h_i‖·‖Pτ‖ (measures.P_TIE_RTOL, same rule).
+            tol = _P_TIE_RTOL * math.sqrt(tau2)
             pb = (
                 1.0
-                if JO1 * (gs1x * tmx + gs1y * tmy + gs1z * tmz) >= 0.0
-                and JO2 * (gs2x * tmx + gs2y * tmy + gs2z * tmz) >= 0.0
+                if JO1 * (gs1x * tmx + gs1y * tmy + gs1z * tmz) >= -tol * abs(JO1)
+                and JO2 * (gs2x * tmx + gs2y * tmy + gs2z * tmz) >= -tol * abs(JO2)
                 else 0.0
             )
         if pb:
@@ -677,20 +684,20 @@ class AllocationLaw:
         elif kind == _SDA:
             lam0, mu = self._damp
             lam = lam0 * 0.5 * (1.0 / (inv1 * inv1) + 1.0 / (inv2 * inv2)) * math.exp(-mu * dSDA)
-            # Unit eigenvector of the Gram for the selected eigenvalue lsel.
-            va, vb = G12, lsel - G11
-            vc, vd = lsel - G22, G12
-            if va * va + vb * vb < vc * vc + vd * vd:
-                va, vb = vc, vd
-            nv = va * va + vb * vb
-            if nv > 0.0:
+            # v·vᵀ for the Gram's eigenvector of the selected eigenvalue; both directions when
+            # the two eigenvalues tie (reference_impl.sda_damping_directions, same rule).
+            lmin = det / lmax if lmax > 0.0 else 0.0
+            if lmax - lmin <= _SDA_TIE_RTOL * lmax + _SDA_TIE_ATOL:
+                v11, v12, v22 = 1.0, 0.0, 1.0
+            else:
+                va, vb = G12, lsel - G11
+                vc, vd = lsel - G22, G12
+                if va * va + vb * vb < vc * vc + vd * vd:
+                    va, vb = vc, vd
+                nv = va * va + vb * vb
                 v11 = va * va / nv
                 v12 = va * vb / nv
                 v22 = vb * vb / nv
-            elif (G11 <= G22) == (m_rank >= 2):
-                v11, v12, v22 = 1.0, 0.0, 0.0
-            else:
-                v11, v12, v22 = 0.0, 0.0, 1.0
             M11 = H11 + lam * v11
             M12 = H12 + lam * v12
             M22 = H22 + lam * v22

@@ -21,9 +21,18 @@ import numpy.typing as npt
 from rig.control.geometry import CmgGeometry
 from rig.control.params import ControlParams
 
-__all__ = ["SingularityMeasures", "normalised_tracked_jacobian", "singularity_measures"]
+__all__ = [
+    "P_TIE_RTOL",
+    "SingularityMeasures",
+    "normalised_tracked_jacobian",
+    "singularity_measures",
+]
 
 FloatArray = npt.NDArray[np.float64]
+
+#: p of eq. (7)-(8) counts h_iᵀ·P·τ as non-negative down to −P_TIE_RTOL·‖h_i‖·‖P·τ‖, so an h_i
+#: normal to τ (its ĝ_t along τ) gives the same p whatever the rounding of an exact zero.
+P_TIE_RTOL = 1e-12
 
 
 @dataclass(frozen=True, slots=True)
@@ -35,7 +44,7 @@ class SingularityMeasures:
             eq. (4).
         delta_SDA: σ_min²(Â), eq. (5) (σ_min over the min(m, N) singular values).
         delta_O: Orthogonality index, eq. (6), clipped to [0, 1].
-        p_bin: 1 if every h_iᵀ·P·τ_ref ≥ 0, else 0 (Sec. III.B).
+        p_bin: 1 if every h_iᵀ·P·τ_ref ≥ 0 (within :data:`P_TIE_RTOL`), else 0 (Sec. III.B).
         delta_sat: Eq. (7).
         delta_uns: Eq. (8).
         gated: The small-command gate was closed (then δ_O = 0 and p = 1).
@@ -105,7 +114,8 @@ def singularity_measures(
     else:
         r = A_hat.T @ tau_q
         delta_O = min(1.0, max(0.0, float(r @ r) / (tau2 + params.k_O)))
-        p_bin = int(bool(np.all((Q.T @ h).T @ tau_q >= 0.0)))
+        tol = P_TIE_RTOL * np.linalg.norm(h, axis=0) * math.sqrt(tau2)
+        p_bin = int(bool(np.all((Q.T @ h).T @ tau_q >= -tol)))
     delta_sat = 1.0 + p_bin * (delta_O - 1.0)
     delta_uns = 1.0 + (1 - p_bin) * (delta_O - 1.0)
     return SingularityMeasures(

@@ -32,6 +32,7 @@ __all__ = [
     "constrained_solution",
     "dsr_passivity_matrices",
     "gimbal_intervals",
+    "sda_damping_directions",
     "reference_step",
     "stacked_problem",
     "wie_W_M",
@@ -175,6 +176,40 @@ def _dsr_terms(
     tau_q = geometry.tracked_basis().T @ sp.tau_ref
     gamma_dot_uns = np.asarray(p.alpha) * p.k_uns_tau * float(np.linalg.norm(tau_q))
     return w_sat_inv, w_uns, gamma_dot_uns
+
+
+#: Relative gap below which two squared singular values of Â count as equal (SDA's directions).
+SDA_TIE_RTOL = 1e-12
+#: Absolute gap for the same (the normalised Gram is O(1); below this there is no authority at all).
+SDA_TIE_ATOL = 1e-100
+
+
+def sda_damping_directions(
+    A: FloatArray, Omega: FloatArray, geometry: CmgGeometry, params: ControlParams
+) -> FloatArray:
+    """Return Σ v·vᵀ over SDA's damping directions: the right singular vector(s) of Â for σ_min.
+
+    σ_min is the smallest of the min(m, N) singular values of Â (as in δ_SDA). When another
+    singular value ties it (gap ≤ :data:`SDA_TIE_RTOL`·max + :data:`SDA_TIE_ATOL` in σ², e.g. a
+    stopped rotor or Â ∝ an isometry), every tied direction is damped, so the choice is never
+    arbitrary.
+
+    Args:
+        A: Gyroscopic Jacobian, (3, N).
+        Omega: Rotor speeds, rad/s, (N,).
+        geometry: Tracked subspace.
+        params: Normalisation.
+
+    Returns:
+        (N, N) projection on the damped directions.
+    """
+    n = A.shape[1]
+    A_hat = normalised_tracked_jacobian(A, Omega, geometry, params)
+    w, V = np.linalg.eigh(A_hat.T @ A_hat)
+    j = n - min(n, geometry.tracked_rank)
+    tied = np.abs(w - w[j]) <= SDA_TIE_RTOL * float(np.max(np.abs(w))) + SDA_TIE_ATOL
+    D: FloatArray = V[:, tied] @ V[:, tied].T
+    return D
 
 
 def dsr_passivity_matrices(
@@ -383,15 +418,13 @@ def reference_step(
         H_inv = _inv(EtWE + damping * np.eye(n))
         x_free = H_inv @ EtWf
     else:  # "sda"
-        A_hat = normalised_tracked_jacobian(sp.A, state.Omega, geometry, params)
-        _, V = np.linalg.eigh(A_hat.T @ A_hat)
-        v = V[:, n - min(n, geometry.tracked_rank)]
         damping = scale * p.sda_lambda0 * math.exp(-p.sda_mu * m.delta_SDA)
-        H_inv = _inv(EtWE + damping * np.outer(v, v))
+        H_inv = _inv(EtWE + damping * sda_damping_directions(sp.A, state.Omega, geometry, params))
         x_free = H_inv @ EtWf
 
     if p.enforce_limits:
-        lo, hi, u_lo, u_hi, dropped = gimbal_intervals(params, sp, state.gamma_dot)
+        with np.errstate(over="ignore"):  # a subnormal γ̇ or E_p gives an infinite bound: right
+            lo, hi, u_lo, u_hi, dropped = gimbal_intervals(params, sp, state.gamma_dot)
         x, active, kkt_ok = constrained_solution(x_free, H_inv, lo, hi, p.kkt_tol)
     else:
         lo, hi, dropped = np.full(n, -math.inf), np.full(n, math.inf), False
