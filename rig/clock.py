@@ -12,7 +12,6 @@ import time
 from abc import ABC, abstractmethod
 from collections.abc import Callable
 
-
 AdvanceHook = Callable[[float], None]
 
 

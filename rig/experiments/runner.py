@@ -21,8 +21,6 @@ from pathlib import Path
 from types import FrameType
 from typing import Any, Literal
 
-import numpy as np
-
 from rig.clock import Clock, LockstepClock, RealtimeClock
 from rig.config import (
     CONTROLLERS,
@@ -41,9 +39,9 @@ from rig.experiments.runs import (
     utc_stamp,
     write_manifest,
 )
-from rig.experiments.session import COLUMNS, Phase, Session
+from rig.experiments.session import COLUMNS, Fail, FloatArray, Phase, Session
 from rig.hal import make_backend
-from rig.hal.base import CheckResult
+from rig.hal.base import Backend, CheckResult
 from rig.hal.rig_backend import DriverBackend
 from rig.hal.traffic import TrafficLog
 from rig.loop import FixedRateLoop, realtime_section
@@ -222,13 +220,13 @@ PHASE_TEXT = {
 # ---------------------------------------------------------------------------------- one run
 
 
-def _truth_filler(backend: DriverBackend) -> Callable[[np.ndarray], None] | None:
+def _truth_filler(backend: Backend) -> Callable[[FloatArray], None] | None:
     fill = getattr(backend, "fill_truth", None)
     return fill if callable(fill) else None
 
 
 def run_one(req: RunRequest, controller: str, echo: Echo,
-            stop: _StopFlag | None = None) -> RunResult:
+            stop: _StopFlag | None = None, live: Any = None) -> RunResult:
     """Run the experiment once with one law; always leaves a complete run folder."""
     exp, rig = req.experiment, req.rig
     stamp = utc_stamp()
@@ -272,7 +270,6 @@ def run_one(req: RunRequest, controller: str, echo: Echo,
         "gimbal_axes": [[0.0, 0.0, 1.0]], "spin_axes0": [[1.0, 0.0, 0.0]],
         "command_axis": list(exp.moment.direction), "J_Ws": rig.cmg.J_Ws,
     }
-    live = _live_sink(req, run_dir, echo)
     writer = TelemetryWriter(ring, run_dir, meta=meta, live=live)
     writer.start()
     backend = make_backend(req.backend, rig, clock, traffic, seed=req.seed, faults=req.faults,
@@ -288,8 +285,12 @@ def run_one(req: RunRequest, controller: str, echo: Echo,
     grant_notes: list[str] = []
 
     def checks() -> None:
-        writer.check()
-        traffic.check()
+        try:
+            writer.check()
+            traffic.check()
+        except Exception as err:  # disk full, a dead writer thread, a full ring
+            cause = err.__cause__ or err
+            raise Fail(f"logging failed: {type(cause).__name__}: {cause}") from err
         if stop.reason is not None and session is not None and session.stop_request is None:
             session.stop_request = stop.reason
 
@@ -309,7 +310,7 @@ def run_one(req: RunRequest, controller: str, echo: Echo,
                           _truth_filler(backend), req.duration_s)
         progress = _Progress(session, echo, controller)
         progress.start()
-        with _signals(stop), realtime_section(rig.loop.realtime_priority, rig.loop.cpu,
+        with realtime_section(rig.loop.realtime_priority, rig.loop.cpu,
                                               enabled=not req.lockstep) as grant:
             grant_notes = grant.notes
             loop.run(session.tick)
@@ -346,8 +347,15 @@ def run_one(req: RunRequest, controller: str, echo: Echo,
             "live": None if stats.live is None else vars(stats.live),
         },
         phases=[{"phase": p.name, "t": t} for p, t in (session.progress if session else [])],
+        clock_t0_s=loop.t0 if loop.stats.n else None,
+        warnings=_warnings(session, rig),
     )
-    write_manifest(run_dir, manifest)
+    try:
+        write_manifest(run_dir, manifest)
+    except OSError as err:  # e.g. the disk is full: say so, the stop itself has happened
+        echo(f"  [{controller}] could not write {run_dir / 'manifest.json'}: {err.strerror}")
+    for w in manifest["warnings"]:
+        echo(f"  [{controller}] warning: {w}")
     if outcome == "completed":
         echo(f"  [{controller}] completed; logs in {run_dir}")
     else:
@@ -355,15 +363,42 @@ def run_one(req: RunRequest, controller: str, echo: Echo,
     return RunResult(controller, run_dir, outcome, reason, metrics)
 
 
-def _live_sink(req: RunRequest, run_dir: Path, echo: Echo) -> Any:
+#: Share of the profile's ticks with a hard limit active above which the run says so.
+LIMIT_SATURATION_WARN = 0.5
+
+
+def _warnings(session: Session | None, rig: RigProfile) -> list[str]:
+    out: list[str] = []
+    if session is None or session.profile_ticks == 0:
+        return out
+    share = session.limit_ticks / session.profile_ticks
+    if share > LIMIT_SATURATION_WARN:
+        out.append(f"a hard limit (u_max {rig.limits.u_max_nm:g} N m / p_max "
+                   f"{rig.limits.p_max_w:g} W) was active in {share:.0%} of the profile's ticks")
+    if session.guard_clips:
+        out.append(f"the last guard clipped {session.guard_clips} setpoints to the limits")
+    if session.rate_clips:
+        out.append(f"{session.rate_clips} gimbal rate setpoints clipped to "
+                   f"{rig.limits.gimbal_rate_max_rad_s:g} rad/s")
+    return out
+
+
+def _live_sink(req: RunRequest, echo: Echo) -> Any:
+    """The live viewer for ``--view`` / ``--serve`` (one for all the runs of a request)."""
     if not (req.view or req.serve):
         return None
-    from rig.telemetry.rerun_sink import open_live_sink
+    from rig.telemetry.rerun_sink import LiveSink
 
-    sink = open_live_sink(view=req.view, serve=req.serve, bind=req.bind)
-    url = getattr(sink, "url", None)
-    if url:
-        echo(f"live viewer: {url}")
+    try:
+        if req.serve:
+            sink = LiveSink.serve_web(bind=req.bind)
+            echo(f"live web viewer: {sink.web_url} (listening on {req.bind} only)")
+        else:
+            sink = LiveSink.spawn_viewer(bind=req.bind)
+            echo("live viewer: native rerun viewer started")
+    except Exception as err:  # noqa: BLE001 - no viewer is no reason to refuse the run
+        raise HardwareError(f"live viewer: cannot start ({err}); run without --view/--serve "
+                            "or see docs/telemetry.md") from err
     return sink
 
 
@@ -391,6 +426,7 @@ def _metrics(run_dir: Path, exp: ExperimentProfile, loop: FixedRateLoop, stats: 
     if session is not None:
         out["limit_active_ticks"] = float(session.limit_ticks)
         out["rate_clipped_ticks"] = float(session.rate_clips)
+        out["guard_clipped_ticks"] = float(session.guard_clips)
     return out
 
 
@@ -407,11 +443,19 @@ def run_request(req: RunRequest, echo: Echo) -> list[RunResult]:
         echo(f"backend: hardware (rig profile '{req.rig.name}' from {req.rig_path})")
     stop = _StopFlag()
     results = []
-    for c in req.controllers:
-        results.append(run_one(req, c, echo, stop))
-        if stop.reason is not None:
-            echo(f"stopped by the operator ({stop.reason}); remaining runs skipped")
-            break
+    # The handlers stay installed until every run folder is written: a Ctrl-C (or a second
+    # one) during a safe stop or while the logs are written only records the request.
+    live = _live_sink(req, echo)
+    try:
+        with _signals(stop):
+            for c in req.controllers:
+                results.append(run_one(req, c, echo, stop, live))
+                if stop.reason is not None:
+                    echo(f"stopped by the operator ({stop.reason}); remaining runs skipped")
+                    break
+    finally:
+        if live is not None:
+            live.close()
     echo("")
     for line in summary_table(req, results):
         echo(line)

@@ -2,8 +2,8 @@
 
 All phases run in the same fixed-rate loop, so every tick of every phase is logged and checked:
 
-``ARM`` (closed-loop control confirmed, every sample fresh) → ``MOVE`` (gimbal slowly to the start angle, rotor at rest) → ``SPINUP`` (rotor ramped to Ω,
-gimbal held) → ``STEADY`` (wait until Ω stays within the tolerance) → ``PROFILE`` (the moment
+``ARM`` (closed-loop control confirmed, every sample fresh) → ``MOVE`` (gimbal slowly to the
+start angle, rotor at rest) → ``SPINUP`` (rotor ramped to Ω, gimbal held) → ``STEADY`` (wait until Ω stays within the tolerance) → ``PROFILE`` (the moment
 profile with the chosen law) → ``ARREST`` (gimbal damped to rest) → ``SPINDOWN`` (rotor braked,
 gimbal held) → ``DONE``.
 
@@ -16,16 +16,20 @@ spun down, then ``DONE``. The reason and the tick are recorded. Nothing here doe
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from enum import IntEnum
 
 import numpy as np
+import numpy.typing as npt
 
 from rig.config import ExperimentProfile, RigProfile
 from rig.experiments.estimator import RigEstimator
 from rig.experiments.laws import LawAdapter
 from rig.hal.base import Backend, Command, Measurements
 from rig.loop import LoopStats
+
+FloatArray = npt.NDArray[np.float64]
 
 
 class Phase(IntEnum):
@@ -100,11 +104,11 @@ class Session:
         exp: ExperimentProfile,
         law: LawAdapter,
         backend: Backend,
-        push_row: object,
-        checks: object,
+        push_row: Callable[[FloatArray], bool],
+        checks: Callable[[], None],
         stats: LoopStats,
-        clock_now: object,
-        truth: object | None,
+        clock_now: Callable[[], float],
+        truth: Callable[[FloatArray], None] | None,
         duration_s: float,
     ) -> None:
         self.rig = rig
@@ -120,7 +124,7 @@ class Session:
         self.dt = 1.0 / rig.loop.rate_hz
         self.meas = Measurements()
         self.cmd = Command(gimbal_mode=rig.drive.control_mode)
-        self.row = np.full(len(COLUMNS), np.nan)
+        self.row: FloatArray = np.full(len(COLUMNS), np.nan)
         self.est = RigEstimator(rig.cmg.J_Ws, rig.cmg.J_Ts, rig.cmg.J_Tt, rig.cmg.J_Tg, self.dt)
         self.phase = Phase.ARM
         self.phase_t0 = 0.0
@@ -130,6 +134,7 @@ class Session:
         self.profile_ticks = 0
         self.limit_ticks = 0
         self.rate_clips = 0
+        self.guard_clips = 0
         self.progress: list[tuple[Phase, float]] = []
         # Gimbal trajectory for MOVE and holds.
         self._traj_from = math.nan
@@ -224,13 +229,44 @@ class Session:
         err = wrap_pi(gamma_target - m.gamma)
         wn = 2.0 * math.pi * 4.0  # 4 Hz position loop, critically damped
         J = self.rig.cmg.J_Tg
-        u = J * (wn * wn * err + 2.0 * wn * (rate_target - m.gamma_dot))
-        umax = self.rig.limits.u_max_nm
-        u = max(-umax, min(umax, u))
+        u = self._within_limits(J * (wn * wn * err + 2.0 * wn * (rate_target - m.gamma_dot)))
         vel = rate_target + wn * err
         return u, vel
 
+    def _within_limits(self, u: float) -> float:
+        """Saturate a torque that is meant to saturate (holds, arrest) at u_max and p_max."""
+        lim = self.rig.limits
+        u = max(-lim.u_max_nm, min(lim.u_max_nm, u))
+        rate = abs(self.meas.gamma_dot)
+        if rate > 1e-9 and abs(u) * rate > lim.p_max_w:
+            u = math.copysign(lim.p_max_w / rate * (1.0 - 1e-9), u)
+        return u
+
     def _set_gimbal(self, u: float, vel: float) -> None:
+        """Set the gimbal setpoints through the last guard: nothing beyond a limit is sent.
+
+        The allocation law already respects |u| ≤ u_max and |γ̇·u| ≤ p_max; this guard catches
+        every other source (holds, arrest, a law's bug) and counts what it clipped.
+        """
+        lim = self.rig.limits
+        umax = lim.u_max_nm
+        if not math.isfinite(u):
+            u = 0.0
+            self.guard_clips += 1
+        if abs(u) > umax:
+            u = math.copysign(umax, u)
+            self.guard_clips += 1
+        rate = self.meas.gamma_dot
+        if math.isfinite(rate) and abs(u * rate) > lim.p_max_w:
+            u = math.copysign(lim.p_max_w / abs(rate), u)
+            self.guard_clips += 1
+        vmax = lim.gimbal_rate_max_rad_s
+        if not math.isfinite(vel):
+            vel = 0.0
+            self.guard_clips += 1
+        if abs(vel) > vmax:
+            vel = math.copysign(vmax, vel)
+            self.rate_clips += 1
         c = self.cmd
         c.gimbal_torque_nm = u
         c.gimbal_velocity_rad_s = vel
@@ -239,7 +275,7 @@ class Session:
 
     def tick(self, k: int, t_deadline: float, t_start: float) -> bool:
         """One loop tick: read, check, decide, write, log. Returns False when done."""
-        now = self._now  # type: ignore[assignment]
+        now = self._now
         if self._t0 is None:
             self._t0 = t_deadline
         t = t_deadline - self._t0
@@ -249,7 +285,7 @@ class Session:
         phase = self.phase  # the phase whose logic runs this tick is the one logged
         try:
             self.backend.read(m)
-            self._checks()  # type: ignore[operator]
+            self._checks()
             if self.phase != Phase.SAFE_STOP:
                 self._check(m, k)
                 self._decide(t, k)
@@ -279,9 +315,9 @@ class Session:
         row[COL["p_cmd"]] = self.cmd.gimbal_torque_nm * m.gamma_dot
         row[COL["tick_late_s"]] = t_start - t_deadline
         if self._truth is not None:
-            self._truth(row)  # type: ignore[operator]
-        row[COL["tick_compute_s"]] = now() - t_start  # type: ignore[operator]
-        self._push(row)  # type: ignore[operator]
+            self._truth(row)
+        row[COL["tick_compute_s"]] = now() - t_start
+        self._push(row)
         return self.phase != Phase.DONE
 
     def _fault(self, reason: str, k: int, t: float) -> None:
@@ -358,10 +394,6 @@ class Session:
             law.step(tp, m.gamma, m.gamma_dot, m.Omega, m.theta_dot)
             u = law.u_cmd
             vel = law.gamma_dot_ref
-            vmax = rig.limits.gimbal_rate_max_rad_s
-            if abs(vel) > vmax:
-                vel = math.copysign(vmax, vel)
-                self.rate_clips += 1
             if law.limit_active:
                 self.limit_ticks += 1
             self._set_gimbal(u, vel)
@@ -389,14 +421,10 @@ class Session:
             row[COL["M_est"]] = est.M_est
             row[COL["u_est"]] = est.u_est
             row[COL["p_est"]] = est.p_est
-            # eq. (9) with γ̇_ref = 0, within the torque limit (active above ~0.67 rad/s).
-            J = rig.cmg.J_Tg
-            u = -J * self.law.k_gamma * m.gamma_dot
-            umax = rig.limits.u_max_nm
-            u = max(-umax, min(umax, u))
-            if abs(m.gamma_dot) > 1e-9:
-                u = math.copysign(min(abs(u), rig.limits.p_max_w / abs(m.gamma_dot)), u)
-            self._set_gimbal(u, 0.0)
+            # eq. (9) with γ̇_ref = 0, saturated by design at the torque limit (active above
+            # ~0.67 rad/s) and the power limit.
+            self._set_gimbal(self._within_limits(-rig.cmg.J_Tg * self.law.k_gamma
+                                                 * m.gamma_dot), 0.0)
             if abs(m.gamma_dot) < 0.02:
                 if self._rest_since is None:
                     self._rest_since = t

@@ -90,9 +90,11 @@ class MockBackend(DriverBackend):
 
     def __init__(self, profile: RigProfile, clock: Clock, traffic: TrafficLog | None = None, *,
                  seed: int = 0, faults: Sequence[Any] = (), lockstep: bool = True) -> None:
-        # In lockstep, wall-clock waits do not matter; only a wedged simulator should time out.
+        # In lockstep the clock hook settles the serial links before every tick, so a reply the
+        # encoder simulator sent is already readable: the tick need not wait for one (and a
+        # missing reply, e.g. an injected fault, costs no wall-clock time).
         super().__init__(profile, clock, traffic,
-                         encoder_timeout_s=0.5 if lockstep else None)
+                         encoder_timeout_s=1e-4 if lockstep else None)
         self.params = mock_params(profile)
         self.seed = seed
         self.faults = list(faults)
