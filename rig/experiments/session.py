@@ -1,11 +1,10 @@
 """One run of an experiment with one allocation law, tick by tick.
 
 All phases run in the same fixed-rate loop, so every tick of every phase is logged and checked:
-
 ``ARM`` (closed-loop control confirmed, every sample fresh) → ``MOVE`` (gimbal slowly to the
-start angle, rotor at rest) → ``SPINUP`` (rotor ramped to Ω, gimbal held) → ``STEADY`` (wait until Ω stays within the tolerance) → ``PROFILE`` (the moment
-profile with the chosen law) → ``ARREST`` (gimbal damped to rest) → ``SPINDOWN`` (rotor braked,
-gimbal held) → ``DONE``.
+start angle, rotor at rest) → ``SPINUP`` (rotor ramped to Ω, gimbal held) → ``STEADY`` (wait
+until Ω stays within the tolerance) → ``PROFILE`` (the moment profile with the chosen law) →
+``ARREST`` (gimbal damped to rest) → ``SPINDOWN`` (rotor braked, gimbal held) → ``DONE``.
 
 Any fault — a stale or failed sample, a device fault, a limit, an overrun storm, a thread's
 exception, the operator's Ctrl-C or SIGTERM — switches to ``SAFE_STOP``: gimbal torque zero and

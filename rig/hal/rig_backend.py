@@ -11,7 +11,8 @@ blocking the tick; the angle is then one period old, and its age says so). :meth
 one CAN setpoint (which feeds the ODrive watchdog), the next encoder request and, every
 ``loop.rate_hz / esc.poll_rate_hz`` ticks, one coalesced serial write to the ESC: its speed (or
 brake) command plus a selective GET_VALUES poll. A failing device never raises out of
-:meth:`read` or :meth:`write`: its link flag and error counters in :class:`~rig.hal.base.Measurements` tell the loop, which stops safely.
+:meth:`read` or :meth:`write`: its link flag and error counters in
+:class:`~rig.hal.base.Measurements` tell the loop, which stops safely.
 """
 
 from __future__ import annotations
