@@ -23,6 +23,7 @@ dropped and counted, and the writer thread never waits for it.
 from __future__ import annotations
 
 import contextlib
+import math
 import queue
 import threading
 import time
@@ -47,7 +48,8 @@ from rig.telemetry._process import (
 )
 from rig.telemetry.channels import GROUPS, channel, per_cmg
 from rig.telemetry.errors import ViewerUnavailableError
-from rig.telemetry.ring import FloatArray
+from rig.telemetry.pacer import TickPacer
+from rig.telemetry.ring import FloatArray, TelemetryRing
 
 APPLICATION_ID = "cmg-rig"
 TIMELINE = "time"
@@ -233,6 +235,7 @@ class RerunLogger:
         columns: The run's columns (``t`` becomes the ``time`` timeline).
         meta: The run's meta (``rate_hz`` and the geometry keys of :class:`CmgGeometry`).
         geometry_rate_hz: Rate of the 3D scene (decimated by row number).
+        pacer: Slices the logging between the control loop's ticks (default: no pacing).
     """
 
     def __init__(
@@ -242,8 +245,10 @@ class RerunLogger:
         meta: Mapping[str, Any],
         *,
         geometry_rate_hz: float = 50.0,
+        pacer: TickPacer | None = None,
     ) -> None:
         self.rec = rec
+        self.pacer = pacer or TickPacer(None)
         self.columns = tuple(columns)
         idx = {c: j for j, c in enumerate(self.columns)}
         self._t = idx.get("t")
@@ -347,6 +352,7 @@ class RerunLogger:
             self.rec.send_columns(
                 path, indexes=indexes, columns=rr.Scalars.columns(scalars=rows[:, j]), strict=True
             )
+            self.pacer.checkpoint()  # each call holds the GIL for ~50-100 µs
         if self.geometry is not None:
             keep = np.flatnonzero(seq % self._geo_step == 0)
             if keep.size:
@@ -383,6 +389,7 @@ class RerunLogger:
                 columns=rr.Transform3D.columns(quaternion=quats),
                 strict=True,
             )
+            self.pacer.checkpoint()
             if self._omega:
                 h_len = np.nan_to_num(rows[:, self._omega[i]]) / geo.Omega_nom
             else:
@@ -393,6 +400,7 @@ class RerunLogger:
                 columns=rr.Arrows3D.columns(vectors=np.column_stack([h_len, zeros, zeros])),
                 strict=True,
             )
+            self.pacer.checkpoint()
         for path, vec in (
             ("/cmg/M", self._vector(rows, self._m_vec, self._m_scalar)),
             ("/cmg/tau_ref", self._vector(rows, self._m_ref_vec, self._m_ref_scalar)),
@@ -408,6 +416,7 @@ class RerunLogger:
                 ),
                 strict=True,
             )
+            self.pacer.checkpoint()
 
 
 # --- the recording file -----------------------------------------------------------------------
@@ -422,6 +431,7 @@ class RerunFileSink:
         meta: The run's meta.
         recording_id: Shared with the live stream, so the viewer treats both as one recording.
         geometry_rate_hz: Rate of the 3D scene.
+        pacer: Slices the logging between the control loop's ticks.
     """
 
     def __init__(
@@ -432,12 +442,15 @@ class RerunFileSink:
         *,
         recording_id: str,
         geometry_rate_hz: float = 50.0,
+        pacer: TickPacer | None = None,
     ) -> None:
         self.path = Path(path)
         self.rec = rr.RecordingStream(
             application_id=APPLICATION_ID, recording_id=recording_id, send_properties=True
         )
-        self.logger = RerunLogger(self.rec, columns, meta, geometry_rate_hz=geometry_rate_hz)
+        self.logger = RerunLogger(
+            self.rec, columns, meta, geometry_rate_hz=geometry_rate_hz, pacer=pacer
+        )
         self.rec.set_sinks(
             rr.FileSink(self.path),
             default_blueprint=make_blueprint(columns, with_geometry=self.logger.has_geometry),
@@ -493,6 +506,24 @@ class LiveStats:
 _STOP = object()
 
 
+def _consecutive(items: list[object]) -> list[tuple[FloatArray, int, int]]:
+    """Join queued ``(rows, first_seq)`` batches that follow each other without a gap."""
+    groups: list[tuple[list[FloatArray], int, int]] = []  # (parts, first_seq, next_seq)
+    for item in items:
+        assert isinstance(item, tuple)
+        rows, first_seq = item
+        if groups and groups[-1][2] == first_seq:
+            parts, start, _ = groups[-1]
+            parts.append(rows)
+            groups[-1] = (parts, start, first_seq + rows.shape[0])
+        else:
+            groups.append(([rows], first_seq, first_seq + rows.shape[0]))
+    return [
+        (parts[0] if len(parts) == 1 else np.concatenate(parts), start, len(parts))
+        for parts, start, _ in groups
+    ]
+
+
 class LiveSink:
     """A live rerun viewer fed from the writer thread, never slowing it and never blocking it.
 
@@ -508,12 +539,15 @@ class LiveSink:
         web_url: Web viewer URL to show the user (``--serve``).
         own_process: Stop ``process`` on :meth:`close` (served viewer: yes; native viewer: no,
             the window stays open for the user).
-        backlog_batches: Queue length between the writer thread and the live thread; a batch
-            offered to a full queue is dropped.
+        backlog_batches: Queue length between the writer thread and the live thread (32
+            batches: 1.6 s at the writer's default 50 ms); a batch offered to a full queue is
+            dropped.
         flush_timeout_s: A gRPC flush slower than this marks the viewer as stalled; batches
             are then dropped until a flush succeeds again.
         end_timeout_s: How long the end of a run waits for the live thread to send what is
             queued (then it leaves the daemon thread behind).
+        min_period_s: The live thread sends at most this often, joining the batches queued
+            meanwhile (the viewer needs no more than ~10 updates a second).
         geometry_rate_hz: Rate of the 3D scene.
     """
 
@@ -524,9 +558,10 @@ class LiveSink:
         process: RerunProcess | None = None,
         web_url: str | None = None,
         own_process: bool = True,
-        backlog_batches: int = 8,
+        backlog_batches: int = 32,
         flush_timeout_s: float = 0.25,
         end_timeout_s: float = 2.0,
+        min_period_s: float = 0.1,
         geometry_rate_hz: float = 50.0,
     ) -> None:
         self.url = url
@@ -536,10 +571,12 @@ class LiveSink:
         self._backlog = max(1, backlog_batches)
         self._flush_timeout_s = flush_timeout_s
         self._end_timeout_s = end_timeout_s
+        self._min_period_s = min_period_s
         self._geometry_rate_hz = geometry_rate_hz
         self.stats = LiveStats()
         self._queue: queue.Queue[object] | None = None
         self._thread: threading.Thread | None = None
+        self._pacer = TickPacer(None)
         self._stalled = False
 
     # --- constructors ---------------------------------------------------------------------
@@ -623,18 +660,33 @@ class LiveSink:
 
     # --- per run (writer thread) ----------------------------------------------------------
 
-    def begin_run(self, recording_id: str, columns: Sequence[str], meta: Mapping[str, Any]) -> None:
+    def begin_run(
+        self,
+        recording_id: str,
+        columns: Sequence[str],
+        meta: Mapping[str, Any],
+        *,
+        ring: TelemetryRing | None = None,
+    ) -> None:
         """Start the live thread for one run (returns at once).
 
         The recording stream is opened on the live thread: connecting a gRPC sink to a server
         that does not answer blocks for about 5 s in rerun 0.41, which must not delay the run.
+
+        Args:
+            recording_id: The run's recording id (the same as its ``.rrd`` file's).
+            columns: The run's columns.
+            meta: The run's meta.
+            ring: The run's ring: the live thread then works between the loop's ticks
+                (:class:`~rig.telemetry.pacer.TickPacer`).
         """
         self.end_run()
         self._stalled = False
         self._queue = queue.Queue(maxsize=self._backlog)
+        self._pacer = TickPacer(ring)
         self._thread = threading.Thread(
             target=self._run,
-            args=(recording_id, tuple(columns), dict(meta), self._queue),
+            args=(recording_id, tuple(columns), dict(meta), self._queue, self._pacer),
             name="telemetry-live",
             daemon=True,
         )
@@ -662,6 +714,7 @@ class LiveSink:
         self._thread = None
         if q is None or th is None:
             return
+        self._pacer.stop()  # the run's loop has ended: send what is left without waiting
         deadline = time.monotonic() + timeout_s
         while True:
             try:
@@ -687,10 +740,13 @@ class LiveSink:
         columns: tuple[str, ...],
         meta: dict[str, Any],
         q: queue.Queue[object],
+        pacer: TickPacer,
     ) -> None:
         try:
             rec = rr.RecordingStream(application_id=APPLICATION_ID, recording_id=recording_id)
-            logger = RerunLogger(rec, columns, meta, geometry_rate_hz=self._geometry_rate_hz)
+            logger = RerunLogger(
+                rec, columns, meta, geometry_rate_hz=self._geometry_rate_hz, pacer=pacer
+            )
             rec.set_sinks(
                 rr.GrpcSink(self.url),
                 default_blueprint=make_blueprint(columns, with_geometry=logger.has_geometry),
@@ -701,37 +757,62 @@ class LiveSink:
             self.stats.last_error = f"{type(err).__name__}: {err}"
             self._dead_run(q)
             return
-        while True:
+        stop = False
+        last_send = -math.inf
+        while not stop:
             item = q.get()
             if item is _STOP:
                 break
-            assert isinstance(item, tuple)
-            rows, first_seq = item
-            if self._stalled:
-                try:
-                    rec.flush(timeout_sec=0.02)
-                    self._stalled = False
-                except Exception:  # noqa: BLE001 - rerun raises RuntimeError on timeout
-                    self.stats.stalled_batches += 1
-                    self.stats.stalled_rows += rows.shape[0]
-                    continue
-            try:
-                logger.log_batch(rows, first_seq)
-                self.stats.sent_batches += 1
-            except Exception as err:  # noqa: BLE001 - the live view must never stop a run
-                self.stats.errors += 1
-                self.stats.last_error = f"{type(err).__name__}: {err}"
-                continue
-            try:
-                rec.flush(timeout_sec=self._flush_timeout_s)
-            except Exception as err:  # noqa: BLE001
-                self._stalled = True
-                self.stats.stalls += 1
-                self.stats.last_error = f"{type(err).__name__}: {err}"
+            # at most one send per min_period_s: fewer, bigger send_columns calls, less GIL time
+            wait = last_send + self._min_period_s - time.monotonic()
+            if wait > 0:
+                time.sleep(wait)
+            items = [item]
+            with contextlib.suppress(queue.Empty):
+                while True:
+                    more = q.get_nowait()
+                    if more is _STOP:
+                        stop = True
+                        break
+                    items.append(more)
+            for rows, first_seq, n_batches in _consecutive(items):
+                pacer.wait_for_tick()
+                self._send(rec, logger, rows, first_seq, n_batches)
+            last_send = time.monotonic()
         with contextlib.suppress(Exception):
             rec.flush(timeout_sec=1.0)
         with contextlib.suppress(Exception):
             rec.disconnect()
+
+    def _send(
+        self,
+        rec: rr.RecordingStream,
+        logger: RerunLogger,
+        rows: FloatArray,
+        first_seq: int,
+        n_batches: int,
+    ) -> None:
+        if self._stalled:
+            try:
+                rec.flush(timeout_sec=0.02)
+                self._stalled = False
+            except Exception:  # noqa: BLE001 - rerun raises RuntimeError on timeout
+                self.stats.stalled_batches += n_batches
+                self.stats.stalled_rows += rows.shape[0]
+                return
+        try:
+            logger.log_batch(rows, first_seq)
+            self.stats.sent_batches += n_batches
+        except Exception as err:  # noqa: BLE001 - the live view must never stop a run
+            self.stats.errors += n_batches
+            self.stats.last_error = f"{type(err).__name__}: {err}"
+            return
+        try:
+            rec.flush(timeout_sec=self._flush_timeout_s)
+        except Exception as err:  # noqa: BLE001
+            self._stalled = True
+            self.stats.stalls += 1
+            self.stats.last_error = f"{type(err).__name__}: {err}"
 
     def _dead_run(self, q: queue.Queue[object]) -> None:
         """Swallow (and count) the batches of a run whose live stream could not be opened."""

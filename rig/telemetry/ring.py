@@ -57,9 +57,9 @@ class TelemetryRing:
         "_columns",
         "_first_overflow_at",
         "_index",
+        "_ncols",
         "_overflow_rows",
         "_read",
-        "_rows",
         "_shape",
         "_write",
     )
@@ -79,10 +79,8 @@ class TelemetryRing:
         self._index: Mapping[str, int] = MappingProxyType({c: i for i, c in enumerate(cols)})
         self._capacity = int(capacity_rows)
         self._shape = (len(cols),)
+        self._ncols = len(cols)
         self._buf: FloatArray = np.zeros((self._capacity, len(cols)), dtype=np.float64)
-        # One preallocated view per slot: `rows[i][:] = row` is the cheapest copy numpy offers
-        # from Python (no index tuple to parse, no temporary).
-        self._rows: list[FloatArray] = [self._buf[i] for i in range(self._capacity)]
         self._write = 0  # rows accepted; stored by the producer only, after the copy
         self._read = 0  # rows consumed; stored by the consumer only, after the copy
         self._overflow_rows = 0  # producer only
@@ -129,9 +127,12 @@ class TelemetryRing:
             counted in :attr:`overflow_rows`, and no unread row is overwritten).
 
         Raises:
-            ValueError: ``row`` does not have shape ``(len(columns),)``.
+            ValueError: ``row`` does not have ``len(columns)`` values (a 2-D row of the right
+                length fails in the copy).
         """
-        if row.shape != self._shape:
+        # len() allocates nothing (row.shape would build a tuple every tick); a row of the
+        # wrong length would otherwise broadcast silently (a (1,) row fills every column)
+        if len(row) != self._ncols:
             raise ValueError(f"TelemetryRing.push: row shape {row.shape} != {self._shape}")
         w = self._write
         if w - self._read >= self._capacity:
@@ -139,7 +140,7 @@ class TelemetryRing:
                 self._first_overflow_at = w
             self._overflow_rows += 1
             return False
-        self._rows[w % self._capacity][:] = row
+        self._buf[w % self._capacity] = row  # numpy's integer-index fast path, no temporary
         self._write = w + 1  # publish only after the copy
         return True
 

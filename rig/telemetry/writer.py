@@ -36,6 +36,7 @@ import rerun as rr
 from rig.telemetry.errors import TelemetryOverflowError, TelemetryWriterError
 from rig.telemetry.files import ARROWS_NAME, EVENTS_NAME, PARQUET_NAME, RRD_NAME
 from rig.telemetry.ipc import ArrowStreamWriter, make_schema, read_arrow_stream
+from rig.telemetry.pacer import TickPacer
 from rig.telemetry.rerun_sink import TIMELINE, LiveSink, LiveStats, RerunFileSink
 from rig.telemetry.ring import FloatArray, TelemetryRing
 
@@ -84,6 +85,9 @@ class TelemetryWriter:
         recording_id: The rerun recording id (default: a new UUID).
         fsync_period_s: ``fsync`` the IPC stream at most this often (None: never).
         geometry_rate_hz: Rate of the 3D scene in rerun.
+        pace: Do the background work in slices right after the control loop's ticks
+            (:class:`~rig.telemetry.pacer.TickPacer`), so that it rarely holds the GIL when
+            the control thread wakes up. Off for offline use (no loop pushing).
 
     Raises:
         ValueError: ``flush_period_s`` is out of range.
@@ -101,6 +105,7 @@ class TelemetryWriter:
         recording_id: str | None = None,
         fsync_period_s: float | None = 1.0,
         geometry_rate_hz: float = 50.0,
+        pace: bool = True,
     ) -> None:
         if not 0.005 <= flush_period_s <= 1.0:
             raise ValueError(f"flush_period_s={flush_period_s} outside [0.005, 1] s")
@@ -113,6 +118,7 @@ class TelemetryWriter:
         self.meta: dict[str, Any] = {**dict(meta), "recording_id": self.recording_id}
         self._fsync_period_s = fsync_period_s
         self._geometry_rate_hz = geometry_rate_hz
+        self._pacer = TickPacer(ring if pace else None)
         self.paths = {
             "arrows": self.run_dir / ARROWS_NAME,
             "parquet": self.run_dir / PARQUET_NAME,
@@ -161,6 +167,7 @@ class TelemetryWriter:
                 self.meta,
                 recording_id=self.recording_id,
                 geometry_rate_hz=self._geometry_rate_hz,
+                pacer=self._pacer,
             )
             self._events_file = self.paths["events"].open("w", encoding="utf-8")
         except (OSError, TypeError, ValueError) as err:
@@ -169,7 +176,8 @@ class TelemetryWriter:
             ) from err
         if self.live is not None:
             try:
-                self.live.begin_run(self.recording_id, columns, self.meta)
+                paced = self.ring if self._pacer.active else None
+                self.live.begin_run(self.recording_id, columns, self.meta, ring=paced)
             except Exception as err:  # noqa: BLE001 - the live view must never stop a run
                 self._stats.live_error = f"{type(err).__name__}: {err}"
                 self.live = None
@@ -184,7 +192,8 @@ class TelemetryWriter:
             TelemetryWriterError: The writer thread failed (``__cause__`` is its exception).
             TelemetryOverflowError: The ring was full and refused rows.
         """
-        if self._error is not None or self.ring.overflow_rows:
+        # two attribute reads and no call on the fast path (the loop calls this every tick)
+        if self._error is not None or self.ring._overflow_rows:
             self._raise_pending()
 
     def _raise_pending(self) -> None:
@@ -223,6 +232,7 @@ class TelemetryWriter:
         self._closed = True
         problems: list[BaseException] = []
         if self._thread is not None:
+            self._pacer.stop()
             self._stop.set()
             self._thread.join(timeout_s)
             if self._thread.is_alive():
@@ -285,6 +295,7 @@ class TelemetryWriter:
     def _run(self) -> None:
         try:
             while not self._stop.is_set():
+                self._pacer.wait_for_tick()
                 t0 = time.monotonic()
                 self._flush_once(final=False)
                 self._stats.max_flush_s = max(self._stats.max_flush_s, time.monotonic() - t0)
@@ -301,7 +312,9 @@ class TelemetryWriter:
             if n:
                 seq0 = self._rows_seen
                 self._rows_seen += n
+                self._pacer.checkpoint()
                 self._ipc.write(rows)
+                self._pacer.checkpoint()
                 self._stats.rows_written = self._ipc.rows_written
                 self._stats.batches_written = self._ipc.batches_written
                 if not self._rrd_pending:
