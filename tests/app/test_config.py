@@ -154,3 +154,48 @@ def test_invalid_profiles_property(key: tuple[str, str], value: object, extra: b
         assert key[0] in msg or "not_a_key" in msg
     else:
         assert not extra
+
+
+def _toml_value(v: object) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, float):
+        if v != v:
+            return "nan"
+        if v in (float("inf"), float("-inf")):
+            return "inf" if v > 0 else "-inf"
+        return repr(v)
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, list):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise TypeError(v)
+
+
+_bad_values = st.one_of(
+    st.integers(-10**6, -1), st.floats(min_value=1e7, max_value=1e12),
+    st.sampled_from([float("nan"), float("inf"), -0.5]),
+    st.text(alphabet="abcxyz", min_size=1, max_size=5), st.lists(st.integers(0, 3), max_size=2),
+)
+
+
+@settings(max_examples=40, derandomize=True, deadline=None)
+@given(key=st.sampled_from([k for k in _KEYS if k != ("encoder", "bits")]), value=_bad_values,
+       unknown=st.booleans())
+def test_cli_invalid_profile_property(tmp_path_factory: pytest.TempPathFactory,
+                                      key: tuple[str, str], value: object,
+                                      unknown: bool) -> None:
+    """Through the command line: always one line, exit code 2, never a traceback."""
+    d = tmp_path_factory.mktemp("p")
+    body = f"[{key[0]}]\n{key[1]} = {_toml_value(value)}\n"
+    if unknown:
+        body += "no_such_key = 1\n"
+    path = d / "rig-gen.toml"
+    path.write_text(body, encoding="utf-8")
+    result = CliRunner().invoke(app, ["check", "--rig", str(path)])
+    lines = [ln for ln in result.output.splitlines() if ln.strip()]
+    assert result.exit_code == 2, result.output
+    assert len(lines) == 1 and lines[0].startswith(f"error: {path}: "), result.output
+    assert "Traceback" not in result.output

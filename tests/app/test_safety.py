@@ -254,6 +254,8 @@ def _healthy() -> Measurements:
         ({"age_esc_s": 0.5}, "ESC: no telemetry"),
         ({"esc_link_ok": False, "link_error": "gone"}, "ESC: serial link lost (gone)"),
     ],
+    ids=["jump", "bus-voltage", "overspeed", "stall", "gimbal-rate", "heartbeat", "esc-stale",
+         "esc-link"],
 )
 def test_checks(change: dict[str, Any], reason: str) -> None:
     s = _session()
