@@ -1,0 +1,138 @@
+"""Loop timing in real time on the mock backend.
+
+Part 1 (``--part run``): ``rig run experiment pi --controller dsr --realtime`` with a 60 s profile;
+prints tick lateness p50/p99/max, compute time per tick and overruns (goals: p99 lateness
+≤ 100 µs, compute ≤ 10 % of the period, no overruns).
+
+Part 2 (``--part rates``): the highest loop rate the mock sustains without overruns (goal
+≥ 2 kHz): the whole tick (mock advance ahead of the deadline, drivers, estimator, DSR step,
+telemetry push) at increasing rates for a few seconds each, with the rotor held at speed.
+
+    python benchmarks/bench_loop.py                 # both parts
+    python benchmarks/bench_loop.py --part rates --seconds 5
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from rig.clock import RealtimeClock
+from rig.config import load_experiment, load_rig
+from rig.experiments.estimator import RigEstimator
+from rig.experiments.laws import LawAdapter
+from rig.experiments.runner import RunRequest, run_request
+from rig.hal.base import Command, Measurements
+from rig.hal.mock_backend import MockBackend
+from rig.loop import FixedRateLoop, realtime_section
+from rig.telemetry.ring import TelemetryRing
+
+
+def part_run(duration_s: float) -> None:
+    out = Path(tempfile.mkdtemp(prefix="bench-loop-"))
+    req = RunRequest.from_cli(
+        experiment="pi", controller="dsr", rig="mock", backend=None, lockstep=False,
+        duration=duration_s, seed=0, out=out, view=False, serve=False, bind="127.0.0.1",
+        faults=[],
+    )
+    res = run_request(req, echo=lambda s: None)[0]
+    m = json.loads((res.run_dir / "manifest.json").read_text())["metrics"]
+    period = 1.0 / req.rig.loop.rate_hz
+    print(f"real-time mock run, pi/dsr, profile {duration_s:g} s, {req.rig.loop.rate_hz:g} Hz "
+          f"(outcome: {res.outcome}{'' if res.reason is None else ', ' + res.reason})")
+    print(f"  whole run ({m.get('late_p50_s') is not None and 'all phases'}):")
+    print(f"  tick lateness  p50 {m['late_p50_s'] * 1e6:8.1f} µs   p99 {m['late_p99_s'] * 1e6:8.1f}"
+          f" µs   max {m['late_max_s'] * 1e6:8.1f} µs   (goal p99 ≤ 100 µs)")
+    print(f"  compute/tick   p50 {m['compute_p50_s'] * 1e6:8.1f} µs   p99 "
+          f"{m['compute_p99_s'] * 1e6:8.1f} µs   max {m['compute_max_s'] * 1e6:8.1f} µs   "
+          f"= {m['compute_p50_s'] / period:.1%} / {m['compute_p99_s'] / period:.1%} of the "
+          "period (goal ≤ 10 %)")
+    print(f"  overruns {m['overruns']:.0f} (goal 0)")
+
+
+def part_rates(rates: list[float], seconds: float) -> None:
+    print(f"highest sustained rate: the full tick for {seconds:g} s per rate, rotor at speed")
+    print(f"{'rate Hz':>8} {'overruns':>9} {'late p99 µs':>12} {'compute p50 µs':>15} "
+          f"{'compute p99 µs':>15} {'compute/period':>15}")
+    exp, _ = load_experiment("pi")
+    best = None
+    for rate in rates:
+        rig, _ = load_rig("mock")
+        data = rig.model_dump()
+        data["loop"]["rate_hz"] = rate
+        data["esc"]["poll_rate_hz"] = 50.0
+        data["drive"]["stale_after_s"] = max(3.0 / rate, 0.003)
+        data["mock"] = dict(data.get("mock") or {})
+        data["mock"]["plant"] = dict(data["mock"].get("plant") or {})
+        data["mock"]["plant"]["initial"] = {"gamma_rad": 3.0, "omega_rad_s": 419.0}
+        rig = type(rig).model_validate(data)
+        clock = RealtimeClock()
+        backend = MockBackend(rig, clock, None, seed=0, lockstep=False)
+        backend.open()
+        backend.configure()
+        backend.arm()
+        law = LawAdapter("dsr", rig, exp)
+        est = RigEstimator(rig.cmg.J_Ws, rig.cmg.J_Ts, rig.cmg.J_Tt, rig.cmg.J_Tg, 1.0 / rate)
+        ring = TelemetryRing([f"c{i}" for i in range(35)], int(rate * (seconds + 5)))
+        row = np.zeros(35)
+        meas = Measurements()
+        cmd = Command(rotor_mode="speed", rotor_speed_rad_s=419.0)
+        loop = FixedRateLoop(clock, rate)
+        n_ticks = int(seconds * rate)
+        warm = int(0.5 * rate)
+
+        def tick(k: int, deadline: float, t_start: float) -> bool:
+            backend.read(meas)
+            if k >= warm:
+                e = est.update(meas.gamma, meas.gamma_dot, meas.Omega)
+                law.step((k - warm) / rate, meas.gamma, meas.gamma_dot, meas.Omega)
+                cmd.gimbal_torque_nm = law.u_cmd
+                row[0] = e.M_est
+                row[1] = law.u_cmd
+            backend.write(cmd)
+            backend.service()
+            ring.push(row)
+            return True
+
+        try:
+            with realtime_section(rig.loop.realtime_priority, None, enabled=True):
+                loop.run(tick, max_ticks=warm)
+                loop.stats = type(loop.stats)(n_ticks + 10)
+                loop.run(tick, max_ticks=n_ticks)
+        finally:
+            backend.disarm()
+            backend.close()
+        s = loop.stats.summary()
+        ok = s["overruns"] == 0
+        if ok:
+            best = rate
+        print(f"{rate:8.0f} {s['overruns']:9.0f} {s['late_p99_s'] * 1e6:12.1f} "
+              f"{s['compute_p50_s'] * 1e6:15.1f} {s['compute_p99_s'] * 1e6:15.1f} "
+              f"{s['compute_p50_s'] * rate:15.1%}")
+    print(f"highest rate without overruns: {best:g} Hz (goal ≥ 2000 Hz)" if best else
+          "no rate ran without overruns")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--part", choices=["run", "rates", "all"], default="all")
+    ap.add_argument("--duration", type=float, default=60.0, help="profile length of part 1, s")
+    ap.add_argument("--seconds", type=float, default=5.0, help="seconds per rate in part 2")
+    ap.add_argument("--rates", default="500,1000,2000,2500,4000,5000")
+    args = ap.parse_args()
+    print(f"machine: {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f}; "
+          f"python {sys.version.split()[0]}")
+    if args.part in ("run", "all"):
+        part_run(args.duration)
+    if args.part in ("rates", "all"):
+        part_rates([float(r) for r in args.rates.split(",")], args.seconds)
+
+
+if __name__ == "__main__":
+    main()
