@@ -25,7 +25,7 @@ if TYPE_CHECKING:
     from rig.telemetry.ring import TelemetryRing
     from rig.telemetry.runs import Run, load_run
     from rig.telemetry.viewer import ViewerHandle, open_runs, serve_runs
-    from rig.telemetry.writer import TelemetryWriter, WriterStats
+    from rig.telemetry.writer import TelemetryWriter, WriterStats, rebuild_recording
 
 _WHERE = {
     "RunFolderError": "errors",
@@ -45,6 +45,7 @@ _WHERE = {
     "serve_runs": "viewer",
     "TelemetryWriter": "writer",
     "WriterStats": "writer",
+    "rebuild_recording": "writer",
 }
 
 __all__ = [
@@ -63,6 +64,7 @@ __all__ = [
     "load_run",
     "make_blueprint",
     "open_runs",
+    "rebuild_recording",
     "serve_runs",
     "write_report",
 ]

@@ -39,6 +39,7 @@ from rig.telemetry.ipc import ArrowStreamWriter, make_schema, read_arrow_stream
 from rig.telemetry.pacer import TickPacer
 from rig.telemetry.rerun_sink import TIMELINE, LiveSink, LiveStats, RerunFileSink
 from rig.telemetry.ring import FloatArray, TelemetryRing
+from rig.telemetry.runs import load_run
 
 
 @dataclass
@@ -383,3 +384,33 @@ class TelemetryWriter:
                 self._write_events()
         finally:
             self._events_file.close()
+
+
+def rebuild_recording(run_dir: Path, path: Path | None = None, *, chunk_rows: int = 5000) -> Path:
+    """Write a run's rerun recording again, from its table.
+
+    For a killed run: its ``recording.rrd`` lacks the last half second and its footer, while the
+    Arrow stream holds everything that was flushed.
+
+    Args:
+        run_dir: The run folder.
+        path: Where to write (default: ``<run_dir>/recording.rrd``, replaced).
+        chunk_rows: Rows per ``send_columns`` batch.
+
+    Raises:
+        RunFolderError: The run folder cannot be read.
+    """
+    run = load_run(Path(run_dir))
+    target = Path(path) if path is not None else run.path / RRD_NAME
+    tmp = target.with_suffix(".rrd.tmp")
+    columns = list(run.columns)
+    rows = np.column_stack([run[c] for c in columns]) if columns else np.empty((0, 0))
+    recording_id = str(run.meta.get("recording_id") or uuid.uuid4().hex)
+    sink = RerunFileSink(tmp, columns, run.meta, recording_id=recording_id)
+    try:
+        for start in range(0, rows.shape[0], chunk_rows):
+            sink.log_batch(rows[start : start + chunk_rows], start)
+    finally:
+        sink.close()
+    tmp.replace(target)
+    return target

@@ -13,12 +13,13 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 from rerun.chunk import RrdReader
+from rerun.error_utils import RerunWarning
 
 from rig.telemetry.errors import TelemetryOverflowError, TelemetryWriterError
 from rig.telemetry.rerun_sink import entity_path
 from rig.telemetry.ring import TelemetryRing
 from rig.telemetry.runs import load_run
-from rig.telemetry.writer import TelemetryWriter
+from rig.telemetry.writer import TelemetryWriter, rebuild_recording
 
 from ._support import COLUMNS_N1, META_N1, synthetic_rows
 
@@ -175,7 +176,7 @@ CHILD = textwrap.dedent(
     import sys, time
     import numpy as np
     from rig.telemetry.ring import TelemetryRing
-    from rig.telemetry.writer import TelemetryWriter
+    from rig.telemetry.writer import TelemetryWriter, rebuild_recording
     ring = TelemetryRing(["t", "seq", "gamma"], 5000)
     w = TelemetryWriter(ring, sys.argv[1], meta={"rate_hz": 500.0}, flush_period_s=0.02)
     w.start()
@@ -219,3 +220,12 @@ def test_sigkill_loses_at_most_the_last_flush_period(tmp_path):
     np.testing.assert_array_equal(seq, np.arange(len(seq)))  # a prefix, no gap, no duplicate
     assert len(seq) > reported
     np.testing.assert_allclose(r["gamma"], np.pi + 1e-3 * seq)
+    # the .rrd (no footer) is readable too, a prefix that lags by up to rrd_period_s
+    with pytest.warns(RerunWarning, match="no footer"):
+        ticks = np.sort(rrd_columns(run / "recording.rrd")["/gimbal_angle/gamma"]["tick"])
+    np.testing.assert_array_equal(ticks, np.arange(len(ticks)))
+    assert 0 < len(ticks) <= len(seq)
+    # and it can be rebuilt, complete, from the stream
+    rebuild_recording(run)
+    ticks = np.sort(rrd_columns(run / "recording.rrd")["/gimbal_angle/gamma"]["tick"])
+    np.testing.assert_array_equal(ticks, np.arange(len(seq)))
