@@ -356,12 +356,12 @@ class RerunLogger:
         if self.geometry is not None:
             keep = np.flatnonzero(seq % self._geo_step == 0)
             if keep.size:
-                self._log_geometry(rows[keep], t[keep], seq[keep])
+                self._log_geometry(self.geometry, rows[keep], t[keep], seq[keep])
 
+    @staticmethod
     def _vector(
-        self, rows: FloatArray, comps: list[int | None] | None, scalar: int | None
+        geo: CmgGeometry, rows: FloatArray, comps: list[int | None] | None, scalar: int | None
     ) -> npt.NDArray[np.float64] | None:
-        assert self.geometry is not None
         if comps is not None:
             out = np.zeros((rows.shape[0], 3))
             for a, j in enumerate(comps):
@@ -369,12 +369,12 @@ class RerunLogger:
                     out[:, a] = rows[:, j]
             return out
         if scalar is not None:
-            return rows[:, scalar : scalar + 1] * self.geometry.command_axis[None, :]
+            return rows[:, scalar : scalar + 1] * geo.command_axis[None, :]
         return None
 
-    def _log_geometry(self, rows: FloatArray, t: FloatArray, seq: npt.NDArray[np.int64]) -> None:
-        geo = self.geometry
-        assert geo is not None
+    def _log_geometry(
+        self, geo: CmgGeometry, rows: FloatArray, t: FloatArray, seq: npt.NDArray[np.int64]
+    ) -> None:
         rec = self.rec
         indexes = [rr.TimeColumn(TIMELINE, duration=t), rr.TimeColumn(TICK_TIMELINE, sequence=seq)]
         zeros = np.zeros(rows.shape[0])
@@ -402,8 +402,8 @@ class RerunLogger:
             )
             self.pacer.checkpoint()
         for path, vec in (
-            ("/cmg/M", self._vector(rows, self._m_vec, self._m_scalar)),
-            ("/cmg/tau_ref", self._vector(rows, self._m_ref_vec, self._m_ref_scalar)),
+            ("/cmg/M", self._vector(geo, rows, self._m_vec, self._m_scalar)),
+            ("/cmg/tau_ref", self._vector(geo, rows, self._m_ref_vec, self._m_ref_scalar)),
         ):
             if vec is None:
                 continue
@@ -503,15 +503,14 @@ class LiveStats:
         return self.queue_full_rows + self.stalled_rows
 
 
-_STOP = object()
+_Batch = tuple[FloatArray, int]  # (rows, sequence number of the first row)
+_Queue = queue.Queue[_Batch | None]  # None: the end of the run
 
 
-def _consecutive(items: list[object]) -> list[tuple[FloatArray, int, int]]:
+def _consecutive(items: list[_Batch]) -> list[tuple[FloatArray, int, int]]:
     """Join queued ``(rows, first_seq)`` batches that follow each other without a gap."""
     groups: list[tuple[list[FloatArray], int, int]] = []  # (parts, first_seq, next_seq)
-    for item in items:
-        assert isinstance(item, tuple)
-        rows, first_seq = item
+    for rows, first_seq in items:
         if groups and groups[-1][2] == first_seq:
             parts, start, _ = groups[-1]
             parts.append(rows)
@@ -574,7 +573,7 @@ class LiveSink:
         self._min_period_s = min_period_s
         self._geometry_rate_hz = geometry_rate_hz
         self.stats = LiveStats()
-        self._queue: queue.Queue[object] | None = None
+        self._queue: _Queue | None = None
         self._thread: threading.Thread | None = None
         self._pacer = TickPacer(None)
         self._stalled = False
@@ -718,7 +717,7 @@ class LiveSink:
         deadline = time.monotonic() + timeout_s
         while True:
             try:
-                q.put(_STOP, timeout=0.05)
+                q.put(None, timeout=0.05)
                 break
             except queue.Full:
                 if time.monotonic() > deadline:
@@ -726,11 +725,11 @@ class LiveSink:
         th.join(max(0.0, deadline - time.monotonic()))
         # a thread still stuck in a gRPC disconnect is a daemon; it cannot hold up the run
 
-    def _drop_queued(self, q: queue.Queue[object]) -> None:
+    def _drop_queued(self, q: _Queue) -> None:
         with contextlib.suppress(queue.Empty):
             while True:
                 item = q.get_nowait()
-                if isinstance(item, tuple):
+                if item is not None:
                     self.stats.queue_full_batches += 1
                     self.stats.queue_full_rows += item[0].shape[0]
 
@@ -739,7 +738,7 @@ class LiveSink:
         recording_id: str,
         columns: tuple[str, ...],
         meta: dict[str, Any],
-        q: queue.Queue[object],
+        q: _Queue,
         pacer: TickPacer,
     ) -> None:
         try:
@@ -753,15 +752,14 @@ class LiveSink:
             )
             logger.log_static()
         except Exception as err:  # noqa: BLE001 - no live view for this run, the run goes on
-            self.stats.errors += 1
-            self.stats.last_error = f"{type(err).__name__}: {err}"
+            self.stats.last_error = f"cannot open the live stream: {type(err).__name__}: {err}"
             self._dead_run(q)
             return
         stop = False
         last_send = -math.inf
         while not stop:
             item = q.get()
-            if item is _STOP:
+            if item is None:
                 break
             # at most one send per min_period_s: fewer, bigger send_columns calls, less GIL time
             wait = last_send + self._min_period_s - time.monotonic()
@@ -771,7 +769,7 @@ class LiveSink:
             with contextlib.suppress(queue.Empty):
                 while True:
                     more = q.get_nowait()
-                    if more is _STOP:
+                    if more is None:
                         stop = True
                         break
                     items.append(more)
@@ -814,15 +812,14 @@ class LiveSink:
             self.stats.stalls += 1
             self.stats.last_error = f"{type(err).__name__}: {err}"
 
-    def _dead_run(self, q: queue.Queue[object]) -> None:
+    def _dead_run(self, q: _Queue) -> None:
         """Swallow (and count) the batches of a run whose live stream could not be opened."""
         while True:
             item = q.get()
-            if item is _STOP:
+            if item is None:
                 return
-            if isinstance(item, tuple):
-                self.stats.stalled_batches += 1
-                self.stats.stalled_rows += item[0].shape[0]
+            self.stats.stalled_batches += 1
+            self.stats.stalled_rows += item[0].shape[0]
 
     # --- session --------------------------------------------------------------------------
 

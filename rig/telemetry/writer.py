@@ -237,7 +237,12 @@ class TelemetryWriter:
             self._stop.set()
             self._thread.join(timeout_s)
             if self._thread.is_alive():
-                problems.append(TimeoutError(f"writer thread still busy after {timeout_s} s"))
+                # never close files under a thread that is still writing them: the stream stays
+                # readable as it is (load_run reads it), and rebuild_recording() can redo the .rrd
+                raise TelemetryWriterError(
+                    f"telemetry writer of {self.run_dir} still busy after {timeout_s} s; "
+                    f"{ARROWS_NAME} is left as it is"
+                )
         if self._error is not None and not self._error_reported:
             self._error_reported = True
             problems.append(self._error)
@@ -306,7 +311,8 @@ class TelemetryWriter:
             self._error = err
 
     def _flush_once(self, *, final: bool) -> None:
-        assert self._ipc is not None and self._rrd is not None
+        if self._ipc is None or self._rrd is None:
+            return  # never started
         while True:
             rows = self.ring.drain()
             n = rows.shape[0]
@@ -338,7 +344,8 @@ class TelemetryWriter:
             self._write_events()
 
     def _write_events(self) -> None:
-        assert self._rrd is not None and self._events_file is not None
+        if self._rrd is None or self._events_file is None:
+            return
         while self._events:
             t_s, level, text = self._events.popleft()
             self._events_file.write(json.dumps({"t": t_s, "level": level, "text": text}) + "\n")
