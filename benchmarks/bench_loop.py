@@ -56,59 +56,63 @@ def part_run(duration_s: float) -> None:
     print(f"  overruns {m['overruns']:.0f} (goal 0)")
 
 
+def _one_rate(rate: float, seconds: float) -> dict[str, float]:
+    exp, _ = load_experiment("pi")
+    rig, _ = load_rig("mock")
+    data = rig.model_dump()
+    data["loop"]["rate_hz"] = rate
+    data["esc"]["poll_rate_hz"] = 50.0
+    data["drive"]["stale_after_s"] = max(3.0 / rate, 0.003)
+    data["mock"] = dict(data.get("mock") or {})
+    data["mock"]["plant"] = dict(data["mock"].get("plant") or {})
+    data["mock"]["plant"]["initial"] = {"gamma_rad": 3.0, "omega_rad_s": 419.0}
+    rig = type(rig).model_validate(data)
+    clock = RealtimeClock()
+    backend = MockBackend(rig, clock, None, seed=0, lockstep=False)
+    backend.open()
+    backend.configure()
+    backend.arm()
+    law = LawAdapter("dsr", rig, exp)
+    est = RigEstimator(rig.cmg.J_Ws, rig.cmg.J_Ts, rig.cmg.J_Tt, rig.cmg.J_Tg, 1.0 / rate)
+    ring = TelemetryRing([f"c{i}" for i in range(35)], int(rate * (seconds + 5)))
+    row = np.zeros(35)
+    meas = Measurements()
+    cmd = Command(rotor_mode="speed", rotor_speed_rad_s=419.0)
+    loop = FixedRateLoop(clock, rate)
+    n_ticks = int(seconds * rate)
+    warm = int(0.5 * rate)
+
+    def tick(k: int, deadline: float, t_start: float) -> bool:
+        backend.read(meas)
+        if k >= warm:
+            e = est.update(meas.gamma, meas.gamma_dot, meas.Omega)
+            law.step((k - warm) / rate, meas.gamma, meas.gamma_dot, meas.Omega)
+            cmd.gimbal_torque_nm = law.u_cmd
+            row[0] = e.M_est
+            row[1] = law.u_cmd
+        backend.write(cmd)
+        backend.service()
+        ring.push(row)
+        return True
+
+    try:
+        with realtime_section(rig.loop.realtime_priority, None, enabled=True):
+            loop.run(tick, max_ticks=warm)
+            loop.stats = type(loop.stats)(n_ticks + 10)
+            loop.run(tick, max_ticks=n_ticks)
+    finally:
+        backend.disarm()
+        backend.close()
+    return loop.stats.summary()
+
+
 def part_rates(rates: list[float], seconds: float) -> None:
     print(f"highest sustained rate: the full tick for {seconds:g} s per rate, rotor at speed")
     print(f"{'rate Hz':>8} {'overruns':>9} {'late p99 µs':>12} {'compute p50 µs':>15} "
           f"{'compute p99 µs':>15} {'compute/period':>15}")
-    exp, _ = load_experiment("pi")
     best = None
     for rate in rates:
-        rig, _ = load_rig("mock")
-        data = rig.model_dump()
-        data["loop"]["rate_hz"] = rate
-        data["esc"]["poll_rate_hz"] = 50.0
-        data["drive"]["stale_after_s"] = max(3.0 / rate, 0.003)
-        data["mock"] = dict(data.get("mock") or {})
-        data["mock"]["plant"] = dict(data["mock"].get("plant") or {})
-        data["mock"]["plant"]["initial"] = {"gamma_rad": 3.0, "omega_rad_s": 419.0}
-        rig = type(rig).model_validate(data)
-        clock = RealtimeClock()
-        backend = MockBackend(rig, clock, None, seed=0, lockstep=False)
-        backend.open()
-        backend.configure()
-        backend.arm()
-        law = LawAdapter("dsr", rig, exp)
-        est = RigEstimator(rig.cmg.J_Ws, rig.cmg.J_Ts, rig.cmg.J_Tt, rig.cmg.J_Tg, 1.0 / rate)
-        ring = TelemetryRing([f"c{i}" for i in range(35)], int(rate * (seconds + 5)))
-        row = np.zeros(35)
-        meas = Measurements()
-        cmd = Command(rotor_mode="speed", rotor_speed_rad_s=419.0)
-        loop = FixedRateLoop(clock, rate)
-        n_ticks = int(seconds * rate)
-        warm = int(0.5 * rate)
-
-        def tick(k: int, deadline: float, t_start: float) -> bool:
-            backend.read(meas)
-            if k >= warm:
-                e = est.update(meas.gamma, meas.gamma_dot, meas.Omega)
-                law.step((k - warm) / rate, meas.gamma, meas.gamma_dot, meas.Omega)
-                cmd.gimbal_torque_nm = law.u_cmd
-                row[0] = e.M_est
-                row[1] = law.u_cmd
-            backend.write(cmd)
-            backend.service()
-            ring.push(row)
-            return True
-
-        try:
-            with realtime_section(rig.loop.realtime_priority, None, enabled=True):
-                loop.run(tick, max_ticks=warm)
-                loop.stats = type(loop.stats)(n_ticks + 10)
-                loop.run(tick, max_ticks=n_ticks)
-        finally:
-            backend.disarm()
-            backend.close()
-        s = loop.stats.summary()
+        s = _one_rate(rate, seconds)
         ok = s["overruns"] == 0
         if ok:
             best = rate
