@@ -11,6 +11,7 @@ import contextlib
 import importlib.util
 import ipaddress
 import os
+import re
 import shutil
 import signal
 import socket
@@ -22,6 +23,8 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from rig.telemetry.errors import ViewerUnavailableError
+
+_ANSI = re.compile(r"\x1b\[[0-9;]*[A-Za-z]")
 
 
 def rerun_binary() -> Path:
@@ -134,13 +137,19 @@ class RerunProcess:
         """True while the process runs."""
         return self.proc.poll() is None
 
-    def log_tail(self, max_chars: int = 800) -> str:
-        """The end of the process's output (for error messages)."""
+    def log_tail(self, max_chars: int = 400) -> str:
+        """The gist of the process's output, for an error message.
+
+        Its last ``Error:`` line, or else the end of the output (colour codes removed).
+        """
         try:
-            text = self.log_path.read_text(encoding="utf-8", errors="replace")
+            text = _ANSI.sub("", self.log_path.read_text(encoding="utf-8", errors="replace"))
         except OSError:
             return ""
-        return text[-max_chars:].strip()
+        errors = [ln.strip() for ln in text.splitlines() if ln.strip().startswith("Error")]
+        if errors:
+            return errors[-1][-max_chars:]
+        return " ".join(text[-max_chars:].split())
 
     def wait_listening(self, host: str, ports: Sequence[int], timeout_s: float = 15.0) -> None:
         """Wait until every port accepts connections.

@@ -213,6 +213,8 @@ def test_sigkill_loses_at_most_the_last_flush_period(tmp_path):
     finally:
         proc.send_signal(signal.SIGKILL)
         proc.wait(10)
+        if proc.stdout is not None:
+            proc.stdout.close()
     assert not (run / "telemetry.parquet").exists()
     r = load_run(run)
     assert r.source == "arrows" and not r.complete
