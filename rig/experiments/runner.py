@@ -493,6 +493,9 @@ def summary_table(req: RunRequest, results: list[RunResult]) -> list[str]:
         cells = []
         for r in results:
             v = r.metrics.get(key)
+            if req.lockstep and key.startswith("late_"):
+                cells.append(f"{'(lockstep)':>14}")  # virtual time: lateness is zero by design
+                continue
             cells.append(f"{'-' if v is None else f'{v:.4g}':>14}")
         name = f"{label} [{unit}]" if unit else label
         lines.append(f"{'':{len(req.experiment.name) + 2}}{name:<30}" + "".join(cells))
