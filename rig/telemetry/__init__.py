@@ -21,7 +21,7 @@ if TYPE_CHECKING:
         ViewerUnavailableError,
     )
     from rig.telemetry.report import write_report
-    from rig.telemetry.rerun_sink import LiveSink, LiveStats, make_blueprint
+    from rig.telemetry.rerun_sink import LiveOptions, LiveSink, LiveStats, make_blueprint
     from rig.telemetry.ring import TelemetryRing
     from rig.telemetry.runs import Run, load_run
     from rig.telemetry.viewer import ViewerHandle, open_runs, serve_runs
@@ -34,6 +34,7 @@ _WHERE = {
     "TelemetryWriterError": "errors",
     "ViewerUnavailableError": "errors",
     "write_report": "report",
+    "LiveOptions": "rerun_sink",
     "LiveSink": "rerun_sink",
     "LiveStats": "rerun_sink",
     "make_blueprint": "rerun_sink",
@@ -49,6 +50,7 @@ _WHERE = {
 }
 
 __all__ = [
+    "LiveOptions",
     "LiveSink",
     "LiveStats",
     "Run",

@@ -16,8 +16,8 @@ Two timelines: ``time`` (a duration, from the ``t`` column) and ``tick`` (the ro
 Files never lose data; the live viewer may. :class:`RerunFileSink` logs on the writer thread
 (nothing is dropped). :class:`LiveSink` owns a second recording stream with the *same*
 recording id, fed by its own thread through a bounded queue: when the viewer falls behind (the
-queue is full, or a flush of the gRPC sink takes longer than ``flush_timeout_s``), batches are
-dropped and counted, and the writer thread never waits for it.
+queue is full, or a flush of the gRPC sink takes longer than ``LiveOptions.flush_timeout_s``),
+batches are dropped and counted, and the writer thread never waits for it.
 """
 
 from __future__ import annotations
@@ -523,6 +523,30 @@ def _consecutive(items: list[_Batch]) -> list[tuple[FloatArray, int, int]]:
     ]
 
 
+@dataclass(frozen=True)
+class LiveOptions:
+    """How a :class:`LiveSink` feeds its viewer.
+
+    Attributes:
+        backlog_batches: Queue length between the writer thread and the live thread (32
+            batches: 1.6 s at the writer's default 50 ms); a batch offered to a full queue is
+            dropped.
+        flush_timeout_s: A gRPC flush slower than this marks the viewer as stalled; batches
+            are then dropped until a flush succeeds again.
+        end_timeout_s: How long the end of a run waits for the live thread to send what is
+            queued (then it leaves the daemon thread behind).
+        min_period_s: The live thread sends at most this often, joining the batches queued
+            meanwhile (the viewer needs no more than ~10 updates a second).
+        geometry_rate_hz: Rate of the 3D scene.
+    """
+
+    backlog_batches: int = 32
+    flush_timeout_s: float = 0.25
+    end_timeout_s: float = 2.0
+    min_period_s: float = 0.1
+    geometry_rate_hz: float = 50.0
+
+
 class LiveSink:
     """A live rerun viewer fed from the writer thread, never slowing it and never blocking it.
 
@@ -538,16 +562,7 @@ class LiveSink:
         web_url: Web viewer URL to show the user (``--serve``).
         own_process: Stop ``process`` on :meth:`close` (served viewer: yes; native viewer: no,
             the window stays open for the user).
-        backlog_batches: Queue length between the writer thread and the live thread (32
-            batches: 1.6 s at the writer's default 50 ms); a batch offered to a full queue is
-            dropped.
-        flush_timeout_s: A gRPC flush slower than this marks the viewer as stalled; batches
-            are then dropped until a flush succeeds again.
-        end_timeout_s: How long the end of a run waits for the live thread to send what is
-            queued (then it leaves the daemon thread behind).
-        min_period_s: The live thread sends at most this often, joining the batches queued
-            meanwhile (the viewer needs no more than ~10 updates a second).
-        geometry_rate_hz: Rate of the 3D scene.
+        options: Queue length, timeouts and rates (:class:`LiveOptions`).
     """
 
     def __init__(
@@ -557,21 +572,18 @@ class LiveSink:
         process: RerunProcess | None = None,
         web_url: str | None = None,
         own_process: bool = True,
-        backlog_batches: int = 32,
-        flush_timeout_s: float = 0.25,
-        end_timeout_s: float = 2.0,
-        min_period_s: float = 0.1,
-        geometry_rate_hz: float = 50.0,
+        options: LiveOptions | None = None,
     ) -> None:
         self.url = url
         self.web_url = web_url
         self.process = process
         self._own_process = own_process
-        self._backlog = max(1, backlog_batches)
-        self._flush_timeout_s = flush_timeout_s
-        self._end_timeout_s = end_timeout_s
-        self._min_period_s = min_period_s
-        self._geometry_rate_hz = geometry_rate_hz
+        self.options = opts = options or LiveOptions()
+        self._backlog = max(1, opts.backlog_batches)
+        self._flush_timeout_s = opts.flush_timeout_s
+        self._end_timeout_s = opts.end_timeout_s
+        self._min_period_s = opts.min_period_s
+        self._geometry_rate_hz = opts.geometry_rate_hz
         self.stats = LiveStats()
         self._queue: _Queue | None = None
         self._thread: threading.Thread | None = None
@@ -590,7 +602,7 @@ class LiveSink:
         server_memory_limit: str = "1GiB",
         log_path: Path | None = None,
         timeout_s: float = 15.0,
-        **kwargs: Any,
+        options: LiveOptions | None = None,
     ) -> LiveSink:
         """Start ``rerun --serve-web --bind BIND`` (gRPC proxy + web viewer) and connect to it.
 
@@ -617,7 +629,7 @@ class LiveSink:
         proc.wait_listening(host, [grpc_port, web_port], timeout_s=timeout_s)
         url = f"rerun+http://{url_host(host)}:{grpc_port}/proxy"
         web_url = f"http://{url_host(host)}:{web_port}/?url={urllib.parse.quote(url, safe='')}"
-        return cls(url, process=proc, web_url=web_url, own_process=True, **kwargs)
+        return cls(url, process=proc, web_url=web_url, own_process=True, options=options)
 
     @classmethod
     def spawn_viewer(
@@ -627,7 +639,7 @@ class LiveSink:
         port: int | None = None,
         memory_limit: str = "75%",
         timeout_s: float = 15.0,
-        **kwargs: Any,
+        options: LiveOptions | None = None,
     ) -> LiveSink:
         """Open the native viewer (its gRPC server on ``bind``) and connect to it.
 
@@ -650,12 +662,12 @@ class LiveSink:
         host = connect_host(bind)
         proc.wait_listening(host, [port], timeout_s=timeout_s)
         url = f"rerun+http://{url_host(host)}:{port}/proxy"
-        return cls(url, process=proc, own_process=False, **kwargs)
+        return cls(url, process=proc, own_process=False, options=options)
 
     @classmethod
-    def connect(cls, url: str, **kwargs: Any) -> LiveSink:
+    def connect(cls, url: str, *, options: LiveOptions | None = None) -> LiveSink:
         """Stream to an existing viewer or server at gRPC ``url``."""
-        return cls(url, process=None, own_process=False, **kwargs)
+        return cls(url, process=None, own_process=False, options=options)
 
     # --- per run (writer thread) ----------------------------------------------------------
 

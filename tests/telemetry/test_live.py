@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from rig.telemetry._process import free_port
-from rig.telemetry.rerun_sink import LiveSink
+from rig.telemetry.rerun_sink import LiveOptions, LiveSink
 from rig.telemetry.ring import TelemetryRing
 from rig.telemetry.runs import load_run
 from rig.telemetry.writer import TelemetryWriter
@@ -73,9 +73,7 @@ def test_unreachable_viewer_drops_live_batches_never_file_rows(tmp_path):
     are dropped and counted, the writer thread never waits, and the files are complete."""
     live = LiveSink.connect(
         f"rerun+http://127.0.0.1:{free_port('127.0.0.1')}/proxy",
-        backlog_batches=2,
-        flush_timeout_s=0.02,
-        end_timeout_s=0.2,
+        options=LiveOptions(backlog_batches=2, flush_timeout_s=0.02, end_timeout_s=0.2),
     )
     rows = _run_with_live(tmp_path / "run", live)
     live.close()
@@ -85,7 +83,9 @@ def test_unreachable_viewer_drops_live_batches_never_file_rows(tmp_path):
 
 
 def test_viewer_that_dies_mid_run_stalls_the_live_stream_not_the_files(tmp_path):
-    live = LiveSink.serve_web(bind="127.0.0.1", flush_timeout_s=0.02, end_timeout_s=0.2)
+    live = LiveSink.serve_web(
+        bind="127.0.0.1", options=LiveOptions(flush_timeout_s=0.02, end_timeout_s=0.2)
+    )
     assert live.process is not None
     try:
         rows = _run_with_live(tmp_path / "run", live, n=1500, at_row=(300, live.process.stop))
