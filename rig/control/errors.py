@@ -8,7 +8,7 @@ __all__ = ["ControlInputError"]
 
 
 class ControlInputError(RigError, ValueError):
-    """A state or reference fed to an allocation step is not finite (NaN or inf).
+    """A state or reference fed to an allocation step is unusable (NaN, inf, or the wrong size).
 
     The step refuses it rather than command the gimbals from garbage; the runner should treat this
     as a reason for a safe stop.

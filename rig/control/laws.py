@@ -306,10 +306,15 @@ class AllocationLaw:
             torque mode, and the diagnostics.
 
         Raises:
-            ControlInputError: If the state or M_ref contains NaN or inf.
+            ControlInputError: If the state or M_ref contains NaN or inf, or a size is wrong.
         """
         if out is None:
             out = self.result
+        if state.n != self.N or out.n != self.N or M_ref.shape != (3,):
+            raise ControlInputError(
+                f"law {self.name!r} is for N = {self.N}: got a state for N = {state.n}, a result "
+                f"for N = {out.n} and M_ref of shape {M_ref.shape} (expected (3,))"
+            )
         if self.N == 1:
             self._step1(state, M_ref, out)
         elif self.N == 2:
@@ -317,11 +322,7 @@ class AllocationLaw:
         else:
             if not (
                 math.isfinite(state.t)
-                and np.all(np.isfinite(state.gamma))
-                and np.all(np.isfinite(state.gamma_dot))
-                and np.all(np.isfinite(state.Omega))
-                and np.all(np.isfinite(state.omega))
-                and np.all(np.isfinite(state.omega_dot))
+                and np.all(np.isfinite(state.values))
                 and np.all(np.isfinite(M_ref))
             ):
                 raise ControlInputError(f"law {self.name!r}: non-finite state or M_ref")

@@ -114,7 +114,7 @@ def singularity_measures(
     else:
         r = A_hat.T @ tau_q
         delta_O = min(1.0, max(0.0, float(r @ r) / (tau2 + params.k_O)))
-        tol = P_TIE_RTOL * np.linalg.norm(h, axis=0) * math.sqrt(tau2)
+        tol = P_TIE_RTOL * params.J_Ws * np.abs(Omega) * math.sqrt(tau2)  # ‖h_i‖ = J_Ws·|Ω_i|
         p_bin = int(bool(np.all((Q.T @ h).T @ tau_q >= -tol)))
     delta_sat = 1.0 + p_bin * (delta_O - 1.0)
     delta_uns = 1.0 + (1 - p_bin) * (delta_O - 1.0)

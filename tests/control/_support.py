@@ -137,8 +137,9 @@ class AffineProblem:
         return ok.all(-1)
 
 
-def affine_problem(case: Case, law: str, st: CmgState, params: ControlParams | None = None,
-                   delta_uns: float = 1.0) -> AffineProblem:
+def affine_problem(
+    case: Case, law: str, st: CmgState, params: ControlParams | None = None, delta_uns: float = 1.0
+) -> AffineProblem:
     p = params or case.params
     model = CmgArray(p, case.geometry)
     n = case.n
@@ -148,7 +149,9 @@ def affine_problem(case: Case, law: str, st: CmgState, params: ControlParams | N
         return model.net_moment(st.gamma, x, k * (x - st.gamma_dot), st.Omega, st.omega)
 
     def torque(x: np.ndarray) -> np.ndarray:
-        return model.gimbal_torque(st.gamma, k * (x - st.gamma_dot), st.Omega, st.omega, st.omega_dot)
+        return model.gimbal_torque(
+            st.gamma, k * (x - st.gamma_dot), st.Omega, st.omega, st.omega_dot
+        )
 
     z = np.zeros(n)
     M0, u0 = moment(z), torque(z)
@@ -169,9 +172,15 @@ def sda_direction(case: Case, st: CmgState, params: ControlParams) -> np.ndarray
     return V[:, case.n - min(case.n, case.geometry.tracked_rank)]
 
 
-def law_cost(ap: AffineProblem, law: str, X: np.ndarray, M_ref: np.ndarray,
-             res: AllocationResult, v: np.ndarray | None = None) -> np.ndarray:
-    """The cost each law minimises, from the model (DSR/SR/SDA terms from the step's diagnostics)."""
+def law_cost(
+    ap: AffineProblem,
+    law: str,
+    X: np.ndarray,
+    M_ref: np.ndarray,
+    res: AllocationResult,
+    v: np.ndarray | None = None,
+) -> np.ndarray:
+    """The cost each law minimises, from the model (DSR/SR/SDA terms from the diagnostics)."""
     J = ap.sw_cost(X, M_ref)
     if law == "dsr":
         J = J + (X * X).sum(-1) / res.w_sat_inv + res.w_uns * ((X - res.gamma_dot_uns) ** 2).sum(-1)

@@ -34,7 +34,9 @@ def run(law_name: str, gamma0: float, duration_s: float) -> dict[str, np.ndarray
         state.gamma_dot[0] = gd
         res = law.step(state, ref.evaluate(t, M_ref))
         acc = res.u[0] / P.J_Tg
-        M = model.net_moment(state.gamma, state.gamma_dot, np.array([acc]), state.Omega, state.omega)
+        M = model.net_moment(
+            state.gamma, state.gamma_dot, np.array([acc]), state.Omega, state.omega
+        )
         rows.append((t, g, gd, res.gamma_dot_ref[0], res.u[0], res.p[0], M[0], M_ref[0]))
         assert abs(res.u[0]) <= P.u_max_nm * (1 + 1e-12)
         assert abs(gd * res.u[0]) <= P.p_max_w * (1 + 1e-12)

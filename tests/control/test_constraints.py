@@ -7,7 +7,16 @@ import pytest
 
 from rig.control import make_law
 
-from ._support import BACKPACK, LAW_CASE_IDS, LAW_CASES, affine_problem, law_cost, make_state, random_state, sda_direction
+from ._support import (
+    BACKPACK,
+    LAW_CASE_IDS,
+    LAW_CASES,
+    affine_problem,
+    law_cost,
+    make_state,
+    random_state,
+    sda_direction,
+)
 
 REL = 1e-12  # rounding allowance on the limits
 
@@ -81,8 +90,8 @@ def test_constrained_solution_is_the_brute_force_optimum(case, law) -> None:
 
 
 def test_linearised_power_alone_lets_the_true_power_exceed_the_limit() -> None:
-    """PAPER-NOTES 9, N = 2: from rest, a large torque gives 0 W now but up to u_max²·h/J_Tg ≈ 111 W at the end
-    of the tick, which eq. (16) cannot see (its error is J_Tg·k·(γ̇_ref − γ̇)²)."""
+    """PAPER-NOTES 9, N = 2: from rest a large torque draws 0 W now, but up to u_max²·h/J_Tg ≈ 111 W
+    at the end of the tick, which eq. (16) cannot see (its error is J_Tg·k·(γ̇_ref − γ̇)²)."""
     st = make_state(BACKPACK, (1.0, 2.0), gamma_dot=0.0)
     M = np.array([0.0, 100.0, 0.0])
     p_lin_only = BACKPACK.params.model_copy(update={"power_limit": "linearised"})

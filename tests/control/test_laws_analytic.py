@@ -18,7 +18,17 @@ from rig.control.measures import normalised_tracked_jacobian
 from rig.control.reference_impl import REFERENCE_LAWS, wie_W_M
 from rig.errors import ConfigError
 
-from ._support import BACKPACK, CASES, LAW_CASE_IDS, LAW_CASES, RIG, Case, affine_problem, make_state, random_state
+from ._support import (
+    BACKPACK,
+    CASES,
+    LAW_CASE_IDS,
+    LAW_CASES,
+    RIG,
+    Case,
+    affine_problem,
+    make_state,
+    random_state,
+)
 
 PI = math.pi
 
@@ -55,7 +65,9 @@ def test_sw_is_the_weighted_pseudo_inverse_of_eq18(case, seed) -> None:
     st, M = random_state(case, np.random.default_rng(seed))
     params = no_limits(case)
     res = make_law("sw", params, case.geometry).step(st, M)
-    np.testing.assert_allclose(res.gamma_dot_ref, weighted_lstsq(case, "sw", st, M, params), rtol=1e-8, atol=1e-10)
+    np.testing.assert_allclose(
+        res.gamma_dot_ref, weighted_lstsq(case, "sw", st, M, params), rtol=1e-8, atol=1e-10
+    )
     np.testing.assert_allclose(res.gamma_dot_free, res.gamma_dot_ref, rtol=0, atol=0)
 
 
@@ -64,7 +76,9 @@ def test_sw_wie_is_eq18_with_the_W_M_of_eq20(seed) -> None:
     st, M = random_state(BACKPACK, np.random.default_rng(seed))
     params = no_limits(BACKPACK)
     res = make_law("sw-wie", params, BACKPACK.geometry).step(st, M)
-    assert res.eps0 == pytest.approx(params.wie_eps0_max * math.exp(-params.wie_k_delta * res.delta_uns))
+    assert res.eps0 == pytest.approx(
+        params.wie_eps0_max * math.exp(-params.wie_k_delta * res.delta_uns)
+    )
     x = weighted_lstsq(BACKPACK, "sw-wie", st, M, params, delta_uns=res.delta_uns)
     np.testing.assert_allclose(res.gamma_dot_ref, x, rtol=1e-8, atol=1e-10)
 
@@ -83,7 +97,9 @@ def test_sr_and_sda_are_eq18_with_their_damping(seed) -> None:
         A_hat = normalised_tracked_jacobian(A, st.Omega, case.geometry, params)
         _, V = np.linalg.eigh(A_hat.T @ A_hat)
         v = V[:, case.n - min(case.n, case.geometry.tracked_rank)]
-        x = weighted_lstsq(case, "sda", st, M, params, extra=(res.damping * np.outer(v, v), np.zeros(case.n)))
+        x = weighted_lstsq(
+            case, "sda", st, M, params, extra=(res.damping * np.outer(v, v), np.zeros(case.n))
+        )
         np.testing.assert_allclose(res.gamma_dot_ref, x, rtol=1e-7, atol=1e-10)
 
 
@@ -106,7 +122,7 @@ def test_dsr_is_eq25_stacked_and_solved_as_eq18(seed) -> None:
 
 @pytest.mark.parametrize("case", CASES, ids=lambda c: c.label)
 def test_dsr_reduces_to_sw_far_from_singularities(case) -> None:
-    """Far from singularity δ_sat = 1 (or δ_O ≈ 1) and W_uns ≈ 0: DSR adds only w_sat = 1/k_sat,1."""
+    """Far from singularity δ_sat = 1 (or δ_O ≈ 1) and W_uns ≈ 0: DSR adds only w_sat = 1/k_sat1."""
     rng = np.random.default_rng(5)
     gamma = (3 * PI / 2 + 0.2,) if case.n == 1 else (PI / 2 + 0.3, -PI / 2 - 0.2)
     M = (case.peak_nm, 0, 0) if case.n == 1 else (0, case.peak_nm, 0)
@@ -117,14 +133,16 @@ def test_dsr_reduces_to_sw_far_from_singularities(case) -> None:
         assert dsr.w_uns < 1e-100 and dsr.delta_O > 0.5
         np.testing.assert_allclose(dsr.gamma_dot_ref, sw.gamma_dot_ref, rtol=5e-3)
         # ... and exactly SW when the damping term vanishes (k_sat,1 → 0).
-        soft = make_law("dsr", no_limits(case, k_sat_1=1e-12), case.geometry).step(st, np.array(M, float))
+        soft = make_law("dsr", no_limits(case, k_sat_1=1e-12), case.geometry).step(
+            st, np.array(M, float)
+        )
         np.testing.assert_allclose(soft.gamma_dot_ref, sw.gamma_dot_ref, rtol=1e-9, atol=1e-12)
 
 
 @pytest.mark.parametrize("alpha", [1.0, -1.0])
 def test_rig_anti_saturation_sw_zero_rate_dsr_escape_rate(alpha) -> None:
     """γ = π, γ̇ = 0, M = +10 N·m about x: A has no x component, so SW gives γ̇_ref = 0; DSR gives
-    α·k_uns,τ·‖τ‖·w_uns / (EᵀWE + w_sat + w_uns) with w_uns = 1, w_sat = 1 (δ_uns = 0, δ_sat = 1)."""
+    α·k_uns,τ·‖τ‖·w_uns / (EᵀWE + w_sat + w_uns), w_uns = 1, w_sat = 1 (δ_uns = 0, δ_sat = 1)."""
     p = RIG.params.model_copy(update={"alpha": (alpha,)})
     st = make_state(RIG, (PI,))
     M = np.array([10.0, 0, 0])
@@ -197,13 +215,17 @@ def test_outputs_are_eq9_eq3_and_eq10(case, law) -> None:
         st, M = random_state(case, rng)
         res = lw.step(st, M)
         k = case.params.k_gamma_dot
-        np.testing.assert_allclose(res.gamma_ddot, k * (res.gamma_dot_ref - st.gamma_dot), rtol=1e-12, atol=1e-9)
+        np.testing.assert_allclose(
+            res.gamma_ddot, k * (res.gamma_dot_ref - st.gamma_dot), rtol=1e-12, atol=1e-9
+        )
         u = model.gimbal_torque(st.gamma, res.gamma_ddot, st.Omega, st.omega, st.omega_dot)
         np.testing.assert_allclose(res.u, u, rtol=1e-9, atol=1e-9)
         M_pred = model.net_moment(st.gamma, res.gamma_dot_ref, res.gamma_ddot, st.Omega, st.omega)
         np.testing.assert_allclose(res.M_pred, M_pred, rtol=1e-9, atol=1e-9)
         np.testing.assert_allclose(res.p, st.gamma_dot * res.u, rtol=1e-15)
-        np.testing.assert_allclose(res.H, model.momentum(st.gamma, st.Omega), rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(
+            res.H, model.momentum(st.gamma, st.Omega), rtol=1e-12, atol=1e-12
+        )
         np.testing.assert_allclose(res.tau_ref, M - res.d, rtol=1e-15, atol=1e-15)
 
 
@@ -212,12 +234,18 @@ def test_sw_wie_modulation() -> None:
     st = make_state(BACKPACK, (PI, PI))
     M = np.array([0.0, 100.0, 0.0])
     res = make_law("sw-wie", BACKPACK.params, BACKPACK.geometry).step(st, M)
-    assert res.delta_uns == pytest.approx(0.0, abs=1e-12) and res.eps0 == BACKPACK.params.wie_eps0_max
+    assert (
+        res.delta_uns == pytest.approx(0.0, abs=1e-12) and res.eps0 == BACKPACK.params.wie_eps0_max
+    )
     W_M, eps0 = wie_W_M(BACKPACK.params, 0.0123, 0.0)
     assert float(np.linalg.eigvalsh(W_M)[0]) > 0.0 and eps0 == BACKPACK.params.wie_eps0_max
-    far = make_law("sw-wie", BACKPACK.params, BACKPACK.geometry).step(make_state(BACKPACK, (2.0, 0.5)), M)
+    far = make_law("sw-wie", BACKPACK.params, BACKPACK.geometry).step(
+        make_state(BACKPACK, (2.0, 0.5)), M
+    )
     assert far.eps0 < 1e-100
-    sw = make_law("sw", BACKPACK.params, BACKPACK.geometry).step(make_state(BACKPACK, (2.0, 0.5)), M)
+    sw = make_law("sw", BACKPACK.params, BACKPACK.geometry).step(
+        make_state(BACKPACK, (2.0, 0.5)), M
+    )
     np.testing.assert_allclose(far.gamma_dot_ref, sw.gamma_dot_ref, rtol=1e-12)
     st.t = 0.001
     st.gamma = (PI, PI + 1e-3)
@@ -241,7 +269,9 @@ def test_registry() -> None:
 
 
 @pytest.mark.parametrize("case", CASES, ids=lambda c: c.label)
-@pytest.mark.parametrize("where", ["gamma", "gamma_dot", "Omega", "omega", "omega_dot", "M_ref", "t"])
+@pytest.mark.parametrize(
+    "where", ["gamma", "gamma_dot", "Omega", "omega", "omega_dot", "M_ref", "t"]
+)
 def test_non_finite_input_is_refused(case, where) -> None:
     law = make_law("dsr", case.params, case.geometry)
     st = make_state(case, 0.3)
@@ -268,4 +298,16 @@ def test_step_reuses_its_records() -> None:
     np.testing.assert_array_equal(mine.values, r1.values)
     st.gamma = (0.1, 0.2)  # assignment copies into the state's buffer
     assert st.values[0] == 0.1 and st.gamma.base is st.values
-    assert dict(zip(mine.names, mine.values, strict=True))["gamma_dot_ref[1]"] == mine.gamma_dot_ref[1]
+    assert (
+        dict(zip(mine.names, mine.values, strict=True))["gamma_dot_ref[1]"] == mine.gamma_dot_ref[1]
+    )
+
+
+def test_wrong_sizes_are_refused() -> None:
+    law = make_law("sw", RIG.params, RIG.geometry)
+    with pytest.raises(ControlInputError, match="N = 2"):
+        law.step(make_state(BACKPACK, 0.0), np.zeros(3))
+    with pytest.raises(ControlInputError, match=r"shape \(2,\)"):
+        law.step(make_state(RIG, 0.0), np.zeros(2))
+    with pytest.raises(ControlInputError, match="result for N = 2"):
+        law.step(make_state(RIG, 0.0), np.zeros(3), out=AllocationResult(2))

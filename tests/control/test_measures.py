@@ -27,7 +27,9 @@ def measures(case: Case, gamma, tau, Omega=None, omega=(0.0, 0.0, 0.0), params=N
 
 def law_measures(case: Case, gamma, M_ref, law="dsr"):
     """The same measures as the fast law computes them (ω = 0, so τ_ref = M_ref)."""
-    res = make_law(law, case.params, case.geometry).step(make_state(case, gamma), np.asarray(M_ref, float))
+    res = make_law(law, case.params, case.geometry).step(
+        make_state(case, gamma), np.asarray(M_ref, float)
+    )
     return res
 
 
@@ -43,7 +45,9 @@ RA = [
 ]
 
 
-@pytest.mark.parametrize(("case", "gamma", "tau", "p"), RA, ids=[f"{c.label}-{g}" for c, g, *_ in RA])
+@pytest.mark.parametrize(
+    ("case", "gamma", "tau", "p"), RA, ids=[f"{c.label}-{g}" for c, g, *_ in RA]
+)
 def test_delta_O_is_zero_at_reference_aligned_singularities(case, gamma, tau, p) -> None:
     for m in (measures(case, gamma, tau), law_measures(case, gamma, tau)):
         assert m.delta_O == pytest.approx(0.0, abs=1e-12)
@@ -65,7 +69,9 @@ FAR = [
 ]
 
 
-@pytest.mark.parametrize(("case", "gamma", "tau"), FAR, ids=[f"{c.label}-{g}-{t}" for c, g, t in FAR])
+@pytest.mark.parametrize(
+    ("case", "gamma", "tau"), FAR, ids=[f"{c.label}-{g}-{t}" for c, g, t in FAR]
+)
 def test_delta_O_is_one_when_every_moment_axis_is_along_the_command(case, gamma, tau) -> None:
     for m in (measures(case, gamma, tau), law_measures(case, gamma, tau)):
         assert m.delta_O == pytest.approx(1.0, abs=1e-9)
@@ -137,7 +143,9 @@ def test_small_command_gate_holds() -> None:
     """PAPER-NOTES 3: below small_command_nm the measures read as at zero command."""
     gate = RIG.params.small_command_nm
     m = measures(RIG, (PI,), (0.5 * gate, 0, 0))
-    assert m.gated and m.p_bin == 1 and m.delta_O == 0.0 and m.delta_sat == 0.0 and m.delta_uns == 1.0
+    assert (
+        m.gated and m.p_bin == 1 and m.delta_O == 0.0 and m.delta_sat == 0.0 and m.delta_uns == 1.0
+    )
     m = measures(RIG, (PI,), (2.0 * gate, 0, 0))
     assert not m.gated and m.p_bin == 0 and m.delta_uns == pytest.approx(0.0, abs=1e-12)
     # Without the gate, the paper's raw definition: τ = 0 gives p = 1 and δ_O = 0 (k_O guards 0/0).

@@ -9,7 +9,14 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from rig.control import TABLE_I_EXP, TABLE_I_SIM, CmgArray, CmgGeometry, backpack_geometry, rig_geometry
+from rig.control import (
+    TABLE_I_EXP,
+    TABLE_I_SIM,
+    CmgArray,
+    CmgGeometry,
+    backpack_geometry,
+    rig_geometry,
+)
 
 from ._support import BACKPACK, CASES, RIG
 
@@ -67,8 +74,9 @@ def test_rig_moment_about_tracked_axis() -> None:
     p = TABLE_I_EXP
     model = CmgArray(p, rig_geometry())
     for gamma in np.linspace(-4, 4, 17):
-        M = model.net_moment(np.array([gamma]), np.array([1.3]), np.array([0.0]),
-                             np.array([419.0]), np.zeros(3))
+        M = model.net_moment(
+            np.array([gamma]), np.array([1.3]), np.array([0.0]), np.array([419.0]), np.zeros(3)
+        )
         np.testing.assert_allclose(M[0], -p.J_Ws * 419.0 * 1.3 * math.sin(gamma), atol=1e-13)
 
 
@@ -102,11 +110,13 @@ def _euler(p, g_s, g_t, g_g, gamma_dot, gamma_ddot, Omega, omega, omega_dot):
     w = R.T @ omega
     wd = R.T @ omega_dot
     h = np.array([p.J_Ts * w[0] + p.J_Ws * Omega, p.J_Tt * w[1], p.J_Tg * (w[2] + gamma_dot)])
-    hdot = np.array([
-        p.J_Ts * (wd[0] + gamma_dot * w[1]),
-        p.J_Tt * (wd[1] - gamma_dot * w[0]),
-        p.J_Tg * (wd[2] + gamma_ddot),
-    ])
+    hdot = np.array(
+        [
+            p.J_Ts * (wd[0] + gamma_dot * w[1]),
+            p.J_Tt * (wd[1] - gamma_dot * w[0]),
+            p.J_Tg * (wd[2] + gamma_ddot),
+        ]
+    )
     wG = w + np.array([0.0, 0.0, gamma_dot])
     return R @ (hdot + np.cross(wG, h))
 
@@ -120,7 +130,9 @@ def _euler(p, g_s, g_t, g_g, gamma_dot, gamma_ddot, Omega, omega, omega_dot):
     omega_dot=st.lists(st.floats(-10, 10), min_size=3, max_size=3),
 )
 @settings(max_examples=60, deadline=None)
-def test_eq1_to_eq3_match_euler_equations(case, gamma, gamma_dot, gamma_ddot, omega, omega_dot) -> None:
+def test_eq1_to_eq3_match_euler_equations(
+    case, gamma, gamma_dot, gamma_ddot, omega, omega_dot
+) -> None:
     """Eq. (1)-(2) are the Euler equations minus the terms in ω, ω̇ alone (the rigid-body terms the
     paper leaves to the body model); eq. (3) is the ĝ_g component in full."""
     p = case.params
@@ -147,7 +159,9 @@ def test_eq1_to_eq3_match_euler_equations(case, gamma, gamma_dot, gamma_ddot, om
 
 def test_power_and_momentum() -> None:
     model = CmgArray(TABLE_I_SIM, backpack_geometry())
-    np.testing.assert_allclose(model.power(np.array([2.0, -3.0]), np.array([1.5, 4.0])), [3.0, -12.0])
+    np.testing.assert_allclose(
+        model.power(np.array([2.0, -3.0]), np.array([1.5, 4.0])), [3.0, -12.0]
+    )
     H = model.momentum(np.array([math.pi, math.pi]), np.array([1650.0, 1650.0]))
     np.testing.assert_allclose(H, [0.0, -2 * 3.6e-3 * 1650.0, 0.0], atol=1e-12)
 

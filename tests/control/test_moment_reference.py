@@ -54,7 +54,11 @@ def test_step_and_sine() -> None:
     step = Step(StepSpec(peak_nm=3.0, start_s=0.5))
     np.testing.assert_allclose(step.evaluate(0.49, out), 0.0)
     np.testing.assert_allclose(step.evaluate(0.5, out), [3.0, 0, 0])
-    sine = Sine(SineSpec(peak_nm=2.0, frequency_hz=4.0, direction=(0, 0, -1.0), offset_nm=1.0, phase_rad=0.5))
+    sine = Sine(
+        SineSpec(
+            peak_nm=2.0, frequency_hz=4.0, direction=(0, 0, -1.0), offset_nm=1.0, phase_rad=0.5
+        )
+    )
     for t in (0.0, 0.1, 0.37):
         m = 1.0 + 2.0 * math.sin(2 * math.pi * 4.0 * t + 0.5)
         np.testing.assert_allclose(sine.evaluate(t, out), [0, 0, -m], atol=1e-12)
@@ -64,7 +68,9 @@ def test_specs_by_kind_and_validation() -> None:
     adapter: TypeAdapter[RampHoldSpec | StepSpec | SineSpec] = TypeAdapter(ReferenceSpec)
     spec = adapter.validate_python({"kind": "sine", "peak_nm": 1.0, "frequency_hz": 2.0})
     assert isinstance(make_reference(spec), Sine)
-    assert isinstance(make_reference(adapter.validate_python({"kind": "step", "peak_nm": 1.0})), Step)
+    assert isinstance(
+        make_reference(adapter.validate_python({"kind": "step", "peak_nm": 1.0})), Step
+    )
     with pytest.raises(ValidationError):
         adapter.validate_python({"kind": "square", "peak_nm": 1.0})
     with pytest.raises(ValidationError, match="non-zero"):
