@@ -14,6 +14,7 @@ Units follow Table I; the cost of eq. (11) mixes N·m and W, so the weights' uni
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
@@ -188,6 +189,20 @@ class ControlParams(BaseModel):
         gt=0.0,
         description="Relative tolerance of the KKT check of the constrained solution (eq. 19).",
     )
+
+    def with_changes(self, changes: Mapping[str, object]) -> ControlParams:
+        """Return a validated copy with some fields changed (e.g. a profile's per-law overrides).
+
+        Args:
+            changes: Field name → new value.
+
+        Returns:
+            The new parameters.
+
+        Raises:
+            pydantic.ValidationError: If a name is unknown or a value invalid (a ValueError).
+        """
+        return ControlParams.model_validate({**self.model_dump(), **changes})
 
     @model_validator(mode="after")
     def _check_alpha(self) -> ControlParams:

@@ -146,3 +146,12 @@ def test_invalid_geometry_is_refused(kw, match) -> None:
     base = {"gimbal_axes": ((0, 0, 1),), "spin_axes_0": ((1, 0, 0),), "tracked_axes": ((1, 0, 0),)}
     with pytest.raises(ValidationError, match=match):
         CmgGeometry(**{**base, **kw})
+
+
+def test_with_changes_validates() -> None:
+    p = TABLE_I_EXP.with_changes({"k_uns_tau": 4.0, "small_command_nm": 0.0})
+    assert (p.k_uns_tau, p.small_command_nm, p.J_Tg) == (4.0, 0.0, TABLE_I_EXP.J_Tg)
+    with pytest.raises(ValidationError, match="Extra inputs"):
+        TABLE_I_EXP.with_changes({"k_uns_tua": 4.0})
+    with pytest.raises(ValidationError, match="alpha has 1 entries"):
+        TABLE_I_EXP.with_changes({"N": 2})
