@@ -119,8 +119,10 @@ def backpack_cmd(
     view: Annotated[bool, typer.Option(help="Stream to the native rerun viewer.")] = False,
     seed: Annotated[
         int | None,
-        typer.Option(help="Perturb the gimbals along a random direction from this seed "
-                     "(default: along α, the scissor)."),
+        typer.Option(
+            help="Perturb the gimbals along a random direction from this seed "
+            "(default: along α, the scissor)."
+        ),
     ] = None,
     debug: Annotated[bool, typer.Option("--debug", help="Show tracebacks.")] = False,
 ) -> None:

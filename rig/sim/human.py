@@ -313,9 +313,7 @@ def euler323_rate_2(theta: FloatArray, omega: FloatArray) -> float:
 # --- state ------------------------------------------------------------------------------------
 
 
-def split_state(
-    x: FloatArray, N: int
-) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+def split_state(x: FloatArray, N: int) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
     """Return views (q (4,), ω (3,), γ (N,), γ̇ (N,)) into a state vector."""
     return x[0:4], x[4:7], x[7 : 7 + N], x[7 + N : 7 + 2 * N]
 

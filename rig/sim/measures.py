@@ -15,7 +15,7 @@ maximum: the unaligned singularity that δ_O ignores (Sec. III.B). All three van
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -61,9 +61,7 @@ def normalise(columns: Mapping[str, FloatArray]) -> dict[str, FloatArray]:
     return out
 
 
-def measure_minima(
-    t: FloatArray, y: FloatArray, level: float = MINIMUM_LEVEL
-) -> list[float]:
+def measure_minima(t: FloatArray, y: FloatArray, level: float = MINIMUM_LEVEL) -> list[float]:
     """Return the time of the minimum of every stretch where y < level.
 
     Args:
@@ -149,16 +147,3 @@ def run_measures(
         )
         report.figure = save(fig, out / f"{utc_stamp()}_measures_fig3.png")
     return report
-
-
-def unaligned_minima(report: MeasuresReport, margin_s: float = 0.02) -> Sequence[float]:
-    """Return the minima of δ_SR strictly between the start and saturation (the unaligned ones).
-
-    Args:
-        report: The Fig. 3 run.
-        margin_s: Minima closer than this to the first or last one are not counted.
-    """
-    times = report.minima["delta_SR"]
-    if len(times) < 3:
-        return [tm for tm in times[1:] if tm > times[0] + margin_s]
-    return [tm for tm in times[1:-1] if times[0] + margin_s < tm < times[-1] - margin_s]

@@ -93,8 +93,13 @@ def test_run_folders_have_telemetry_manifest_and_figures(tmp_path):
     assert report.overlay is not None and report.overlay.exists()
     for r in report.runs:
         assert r.run_dir is not None
-        for name in ("manifest.json", "telemetry.arrows", "telemetry.parquet",
-                     "recording.rrd", "fig5.png"):
+        for name in (
+            "manifest.json",
+            "telemetry.arrows",
+            "telemetry.parquet",
+            "recording.rrd",
+            "fig5.png",
+        ):
             assert (r.run_dir / name).exists(), name
         man = json.loads((r.run_dir / "manifest.json").read_text())
         assert man["experiment"] == "backpack"
@@ -156,8 +161,8 @@ def test_option_checks_raise_config_error(tmp_path):
 
 def test_cli_backpack_prints_the_table_and_the_logs(tmp_path):
     res = CliRunner().invoke(
-        _app(), ["sim", "backpack", "--controller", "dsr", "--duration", "0.02",
-                 "--out", str(tmp_path)],
+        _app(),
+        ["sim", "backpack", "--controller", "dsr", "--duration", "0.02", "--out", str(tmp_path)],
     )
     assert res.exit_code == 0, res.output
     assert "escape time 10 %" in res.output

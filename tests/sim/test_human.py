@@ -86,8 +86,12 @@ def test_plant_cmg_terms_agree_with_the_control_model():
 def test_gimbal_models_are_consistent_with_eq3(model):
     # whatever the input, the logged torque is eq. (3) of the motion that results
     P = make_plant_params(TABLE_I_SIM, TABLE_I_SIM_HUMAN, backpack_geometry(), gimbal_model=model)
-    x = initial_state(np.array([0.1, 0.2, 0.3]), np.array([0.4, -0.5, 0.6]),
-                      np.array([1.0, 2.0]), np.array([3.0, -4.0]))
+    x = initial_state(
+        np.array([0.1, 0.2, 0.3]),
+        np.array([0.4, -0.5, 0.6]),
+        np.array([1.0, 2.0]),
+        np.array([3.0, -4.0]),
+    )
     u = np.array([2.0, -1.5])
     out = outputs(0.0, x, u, P)
     xdot = dynamics(0.0, x, u, P)
@@ -102,8 +106,9 @@ def test_gimbal_models_are_consistent_with_eq3(model):
     R = matrix_from_quat(x[0:4])
     up = R.T @ np.array([0.0, 0.0, 1.0])
     tau_g = np.cross([0.0, 0.0, P.h_m], -P.m_kg * P.g_m_s2 * up)
-    np.testing.assert_allclose(P.J_H @ out.omega_dot + np.cross(w, P.J_H @ w),
-                               tau_g - out.M, atol=1e-9)
+    np.testing.assert_allclose(
+        P.J_H @ out.omega_dot + np.cross(w, P.J_H @ w), tau_g - out.M, atol=1e-9
+    )
 
 
 def test_rk4_is_fourth_order():
@@ -152,8 +157,9 @@ def test_cmgs_off_the_human_falls_as_a_pendulum(about):
 def test_heavy_top_conserves_vertical_momentum_spin_and_energy():
     # CMGs off (rotors stopped), gravity on, a spinning, tilted start: gravity's moment about the
     # pivot is horizontal and normal to w, so L_z, ω_w (J_u = J_v) and the energy are conserved
-    human = TABLE_I_SIM_HUMAN.model_copy(update={"theta0_deg": (20.0, 25.0, -10.0),
-                                                 "omega0_rad_s": (0.5, -0.3, 2.0)})
+    human = TABLE_I_SIM_HUMAN.model_copy(
+        update={"theta0_deg": (20.0, 25.0, -10.0), "omega0_rad_s": (0.5, -0.3, 2.0)}
+    )
     cfg = SimConfig(controller="off", Omega_rad_s=0.0, duration_s=1.0, human=human)
     su = setup(cfg)
     res = simulate(su)
@@ -174,8 +180,12 @@ def test_momentum_is_conserved_with_the_cmgs_working(g):
     # ω-coupled terms of the plant
     cp = TABLE_I_SIM.model_copy(update={"J_Tt": TABLE_I_SIM.J_Ts})
     P = make_plant_params(cp, TABLE_I_SIM_HUMAN, backpack_geometry(), g_m_s2=g)
-    x = initial_state(np.radians([10.0, 5.0, -20.0]), np.array([0.2, -0.1, 0.3]),
-                      np.array([3.0, 3.3]), np.array([0.0, 0.0]))
+    x = initial_state(
+        np.radians([10.0, 5.0, -20.0]),
+        np.array([0.2, -0.1, 0.3]),
+        np.array([3.0, 3.3]),
+        np.array([0.0, 0.0]),
+    )
     L0 = angular_momentum(x, P)
     dt = 0.002
     for k in range(200):
