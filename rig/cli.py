@@ -176,13 +176,32 @@ def logs_cmd(
 @app.command("view")
 def view_cmd(
     runs: Annotated[list[Path], typer.Argument(help="Run folders (or recording.rrd files).")],
+    serve: Annotated[bool, typer.Option(
+        help="Serve the web viewer instead of opening a window (no display needed).")] = False,
+    bind: Annotated[str, typer.Option(help="Address the served viewer listens on.")] = "127.0.0.1",
 ) -> None:
     """Open recorded runs in the rerun viewer (several: compare on one time axis)."""
 
     def go() -> None:
-        from rig.telemetry.viewer import open_runs
+        from rig.telemetry.viewer import open_runs, serve_runs
 
-        open_runs(runs)
+        if serve:
+            import signal
+
+            def _term(signum: int, frame: object) -> None:
+                raise KeyboardInterrupt
+
+            signal.signal(signal.SIGTERM, _term)  # stop the server on SIGTERM too
+            handle = serve_runs(runs, bind=bind)
+            typer.echo(f"web viewer: {handle.url}  (listening on {bind}; Ctrl-C to stop)")
+            try:
+                handle.wait()
+            except KeyboardInterrupt:
+                pass
+            finally:
+                handle.stop()
+        else:
+            open_runs(runs)
 
     _guarded(go)
 

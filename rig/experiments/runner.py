@@ -184,10 +184,12 @@ def _signals(flag: _StopFlag) -> Iterator[None]:
 class _Progress(threading.Thread):
     """Prints phase changes off the control thread (the loop only appends to a list)."""
 
-    def __init__(self, session: Session, echo: Echo, label: str) -> None:
+    def __init__(self, session: Session, echo: Echo, label: str,
+                 event: Callable[[float, str], None] | None = None) -> None:
         super().__init__(name="progress", daemon=True)
         self.session = session
         self.echo = echo
+        self.event = event
         self.label = label
         self.stop_event = threading.Event()
         self._shown = 0
@@ -198,6 +200,12 @@ class _Progress(threading.Thread):
             phase, t = prog[self._shown]
             self._shown += 1
             self.echo(f"  [{self.label}] t={t:7.3f} s  {PHASE_TEXT[phase]}")
+            if self.event is not None:
+                text = PHASE_TEXT[phase]
+                fault = self.session.fault
+                if phase == Phase.SAFE_STOP and fault is not None:
+                    text = f"{text}: {fault.reason}"
+                self.event(t, text)
 
     def run(self) -> None:
         while not self.stop_event.wait(0.1):
@@ -308,7 +316,7 @@ def run_one(req: RunRequest, controller: str, echo: Echo,
         backend.arm()
         session = Session(rig, exp, law, backend, ring.push, checks, loop.stats, clock.now,
                           _truth_filler(backend), req.duration_s)
-        progress = _Progress(session, echo, controller)
+        progress = _Progress(session, echo, controller, writer.event)
         progress.start()
         with realtime_section(rig.loop.realtime_priority, rig.loop.cpu,
                                               enabled=not req.lockstep) as grant:

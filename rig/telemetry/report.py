@@ -20,6 +20,7 @@ from typing import Any, Literal, cast
 
 import matplotlib as mpl
 import numpy as np
+import numpy.typing as npt
 from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
@@ -112,16 +113,36 @@ def _pi_formatter(x: float, _pos: object) -> str:
 LineStyle = Literal["-", "--", ":", "-."]
 
 
+def _time_axis(run: Run) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.bool_] | None]:
+    """The x axis: time since the moment profile started where the run logs it, else ``t``.
+
+    A rig run logs every phase (arming, moving, spin-up ...); the paper's figures show the
+    profile and what follows it, so rows before the profile (``t_profile`` NaN) are left out.
+    """
+    tp = run.get("t_profile")
+    if tp is not None and np.isfinite(tp).any():
+        sel = np.isfinite(tp)
+        duration = run.manifest.get("duration_s")
+        if isinstance(duration, int | float):
+            # The profile and the arrest after it; not the spin-down, which can take seconds.
+            sel &= tp <= float(duration) + 0.5
+        return tp[sel], sel
+    t = run.get("t")
+    if t is None:
+        return np.arange(run.n_rows, dtype=np.float64), None
+    return t, None
+
+
 def _plot(ax: Axes, run: Run, names: Sequence[str], color: str, style: LineStyle) -> list[str]:
     """Plot ``names`` of ``run`` (per-CMG channels: one line each, fading); return drawn names."""
-    t = run.get("t")
+    x, sel = _time_axis(run)
     drawn = []
     for k, name in enumerate(names):
         y = run.get(name)
         if y is None:
             continue
-        x = t if t is not None else np.arange(len(y))
-        ax.plot(x, y, linestyle=style, color=color, alpha=1.0 if k == 0 else 0.55)
+        ax.plot(x, y if sel is None else y[sel], linestyle=style, color=color,
+                alpha=1.0 if k == 0 else 0.55)
         drawn.append(name)
     return drawn
 
@@ -194,9 +215,11 @@ def figure_for(runs: Sequence[Run], title: str) -> Figure:
     ax_p.set_title("Gimbal motor power", loc="left")
     ax_d.set_ylabel("δ [1]")
     ax_d.set_title("Singularity measures", loc="left")
-    ax_d.set_xlabel("t [s]")
+    profile_time = any(r.get("t_profile") is not None for r in runs)
+    ax_d.set_xlabel("t [s] from the start of the moment profile" if profile_time else "t [s]")
     run_handles = [Line2D([], [], color=c, linewidth=2.0) for c in colors]
-    fig.legend(run_handles, run_labels(runs), loc="outside lower center", ncol=max(1, len(runs)),
+    fig.legend(run_handles, run_labels(runs), loc="outside lower center",
+               ncol=max(1, min(len(runs), 2)),
                frameon=False, fontsize=8)  # fmt: skip
     fig.suptitle(title, fontsize=10)
     return fig
