@@ -367,12 +367,11 @@ def summary_table(report: BackpackReport) -> str:
     c = report.comparison
     if c:
         r10 = c.get("dsr_over_sw_wie_escape_delay_10_s")
-        r50 = c.get("dsr_over_sw_wie_escape_delay_50_s")
         p10 = c.get("dsr_delay_shorter_pct_10")
-        p50 = c.get("dsr_delay_shorter_pct_50")
+        t50 = c.get("dsr_over_sw_wie_escape_time_50_s")
         lines.append(
-            f"DSR / SW + Wie escape delay: {_fmt(r10, 1.0, '.2f')} at 10 % "
-            f"({_fmt(p10, 1.0, '.0f')} % shorter), {_fmt(r50, 1.0, '.2f')} at 50 % "
-            f"({_fmt(p50, 1.0, '.0f')} % shorter); the paper: about 80 % shorter"
+            f"DSR / SW + Wie escape delay at 10 %: {_fmt(r10, 1.0, '.2f')} "
+            f"({_fmt(p10, 1.0, '.0f')} % shorter; the paper: about 80 % shorter); "
+            f"escape time at 50 %: {_fmt(t50, 1.0, '.2f')}"
         )
     return "\n".join(lines)

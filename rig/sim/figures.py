@@ -7,13 +7,14 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any, cast
+from typing import Any, Literal, cast
 
 import matplotlib as mpl
 import numpy as np
 import numpy.typing as npt
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
 
 __all__ = ["CONTROLLER_COLORS", "LABELS", "fig3_measures", "fig5_backpack", "save"]
 
@@ -52,7 +53,13 @@ _STYLE: dict[str, Any] = {
     "lines.linewidth": 1.1,
 }
 
-_DASH = ("-", "--", ":", "-.")
+_DASH: tuple[Literal["-", "--", ":", "-."], ...] = ("-", "--", ":", "-.")
+_LATEX = {
+    "M_u": "M_u", "M_v": "M_v", "M_w": "M_w",
+    "theta_1": "θ₁", "theta_2": "θ₂", "theta_3": "θ₃",
+    "gamma_1": "γ₁", "gamma_2": "γ₂", "u_1": "u₁", "u_2": "u₂", "p_1": "p₁", "p_2": "p₂",
+    "delta_O": "δ_O", "delta_sat": "δ_sat", "delta_uns": "δ_uns",
+}  # fmt: skip
 
 
 def _color(controller: str) -> str:
@@ -64,7 +71,7 @@ def fig5_backpack(runs: Sequence[tuple[str, Columns]], title: str) -> Figure:
 
     Panels, top to bottom: M_u, M_v, M_w (solid, dashed, dotted; M_ref,v thin black), θ₁..θ₃ in
     degrees, γ₁, γ₂, u₁, u₂, p₁, p₂ (solid, dashed), δ_O, δ_sat, δ_uns (solid, dashed, dotted).
-    One colour per controller.
+    One colour per controller (legend at the top), one line style per component (per panel).
 
     Args:
         runs: (controller, columns) pairs.
@@ -88,25 +95,29 @@ def fig5_backpack(runs: Sequence[tuple[str, Columns]], title: str) -> Figure:
         for ax, (ylabel, names, what, scale) in zip(axes, panels, strict=True):
             for controller, cols in runs:
                 for k, name in enumerate(names):
-                    if name not in cols:
-                        continue
-                    y = cols[name] if scale else np.degrees(cols[name])
-                    ax.plot(
-                        cols["t"], y, color=_color(controller), linestyle=_DASH[k % len(_DASH)],
-                        label=f"{LABELS.get(controller, controller)} {name}",
-                    )  # fmt: skip
+                    if name in cols:
+                        y = cols[name] if scale else np.degrees(cols[name])
+                        ax.plot(cols["t"], y, color=_color(controller), linestyle=_DASH[k])
+            # one legend for the line styles (components) per panel, one for the colours (laws)
+            proxies = [Line2D([], [], color="0.3", linestyle=_DASH[k]) for k in range(len(names))]
+            labels = [_LATEX.get(n, n) for n in names]
+            if ylabel.startswith("M"):
+                proxies.append(Line2D([], [], color="k", linewidth=0.7))
+                labels.append("M_ref,v")
+            ax.legend(proxies, labels, loc="upper right", ncol=len(labels), frameon=False)
             ax.set_ylabel(ylabel)
             ax.set_title(what, loc="left", fontsize=8)
         if runs:
             cols0 = runs[0][1]
-            axes[0].plot(cols0["t"], cols0["M_ref_v"], color="k", linewidth=0.7, label="M_ref,v")
-        for ax in axes:
-            handles, labels = ax.get_legend_handles_labels()
-            if handles:
-                ax.legend(handles, labels, loc="upper right", ncol=2, frameon=False)
+            axes[0].plot(cols0["t"], cols0["M_ref_v"], color="k", linewidth=0.7)
+            fig.legend(
+                [Line2D([], [], color=_color(c)) for c, _ in runs],
+                [LABELS.get(c, c) for c, _ in runs],
+                loc="upper center", ncol=len(runs), frameon=False, bbox_to_anchor=(0.5, 0.965),
+            )  # fmt: skip
         axes[-1].set_xlabel("t [s]")
         fig.suptitle(title)
-        fig.tight_layout()
+        fig.tight_layout(rect=(0.0, 0.0, 1.0, 0.95))
         return fig
 
 
