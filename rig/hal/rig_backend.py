@@ -309,7 +309,7 @@ class DriverBackend(Backend):
             except DriverError as err:
                 self._drive_link_ok = False
                 self._link_error = str(err)
-        if self._esc_link_ok:
+        if self._esc_link_ok and vesc.awaiting_reply:  # the ESC speaks only when asked
             try:
                 vesc.poll()
             except DriverError as err:
