@@ -284,7 +284,7 @@ class AllocationLaw:
 
     def new_state(self) -> CmgState:
         """Return a state record for this law's N, at rest, rotors at the nominal Ω."""
-        return CmgState.zeros(self.N, self.params.Omega_rad_s)
+        return CmgState(self.N, self.params.Omega_rad_s)
 
     def new_result(self) -> AllocationResult:
         """Return a fresh result record for this law's N."""
@@ -373,7 +373,7 @@ class AllocationLaw:
         tz = Mz - dz
 
         # Measures, eq. (4)-(8).
-        m_rank, sqN_JWs, Omin, kO, gate2 = self._meas
+        _, sqN_JWs, Omin, kO, gate2 = self._meas
         P11, P12, P13, P22, P23, P33 = self._Pm
         tmx = P11 * tx + P12 * ty + P13 * tz
         tmy = P12 * tx + P22 * ty + P23 * tz

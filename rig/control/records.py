@@ -103,11 +103,6 @@ class CmgState:
         self._omega_dot: FloatArray = v[3 * n + 3 : 3 * n + 6]
         self._Omega[:] = Omega_rad_s
 
-    @classmethod
-    def zeros(cls, n: int, Omega_rad_s: float = 0.0) -> CmgState:
-        """Return a state at rest for ``n`` CMGs with every rotor at ``Omega_rad_s``."""
-        return cls(n, Omega_rad_s)
-
     @property
     def gamma(self) -> FloatArray:
         """Gimbal angles γ, rad, (N,) (a view; assignment copies)."""
@@ -245,16 +240,6 @@ class AllocationResult:
         self._pack = functools.partial(
             struct.Struct(f"={size}d").pack_into, memoryview(v.data), 0
         )
-
-    def field(self, name: str) -> FloatArray:
-        """Return the view of field ``name`` (vector fields (N,)/(3,), scalars (1,)).
-
-        Raises:
-            KeyError: If there is no such field.
-        """
-        sl = result_layout(self.n)[name]
-        view: FloatArray = self.values[sl]
-        return view
 
     def set_scalar(self, name: str, value: float) -> None:
         """Set scalar field ``name`` (used by the reference implementation)."""
