@@ -12,12 +12,14 @@ import math
 import traceback
 from collections.abc import Callable
 from pathlib import Path
-from typing import Annotated, Any, TypeVar
+from typing import TYPE_CHECKING, Annotated, Any, TypeVar
 
 import typer
 
 from rig.errors import ConfigError, RigError
-from rig.sim.simulate import CONTROLLERS, Controller
+
+if TYPE_CHECKING:  # the simulation (numpy, pydantic, the control core) loads only when used
+    from rig.sim.simulate import Controller
 
 __all__ = ["parse_controllers", "sim_app", "validate_backpack_options"]
 
@@ -51,9 +53,8 @@ def parse_controllers(value: str | None) -> tuple[Controller, ...]:
         return _ALL
     names = [v.strip() for v in value.split(",") if v.strip()]
     out: list[Controller] = []
-    valid = {c for c in CONTROLLERS if c != "off"}
     for n in names:
-        if n not in valid:
+        if n not in SIM_LAWS:
             raise ConfigError(
                 f"--controller {value!r}: unknown law {n!r}; valid: {'|'.join(SIM_LAWS)}|all "
                 "(or a comma-separated list)"
@@ -92,11 +93,17 @@ def _guarded(debug: bool, fn: Callable[[], T]) -> T:
 def _live_sink() -> Any:
     """Open the native rerun viewer (the telemetry package's helper if it has one)."""
     from rig.telemetry import rerun_sink
+    from rig.telemetry.errors import ViewerUnavailableError
 
     opener = getattr(rerun_sink, "open_live_sink", None)
-    if callable(opener):
-        return opener(view=True, serve=False, bind="127.0.0.1")
-    return rerun_sink.LiveSink.spawn_viewer()
+    try:
+        if callable(opener):
+            return opener(view=True, serve=False, bind="127.0.0.1")
+        return rerun_sink.LiveSink.spawn_viewer()
+    except ViewerUnavailableError as err:
+        raise ViewerUnavailableError(
+            f"{err}; or run without --view and open the run folders with `rig view`"
+        ) from err
 
 
 @sim_app.command("backpack")
