@@ -1,0 +1,16 @@
+"""Suite-wide test settings.
+
+Hypothesis runs derandomized (examples derived from each test, not from a random seed), so the
+suite is deterministic: the same code gives the same examples on every run and every machine.
+Set ``HYPOTHESIS_PROFILE=explore`` to search with fresh random examples locally.
+"""
+
+from __future__ import annotations
+
+import os
+
+from hypothesis import settings
+
+settings.register_profile("deterministic", derandomize=True, deadline=None, print_blob=True)
+settings.register_profile("explore", derandomize=False, deadline=None, max_examples=500)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "deterministic"))
