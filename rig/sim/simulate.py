@@ -9,9 +9,11 @@ Initial state (Table I, PAPER-NOTES 6): the human leans θ(0) = [0, 5°, 0] from
 sit at the anti-saturation singularity of a command along the fall axis (every h_i anti-parallel
 to it; γ = (π, π) for the backpack geometry), perturbed by the explicit ``asymmetry_rad`` a:
 γ(0) = γ_anti + a·α (α of Table I, (−1, +1): the scissor that DSR drives) or, with a ``seed``,
-γ(0) = γ_anti + a·n̂ with n̂ a random unit vector drawn from that seed. Moment reference: the
-paper's ramp (2800 N·m/s to 100 N·m) along the fall axis, the direction of gravity's toppling
-moment at t = 0, so that −M opposes gravity (:func:`rig.sim.human.fall_axis`).
+γ(0) = γ_anti + a·n with n a random normal vector drawn from that seed and scaled so that its
+largest component is ±1 (a is then the largest distance of a gimbal from anti-saturation).
+Moment reference: the paper's ramp (2800 N·m/s to 100 N·m) along the fall axis, the direction
+of gravity's toppling moment at t = 0, so that −M opposes gravity
+(:func:`rig.sim.human.fall_axis`).
 """
 
 from __future__ import annotations
@@ -88,7 +90,8 @@ class SimConfig(BaseModel):
     )
     seed: int | None = Field(
         default=None,
-        description="None: perturb along α; an int: along a random unit vector from this seed.",
+        description="None: perturb along α; an int: along a random direction from this seed "
+        "(largest component a).",
     )
     gamma0_rad: tuple[float, ...] | None = Field(
         default=None, description="Explicit initial gimbal angles (overrides the two above)."
