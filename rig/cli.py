@@ -16,6 +16,7 @@ from typing import Annotated, Any
 import typer
 
 from rig.errors import ConfigError, RigError
+from rig.sim.cli import sim_app  # cheap: typer and rig.errors only at import time
 
 app = typer.Typer(
     add_completion=False,
@@ -25,7 +26,6 @@ app = typer.Typer(
 )
 run_app = typer.Typer(no_args_is_help=True, help="Run something on the rig.")
 app.add_typer(run_app, name="run")
-sim_app = typer.Typer(no_args_is_help=True, help="The paper's N = 2 simulation (no rig needed).")
 app.add_typer(sim_app, name="sim")
 
 _state: dict[str, bool] = {"debug": False}
