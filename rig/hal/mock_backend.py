@@ -116,14 +116,17 @@ class MockBackend(DriverBackend):
         # virtual tick (after the serial links have settled, so the run is deterministic); in
         # real time just before every deadline, on the loop's thread, so that the plant and the
         # cyclic CAN frames keep pace without a thread competing for the interpreter.
-        mock = MockRig(self.params, seed=self.seed, clock=None, faults=self.faults)
+        # The serial simulators run without threads: their traffic is handled in the same hook,
+        # before the plant moves (in lockstep until every reply is readable, which makes the
+        # run deterministic; in real time for what has arrived, the rest at the next tick).
+        mock = MockRig(self.params, seed=self.seed, clock=None, faults=self.faults,
+                       serial_threads=False)
         self.mock = mock
         mock.start()
         lockstep = self.lockstep
 
         def advance(t: float) -> None:
-            if lockstep:
-                mock.settle()
+            mock.pump(None if lockstep else 3e-4, strict=lockstep)
             mock.advance_to(t)
 
         self.clock.add_hook(advance)

@@ -276,7 +276,11 @@ class DriverBackend(Backend):
             rows.append(CheckResult("VESC", "no fault", fault == 0, fault_name(fault)))
         for spec in enc.encoders:
             try:
-                pos = enc.read_position(spec.address, timeout_s=max(0.05, self._encoder_timeout_s))
+                enc.send_position_request(spec.address)
+                # Wait on the run's clock (on the mock, its hook answers the request).
+                self.clock.sleep_until(self.clock.now() + 0.005)
+                pos = enc.receive_position(spec.address,
+                                           timeout_s=max(0.05, self._encoder_timeout_s))
                 rows.append(CheckResult(f"AMT21 {spec.name}", "position valid", True,
                                         f"0x{spec.address:02x}: {math.degrees(pos.rad):.2f} deg "
                                         f"({spec.bits}-bit)"))

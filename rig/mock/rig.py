@@ -100,6 +100,11 @@ class MockRig:
         clock: Lockstep clock (hook), real-time clock (background thread), or None (manual
             :meth:`advance_to`).
         faults: More faults, added to ``params.faults`` (CLI strings or specs).
+        serial_threads: True (default): each serial simulator answers on its own reader
+            thread, as a device would. False: no threads; :meth:`pump` handles the serial
+            traffic on the caller's thread (the mock backend calls it from the clock's hook),
+            which keeps the interpreter lock for the control loop in real time and makes a
+            lockstep tick cheaper.
 
     Raises:
         ConfigError: An invalid fault string.
@@ -112,8 +117,10 @@ class MockRig:
         seed: int | None = None,
         clock: Clock | None = None,
         faults: Iterable[str | FaultSpec] = (),
+        serial_threads: bool = True,
     ) -> None:
         self.params = params or MockRigParams()
+        self.serial_threads = serial_threads
         self.seed = seed
         self.clock = clock
         self.lock = threading.RLock()
@@ -156,8 +163,9 @@ class MockRig:
         if self._state == "started":
             return self
         self.odrive.start()
-        self.vesc.start()
-        self.encoders.start()
+        if self.serial_threads:
+            self.vesc.start()
+            self.encoders.start()
         self._state = "started"
         clk = self.clock
         if clk is not None:
@@ -263,6 +271,22 @@ class MockRig:
         t0 = time.perf_counter()
         for name, port in self._ports.items():
             self._sim(name).wait_settled(port, limit)
+        self.time_settle_s += time.perf_counter() - t0
+
+    def pump(self, timeout_s: float | None = None, *, strict: bool = True) -> None:
+        """Thread-free mode: handle every serial byte the drivers wrote, on this thread.
+
+        Returns when every registered port is settled (every request handled, every reply
+        readable), or after ``timeout_s``: raising when ``strict`` (lockstep), leaving the rest
+        for the next call otherwise (real time).
+
+        Raises:
+            SettleTimeoutError: ``strict`` and not settled in time.
+        """
+        limit = self.params.settle_timeout_s if timeout_s is None else timeout_s
+        t0 = time.perf_counter()
+        for name in ("vesc", "encoder"):
+            self._sim(name).pump(self._ports.get(name), limit, strict=strict)
         self.time_settle_s += time.perf_counter() - t0
 
     # -- time --------------------------------------------------------------------------------

@@ -162,6 +162,63 @@ class PtySim:
 
     # -- I/O ---------------------------------------------------------------------------------
 
+    def pump(self, port: CountingSerial | None, timeout_s: float, *, strict: bool) -> None:
+        """Handle the driver's bytes on the caller's thread (the thread-free mode).
+
+        Instead of a reader thread, the rig calls this from the clock's hook before it advances
+        the plant: every byte ``port`` wrote is read from the pty and handled, and the call
+        returns once every reply is readable on ``port`` (:meth:`settled_with`), so a lockstep
+        run is deterministic without any thread hand-off.
+
+        Args:
+            port: The driver's port (None: handle what is there, do not wait).
+            timeout_s: Longest wall-clock wait for bytes still in the pty.
+            strict: Raise :class:`SettleTimeoutError` on a timeout (lockstep); else return and
+                handle the rest at the next call (real time).
+
+        Raises:
+            SettleTimeoutError: ``strict`` and not settled within ``timeout_s``.
+        """
+        if self._closed or self.disconnected:
+            return
+        deadline = time.monotonic() + timeout_s
+        master = self._master
+        while True:
+            try:
+                data = os.read(master, 4096)
+            except BlockingIOError:
+                data = b""
+            except OSError as err:
+                if err.errno != errno.EIO:  # EIO: no slave open yet
+                    raise
+                data = b""
+            if data:
+                with self.lock:
+                    out = self.handle(data)
+                    self.produced += len(out)
+                    self.consumed += len(data)
+                    if out:
+                        self._write_all(out)
+                continue
+            if port is None or self.settled_with(port):
+                return
+            left = deadline - time.monotonic()
+            if left <= 0:
+                if not strict:
+                    return
+                raise SettleTimeoutError(
+                    f"mock {self.name} on {self.path}: not settled within {timeout_s} s "
+                    f"(driver wrote {port.write_count} B, simulator consumed {self.consumed} B; "
+                    f"simulator produced {self.produced} B, driver read {port.read_count} B + "
+                    f"discarded {port.discarded_count} B + {_waiting(port)} B waiting)"
+                )
+            # Bytes are still on their way through the pty (either direction).
+            fd = master if self.consumed != port.write_count else port.fileno()
+            try:
+                select.select([fd], [], [], min(left, 0.0002))
+            except (OSError, ValueError):
+                return
+
     def _run(self) -> None:
         master, wake = self._master, self._wake_r
         try:
