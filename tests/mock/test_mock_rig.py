@@ -203,3 +203,25 @@ def test_lockstep_clock_hook_is_registered() -> None:
         rig.close()
     clock.sleep_until(0.02)  # the hook of a closed rig does nothing
     assert rig.t == 0.01
+
+
+def test_thread_free_serial_mode_answers_through_pump() -> None:
+    """serial_threads=False: nothing answers until pump(); then every reply is readable."""
+    p = MockRigParams(plant=PlantParams(initial=InitialState(omega_rad_s=200.0, gamma_rad=0.5)))
+    with MockRig(p, seed=3, serial_threads=False) as rig:
+        vesc = vu.VescUart(rig.open_port("vesc", baudrate=115200, timeout=0), pole_pairs=7)
+        enc = am.Amt21Bus(rig.open_port("encoder", baudrate=2_000_000), timeout_s=0.02)
+        with vesc, enc:
+            enc.send_position_request()
+            with pytest.raises(DeviceTimeoutError):
+                enc.receive_position(timeout_s=0.02)  # no thread: no answer by itself
+            enc.send_position_request()
+            vesc.request_values()
+            rig.pump(1.0, strict=True)  # handles both requests, waits until both replies are in
+            pos = enc.receive_position(timeout_s=0.0001)
+            assert abs(pos.rad - 0.5) < 2e-3
+            assert vesc.poll() == 1
+            values = vesc.latest_values()
+            assert values is not None and values.value.erpm is not None
+            assert abs(vu.rad_s_from_erpm(values.value.erpm, 7) - 200.0) < 5.0
+            rig.pump(0.001, strict=False)  # nothing pending: returns at once
