@@ -17,6 +17,7 @@ from rig.control.geometry import rig_geometry
 from rig.control.laws import make_law
 from rig.control.params import TABLE_I_EXP, ControlParams
 from rig.control.reference import RampHoldSpec, SineSpec, StepSpec, make_reference
+from rig.errors import ConfigError
 
 _DESCRIPTIONS = {
     "sw": "static weights, eq. (9)-(18), with the hard limits of eq. (19)",
@@ -24,6 +25,11 @@ _DESCRIPTIONS = {
     "sr": "Bedrossian's singularity-robust inverse (baseline), with eq. (19)",
     "sda": "Ford & Hall's singular direction avoidance (baseline), with eq. (19)",
 }
+
+
+#: Control parameters that describe the rig, not the law: set in the rig profile only.
+_RIG_OWNED = frozenset({"N", "Omega_rad_s", "J_Ws", "J_Ts", "J_Tt", "J_Tg", "u_max_nm",
+                        "p_max_w"})
 
 
 def describe_controllers() -> dict[str, str]:
@@ -45,6 +51,10 @@ def control_params(name: str, rig: RigProfile, exp: ExperimentProfile,
         p_max_w=rig.limits.p_max_w,
     )
     overrides = exp.gains.get(name, {})
+    for key in overrides:
+        if key in _RIG_OWNED:
+            raise ConfigError(f"{source}: gains.{name}: key {key} belongs to the rig profile "
+                              f"([cmg] or [limits]), not to an experiment's gains")
     base.update(overrides)
     return validate(ControlParams, base, f"{source}: gains.{name}")
 

@@ -319,8 +319,11 @@ def run_one(req: RunRequest, controller: str, echo: Echo,
         progress = _Progress(session, echo, controller, writer.event)
         progress.start()
         with realtime_section(rig.loop.realtime_priority, rig.loop.cpu,
-                                              enabled=not req.lockstep) as grant:
+                              enabled=not req.lockstep) as grant:
             grant_notes = grant.notes
+            for note in grant.notes:
+                if "not granted" in note or "not available" in note:
+                    echo(f"  [{controller}] note: {note}")
             loop.run(session.tick)
         if session.fault is None:
             outcome = "completed"

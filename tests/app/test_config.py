@@ -199,3 +199,38 @@ def test_cli_invalid_profile_property(tmp_path_factory: pytest.TempPathFactory,
     assert result.exit_code == 2, result.output
     assert len(lines) == 1 and lines[0].startswith(f"error: {path}: "), result.output
     assert "Traceback" not in result.output
+
+
+def test_out_that_is_a_file(tmp_path: Path) -> None:
+    f = tmp_path / "not-a-folder"
+    f.write_text("x")
+    result = CliRunner().invoke(app, ["run", "experiment", "pi", "--out", str(f)])
+    assert result.exit_code == 2
+    assert f"--out {f}: exists and is not a folder" in result.output
+    assert "Traceback" not in result.output
+
+
+@pytest.mark.parametrize(
+    ("name", "safe"),
+    [("pi", "pi"), ("../../etc/passwd", "etc-passwd"), ("a b/c", "a-b-c"), ("..", "run"),
+     ("x" * 100, "x" * 64)],
+)
+def test_run_folder_names_are_sanitised(name: str, safe: str) -> None:
+    from rig.experiments.runs import sanitize
+
+    assert sanitize(name) == safe
+    assert "/" not in sanitize(name) and sanitize(name) not in (".", "..")
+
+
+def test_experiment_gains_are_validated(tmp_path: Path) -> None:
+    path = tmp_path / "e.toml"
+    path.write_text("start_angle_rad = 1.0\n[gains.dsr]\nk_uns_tau = -1.0\n", encoding="utf-8")
+    result = CliRunner().invoke(app, ["run", "experiment", str(path)])
+    assert result.exit_code == 2, result.output
+    assert "gains.dsr" in result.output and "k_uns_tau" in result.output
+    path.write_text("start_angle_rad = 1.0\n[gains.sw]\nk_foo = 1.0\n", encoding="utf-8")
+    result = CliRunner().invoke(app, ["run", "experiment", str(path)])
+    assert result.exit_code == 2 and "unknown key" in result.output and "k_foo" in result.output
+    path.write_text("start_angle_rad = 1.0\n[gains.sw]\nu_max_nm = 50.0\n", encoding="utf-8")
+    result = CliRunner().invoke(app, ["run", "experiment", str(path)])
+    assert result.exit_code == 2 and "belongs to the rig profile" in result.output
