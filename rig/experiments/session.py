@@ -135,6 +135,8 @@ class Session:
         self.rate_clips = 0
         self.guard_clips = 0
         self.progress: list[tuple[Phase, float]] = []
+        self._esc_gone = False
+        self._drive_idled = False
         # Gimbal trajectory for MOVE and holds.
         self._traj_from = math.nan
         self._traj_to = math.nan
@@ -295,6 +297,9 @@ class Session:
         except FaultDetectedError as err:
             if self.phase != Phase.SAFE_STOP:
                 self._fault(str(err), k, t)
+                # The safe command goes out in the same tick the fault was seen.
+                self.backend.write(self.cmd)
+                self.backend.service()
         # Telemetry row (same layout every tick).
         row[COL["t"]] = t
         row[COL["t_profile"]] = (t - self.t_profile0) if self.t_profile0 is not None else math.nan

@@ -55,6 +55,7 @@ def _assert_safe_stop(r: RunResult) -> dict[str, Any]:
     stop = cols["phase"] == float(Phase.SAFE_STOP)
     assert stop.any()
     assert np.all(cols["u_cmd"][stop] == 0.0)  # gimbal torque zero from the first stop tick
+    assert cols["u_cmd"][int(m["fault_tick"])] == 0.0  # ... sent in the tick that saw the fault
     np.testing.assert_array_equal(cols["tick"], np.arange(cols["tick"].size))  # nothing lost
     assert int(cols["tick"][-1]) >= m["fault_tick"]
     # The drive was idled: Set_Axis_State(IDLE) on node 0 after the fault.
