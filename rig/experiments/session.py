@@ -147,7 +147,6 @@ class Session:
         self._rest_since: float | None = None
         self._prev_gamma = math.nan
         self._prev_encoder_errors = 0
-        self._t0: float | None = None
 
     # ---------------------------------------------------------------------------------- checks
 
@@ -277,9 +276,11 @@ class Session:
     def tick(self, k: int, t_deadline: float, t_start: float) -> bool:
         """One loop tick: read, check, decide, write, log. Returns False when done."""
         now = self._now
-        if self._t0 is None:
-            self._t0 = t_deadline
-        t = t_deadline - self._t0
+        # One time base for everything: the run clock (0 when the run began), as in the CAN and
+        # serial logs and the mock's fault times.
+        t = t_deadline
+        if not self.progress:
+            self._enter(Phase.ARM, t)  # the arming timeout counts from the first tick
         m = self.meas
         row = self.row
         row.fill(math.nan)
