@@ -7,8 +7,11 @@ the reply. Prints simulated seconds per wall second and the per-tick cost of eac
 
     python benchmarks/bench_mock.py [--seconds 10] [--substeps 8] [--free] [--repeat 3] [--profile]
 
-Wall-clock figures depend on the machine's load: the encoder round trip is two thread hand-offs
-through a pty, which a busy scheduler delays. Compare runs on a quiet machine.
+Two modes, side by side: ``threads`` (each serial simulator answers on its own reader thread, the
+encoder read is a blocking round trip) and ``pump`` (what the mock backend of ``rig run`` uses: no
+simulator threads, the clock's hook handles the serial traffic before advancing the plant, the
+encoder reply is collected one tick after its request). Wall-clock figures depend on the
+machine's load; compare runs on a quiet machine.
 """
 
 from __future__ import annotations
@@ -33,7 +36,7 @@ from rig.mock.plant import InitialState, PendulumParams, PlantParams
 MASK = ValuesField.RPM | ValuesField.CURRENT_MOTOR | ValuesField.V_IN | ValuesField.FAULT
 
 
-def run(seconds: float, substeps: int, free: bool) -> dict[str, float]:
+def run(seconds: float, substeps: int, free: bool, threads: bool = True) -> dict[str, float]:
     tick = 0.002
     params = MockRigParams(
         plant=PlantParams(initial=InitialState(omega_rad_s=419.0, gamma_rad=3.14159),
@@ -41,7 +44,18 @@ def run(seconds: float, substeps: int, free: bool) -> dict[str, float]:
         substeps=substeps,
     )
     clock = LockstepClock()
-    rig = MockRig(params, seed=1, clock=clock).start()
+    if threads:
+        rig = MockRig(params, seed=1, clock=clock).start()
+    else:
+        # The mode the mock backend uses: no simulator threads; the clock's hook handles the
+        # serial traffic, then advances the plant (rig.hal.mock_backend).
+        rig = MockRig(params, seed=1, clock=None, serial_threads=False).start()
+
+        def advance(t: float) -> None:
+            rig.pump()
+            rig.advance_to(t)
+
+        clock.add_hook(advance)
     bus = can.Bus(interface="virtual", channel=rig.can_channel)
     odrive = OdriveCan(bus, 0, time_fn=clock.now)
     vesc = VescUart(rig.open_port("vesc", baudrate=115200, timeout=0), pole_pairs=7,
@@ -69,12 +83,22 @@ def run(seconds: float, substeps: int, free: bool) -> dict[str, float]:
             odrive.poll()
             odrive.set_input_torque(0.0)
             w2 = pc()
-            enc.read_position()
+            if threads:
+                enc.read_position()
+            else:  # request at the end of a tick, reply collected at the next (as the backend)
+                if k:
+                    enc.receive_position(timeout_s=1e-4)
+                enc.send_position_request()
             w3 = pc()
             if k % 10 == 0:
-                vesc.request_values_selective(MASK)
-                rig.settle()
-                vesc.poll()
+                if threads:
+                    vesc.request_values_selective(MASK)
+                    rig.settle()
+                    vesc.poll()
+                else:
+                    if vesc.awaiting_reply:
+                        vesc.poll()
+                    vesc.request_values_selective(MASK)
             vesc.service()
             w4 = pc()
             t_adv += w1 - w0
@@ -126,28 +150,34 @@ def main() -> None:
     if args.profile:
         prof = cProfile.Profile()
         prof.enable()
-    runs = [run(args.seconds, args.substeps, args.free) for _ in range(max(1, args.repeat))]
+    results = {}
+    for label, threads in (("threads", True), ("pump", False)):
+        runs = [run(args.seconds, args.substeps, args.free, threads)
+                for _ in range(max(1, args.repeat))]
+        runs.sort(key=lambda x: x["realtime_factor"])
+        results[label] = (runs[len(runs) // 2], runs)
     if args.profile:
         prof.disable()
         pstats.Stats(prof).sort_stats("tottime").print_stats(25)
-    runs.sort(key=lambda x: x["realtime_factor"])
-    r = runs[len(runs) // 2]
     mode = "free pendulum" if args.free else "held pendulum"
     load = os.getloadavg()[0]
     print(f"mock rig, lockstep, 500 Hz, {args.substeps} RK4 sub-steps/tick, {mode} "
-          f"({os.cpu_count()} CPUs, load average {load:.1f} at the end)")
-    factors = ", ".join(f"{x['realtime_factor']:.1f}x" for x in runs)
-    print(f"  {r['sim_s']:.1f} simulated s in {r['wall_s']:.2f} wall s: "
-          f"{r['realtime_factor']:.1f}x real time, median of {len(runs)} runs ({factors}); "
-          f"goal >= 10x")
-    print(f"  CPU time of this process (all threads): {r['cpu_us_per_tick']:.0f} us per tick, "
-          f"i.e. {r['cpu_factor']:.1f}x real time per CPU second (independent of other load)")
-    print("  per tick (us):")
+          f"({os.cpu_count()} CPUs, load average {load:.1f} at the end); goal >= 10x real time")
+    print(f"  {'':<28}{'threads':>12}{'pump (rig run)':>16}")
+    rt, rp = results["threads"][0], results["pump"][0]
+    def row(name: str, a: str, b: str) -> None:
+        print(f"  {name:<28}{a:>12}{b:>16}")
+    row("real time factor (median)", f"{rt['realtime_factor']:.1f}x",
+        f"{rp['realtime_factor']:.1f}x")
+    row("  all runs", ", ".join(f"{x['realtime_factor']:.1f}" for x in results["threads"][1]),
+        ", ".join(f"{x['realtime_factor']:.1f}" for x in results["pump"][1]))
+    row("CPU us per tick", f"{rt['cpu_us_per_tick']:.0f}", f"{rp['cpu_us_per_tick']:.0f}")
+    row("real time per CPU second", f"{rt['cpu_factor']:.1f}x", f"{rp['cpu_factor']:.1f}x")
     for key in ("tick_us_mean", "tick_us_p50", "tick_us_p99", "advance_us", "  plant_us",
                 "  devices_us", "  settle_us", "can_us", "encoder_us", "vesc_us"):
-        print(f"    {key:<16} {r[key]:8.1f}")
-    print(f"  ODrive frames sent per tick: {r['odrive_frames_per_tick']:.2f}; "
-          f"Omega at the end {r['Omega_end']:.1f} rad/s")
+        row(key + " (us)", f"{rt[key]:.1f}", f"{rp[key]:.1f}")
+    print(f"  ratio pump/threads: {rp['realtime_factor'] / rt['realtime_factor']:.2f}; "
+          f"Omega at the end {rt['Omega_end']:.1f} / {rp['Omega_end']:.1f} rad/s")
 
 
 if __name__ == "__main__":
