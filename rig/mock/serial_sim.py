@@ -193,12 +193,7 @@ class PtySim:
                     raise
                 data = b""
             if data:
-                with self.lock:
-                    out = self.handle(data)
-                    self.produced += len(out)
-                    self.consumed += len(data)
-                    if out:
-                        self._write_all(out)
+                self._handle_chunk(data)
                 continue
             if port is None or self.settled_with(port):
                 return
@@ -206,12 +201,7 @@ class PtySim:
             if left <= 0:
                 if not strict:
                     return
-                raise SettleTimeoutError(
-                    f"mock {self.name} on {self.path}: not settled within {timeout_s} s "
-                    f"(driver wrote {port.write_count} B, simulator consumed {self.consumed} B; "
-                    f"simulator produced {self.produced} B, driver read {port.read_count} B + "
-                    f"discarded {port.discarded_count} B + {_waiting(port)} B waiting)"
-                )
+                raise self._settle_timeout(port, timeout_s)
             # Bytes are still on their way through the pty (either direction).
             fd = master if self.consumed != port.write_count else port.fileno()
             try:
@@ -239,19 +229,31 @@ class PtySim:
                     raise
                 if not data:
                     continue
-                with self.lock:
-                    out = self.handle(data)
-                    # Count before writing: once the driver sees the reply, the counts are final.
-                    self.produced += len(out)
-                    self.consumed += len(data)
-                    if out:
-                        self._write_all(out)
+                self._handle_chunk(data)
                 with self._handled:
                     self._handled.notify_all()
         except BaseException as err:  # stored and raised by the rig's check()
             self.error = err
             with self._handled:
                 self._handled.notify_all()
+
+    def _handle_chunk(self, data: bytes) -> None:
+        """Handle bytes read from the pty and write the reply (under the rig lock)."""
+        with self.lock:
+            out = self.handle(data)
+            # Count before writing: once the driver sees the reply, the counts are final.
+            self.produced += len(out)
+            self.consumed += len(data)
+            if out:
+                self._write_all(out)
+
+    def _settle_timeout(self, port: CountingSerial, timeout_s: float) -> SettleTimeoutError:
+        return SettleTimeoutError(
+            f"mock {self.name} on {self.path}: not settled within {timeout_s} s "
+            f"(driver wrote {port.write_count} B, simulator consumed {self.consumed} B; "
+            f"simulator produced {self.produced} B, driver read {port.read_count} B + "
+            f"discarded {port.discarded_count} B + {_waiting(port)} B waiting)"
+        )
 
     def _write_all(self, data: bytes) -> None:
         """Write without blocking; what does not fit is lost (and no longer counted)."""
@@ -299,12 +301,7 @@ class PtySim:
                                     f"{self.error!r}") from self.error
             left = deadline - time.monotonic()
             if left <= 0:
-                raise SettleTimeoutError(
-                    f"mock {self.name} on {self.path}: not settled within {timeout_s} s "
-                    f"(driver wrote {port.write_count} B, simulator consumed {self.consumed} B; "
-                    f"simulator produced {self.produced} B, driver read {port.read_count} B + "
-                    f"discarded {port.discarded_count} B + {_waiting(port)} B waiting)"
-                )
+                raise self._settle_timeout(port, timeout_s)
             if self.consumed != port.write_count:
                 # The simulator has not handled every request yet: wait for its next handle().
                 with self._handled:

@@ -16,6 +16,8 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 
+from rig.telemetry.style import FIGURE_RC
+
 __all__ = ["CONTROLLER_COLORS", "LABELS", "fig3_measures", "fig5_backpack", "save"]
 
 FloatArray = npt.NDArray[np.float64]
@@ -41,17 +43,6 @@ LABELS: dict[str, str] = {
     "off": "CMGs off",
 }
 
-_STYLE: dict[str, Any] = {
-    "font.size": 8.5,
-    "axes.titlesize": 9,
-    "axes.labelsize": 8.5,
-    "legend.fontsize": 7,
-    "xtick.labelsize": 7.5,
-    "ytick.labelsize": 7.5,
-    "axes.grid": True,
-    "grid.alpha": 0.3,
-    "lines.linewidth": 1.1,
-}
 
 _DASH: tuple[Literal["-", "--", ":", "-."], ...] = ("-", "--", ":", "-.")
 _LATEX = {
@@ -80,7 +71,7 @@ def fig5_backpack(runs: Sequence[tuple[str, Columns]], title: str) -> Figure:
     Returns:
         The figure (Agg canvas attached).
     """
-    with mpl.rc_context(cast(Any, _STYLE)):
+    with mpl.rc_context(cast(Any, FIGURE_RC)):
         fig = Figure(figsize=(7.0, 10.0))
         FigureCanvasAgg(fig)
         axes = fig.subplots(6, 1, sharex=True)
@@ -138,7 +129,7 @@ def fig3_measures(
     Returns:
         The figure.
     """
-    with mpl.rc_context(cast(Any, _STYLE)):
+    with mpl.rc_context(cast(Any, FIGURE_RC)):
         fig = Figure(figsize=(7.0, 6.0))
         FigureCanvasAgg(fig)
         ax_m, ax_g, ax_d = fig.subplots(3, 1, sharex=True)

@@ -31,10 +31,9 @@ from rig.telemetry.channels import per_cmg
 from rig.telemetry.errors import RunFolderError
 from rig.telemetry.files import REPORT_NAME
 from rig.telemetry.runs import METRIC_KEYS, Run, load_run
-from rig.telemetry.style import hex_color, run_colors, run_labels
+from rig.telemetry.style import DPI, FIGURE_RC, hex_color, run_colors, run_labels
 
 FIGSIZE_IN = (7.0, 9.0)
-DPI = 150
 
 #: unit and meaning of the headline metrics
 METRIC_INFO: dict[str, tuple[str, str]] = {
@@ -56,20 +55,6 @@ METRIC_INFO: dict[str, tuple[str, str]] = {
     "overruns": ("1", "ticks that overran their period"),
 }
 
-# Figures are built on the Agg canvas directly (no pyplot, no global backend switch, no
-# display), with these settings applied only while a figure is drawn.
-_STYLE: dict[str, Any] = {
-    "font.size": 8.5,
-    "axes.titlesize": 9,
-    "axes.labelsize": 8.5,
-    "legend.fontsize": 7,
-    "xtick.labelsize": 7.5,
-    "ytick.labelsize": 7.5,
-    "axes.grid": True,
-    "grid.alpha": 0.3,
-    "lines.linewidth": 1.1,
-    "savefig.dpi": DPI,
-}
 
 
 # --- labels -----------------------------------------------------------------------------------
@@ -306,7 +291,7 @@ def write_report(run_dirs: Sequence[Path], out_dir: Path | None = None) -> list[
             f" ({', '.join(experiments)})"
         )
         path = out / f"report_start_{angle_label(angle, ascii_only=True)}.png"
-        with mpl.rc_context(cast(Any, _STYLE)):
+        with mpl.rc_context(cast(Any, FIGURE_RC)):
             figure_for(group, title).savefig(path, dpi=DPI)
         written.append(path)
 

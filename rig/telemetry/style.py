@@ -8,6 +8,24 @@ from rig.telemetry.runs import Run
 
 RGB = tuple[int, int, int]
 
+#: Resolution of every figure the project writes (reports, simulation figures).
+DPI = 150
+
+#: Matplotlib settings of every figure, applied only while one is drawn (``mpl.rc_context``);
+#: figures are built on the Agg canvas directly (no pyplot, no global backend, no display).
+FIGURE_RC: dict[str, object] = {
+    "font.size": 8.5,
+    "axes.titlesize": 9,
+    "axes.labelsize": 8.5,
+    "legend.fontsize": 7,
+    "xtick.labelsize": 7.5,
+    "ytick.labelsize": 7.5,
+    "axes.grid": True,
+    "grid.alpha": 0.3,
+    "lines.linewidth": 1.1,
+    "savefig.dpi": DPI,
+}
+
 #: tab10 colours by controller name (lower case); other controllers take the spares in order.
 CONTROLLER_COLORS: dict[str, RGB] = {
     "sw": (31, 119, 180),  # blue
