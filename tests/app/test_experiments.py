@@ -150,3 +150,24 @@ def test_lockstep_same_seed_same_log(tmp_path: Path, runs: dict[str, RunResult])
     assert same(runs["pi/dsr"].run_dir, again.run_dir)  # bit for bit, NaN where NaN
     other = _run(tmp_path, "pi", "dsr", seed=1)[0]
     assert not same(runs["pi/dsr"].run_dir, other.run_dir)  # the seed drives the noise
+
+
+def test_cli_list_check_logs(runs: dict[str, RunResult]) -> None:
+    from typer.testing import CliRunner
+
+    from rig.cli import app
+
+    r = CliRunner().invoke(app, ["list"])
+    assert r.exit_code == 0
+    for word in ("pi ", "pi-half", "sw ", "dsr ", "sr ", "sda ", "mock ", "backend=hardware"):
+        assert word in r.output
+    r = CliRunner().invoke(app, ["check"])
+    assert r.exit_code == 0, r.output
+    lines = r.output.splitlines()
+    assert len(lines) >= 7 and all(ln.startswith("ok ") for ln in lines)
+    assert any("firmware version" in ln and "0.6.10" in ln for ln in lines)
+    out = runs["pi/sw"].run_dir.parent
+    r = CliRunner().invoke(app, ["logs", "--out", str(out)])
+    assert r.exit_code == 0
+    assert sum("completed" in ln for ln in r.output.splitlines()) == 4
+    assert runs["pi/dsr"].run_dir.name in r.output
