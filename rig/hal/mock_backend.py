@@ -100,6 +100,7 @@ class MockBackend(DriverBackend):
         self.faults = list(faults)
         self.lockstep = lockstep
         self.mock: MockRig | None = None
+        self._truth: tuple[float, float, float, float] | None = None
 
     @property
     def info(self) -> BackendInfo:
@@ -128,6 +129,10 @@ class MockBackend(DriverBackend):
         def advance(t: float) -> None:
             mock.pump(None if lockstep else 3e-4, strict=lockstep)
             mock.advance_to(t)
+            # The truth for this tick's telemetry row, computed here, before the deadline, so
+            # that the mock's bookkeeping does not count as the control loop's compute time.
+            tr = mock.truth()
+            self._truth = (tr.gamma, tr.gamma_dot, tr.Omega, float(tr.moment_nm[0]))
 
         self.clock.add_hook(advance)
         p = self.profile
@@ -147,14 +152,11 @@ class MockBackend(DriverBackend):
         """Write the plant's truth into the telemetry row (mock only)."""
         from rig.experiments.session import COL
 
-        mock = self.mock
-        if mock is None:
+        tr = self._truth
+        if tr is None:
             return
-        tr = mock.truth()
-        row[COL["gamma_true"]] = tr.gamma
-        row[COL["gamma_dot_true"]] = tr.gamma_dot
-        row[COL["Omega_true"]] = tr.Omega
-        row[COL["M_true"]] = float(tr.moment_nm[0])
+        row[COL["gamma_true"]], row[COL["gamma_dot_true"]], row[COL["Omega_true"]], \
+            row[COL["M_true"]] = tr
 
     def _do_close(self) -> None:
         try:
