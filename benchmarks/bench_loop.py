@@ -33,6 +33,8 @@ from rig.hal.mock_backend import MockBackend
 from rig.loop import FixedRateLoop, realtime_section
 from rig.telemetry.ring import TelemetryRing
 
+SPIN_S: float | None = None
+
 
 def part_run(duration_s: float) -> None:
     out = Path(tempfile.mkdtemp(prefix="bench-loop-"))
@@ -63,11 +65,13 @@ def _one_rate(rate: float, seconds: float) -> dict[str, float]:
     data["loop"]["rate_hz"] = rate
     data["esc"]["poll_rate_hz"] = 50.0
     data["drive"]["stale_after_s"] = max(3.0 / rate, 0.003)
+    if SPIN_S is not None:
+        data["loop"]["spin_s"] = min(SPIN_S, 1.0 / rate)
     data["mock"] = dict(data.get("mock") or {})
     data["mock"]["plant"] = dict(data["mock"].get("plant") or {})
     data["mock"]["plant"]["initial"] = {"gamma_rad": 3.0, "omega_rad_s": 419.0}
     rig = type(rig).model_validate(data)
-    clock = RealtimeClock()
+    clock = RealtimeClock(spin_s=rig.loop.spin_s)
     backend = MockBackend(rig, clock, None, seed=0, lockstep=False)
     backend.open()
     backend.configure()
@@ -129,7 +133,11 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=60.0, help="profile length of part 1, s")
     ap.add_argument("--seconds", type=float, default=5.0, help="seconds per rate in part 2")
     ap.add_argument("--rates", default="500,1000,2000,2500,4000,5000")
+    ap.add_argument("--spin", type=float, default=None,
+                    help="loop.spin_s for part 2 (default: the rig profile's)")
     args = ap.parse_args()
+    global SPIN_S
+    SPIN_S = args.spin
     print(f"machine: {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f}; "
           f"python {sys.version.split()[0]}")
     if args.part in ("run", "all"):

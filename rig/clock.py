@@ -67,17 +67,18 @@ class RealtimeClock(Clock):
         return time.perf_counter() - self._t0
 
     def sleep_until(self, deadline_s: float) -> None:
-        """Sleep, run the advance hooks, spin until ``deadline_s``."""
+        """Wait (sleep, then spin) until the hooks are due, run them, wait until ``deadline_s``."""
         if self._hooks:
-            ahead = deadline_s - self.hook_lead_s - self.now()
-            if ahead > 0:
-                time.sleep(ahead)
+            self._wait(deadline_s - self.hook_lead_s)
             for hook in self._hooks:
                 hook(deadline_s)
-        remaining = deadline_s - self.now()
+        self._wait(deadline_s)
+
+    def _wait(self, until_s: float) -> None:
+        remaining = until_s - self.now()
         if remaining > self.spin_s:
             time.sleep(remaining - self.spin_s)
-        while self.now() < deadline_s:
+        while self.now() < until_s:
             pass
 
 

@@ -201,10 +201,16 @@ class LoopSection(_Model):
         overruns_max: Overruns (ticks later than one period) tolerated before a safe stop.
         realtime_priority: SCHED_FIFO priority to ask for (0 = do not ask).
         cpu: CPU to pin the control thread to (None = do not pin).
+        spin_s: The last part of each wait is a busy-wait of this length (real time only):
+            waking from ``time.sleep`` is 50-250 µs late, and a core that slept the whole period
+            runs the next tick slower (cold caches, clock scaling). Up to the whole period: the
+            control thread then never sleeps (it still yields the interpreter lock to the
+            writer threads every 100 µs).
     """
 
     rate_hz: float = Field(500.0, ge=10, le=10_000)
     overruns_max: int = Field(25, ge=0)
+    spin_s: float = Field(3e-4, ge=0, le=0.1)
     realtime_priority: int = Field(50, ge=0, le=99)
     cpu: int | None = Field(None, ge=0)
 
