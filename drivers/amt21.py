@@ -33,7 +33,15 @@ from enum import IntEnum
 
 import serial
 
-from drivers.base import SERIAL_ERRORS, DeviceBase, Sample, Stamped, Tap, TimeFn
+from drivers.base import (
+    SERIAL_ERRORS,
+    DeviceBase,
+    Sample,
+    Stamped,
+    Tap,
+    TimeFn,
+    close_port_quietly,
+)
 from drivers.errors import DeviceTimeoutError, LinkLostError, ProtocolError
 
 __all__ = [
@@ -310,13 +318,6 @@ class Position:
 _SERIAL_ERRORS = SERIAL_ERRORS
 
 
-def _close_quietly(port: serial.Serial) -> None:
-    try:
-        port.close()
-    except _SERIAL_ERRORS as err:  # closing must not raise; the port is gone either way
-        _log.debug("port close failed: %s", err)
-
-
 class Amt21Bus(DeviceBase):
     """One or more AMT21 encoders on one half-duplex RS-485 port.
 
@@ -370,7 +371,7 @@ class Amt21Bus(DeviceBase):
             if not timeout_s > 0:
                 raise ValueError(f"AMT21: timeout_s must be > 0, got {timeout_s}")
         except ValueError:
-            _close_quietly(port)  # ownership starts with the call, even when it fails
+            close_port_quietly(port)  # ownership starts with the call, even when it fails
             raise
         super().__init__(name or f"amt21 on {port.port}", time_fn, tap)
         self._port = port
@@ -411,7 +412,7 @@ class Amt21Bus(DeviceBase):
     # -- transport ---------------------------------------------------------------------------
 
     def _close_transport(self) -> None:
-        _close_quietly(self._port)
+        close_port_quietly(self._port)
 
     def _set_timeout(self, timeout_s: float) -> None:
         if self._port.timeout != timeout_s:

@@ -13,6 +13,7 @@ bound real waiting and a virtual clock would never advance while the caller bloc
 
 from __future__ import annotations
 
+import logging
 import math
 import time
 from abc import ABC, abstractmethod
@@ -44,6 +45,8 @@ Tap = Callable[[str, object], None]
 TimeFn = Callable[[], float]
 
 T = TypeVar("T")
+
+_log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True, slots=True)
@@ -137,3 +140,24 @@ def deadline(timeout_s: float) -> float:
 def remaining(deadline_s: float) -> float:
     """Return the wall-clock time left until ``deadline_s`` (never negative) [s]."""
     return max(0.0, deadline_s - time.monotonic())
+
+
+def close_port_quietly(port: serial.Serial) -> None:
+    """Close a serial port; closing must not raise (the port is gone either way)."""
+    try:
+        port.close()
+    except SERIAL_ERRORS as err:
+        _log.debug("port close failed: %s", err)
+
+
+def try_low_latency(port: serial.Serial, name: str) -> bool:
+    """Ask for the FTDI latency timer at 1 ms (``set_low_latency_mode``); True if granted.
+
+    Ports that cannot (a pty raises ValueError, Windows lacks it) are used as they are.
+    """
+    try:
+        port.set_low_latency_mode(True)
+    except (ValueError, OSError, AttributeError, NotImplementedError) as err:
+        _log.debug("%s: low-latency mode not available: %s", name, err)
+        return False
+    return True

@@ -37,7 +37,16 @@ from typing import Literal
 
 import serial
 
-from drivers.base import SERIAL_ERRORS, DeviceBase, Sample, Stamped, Tap, TimeFn
+from drivers.base import (
+    SERIAL_ERRORS,
+    DeviceBase,
+    Sample,
+    Stamped,
+    Tap,
+    TimeFn,
+    close_port_quietly,
+    try_low_latency,
+)
 from drivers.errors import LinkLostError, ProtocolError
 
 __all__ = [
@@ -806,13 +815,6 @@ def rad_s_from_erpm(erpm: float, pole_pairs: int) -> float:
 _SERIAL_ERRORS = SERIAL_ERRORS
 
 
-def _close_quietly(port: serial.Serial) -> None:
-    try:
-        port.close()
-    except _SERIAL_ERRORS as err:  # closing must not raise; the port is gone either way
-        _log.debug("port close failed: %s", err)
-
-
 class VescUart(DeviceBase):
     """A VESC on a serial port: non-blocking sends, non-blocking :meth:`poll`, keep-alive.
 
@@ -864,7 +866,7 @@ class VescUart(DeviceBase):
                 raise ValueError(f"VESC: keepalive_period_s must be > 0, got {keepalive_period_s}")
             decoder = FrameDecoder(max_payload_len)
         except ValueError:
-            _close_quietly(port)  # ownership starts with the call, even when it fails
+            close_port_quietly(port)  # ownership starts with the call, even when it fails
             raise
         super().__init__(name or f"vesc on {port.port}", time_fn, tap)
         self._port = port
@@ -879,18 +881,12 @@ class VescUart(DeviceBase):
         self._awaiting_reply = False
         #: Replies that were framed correctly but could not be decoded, or were not understood.
         self.bad_replies = 0
-        self.low_latency_enabled = False
-        if low_latency:
-            try:
-                port.set_low_latency_mode(True)
-                self.low_latency_enabled = True
-            except (ValueError, OSError, AttributeError, NotImplementedError) as err:
-                _log.debug("%s: low-latency mode not available: %s", self.name, err)
+        self.low_latency_enabled = try_low_latency(port, self.name) if low_latency else False
 
     # -- transport ---------------------------------------------------------------------------
 
     def _close_transport(self) -> None:
-        _close_quietly(self._port)
+        close_port_quietly(self._port)
 
     def _write(self, data: bytes) -> None:
         self._check_open()
