@@ -41,6 +41,7 @@ from drivers.base import (
     Tap,
     TimeFn,
     close_port_quietly,
+    try_low_latency,
 )
 from drivers.errors import DeviceTimeoutError, LinkLostError, ProtocolError
 
@@ -386,14 +387,8 @@ class Amt21Bus(DeviceBase):
         self.rx_error_count = 0
         #: Replies that did not arrive in time.
         self.timeout_count = 0
-        self.low_latency_enabled = False
+        self.low_latency_enabled = try_low_latency(port, self.name) if low_latency else False
         self.rs485_enabled = False
-        if low_latency:
-            try:
-                port.set_low_latency_mode(True)
-                self.low_latency_enabled = True
-            except (ValueError, OSError, AttributeError, NotImplementedError) as err:
-                _log.debug("%s: low-latency mode not available: %s", self.name, err)
         if rs485:
             try:
                 import serial.rs485
