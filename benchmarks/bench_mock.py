@@ -5,7 +5,7 @@ ODrive (drain the virtual bus), read the gimbal encoder (request → pty → sim
 reply), send a zero torque; every 10 ticks (50 Hz) send a selective VESC poll, settle, and decode
 the reply. Prints simulated seconds per wall second and the per-tick cost of each part.
 
-    python benchmarks/bench_mock.py [--seconds 10] [--substeps 8] [--free] [--repeat 3] [--profile]
+    python benchmarks/bench_mock.py [--seconds 10] [--substeps 4] [--free] [--repeat 3] [--profile]
 
 Two modes, side by side: ``threads`` (each serial simulator answers on its own reader thread, the
 encoder read is a blocking round trip) and ``pump`` (what the mock backend of ``rig run`` uses: no
@@ -142,7 +142,8 @@ def run(seconds: float, substeps: int, free: bool, threads: bool = True) -> dict
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=10.0, help="simulated seconds")
-    ap.add_argument("--substeps", type=int, default=8, help="RK4 sub-steps per 2 ms tick")
+    ap.add_argument("--substeps", type=int, default=MockRigParams().substeps,
+                    help="RK4 sub-steps per 2 ms tick (default: the mock's)")
     ap.add_argument("--free", action="store_true", help="free pendulum (general RK4 path)")
     ap.add_argument("--repeat", type=int, default=3, help="runs; the median run is shown")
     ap.add_argument("--profile", action="store_true", help="cProfile the run")

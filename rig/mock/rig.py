@@ -65,6 +65,8 @@ class MockRigParams(BaseModel):
         encoders: The simulated AMT21 bus.
         tick_s: The loop period the sub-steps are counted in.
         substeps: RK4 sub-steps per ``tick_s`` (the largest step is ``tick_s / substeps``).
+            Four (0.5 ms) keep every logged gimbal angle of the pi and pi/2 experiments, SW and
+            DSR, within one encoder count (3.8e-4 rad) of a 32-sub-step run; eight do no better.
         realtime_rate_hz: Rate of the background advance thread with a real-time clock.
         settle_timeout_s: Default wall-clock limit of :meth:`MockRig.settle`.
         faults: Injected faults (CLI strings or tables, see :mod:`rig.mock.faults`).
@@ -77,7 +79,7 @@ class MockRigParams(BaseModel):
     vesc: VescSimParams = VescSimParams()
     encoders: Amt21SimParams = Amt21SimParams()
     tick_s: float = Field(0.002, gt=0, le=1.0)
-    substeps: int = Field(8, ge=1, le=1000)
+    substeps: int = Field(4, ge=1, le=1000)
     realtime_rate_hz: float = Field(2000.0, gt=0, le=20_000)
     settle_timeout_s: float = Field(1.0, gt=0, le=60)
     faults: tuple[FaultSpec, ...] = ()
