@@ -202,6 +202,13 @@ class PtySim:
                 if not strict:
                     return
                 raise self._settle_timeout(port, timeout_s)
+            if not strict:
+                # Real time: poll, never block, so the call ends within its budget. A thread that
+                # sleeps in select() can be woken milliseconds late (on a virtual machine whose
+                # vCPU halts meanwhile: pump() ran 0.5-2.7 ms against a 0.3 ms budget here).
+                # Lockstep keeps select(): there, spinning delays the kernel's pty work on this
+                # CPU and the settle time grew 2.5x.
+                continue
             # Bytes are still on their way through the pty (either direction).
             fd = master if self.consumed != port.write_count else port.fileno()
             try:
