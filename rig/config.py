@@ -205,7 +205,9 @@ class LoopSection(_Model):
             waking from ``time.sleep`` is 50-250 µs late, and a core that slept the whole period
             runs the next tick slower (cold caches, clock scaling). Up to the whole period: the
             control thread then never sleeps (it still yields the interpreter lock to the
-            writer threads every 100 µs).
+            writer threads every 100 µs). Not with ``realtime_priority``: a SCHED_FIFO thread
+            that never sleeps starves the kernel's work on its CPU and is throttled by the
+            kernel (``sched_rt_runtime_us``), so at most 90 % of the period then.
     """
 
     rate_hz: float = Field(500.0, ge=10, le=10_000)
@@ -221,6 +223,12 @@ class LoopSection(_Model):
             raise _field_error("rate_hz", self.rate_hz,
                                "the period 1/rate_hz must be a whole number of microseconds "
                                "(e.g. 250, 500, 1000, 2000)")
+        spin_max = 0.9 * period_us * 1e-6
+        if self.realtime_priority > 0 and self.spin_s > spin_max + 1e-12:
+            raise _field_error("spin_s", self.spin_s,
+                               f"with realtime_priority > 0 the loop must sleep part of each "
+                               f"period: allowed 0 to {spin_max:g} s (90 % of 1/rate_hz), or "
+                               "set realtime_priority = 0")
         return self
 
 
