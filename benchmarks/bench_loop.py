@@ -8,8 +8,14 @@ Part 2 (``--part rates``): the highest loop rate the mock sustains without overr
 ≥ 2 kHz): the whole tick (mock advance ahead of the deadline, drivers, estimator, DSR step,
 telemetry push) at increasing rates for a few seconds each, with the rotor held at speed.
 
+Next to each figure, the machine's floor: the same loop (same clock, same wait, same
+scheduling) with an empty tick, for as long. Whatever the floor shows (stalls of the machine
+itself: a virtual machine's vCPU descheduled by its host, kernel work) no program running on it
+can beat; the difference is the mock's and the loop's own.
+
     python benchmarks/bench_loop.py                 # both parts
     python benchmarks/bench_loop.py --part rates --seconds 5
+    python benchmarks/bench_loop.py --part rates --priority 50   # ask for SCHED_FIFO 50
 """
 
 from __future__ import annotations
@@ -34,6 +40,16 @@ from rig.loop import FixedRateLoop, realtime_section
 from rig.telemetry.ring import TelemetryRing
 
 SPIN_S: float | None = None
+PRIORITY: int | None = None
+
+
+def floor(rate: float, seconds: float, spin_s: float, priority: int) -> dict[str, float]:
+    """The loop with an empty tick: what the machine alone does to lateness and overruns."""
+    clock = RealtimeClock(spin_s=spin_s)
+    loop = FixedRateLoop(clock, rate, stats_capacity=int(rate * seconds) + 10)
+    with realtime_section(priority, None, enabled=True):
+        loop.run(lambda k, d, t: True, max_ticks=int(rate * seconds))
+    return loop.stats.summary()
 
 
 def part_run(duration_s: float) -> None:
@@ -56,6 +72,10 @@ def part_run(duration_s: float) -> None:
           f"= {m['compute_p50_s'] / period:.1%} / {m['compute_p99_s'] / period:.1%} of the "
           "period (goal ≤ 10 %)")
     print(f"  overruns {m['overruns']:.0f} (goal 0)")
+    f = floor(req.rig.loop.rate_hz, duration_s, req.rig.loop.spin_s,
+              req.rig.loop.realtime_priority)
+    print(f"  machine floor, empty tick, {duration_s:g} s: lateness p99 {f['late_p99_s'] * 1e6:.1f} µs"
+          f", max {f['late_max_s'] * 1e6:.1f} µs, {f['overruns']:.0f} overruns")
 
 
 def _one_rate(rate: float, seconds: float) -> dict[str, float]:
@@ -65,8 +85,11 @@ def _one_rate(rate: float, seconds: float) -> dict[str, float]:
     data["loop"]["rate_hz"] = rate
     data["esc"]["poll_rate_hz"] = 50.0
     data["drive"]["stale_after_s"] = max(3.0 / rate, 0.003)
-    if SPIN_S is not None:
-        data["loop"]["spin_s"] = min(SPIN_S, 1.0 / rate)
+    if PRIORITY is not None:
+        data["loop"]["realtime_priority"] = PRIORITY
+    # At most the whole period; 90 % of it under SCHED_FIFO (the profile's rule).
+    spin_max = (0.9 if data["loop"]["realtime_priority"] > 0 else 1.0) / rate
+    data["loop"]["spin_s"] = min(data["loop"]["spin_s"] if SPIN_S is None else SPIN_S, spin_max)
     data["mock"] = dict(data.get("mock") or {})
     data["mock"]["plant"] = dict(data["mock"].get("plant") or {})
     data["mock"]["plant"]["initial"] = {"gamma_rad": 3.0, "omega_rad_s": 419.0}
@@ -104,27 +127,42 @@ def _one_rate(rate: float, seconds: float) -> dict[str, float]:
             loop.run(tick, max_ticks=warm)
             loop.stats = type(loop.stats)(n_ticks + 10)
             loop.run(tick, max_ticks=n_ticks)
+        mock = backend.mock
+        assert mock is not None
+        mock_s = mock.time_plant_s + mock.time_devices_s + mock.time_settle_s
+        ticks0 = mock.ticks
     finally:
         backend.disarm()
         backend.close()
-    return loop.stats.summary()
+    out = loop.stats.summary()
+    # The mock's own work per tick (plant, simulators, serial pump), on the loop's thread
+    # before each deadline; not part of the tick's compute time.
+    out["mock_s"] = mock_s / max(ticks0, 1)
+    fl = floor(rate, seconds, rig.loop.spin_s, rig.loop.realtime_priority)
+    out["floor_overruns"] = fl["overruns"]
+    out["floor_late_p99_s"] = fl["late_p99_s"]
+    return out
 
 
 def part_rates(rates: list[float], seconds: float) -> None:
     print(f"highest sustained rate: the full tick for {seconds:g} s per rate, rotor at speed")
-    print(f"{'rate Hz':>8} {'overruns':>9} {'late p99 µs':>12} {'compute p50 µs':>15} "
-          f"{'compute p99 µs':>15} {'compute/period':>15}")
+    print(f"{'rate Hz':>8} {'overruns':>9} {'floor':>6} {'late p99 µs':>12} {'floor':>6} "
+          f"{'compute p50 µs':>15} {'compute p99 µs':>15} {'mock µs':>8} {'busy/period':>12}")
     best = None
     for rate in rates:
         s = _one_rate(rate, seconds)
         ok = s["overruns"] == 0
         if ok:
             best = rate
-        print(f"{rate:8.0f} {s['overruns']:9.0f} {s['late_p99_s'] * 1e6:12.1f} "
+        print(f"{rate:8.0f} {s['overruns']:9.0f} {s['floor_overruns']:6.0f} "
+              f"{s['late_p99_s'] * 1e6:12.1f} {s['floor_late_p99_s'] * 1e6:6.1f} "
               f"{s['compute_p50_s'] * 1e6:15.1f} {s['compute_p99_s'] * 1e6:15.1f} "
-              f"{s['compute_p50_s'] * rate:15.1%}")
+              f"{s['mock_s'] * 1e6:8.1f} {(s['compute_p50_s'] + s['mock_s']) * rate:12.1%}")
     print(f"highest rate without overruns: {best:g} Hz (goal ≥ 2000 Hz)" if best else
           "no rate ran without overruns")
+    print("floor: the same loop with an empty tick, as long; mock: the mock's work per tick "
+          "(plant, simulators, serial), done before each deadline; busy: (compute p50 + mock) "
+          "/ period")
 
 
 def main() -> None:
@@ -135,9 +173,12 @@ def main() -> None:
     ap.add_argument("--rates", default="500,1000,2000,2500,4000,5000")
     ap.add_argument("--spin", type=float, default=None,
                     help="loop.spin_s for part 2 (default: the rig profile's)")
+    ap.add_argument("--priority", type=int, default=None,
+                    help="loop.realtime_priority for part 2 (default: the rig profile's)")
     args = ap.parse_args()
-    global SPIN_S
+    global SPIN_S, PRIORITY
     SPIN_S = args.spin
+    PRIORITY = args.priority
     print(f"machine: {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f}; "
           f"python {sys.version.split()[0]}")
     if args.part in ("run", "all"):
