@@ -74,8 +74,9 @@ def part_run(duration_s: float) -> None:
     print(f"  overruns {m['overruns']:.0f} (goal 0)")
     f = floor(req.rig.loop.rate_hz, duration_s, req.rig.loop.spin_s,
               req.rig.loop.realtime_priority)
-    print(f"  machine floor, empty tick, {duration_s:g} s: lateness p99 {f['late_p99_s'] * 1e6:.1f} µs"
-          f", max {f['late_max_s'] * 1e6:.1f} µs, {f['overruns']:.0f} overruns")
+    print(f"  machine floor, empty tick, {duration_s:g} s: lateness p99 "
+          f"{f['late_p99_s'] * 1e6:.1f} µs, max {f['late_max_s'] * 1e6:.1f} µs, "
+          f"{f['overruns']:.0f} overruns")
 
 
 def _one_rate(rate: float, seconds: float) -> dict[str, float]:

@@ -11,7 +11,9 @@ Two modes, side by side: ``threads`` (each serial simulator answers on its own r
 encoder read is a blocking round trip) and ``pump`` (what the mock backend of ``rig run`` uses: no
 simulator threads, the clock's hook handles the serial traffic before advancing the plant, the
 encoder reply is collected one tick after its request). Wall-clock figures depend on the
-machine's load; compare runs on a quiet machine.
+machine's load; compare runs on a quiet machine. The best run is the least disturbed estimate of
+what the code costs (as ``timeit`` reports its minimum); the median shows what a busy machine
+gives.
 """
 
 from __future__ import annotations
@@ -51,9 +53,10 @@ def run(seconds: float, substeps: int, free: bool, threads: bool = True) -> dict
         # serial traffic, then advances the plant (rig.hal.mock_backend).
         rig = MockRig(params, seed=1, clock=None, serial_threads=False).start()
 
-        def advance(t: float) -> None:
-            rig.pump()
+        def advance(t: float) -> None:  # as the backend's lockstep hook
+            rig.pump(replies=False)
             rig.advance_to(t)
+            rig.pump()
 
         clock.add_hook(advance)
     bus = can.Bus(interface="virtual", channel=rig.can_channel)
@@ -170,6 +173,8 @@ def main() -> None:
         print(f"  {name:<28}{a:>12}{b:>16}")
     row("real time factor (median)", f"{rt['realtime_factor']:.1f}x",
         f"{rp['realtime_factor']:.1f}x")
+    row("real time factor (best)", f"{results['threads'][1][-1]['realtime_factor']:.1f}x",
+        f"{results['pump'][1][-1]['realtime_factor']:.1f}x")
     row("  all runs", ", ".join(f"{x['realtime_factor']:.1f}" for x in results["threads"][1]),
         ", ".join(f"{x['realtime_factor']:.1f}" for x in results["pump"][1]))
     row("CPU us per tick", f"{rt['cpu_us_per_tick']:.0f}", f"{rp['cpu_us_per_tick']:.0f}")

@@ -127,8 +127,12 @@ class MockBackend(DriverBackend):
         lockstep = self.lockstep
 
         def advance(t: float) -> None:
-            mock.pump(None if lockstep else 3e-4, strict=lockstep)
+            # Handle the requests, advance the plant while the replies cross the ptys, then (in
+            # lockstep) wait until they are readable. In real time they have until the deadline.
+            mock.pump(None if lockstep else 3e-4, strict=lockstep, replies=False)
             mock.advance_to(t)
+            if lockstep:
+                mock.pump()
             # The truth for this tick's telemetry row, computed here, before the deadline, so
             # that the mock's bookkeeping does not count as the control loop's compute time.
             tr = mock.truth()

@@ -275,12 +275,15 @@ class MockRig:
             self._sim(name).wait_settled(port, limit)
         self.time_settle_s += time.perf_counter() - t0
 
-    def pump(self, timeout_s: float | None = None, *, strict: bool = True) -> None:
+    def pump(self, timeout_s: float | None = None, *, strict: bool = True,
+             replies: bool = True) -> None:
         """Thread-free mode: handle every serial byte the drivers wrote, on this thread.
 
         Returns when every registered port is settled (every request handled, every reply
         readable), or after ``timeout_s``: raising when ``strict`` (lockstep), leaving the rest
-        for the next call otherwise (real time).
+        for the next call otherwise (real time). With ``replies=False`` it returns once every
+        request is handled; the replies' trip through the ptys then overlaps with whatever the
+        caller does next (advancing the plant), and a second call waits for them.
 
         Raises:
             SettleTimeoutError: ``strict`` and not settled in time.
@@ -288,7 +291,7 @@ class MockRig:
         limit = self.params.settle_timeout_s if timeout_s is None else timeout_s
         t0 = time.perf_counter()
         for name in ("vesc", "encoder"):
-            self._sim(name).pump(self._ports.get(name), limit, strict=strict)
+            self._sim(name).pump(self._ports.get(name), limit, strict=strict, replies=replies)
         self.time_settle_s += time.perf_counter() - t0
 
     # -- time --------------------------------------------------------------------------------

@@ -162,7 +162,8 @@ class PtySim:
 
     # -- I/O ---------------------------------------------------------------------------------
 
-    def pump(self, port: CountingSerial | None, timeout_s: float, *, strict: bool) -> None:
+    def pump(self, port: CountingSerial | None, timeout_s: float, *, strict: bool,
+             replies: bool = True) -> None:
         """Handle the driver's bytes on the caller's thread (the thread-free mode).
 
         Instead of a reader thread, the rig calls this from the clock's hook before it advances
@@ -175,6 +176,10 @@ class PtySim:
             timeout_s: Longest wall-clock wait for bytes still in the pty.
             strict: Raise :class:`SettleTimeoutError` on a timeout (lockstep); else return and
                 handle the rest at the next call (real time).
+            replies: Also wait until the replies are readable on ``port``. False returns once
+                every request is handled (the replies are written, still on their way through
+                the pty): the caller can do other work meanwhile and call again to wait for
+                them.
 
         Raises:
             SettleTimeoutError: ``strict`` and not settled within ``timeout_s``.
@@ -195,7 +200,8 @@ class PtySim:
             if data:
                 self._handle_chunk(data)
                 continue
-            if port is None or self.settled_with(port):
+            if port is None or (self.settled_with(port) if replies else
+                                self.consumed == port.write_count):
                 return
             left = deadline - time.monotonic()
             if left <= 0:
