@@ -175,8 +175,9 @@ def main() -> None:
         f"{rp['realtime_factor']:.1f}x")
     row("real time factor (best)", f"{results['threads'][1][-1]['realtime_factor']:.1f}x",
         f"{results['pump'][1][-1]['realtime_factor']:.1f}x")
-    row("  all runs", ", ".join(f"{x['realtime_factor']:.1f}" for x in results["threads"][1]),
-        ", ".join(f"{x['realtime_factor']:.1f}" for x in results["pump"][1]))
+    for label in ("threads", "pump"):
+        print(f"    all runs, {label}: "
+              + ", ".join(f"{x['realtime_factor']:.1f}" for x in results[label][1]))
     row("CPU us per tick", f"{rt['cpu_us_per_tick']:.0f}", f"{rp['cpu_us_per_tick']:.0f}")
     row("real time per CPU second", f"{rt['cpu_factor']:.1f}x", f"{rp['cpu_factor']:.1f}x")
     for key in ("tick_us_mean", "tick_us_p50", "tick_us_p99", "advance_us", "  plant_us",
