@@ -163,6 +163,8 @@ def realtime_section(priority: int, cpu: int | None, enabled: bool) -> Iterator[
         grant.notes.append("interpreter switch interval 100 µs")
     old_policy: tuple[int, os.sched_param] | None = None
     old_affinity: set[int] | None = None
+    if enabled and priority <= 0:
+        grant.notes.append("SCHED_FIFO not requested (loop.realtime_priority = 0)")
     if enabled and priority > 0:
         if hasattr(os, "sched_setscheduler"):
             try:
