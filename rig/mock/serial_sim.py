@@ -201,7 +201,7 @@ class PtySim:
                 self._handle_chunk(data)
                 continue
             if port is None or (self.settled_with(port) if replies else
-                                self.consumed == port.write_count):
+                                self.requests_handled(port)):
                 return
             left = deadline - time.monotonic()
             if left <= 0:
@@ -284,6 +284,12 @@ class PtySim:
         raise NotImplementedError
 
     # -- settling ----------------------------------------------------------------------------
+
+    def requests_handled(self, port: CountingSerial) -> bool:
+        """True when every byte ``port`` wrote was handled (the replies may still be in flight)."""
+        if self.disconnected or self._closed or not port.is_open:
+            return True
+        return self.consumed == port.write_count
 
     def settled_with(self, port: CountingSerial) -> bool:
         """True when every byte ``port`` wrote was handled and every reply is readable."""

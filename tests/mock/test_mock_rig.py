@@ -225,3 +225,19 @@ def test_thread_free_serial_mode_answers_through_pump() -> None:
             assert values is not None and values.value.erpm is not None
             assert abs(vu.rad_s_from_erpm(values.value.erpm, 7) - 200.0) < 5.0
             rig.pump(0.001, strict=False)  # nothing pending: returns at once
+
+
+def test_pump_without_replies_returns_once_the_requests_are_handled() -> None:
+    """replies=False: every request is handled; a second pump() waits for the reply itself."""
+    p = MockRigParams(plant=PlantParams(initial=InitialState(omega_rad_s=200.0, gamma_rad=0.5)))
+    with MockRig(p, seed=3, serial_threads=False) as rig:
+        port = rig.open_port("encoder", baudrate=2_000_000)
+        enc = am.Amt21Bus(port, timeout_s=0.02)
+        with enc:
+            sim = rig._sim("encoder")
+            enc.send_position_request()
+            rig.pump(1.0, strict=True, replies=False)
+            assert sim.requests_handled(port) and sim.consumed == port.write_count
+            rig.pump(1.0, strict=True)
+            assert sim.settled_with(port)
+            assert abs(enc.receive_position(timeout_s=0.0001).rad - 0.5) < 2e-3
