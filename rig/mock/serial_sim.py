@@ -17,8 +17,11 @@ every registered port.
 from __future__ import annotations
 
 import errno
+import fcntl
 import os
 import select
+import struct
+import termios
 import threading
 import time
 import tty
@@ -189,38 +192,72 @@ class PtySim:
         deadline = time.monotonic() + timeout_s
         master = self._master
         while True:
-            try:
-                data = os.read(master, 4096)
-            except BlockingIOError:
-                data = b""
-            except OSError as err:
-                if err.errno != errno.EIO:  # EIO: no slave open yet
-                    raise
-                data = b""
+            if port is not None and self.requests_handled(port):
+                # Every request is handled: nothing of the driver's is left in the pty, so no
+                # read (an empty read still costs a system call).
+                if not replies or self.settled_with(port):
+                    return
+                data = b""  # the replies are still on their way: wait for them below
+            else:
+                data = self._read_master(master) if strict else self._read_available(master)
             if data:
                 self._handle_chunk(data)
                 continue
-            if port is None or (self.settled_with(port) if replies else
-                                self.requests_handled(port)):
+            if port is None:
                 return
+            if not strict:
+                # Real time: what has not arrived yet is handled at the next call. Neither block
+                # nor poll: a thread that sleeps in select() (or in a read, see _read_available)
+                # can be woken milliseconds late on a virtual machine whose vCPU halts meanwhile
+                # (pump() ran 0.5-2.7 ms against a 0.3 ms budget here), and spinning keeps the
+                # kernel's pty worker off this CPU (polling for 0.3 ms made things worse).
+                if not replies or time.monotonic() >= deadline:
+                    return
+                continue
             left = deadline - time.monotonic()
             if left <= 0:
-                if not strict:
-                    return
                 raise self._settle_timeout(port, timeout_s)
-            if not strict:
-                # Real time: poll, never block, so the call ends within its budget. A thread that
-                # sleeps in select() can be woken milliseconds late (on a virtual machine whose
-                # vCPU halts meanwhile: pump() ran 0.5-2.7 ms against a 0.3 ms budget here).
-                # Lockstep keeps select(): there, spinning delays the kernel's pty work on this
-                # CPU and the settle time grew 2.5x.
-                continue
             # Bytes are still on their way through the pty (either direction).
             fd = master if self.consumed != port.write_count else port.fileno()
             try:
                 select.select([fd], [], [], min(left, 0.0002))
             except (OSError, ValueError):
                 return
+
+    @staticmethod
+    def _read_master(master: int) -> bytes:
+        """Read what the driver wrote, waiting for bytes the kernel is still delivering.
+
+        A read of a pty waits (in the kernel's ``flush_work``) until the bytes already written
+        to the other end have been pushed through its work queue: with every request written,
+        one read returns all of them, which is what lockstep needs.
+        """
+        try:
+            return os.read(master, 4096)
+        except BlockingIOError:
+            return b""
+        except OSError as err:
+            if err.errno != errno.EIO:  # EIO: no slave open yet
+                raise
+            return b""
+
+    @staticmethod
+    def _read_available(master: int) -> bytes:
+        """Read only what has already arrived (real time): never wait for the kernel.
+
+        Unlike :meth:`_read_master`, this asks the line discipline how many bytes it holds
+        (``TIOCINQ``, which does not wait for the work queue) and reads only when there are
+        some: a read while bytes are still in flight would wait for the kernel's worker, which a
+        busy virtual machine schedules up to milliseconds late (the tick would start late).
+        Bytes still in flight are handled at the next call.
+        """
+        try:
+            n = struct.unpack("i", fcntl.ioctl(master, termios.TIOCINQ, b"\0\0\0\0"))[0]
+        except OSError:
+            n = 0
+        if n <= 0:
+            return b""
+        return PtySim._read_master(master)
 
     def _run(self) -> None:
         master, wake = self._master, self._wake_r

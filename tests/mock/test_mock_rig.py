@@ -241,3 +241,39 @@ def test_pump_without_replies_returns_once_the_requests_are_handled() -> None:
             rig.pump(1.0, strict=True)
             assert sim.settled_with(port)
             assert abs(enc.receive_position(timeout_s=0.0001).rad - 0.5) < 2e-3
+
+
+def test_pump_reads_only_when_a_request_is_outstanding(monkeypatch: pytest.MonkeyPatch) -> None:
+    """No read system call for a settled port; in real time, no read of bytes not yet arrived
+    (a pty read waits for the kernel's worker), while lockstep waits for them."""
+    from rig.mock import serial_sim
+
+    p = MockRigParams(plant=PlantParams(initial=InitialState(omega_rad_s=200.0, gamma_rad=0.5)))
+    with MockRig(p, seed=3, serial_threads=False) as rig:
+        port = rig.open_port("encoder", baudrate=2_000_000)
+        enc = am.Amt21Bus(port, timeout_s=0.02)
+        with enc:
+            sim = rig._sim("encoder")
+            reads: list[int] = []
+            real_read = serial_sim.os.read
+
+            def counting_read(fd: int, n: int) -> bytes:
+                if fd == sim._master:
+                    reads.append(fd)
+                return real_read(fd, n)
+
+            monkeypatch.setattr(serial_sim.os, "read", counting_read)
+            enc.send_position_request()
+            rig.pump(1.0, strict=True)
+            assert reads and sim.settled_with(port)
+            assert abs(enc.receive_position().rad - 0.5) < 2e-3
+            reads.clear()
+            rig.pump(1.0, strict=True)
+            rig.pump(1e-3, strict=False, replies=False)
+            assert reads == []  # settled: nothing to read
+            port.write_count += 1  # a request byte counted but not (yet) in the pty
+            rig.pump(1e-3, strict=False, replies=False)  # real time: returns, no read
+            assert reads == []
+            with pytest.raises(SettleTimeoutError, match="driver wrote"):
+                rig.pump(0.01, strict=True)  # lockstep: waits for it, then says so
+            assert reads
