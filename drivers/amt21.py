@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import logging
 import math
+import os
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -318,6 +319,9 @@ class Position:
 
 _SERIAL_ERRORS = SERIAL_ERRORS
 
+#: Give the CPU to another runnable thread (the kernel's tty worker) without sleeping.
+_yield = getattr(os, "sched_yield", None) or (lambda: time.sleep(0))
+
 
 class Amt21Bus(DeviceBase):
     """One or more AMT21 encoders on one half-duplex RS-485 port.
@@ -441,10 +445,24 @@ class Amt21Bus(DeviceBase):
             self._tap("tx", data)
 
     def _read(self, n: int, timeout_s: float) -> bytes:
+        """Read ``n`` bytes, waiting at most ``timeout_s`` even when the kernel is late.
+
+        The count of bytes that have arrived (``in_waiting``) is polled rather than waited for
+        in ``select()``/``read()``: on Linux both wait, whatever their timeout, until the tty's
+        input worker has delivered bytes already on their way, and a busy machine schedules
+        that worker milliseconds late (a 1 ms timeout then took 3 ms, and the tick overran).
+        Between polls the thread yields the CPU, so the worker can run even on one core.
+        """
         self._check_open()
-        self._set_timeout(timeout_s)
+        port = self._port
         try:
-            data = bytes(self._port.read(n))
+            waiting = port.in_waiting
+            if waiting < n:
+                deadline = time.monotonic() + timeout_s
+                while waiting < n and time.monotonic() < deadline:
+                    _yield()
+                    waiting = port.in_waiting
+            data = bytes(port.read(min(n, waiting))) if waiting else b""
         except _SERIAL_ERRORS as err:
             raise LinkLostError(f"{self.name}: read failed: {err}") from err
         if data and self._tap is not None:

@@ -250,3 +250,57 @@ def test_close_is_idempotent(pty_port: PtyFactory) -> None:
     bus.close()
     bus.close()
     assert not port.is_open
+
+
+class _LateKernelPort:
+    """A port whose reply is still in the kernel: ``read()`` would block there (as a tty read
+    does, whatever its timeout, until the kernel's input worker has run), ``in_waiting`` says
+    what has arrived. The reply arrives after ``arrive_after`` polls (None: never)."""
+
+    port = "late-kernel"
+
+    def __init__(self, arrive_after: int | None) -> None:
+        self.is_open = True
+        self.timeout: float | None = None
+        self.arrive_after = arrive_after
+        self.polls = 0
+        self.written = b""
+
+    @property
+    def in_waiting(self) -> int:
+        self.polls += 1
+        return 2 if self.arrive_after is not None and self.polls > self.arrive_after else 0
+
+    def read(self, n: int) -> bytes:
+        if self.arrive_after is None or self.polls <= self.arrive_after:
+            raise AssertionError("read() while the reply is still in the kernel would block")
+        return a.encode_position_reply(0x0ABC, 14)[:n]
+
+    def write(self, data: bytes) -> int:
+        self.written += data
+        return len(data)
+
+    def reset_input_buffer(self) -> None:
+        pass
+
+    def set_low_latency_mode(self, on: bool) -> None:
+        raise NotImplementedError
+
+    def close(self) -> None:
+        self.is_open = False
+
+
+def test_receive_polls_what_has_arrived_and_never_blocks_in_the_kernel() -> None:
+    port = _LateKernelPort(arrive_after=None)
+    with a.Amt21Bus(port, timeout_s=0.01) as bus:  # type: ignore[arg-type]
+        bus.send_position_request()
+        t0 = time.monotonic()
+        with pytest.raises(DeviceTimeoutError, match="no reply to 0x54 within 0.01 s"):
+            bus.receive_position()
+        assert 0.01 <= time.monotonic() - t0 < 0.5  # the timeout, not the kernel, ends the wait
+        assert port.polls > 1 and bus.timeout_count == 1
+    late = _LateKernelPort(arrive_after=3)
+    with a.Amt21Bus(late, timeout_s=1.0) as bus:  # type: ignore[arg-type]
+        bus.send_position_request()
+        assert bus.receive_position().count == 0x0ABC
+        assert late.polls == 4  # read only once the count said the two bytes were there
