@@ -45,6 +45,7 @@ from rig.hal.base import Backend, CheckResult
 from rig.hal.rig_backend import DriverBackend
 from rig.hal.traffic import TrafficLog
 from rig.loop import FixedRateLoop, realtime_section
+from rig.telemetry.process_writer import ProcessTelemetryWriter
 from rig.telemetry.ring import TelemetryRing
 from rig.telemetry.writer import TelemetryWriter
 
@@ -269,16 +270,22 @@ def run_one(req: RunRequest, controller: str, echo: Echo,
         "metrics": {},
     }
     write_manifest(run_dir, manifest)
-    traffic = TrafficLog(run_dir, clock)
     rate = rig.loop.rate_hz
     capacity = int((req.duration_s + 180.0) * rate)
     ring = TelemetryRing(COLUMNS, capacity)
+    traffic = TrafficLog(run_dir, clock, pace_ring=None if req.lockstep else ring)
     meta = {
         "experiment": exp.name, "controller": controller, "rate_hz": rate,
         "gimbal_axes": [[0.0, 0.0, 1.0]], "spin_axes0": [[1.0, 0.0, 0.0]],
         "command_axis": list(exp.moment.direction), "J_Ws": rig.cmg.J_Ws,
     }
-    writer = TelemetryWriter(ring, run_dir, meta=meta, live=live)
+    # In real time the files are written by a child process: a writer thread here would compete
+    # with the loop for the interpreter (late ticks). Lockstep runs have no deadlines to miss and
+    # keep the thread (it starts at once).
+    writer_kind = "thread" if req.lockstep else "process"
+    writer: TelemetryWriter | ProcessTelemetryWriter = (
+        TelemetryWriter(ring, run_dir, meta=meta, live=live) if req.lockstep
+        else ProcessTelemetryWriter(ring, run_dir, meta=meta, live=live))
     writer.start()
     backend = make_backend(req.backend, rig, clock, traffic, seed=req.seed, faults=req.faults,
                            lockstep=req.lockstep)
@@ -354,6 +361,7 @@ def run_one(req: RunRequest, controller: str, echo: Echo,
         outcome=outcome, reason=reason, fault_tick=fault_tick,
         ended_utc=dt.datetime.now(dt.UTC).isoformat(), metrics=metrics,
         realtime=grant_notes, telemetry={
+            "writer": writer_kind,
             "rows": stats.rows_written, "ring_overflow_rows": stats.ring_overflow_rows,
             "live": None if stats.live is None else vars(stats.live),
         },

@@ -18,6 +18,8 @@ from typing import Any
 import can
 
 from rig.clock import Clock
+from rig.telemetry.pacer import TickPacer
+from rig.telemetry.ring import TelemetryRing
 
 Tap = Callable[[str, Any], None]
 
@@ -29,15 +31,23 @@ class TrafficLog:
         run_dir: The run folder.
         clock: The run's clock (time stamps).
         flush_period_s: How often the writer thread writes.
+        pace_ring: The run's telemetry ring: the thread then formats in short slices right
+            after the control loop's ticks (:class:`~rig.telemetry.pacer.TickPacer`), so that
+            it rarely holds the interpreter when the loop wakes up. None: no pacing.
     """
 
-    def __init__(self, run_dir: Path, clock: Clock, flush_period_s: float = 0.05) -> None:
+    #: Records formatted between two pacer checkpoints.
+    SLICE_RECORDS = 16
+
+    def __init__(self, run_dir: Path, clock: Clock, flush_period_s: float = 0.05,
+                 pace_ring: TelemetryRing | None = None) -> None:
         self._clock = clock
         self._can: collections.deque[tuple[float, str, can.Message]] = collections.deque()
         self._serial: collections.deque[tuple[float, str, str, bytes]] = collections.deque()
         self._stop = threading.Event()
         self._period = flush_period_s
         self.error: BaseException | None = None
+        self._pacer = TickPacer(pace_ring)
         self.can_path = run_dir / "can.asc"
         self.serial_path = run_dir / "serial.log"
         self._asc = can.ASCWriter(str(self.can_path))
@@ -67,7 +77,13 @@ class TrafficLog:
         return tap
 
     def _drain(self) -> None:
+        checkpoint = self._pacer.checkpoint
+        every = self.SLICE_RECORDS
+        n = 0
         while self._can:
+            n += 1
+            if n % every == 0:
+                checkpoint()
             t, direction, msg = self._can.popleft()
             out = can.Message(
                 timestamp=t,
@@ -83,6 +99,9 @@ class TrafficLog:
             self._asc.on_message_received(out)
         lines = []
         while self._serial:
+            n += 1
+            if n % every == 0:
+                checkpoint()
             t, port, direction, data = self._serial.popleft()
             lines.append(f"{t:.6f} {port} {direction} {data.hex(' ')}\n")
         if lines:
@@ -93,6 +112,7 @@ class TrafficLog:
     def _run(self) -> None:
         try:
             while not self._stop.wait(self._period):
+                self._pacer.wait_for_tick()
                 self._drain()
         except BaseException as err:  # stored; the loop checks it every tick
             self.error = err
@@ -106,6 +126,7 @@ class TrafficLog:
         """Stop the thread, write what is left and close the files. Idempotent."""
         if self._stop.is_set():
             return
+        self._pacer.stop()
         self._stop.set()
         self._thread.join(timeout=5.0)
         if self.error is None:

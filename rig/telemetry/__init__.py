@@ -20,6 +20,7 @@ if TYPE_CHECKING:
         TelemetryWriterError,
         ViewerUnavailableError,
     )
+    from rig.telemetry.process_writer import ProcessTelemetryWriter
     from rig.telemetry.report import write_report
     from rig.telemetry.rerun_sink import LiveOptions, LiveSink, LiveStats, make_blueprint
     from rig.telemetry.ring import TelemetryRing
@@ -33,6 +34,7 @@ _WHERE = {
     "TelemetryOverflowError": "errors",
     "TelemetryWriterError": "errors",
     "ViewerUnavailableError": "errors",
+    "ProcessTelemetryWriter": "process_writer",
     "write_report": "report",
     "LiveOptions": "rerun_sink",
     "LiveSink": "rerun_sink",
@@ -53,6 +55,7 @@ __all__ = [
     "LiveOptions",
     "LiveSink",
     "LiveStats",
+    "ProcessTelemetryWriter",
     "Run",
     "RunFolderError",
     "TelemetryError",

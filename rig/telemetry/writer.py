@@ -365,15 +365,7 @@ class TelemetryWriter:
             self._ipc.close()
 
     def _write_parquet(self) -> None:
-        src = self.paths["arrows"]
-        if not src.exists():
-            return
-        contents = read_arrow_stream(src)
-        tmp = self.paths["parquet"].with_suffix(".parquet.tmp")
-        pq.write_table(contents.table, tmp, compression="zstd")
-        with tmp.open("rb") as f:
-            os.fsync(f.fileno())
-        tmp.replace(self.paths["parquet"])
+        write_parquet(self.paths["arrows"], self.paths["parquet"])
 
     def _close_rrd(self) -> None:
         if self._rrd is not None:
@@ -391,6 +383,22 @@ class TelemetryWriter:
                 self._write_events()
         finally:
             self._events_file.close()
+
+
+def write_parquet(src: Path, dst: Path) -> None:
+    """Write ``dst`` (Parquet, zstd) from the Arrow stream ``src`` (nothing if it is missing).
+
+    The table is written to a temporary file, synced, then renamed: ``dst`` is either complete
+    or absent.
+    """
+    if not src.exists():
+        return
+    contents = read_arrow_stream(src)
+    tmp = dst.with_suffix(".parquet.tmp")
+    pq.write_table(contents.table, tmp, compression="zstd")
+    with tmp.open("rb") as f:
+        os.fsync(f.fileno())
+    tmp.replace(dst)
 
 
 def rebuild_recording(run_dir: Path, path: Path | None = None, *, chunk_rows: int = 5000) -> Path:

@@ -1,0 +1,549 @@
+"""The telemetry writer in a child process, so that the control loop's process stays quiet.
+
+Under CPython's GIL, a writer *thread* competes with the control thread for the interpreter:
+pyarrow and rerun hold it in long C calls, and a tick that wakes up meanwhile starts late (on the
+mock, the writer thread was the main cause of late ticks). :class:`ProcessTelemetryWriter` has
+the interface of :class:`~rig.telemetry.writer.TelemetryWriter` (``start``, ``check``, ``event``,
+``close``, ``stats``, ``paths``), but the files are written by a child process
+(``python -m rig.telemetry.process_writer``) that runs an ordinary ``TelemetryWriter``:
+
+- in this process a small *forwarding thread* drains the ring right after the loop's ticks
+  (:class:`~rig.telemetry.pacer.TickPacer`) every ``flush_period_s`` and writes the rows, raw
+  float64, to a pipe (the GIL is released while the bytes are written);
+- the child pushes them into its own ring; its writer thread does the rest (Arrow IPC stream,
+  ``recording.rrd``, the live viewer, ``events.jsonl``; ``telemetry.parquet`` on close).
+
+What happens when something goes wrong:
+
+- the child cannot open the files: :meth:`~ProcessTelemetryWriter.start` raises
+  :class:`~rig.telemetry.errors.TelemetryWriterError` with the child's message;
+- the child's writer fails, or the child dies: the next :meth:`~ProcessTelemetryWriter.check`
+  raises ``TelemetryWriterError`` (the runner stops the rig safely); :meth:`close` then writes
+  ``telemetry.parquet`` from the Arrow stream if the child could not;
+- this process is killed (even by SIGKILL): the child reads the end of the pipe, finishes every
+  file (Parquet and the rerun footer included) and exits. Rows still in this process's ring
+  (at most one flush period) are lost, as with the thread;
+- Ctrl-C: the child ignores SIGINT (the terminal sends it to the whole process group); the
+  runner stops the rig and then closes the writer, which ends the child.
+
+Frames on the pipe (parent to child): a ``<BxxxI`` header (kind, payload length) and the
+payload; ``CONFIG`` (JSON, first), ``ROWS`` (float64, row-major), ``EVENT`` (JSON), ``CLOSE``.
+The child answers with JSON lines: ``ready``, ``error`` (at most once), ``closed`` (with the
+writer's statistics).
+"""
+
+from __future__ import annotations
+
+import collections
+import contextlib
+import fcntl
+import json
+import os
+import signal
+import struct
+import subprocess
+import sys
+import threading
+import time
+import uuid
+from collections.abc import Mapping
+from dataclasses import asdict, fields
+from pathlib import Path
+from types import TracebackType
+from typing import Any
+
+import numpy as np
+
+from rig.telemetry.errors import TelemetryError, TelemetryOverflowError, TelemetryWriterError
+from rig.telemetry.files import ARROWS_NAME, EVENTS_NAME, PARQUET_NAME, RRD_NAME
+from rig.telemetry.ipc import _json_default
+from rig.telemetry.pacer import TickPacer
+from rig.telemetry.ring import TelemetryRing
+
+#: The child's standard error (tracebacks of a crash), removed when it stayed empty.
+LOG_NAME = "telemetry-writer.log"
+
+_HEADER = struct.Struct("<BxxxI")
+CONFIG, ROWS, EVENT, CLOSE = 1, 2, 3, 4
+_F_SETPIPE_SZ = 1031  # Linux: fcntl.F_SETPIPE_SZ (named only from Python 3.10 on some builds)
+_PIPE_BYTES = 1 << 20
+
+
+class ProcessTelemetryWriter:
+    """Write a run's telemetry in a child process (see the module docstring).
+
+    Same arguments as :class:`~rig.telemetry.writer.TelemetryWriter`, except that the live
+    viewer is given by its gRPC URL: the child connects its own
+    :class:`~rig.telemetry.rerun_sink.LiveSink` to it (the caller's sink keeps the server).
+
+    Args:
+        ring: The ring the control thread pushes into.
+        run_dir: The run folder (created if missing).
+        meta: Facts of the run stored with the data (JSON-serialisable; numpy arrays allowed).
+        flush_period_s: How often the ring is drained (0.005 to 1 s).
+        live: A :class:`~rig.telemetry.rerun_sink.LiveSink` whose viewer the child feeds, or
+            None.
+        rrd_period_s: How often the rows go to ``recording.rrd``.
+        recording_id: The rerun recording id (default: a new UUID).
+        fsync_period_s: ``fsync`` the IPC stream at most this often (None: never).
+        geometry_rate_hz: Rate of the 3D scene in rerun.
+        start_timeout_s: Longest wait for the child to open the files.
+
+    Raises:
+        ValueError: ``flush_period_s`` is out of range.
+    """
+
+    def __init__(
+        self,
+        ring: TelemetryRing,
+        run_dir: Path,
+        *,
+        meta: Mapping[str, Any],
+        flush_period_s: float = 0.05,
+        live: Any = None,
+        rrd_period_s: float = 0.5,
+        recording_id: str | None = None,
+        fsync_period_s: float | None = 1.0,
+        geometry_rate_hz: float = 50.0,
+        start_timeout_s: float = 60.0,
+    ) -> None:
+        if not 0.005 <= flush_period_s <= 1.0:
+            raise ValueError(f"flush_period_s={flush_period_s} outside [0.005, 1] s")
+        from rig.telemetry.writer import WriterStats
+
+        self.ring = ring
+        self.run_dir = Path(run_dir)
+        self.flush_period_s = float(flush_period_s)
+        self.live = live
+        self.recording_id = recording_id or uuid.uuid4().hex
+        self.meta: dict[str, Any] = {**dict(meta), "recording_id": self.recording_id}
+        self.paths = {
+            "arrows": self.run_dir / ARROWS_NAME,
+            "parquet": self.run_dir / PARQUET_NAME,
+            "rrd": self.run_dir / RRD_NAME,
+            "events": self.run_dir / EVENTS_NAME,
+        }
+        self._config = {
+            "columns": list(ring.columns),
+            "run_dir": str(self.run_dir),
+            "meta": self.meta,
+            "flush_period_s": self.flush_period_s,
+            "rrd_period_s": float(rrd_period_s),
+            "recording_id": self.recording_id,
+            "fsync_period_s": fsync_period_s,
+            "geometry_rate_hz": geometry_rate_hz,
+            "live_url": None if live is None else live.url,
+            "live_options": None if live is None else asdict(live.options),
+        }
+        self._start_timeout_s = start_timeout_s
+        self._stats = WriterStats(files=dict(self.paths))
+        self._pacer = TickPacer(ring)
+        self._events: collections.deque[tuple[float, str, str]] = collections.deque()
+        self._proc: subprocess.Popen[bytes] | None = None
+        self._data_w = -1
+        self._results: _Results | None = None
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._error: BaseException | None = None
+        self._error_reported = False
+        self._overflow_reported = False
+        self.rows_forwarded = 0
+        self._started = False
+        self._closed = False
+
+    # --- lifecycle ------------------------------------------------------------------------
+
+    @property
+    def pid(self) -> int | None:
+        """The child's process id (None before :meth:`start`)."""
+        return None if self._proc is None else self._proc.pid
+
+    def start(self) -> None:
+        """Start the child, wait until it has opened the files, start the forwarding thread.
+
+        Raises:
+            TelemetryWriterError: The child could not start or open the files.
+        """
+        if self._started:
+            return
+        self._started = True
+        try:
+            self.run_dir.mkdir(parents=True, exist_ok=True)
+            log = (self.run_dir / LOG_NAME).open("wb")
+        except OSError as err:
+            raise TelemetryWriterError(
+                f"{self.run_dir}: cannot open the telemetry files: {err}") from err
+        data_r, data_w = os.pipe()
+        res_r, res_w = os.pipe()
+        with contextlib.suppress(OSError):
+            fcntl.fcntl(data_w, _F_SETPIPE_SZ, _PIPE_BYTES)
+        try:
+            self._proc = subprocess.Popen(
+                [sys.executable, "-m", "rig.telemetry.process_writer", str(data_r), str(res_w)],
+                pass_fds=(data_r, res_w), stdin=subprocess.DEVNULL, stdout=log, stderr=log,
+                env={**os.environ, "PYTHONUNBUFFERED": "1"},
+            )
+        except OSError as err:
+            for fd in (data_r, data_w, res_r, res_w):
+                os.close(fd)
+            log.close()
+            raise TelemetryWriterError(f"cannot start the telemetry writer process: {err}") \
+                from err
+        finally:
+            log.close()
+        os.close(data_r)
+        os.close(res_w)
+        self._data_w = data_w
+        self._results = _Results(res_r)
+        try:
+            self._send(CONFIG, json.dumps(self._config, default=_json_default).encode())
+            first = self._results.wait_for(("ready", "error"), self._start_timeout_s)
+        except OSError as err:
+            first = {"kind": "error", "text": f"the process ended at once ({err})"}
+        if first is None or first["kind"] != "ready":
+            text = (first or {}).get("text") or self._child_gone("did not start")
+            self._abandon()
+            raise TelemetryWriterError(f"{self.run_dir}: telemetry writer process: {text}")
+        self._thread = threading.Thread(target=self._run, name="telemetry-forward", daemon=True)
+        self._thread.start()
+
+    def check(self) -> None:
+        """Raise, once, what went wrong since the last call (cheap; call it every tick).
+
+        Raises:
+            TelemetryWriterError: The child's writer failed or the child died.
+            TelemetryOverflowError: The ring was full and refused rows.
+        """
+        if self._error is not None or self.ring._overflow_rows:
+            self._raise_pending()
+
+    def _raise_pending(self) -> None:
+        err = self._error
+        if err is not None and not self._error_reported:
+            self._error_reported = True
+            raise TelemetryWriterError(f"telemetry writer failed ({self.run_dir}): {err}") \
+                from err
+        if self.ring.overflow_rows and not self._overflow_reported:
+            self._overflow_reported = True
+            raise TelemetryOverflowError(
+                f"telemetry ring full ({self.ring.capacity_rows} rows): the writer fell behind "
+                f"and row {self.ring.first_overflow_at} was refused; stop the run"
+            )
+
+    def event(self, t_s: float, text: str, level: str = "INFO") -> None:
+        """Record an event at run time ``t_s`` (any thread, not every tick: it allocates)."""
+        self._events.append((float(t_s), str(level), str(text)))
+
+    def close(self, timeout_s: float = 30.0) -> Any:
+        """Forward what is left, let the child finish every file, return its statistics.
+
+        Idempotent. If the child failed or died, ``telemetry.parquet`` is written here from the
+        Arrow stream (with what reached it).
+
+        Raises:
+            TelemetryWriterError: The child failed (and :meth:`check` has not reported it), did
+                not finish within ``timeout_s``, or a file could not be finished.
+        """
+        if self._closed:
+            return self.stats
+        self._closed = True
+        if self._proc is None or self._results is None:
+            return self.stats
+        self._pacer.stop()
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout_s)
+            if self._thread.is_alive():  # blocked on a pipe the child no longer reads
+                self._proc.kill()
+                self._thread.join(5.0)
+        with contextlib.suppress(OSError):
+            self._send(CLOSE, b"")
+        with contextlib.suppress(OSError):
+            os.close(self._data_w)
+        self._data_w = -1
+        done = self._results.wait_for(("closed",), timeout_s)
+        try:
+            self._proc.wait(timeout=5.0 if done is not None else 1.0)
+        except subprocess.TimeoutExpired:
+            self._proc.kill()
+            self._proc.wait()
+        self._results.close()
+        problem: str | None = None
+        if done is None:
+            problem = self._child_gone(f"did not finish within {timeout_s} s")
+            try:
+                from rig.telemetry.writer import write_parquet
+
+                write_parquet(self.paths["arrows"], self.paths["parquet"])
+            except Exception as err:  # noqa: BLE001 - report the first problem
+                problem += f"; {PARQUET_NAME} not written either ({type(err).__name__}: {err})"
+        else:
+            self._take_stats(done.get("stats") or {})
+            problem = done.get("error")
+        self._remove_empty_log()
+        if self._error is not None and not self._error_reported:
+            self._error_reported = True
+            problem = problem or str(self._error)
+        if problem:
+            raise TelemetryWriterError(f"telemetry of {self.run_dir} may be incomplete: {problem}")
+        return self.stats
+
+    @property
+    def stats(self) -> Any:
+        """A snapshot of the counters (the child's arrive with :meth:`close`)."""
+        s = self._stats
+        s.ring_overflow_rows = self.ring.overflow_rows
+        s.first_overflow_row = self.ring.first_overflow_at
+        return s
+
+    def __enter__(self) -> ProcessTelemetryWriter:
+        self.start()
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        if exc is None:
+            self.close()
+            return
+        try:
+            self.close()
+        except TelemetryWriterError as close_err:
+            exc.add_note(f"also: {close_err}")
+
+    # --- forwarding thread ----------------------------------------------------------------
+
+    def _run(self) -> None:
+        try:
+            while not self._stop.is_set():
+                self._pacer.wait_for_tick()
+                self._forward()
+                self._poll_child()
+                self._stop.wait(self.flush_period_s)
+            while self.ring.pending_rows or self._events:  # the producer has stopped by now
+                self._forward()
+        except OSError as err:  # the pipe broke: the child is gone
+            self._error = TelemetryWriterError(self._child_gone(f"pipe closed ({err})"))
+        except BaseException as err:  # noqa: BLE001 - stored; check() raises it in the loop
+            self._error = err
+
+    def _forward(self) -> None:
+        rows = self.ring.drain()
+        if rows.shape[0]:
+            self._send(ROWS, rows.tobytes())
+            self.rows_forwarded += rows.shape[0]
+        while self._events:
+            t_s, level, text = self._events.popleft()
+            self._send(EVENT, json.dumps([t_s, level, text]).encode())
+
+    def _poll_child(self) -> None:
+        results = self._results
+        if results is None or self._error is not None:
+            return
+        for msg in results.poll():
+            if msg.get("kind") == "error":
+                self._error = TelemetryWriterError(str(msg.get("text")))
+        if self._error is None and self._proc is not None and self._proc.poll() is not None:
+            self._error = TelemetryWriterError(self._child_gone("ended during the run"))
+
+    def _send(self, kind: int, payload: bytes) -> None:
+        view = memoryview(_HEADER.pack(kind, len(payload)) + payload)
+        while view:
+            n = os.write(self._data_w, view)
+            view = view[n:]
+
+    # --- helpers --------------------------------------------------------------------------
+
+    def _child_gone(self, what: str) -> str:
+        code = None if self._proc is None else self._proc.poll()
+        tail = ""
+        with contextlib.suppress(OSError):
+            lines = (self.run_dir / LOG_NAME).read_text(errors="replace").strip().splitlines()
+            if lines:
+                tail = f"; last words: {lines[-1]} (see {self.run_dir / LOG_NAME})"
+        status = "" if code is None else f" (exit code {code})"
+        return f"the writer process {what}{status}{tail}"
+
+    def _abandon(self) -> None:
+        if self._proc is not None and self._proc.poll() is None:
+            self._proc.kill()
+            self._proc.wait()
+        with contextlib.suppress(OSError):
+            os.close(self._data_w)
+        self._data_w = -1
+        if self._results is not None:
+            self._results.close()
+        self._closed = True
+
+    def _take_stats(self, d: Mapping[str, Any]) -> None:
+        from rig.telemetry.rerun_sink import LiveStats
+
+        s = self._stats
+        for name in ("rows_written", "batches_written", "max_flush_s", "events", "live_error"):
+            if name in d:
+                setattr(s, name, d[name])
+        live = d.get("live")
+        if live is not None:
+            known = {f.name for f in fields(LiveStats)}
+            s.live = LiveStats(**{k: v for k, v in live.items() if k in known})
+
+    def _remove_empty_log(self) -> None:
+        path = self.run_dir / LOG_NAME
+        with contextlib.suppress(OSError):
+            if path.stat().st_size == 0:
+                path.unlink()
+
+
+class _Results:
+    """The child's JSON lines, read without blocking."""
+
+    def __init__(self, fd: int) -> None:
+        self.fd = fd
+        os.set_blocking(fd, False)
+        self._buf = b""
+        self._eof = False
+
+    def poll(self) -> list[dict[str, Any]]:
+        out: list[dict[str, Any]] = []
+        while not self._eof and self.fd >= 0:
+            try:
+                chunk = os.read(self.fd, 65536)
+            except BlockingIOError:
+                break
+            if not chunk:
+                self._eof = True
+                break
+            self._buf += chunk
+        while b"\n" in self._buf:
+            line, self._buf = self._buf.split(b"\n", 1)
+            with contextlib.suppress(ValueError):
+                out.append(json.loads(line))
+        return out
+
+    def wait_for(self, kinds: tuple[str, ...], timeout_s: float) -> dict[str, Any] | None:
+        """The first message of one of ``kinds`` (None: EOF or timeout)."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            for msg in self.poll():
+                if msg.get("kind") in kinds:
+                    return msg
+            if self._eof or time.monotonic() >= deadline:
+                return None
+            import select
+
+            with contextlib.suppress(OSError, ValueError):
+                select.select([self.fd], [], [], min(0.1, max(0.0, deadline - time.monotonic())))
+
+    def close(self) -> None:
+        if self.fd >= 0:
+            with contextlib.suppress(OSError):
+                os.close(self.fd)
+            self.fd = -1
+
+
+# --- the child ------------------------------------------------------------------------------
+
+
+def _read_exact(fd: int, n: int) -> bytes | None:
+    parts: list[bytes] = []
+    while n:
+        chunk = os.read(fd, n)
+        if not chunk:
+            return None
+        parts.append(chunk)
+        n -= len(chunk)
+    return b"".join(parts)
+
+
+def _child(data_fd: int, res_fd: int) -> int:
+    # Ctrl-C reaches the whole process group; the parent stops the run and then closes us.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    res = os.fdopen(res_fd, "w", buffering=1, encoding="utf-8")
+
+    def say(**msg: Any) -> None:
+        with contextlib.suppress(OSError, ValueError):
+            res.write(json.dumps(msg, default=_json_default) + "\n")
+
+    head = _read_exact(data_fd, _HEADER.size)
+    if head is None:
+        return 1
+    kind, n = _HEADER.unpack(head)
+    body = _read_exact(data_fd, n)
+    if kind != CONFIG or body is None:
+        say(kind="error", text="no configuration")
+        return 1
+    cfg = json.loads(body)
+    from rig.telemetry.rerun_sink import LiveOptions, LiveSink
+    from rig.telemetry.writer import TelemetryWriter
+
+    columns = cfg["columns"]
+    ncols = len(columns)
+    rate = float(cfg["meta"].get("rate_hz") or 500.0)
+    ring = TelemetryRing.for_duration(columns, rate_hz=rate, seconds=10.0)
+    live = None
+    if cfg.get("live_url"):
+        live = LiveSink.connect(cfg["live_url"], options=LiveOptions(**cfg["live_options"]))
+    writer = TelemetryWriter(
+        ring, Path(cfg["run_dir"]), meta=cfg["meta"], flush_period_s=cfg["flush_period_s"],
+        live=live, rrd_period_s=cfg["rrd_period_s"], recording_id=cfg["recording_id"],
+        fsync_period_s=cfg["fsync_period_s"], geometry_rate_hz=cfg["geometry_rate_hz"],
+        pace=False,
+    )
+    try:
+        writer.start()
+    except TelemetryWriterError as err:
+        say(kind="error", text=str(err))
+        return 1
+    say(kind="ready")
+    failed = False
+    while True:
+        head = _read_exact(data_fd, _HEADER.size)
+        if head is None:
+            break  # the parent closed the pipe or died: finish the files
+        kind, n = _HEADER.unpack(head)
+        body = _read_exact(data_fd, n) if n else b""
+        if body is None:
+            break
+        if kind == CLOSE:
+            break
+        if kind == ROWS and not failed:
+            rows = np.frombuffer(body, dtype=np.float64).reshape(-1, ncols)
+            for row in rows:
+                while ring.pending_rows >= ring.capacity_rows and writer._error is None:
+                    time.sleep(0.001)  # back-pressure: the parent's ring takes the wait
+                if writer._error is not None:
+                    break
+                ring.push(row)
+        elif kind == EVENT:
+            t_s, level, text = json.loads(body)
+            writer.event(t_s, text, level)
+        if not failed:
+            try:
+                writer.check()
+            except TelemetryError as err:
+                failed = True
+                cause = err.__cause__
+                say(kind="error", text=str(err) if cause is None else
+                    f"{type(cause).__name__}: {cause}")
+    error: str | None = None
+    try:
+        stats = writer.close()
+    except TelemetryWriterError as err:
+        stats = writer.stats
+        error = str(err)
+    if live is not None:
+        with contextlib.suppress(Exception):
+            live.close()
+    d = asdict(stats)
+    d.pop("files", None)
+    say(kind="closed", stats=d, error=error)
+    with contextlib.suppress(OSError, ValueError):
+        res.close()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(_child(int(sys.argv[1]), int(sys.argv[2])))

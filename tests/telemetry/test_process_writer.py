@@ -1,0 +1,168 @@
+"""ProcessTelemetryWriter: the same files as the writer thread, written by a child process."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+from rig.telemetry.errors import TelemetryWriterError
+from rig.telemetry.process_writer import LOG_NAME, ProcessTelemetryWriter
+from rig.telemetry.ring import TelemetryRing
+from rig.telemetry.runs import load_run
+
+from ._support import COLUMNS_N1, META_N1, synthetic_rows
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def _wait(cond, timeout_s: float = 20.0) -> None:  # type: ignore[no-untyped-def]
+    deadline = time.monotonic() + timeout_s
+    while not cond():
+        if time.monotonic() > deadline:
+            raise AssertionError("condition not met in time")
+        time.sleep(0.01)
+
+
+def test_rows_and_events_reach_every_file(tmp_path: Path) -> None:
+    n = 1500
+    rows = synthetic_rows(n)
+    ring = TelemetryRing(COLUMNS_N1, 2 * n)
+    run = tmp_path / "run"
+    w = ProcessTelemetryWriter(ring, run, meta=META_N1, flush_period_s=0.01)
+    with w:
+        assert w.pid is not None and w.pid != os.getpid()
+        for k, r in enumerate(rows):
+            assert ring.push(r)
+            w.check()
+            if k % 300 == 0:
+                w.event(r[0], f"phase {k}")
+            if k % 100 == 99:
+                time.sleep(0.005)  # several batches
+    stats = w.stats
+    assert stats.rows_written == n and stats.batches_written > 1 and stats.events == 5
+    table = pq.read_table(run / "telemetry.parquet")
+    np.testing.assert_array_equal(np.column_stack([table.column(c).to_numpy()
+                                                   for c in COLUMNS_N1]), rows)
+    events = [json.loads(s) for s in (run / "events.jsonl").read_text().splitlines()]
+    assert [e["text"] for e in events] == [f"phase {k}" for k in range(0, n, 300)]
+    assert (run / "recording.rrd").stat().st_size > 0
+    assert load_run(run).meta["recording_id"] == w.recording_id
+    assert not (run / LOG_NAME).exists()  # the child said nothing on stderr
+    w.close()  # idempotent
+
+
+def test_the_child_cannot_open_the_files(tmp_path: Path) -> None:
+    run = tmp_path / "run"
+    (run / "telemetry.arrows").mkdir(parents=True)  # a folder where the stream should go
+    w = ProcessTelemetryWriter(TelemetryRing(COLUMNS_N1, 10), run, meta=META_N1)
+    with pytest.raises(TelemetryWriterError, match="cannot open the telemetry files") as err:
+        w.start()
+    assert "\n" not in str(err.value)
+    w.close()
+
+
+def test_a_dead_child_is_reported_by_check_and_the_table_is_kept(tmp_path: Path) -> None:
+    ring = TelemetryRing(COLUMNS_N1, 10_000)
+    run = tmp_path / "run"
+    w = ProcessTelemetryWriter(ring, run, meta=META_N1, flush_period_s=0.01)
+    w.start()
+    rows = synthetic_rows(400)
+    for r in rows[:200]:
+        ring.push(r)
+    _wait(lambda: w.rows_forwarded == 200)
+    _wait(lambda: (run / "telemetry.arrows").stat().st_size > 5000)  # a batch is on disk
+    assert w.pid is not None
+    os.kill(w.pid, signal.SIGKILL)
+
+    def reported() -> bool:
+        ring.push(rows[200])
+        try:
+            w.check()
+        except TelemetryWriterError as err:
+            assert "writer process" in str(err)
+            return True
+        return False
+
+    _wait(reported)
+    with pytest.raises(TelemetryWriterError, match="may be incomplete"):
+        w.close()
+    table = pq.read_table(run / "telemetry.parquet")  # written here, from the stream
+    assert 0 < table.num_rows <= 200
+
+
+def test_the_child_finishes_the_files_when_the_parent_is_killed(tmp_path: Path) -> None:
+    run = tmp_path / "run"
+    script = textwrap.dedent(f"""
+        import os, signal, sys, time
+        sys.path.insert(0, {str(REPO)!r})
+        sys.path.insert(0, {str(REPO / "tests")!r})
+        from telemetry._support import COLUMNS_N1, META_N1, synthetic_rows
+        from rig.telemetry.process_writer import ProcessTelemetryWriter
+        from rig.telemetry.ring import TelemetryRing
+        ring = TelemetryRing(COLUMNS_N1, 5000)
+        w = ProcessTelemetryWriter(ring, {str(run)!r}, meta=META_N1, flush_period_s=0.01)
+        w.start()
+        print(w.pid, flush=True)
+        for r in synthetic_rows(1000):
+            ring.push(r)
+        while w.rows_forwarded < 1000:
+            time.sleep(0.01)
+        os.kill(os.getpid(), signal.SIGKILL)
+    """)
+    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                          timeout=60)
+    assert proc.returncode == -signal.SIGKILL, proc.stderr
+    child = int(proc.stdout.split()[0])
+    _wait(lambda: (run / "telemetry.parquet").exists(), 30.0)
+    _wait(lambda: not _alive(child), 30.0)
+    table = pq.read_table(run / "telemetry.parquet")
+    np.testing.assert_array_equal(table.column("seq").to_numpy(),
+                                  synthetic_rows(1000)[:, 1])
+    assert (run / "recording.rrd").stat().st_size > 0
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    try:  # a zombie (its parent is gone: reaped by init soon) counts as ended
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split(") ")[1][0] != "Z"
+    except OSError:
+        return False
+
+
+def test_ctrl_c_does_not_stop_the_child(tmp_path: Path) -> None:
+    """The terminal sends SIGINT to the whole process group; the runner stops the rig, then
+    closes the writer, so the child must outlive the signal."""
+    ring = TelemetryRing(COLUMNS_N1, 1000)
+    run = tmp_path / "run"
+    rows = synthetic_rows(300)
+    with ProcessTelemetryWriter(ring, run, meta=META_N1, flush_period_s=0.01) as w:
+        for r in rows[:100]:
+            ring.push(r)
+        assert w.pid is not None
+        os.kill(w.pid, signal.SIGINT)
+        time.sleep(0.2)
+        for r in rows[100:]:
+            ring.push(r)
+            w.check()
+    assert w.stats.rows_written == 300
+    assert pq.read_table(run / "telemetry.parquet").num_rows == 300
+
+
+def test_flush_period_is_checked(tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match="flush_period_s"):
+        ProcessTelemetryWriter(TelemetryRing(COLUMNS_N1, 10), tmp_path, meta=META_N1,
+                               flush_period_s=2.0)
