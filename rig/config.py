@@ -165,7 +165,8 @@ class EncoderSection(_Model):
             a positive command.
         direction: +1 or -1, the sign of γ per raw count.
         timeout_s: A missing reply after this is an error.
-        checkbit_errors_max: Consecutive check-bit failures tolerated before a fault.
+        checkbit_errors_max: Consecutive failed reads (timeouts, check-bit or echo errors)
+            before a safe stop.
         max_jump_rad: A change between two readings larger than physically possible.
     """
 

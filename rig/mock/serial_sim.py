@@ -32,6 +32,10 @@ import serial
 from rig.errors import HardwareError
 
 
+#: Give the CPU to another runnable thread (the kernel's tty worker) without sleeping.
+_yield = getattr(os, "sched_yield", None) or (lambda: time.sleep(0))
+
+
 class SettleTimeoutError(HardwareError, TimeoutError):
     """The simulators and the driver ports did not settle in time."""
 
@@ -206,13 +210,16 @@ class PtySim:
             if port is None:
                 return
             if not strict:
-                # Real time: what has not arrived yet is handled at the next call. Neither block
-                # nor poll: a thread that sleeps in select() (or in a read, see _read_available)
-                # can be woken milliseconds late on a virtual machine whose vCPU halts meanwhile
-                # (pump() ran 0.5-2.7 ms against a 0.3 ms budget here), and spinning keeps the
-                # kernel's pty worker off this CPU (polling for 0.3 ms made things worse).
-                if not replies or time.monotonic() >= deadline:
+                # Real time: poll within the budget, yielding the CPU between polls; what has
+                # not arrived by then is handled at the next call. Never sleep in select() or a
+                # read (see _read_available): on a virtual machine whose vCPU halts meanwhile the
+                # thread can be woken milliseconds late (0.5-2.7 ms against a 0.3 ms budget
+                # here). The yield matters: the kernel's pty worker is often queued on this very
+                # CPU, and the loop spins up to the hook, so without it the bytes would only
+                # arrive when the scheduler preempts the loop (up to a scheduler tick later).
+                if time.monotonic() >= deadline:
                     return
+                _yield()
                 continue
             left = deadline - time.monotonic()
             if left <= 0:
