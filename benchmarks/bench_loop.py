@@ -86,6 +86,9 @@ def _one_rate(rate: float, seconds: float) -> dict[str, float]:
     data["loop"]["rate_hz"] = rate
     data["esc"]["poll_rate_hz"] = 50.0
     data["drive"]["stale_after_s"] = max(3.0 / rate, 0.003)
+    # The wait for an encoder reply still on its way: at most a quarter of the period (the
+    # profile's 1 ms is two periods at 2 kHz); a reply later than that is a missed reading.
+    data["encoder"]["timeout_s"] = min(data["encoder"]["timeout_s"], 0.25 / rate)
     if PRIORITY is not None:
         data["loop"]["realtime_priority"] = PRIORITY
     # At most the whole period; 90 % of it under SCHED_FIFO (the profile's rule).

@@ -125,11 +125,14 @@ class MockBackend(DriverBackend):
         self.mock = mock
         mock.start()
         lockstep = self.lockstep
+        # Real time: how long the hook may wait for requests still in the kernel (yielding the
+        # CPU): 0.3 ms, at most a fifth of the period.
+        budget = min(3e-4, 0.2 / self.profile.loop.rate_hz)
 
         def advance(t: float) -> None:
             # Handle the requests, advance the plant while the replies cross the ptys, then (in
             # lockstep) wait until they are readable. In real time they have until the deadline.
-            mock.pump(None if lockstep else 3e-4, strict=lockstep, replies=False)
+            mock.pump(None if lockstep else budget, strict=lockstep, replies=False)
             mock.advance_to(t)
             if lockstep:
                 mock.pump()

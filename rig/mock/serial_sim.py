@@ -31,7 +31,6 @@ import serial
 
 from rig.errors import HardwareError
 
-
 #: Give the CPU to another runnable thread (the kernel's tty worker) without sleeping.
 _yield = getattr(os, "sched_yield", None) or (lambda: time.sleep(0))
 
