@@ -6,7 +6,9 @@ prints tick lateness p50/p99/max, compute time per tick and overruns (goals: p99
 
 Part 2 (``--part rates``): the highest loop rate the mock sustains without overruns (goal
 ≥ 2 kHz): the whole tick (mock advance ahead of the deadline, drivers, estimator, DSR step,
-telemetry push) at increasing rates for a few seconds each, with the rotor held at speed.
+telemetry push) at increasing rates for a few seconds each, with the rotor held at speed. The
+encoder's reply timeout is set to a quarter of the period (the profile's 1 ms is two periods at
+2 kHz), as one would configure a rig for such a rate.
 
 Next to each figure, the machine's floor: the same loop (same clock, same wait, same
 scheduling) with an empty tick, for as long. Whatever the floor shows (stalls of the machine

@@ -2,7 +2,8 @@
 
 The control thread only touches :class:`TelemetryRing` (``push``) and
 :meth:`TelemetryWriter.check`. Everything else runs on the writer thread, the live-viewer thread,
-or after the run (``load_run``, ``write_report``, ``open_runs``). See ``docs/telemetry.md``.
+or after the run (``load_run``, ``write_report``, ``open_runs``). In real-time runs the writer and
+live threads run in a child process (:class:`ProcessTelemetryWriter`). See ``docs/telemetry.md``.
 
 Names are imported lazily, so ``import rig.telemetry.ring`` does not pull in rerun or matplotlib.
 """

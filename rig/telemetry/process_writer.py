@@ -62,6 +62,8 @@ from rig.telemetry.ring import TelemetryRing
 
 #: The child's standard error (tracebacks of a crash), removed when it stayed empty.
 LOG_NAME = "telemetry-writer.log"
+#: The child's niceness: it yields the CPU to the loop's process.
+WRITER_NICE = 10
 
 _HEADER = struct.Struct("<BxxxI")
 CONFIG, ROWS, EVENT, CLOSE = 1, 2, 3, 4
@@ -461,6 +463,11 @@ def _read_exact(fd: int, n: int) -> bytes | None:
 def _child(data_fd: int, res_fd: int) -> int:
     # Ctrl-C reaches the whole process group; the parent stops the run and then closes us.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if hasattr(os, "nice"):
+        # Background work: on a machine with few cores, let the scheduler prefer the loop
+        # (and the kernel workers it depends on) over this process and rerun's threads.
+        with contextlib.suppress(OSError):
+            os.nice(WRITER_NICE)
     res = os.fdopen(res_fd, "w", buffering=1, encoding="utf-8")
 
     def say(**msg: Any) -> None:

@@ -374,3 +374,28 @@ def test_sigkill_leaves_a_readable_log(tmp_path: Path) -> None:
     ticks = run.columns["tick"]
     assert ticks.size >= before
     np.testing.assert_array_equal(ticks, np.arange(ticks.size))  # every tick, in order
+
+
+def test_realtime_run_stops_safely_with_the_writer_in_its_own_process(tmp_path: Path) -> None:
+    """Real time (wall clock, the telemetry written by a child process): an ODrive fault during
+    the spin-up ends in the same safe stop, and every row reaches the files. The outcome, not
+    the timing, is checked (a busy machine may stop the run for a reason of its own first)."""
+    req = RunRequest.from_cli(
+        experiment="pi", controller="dsr", rig="mock", backend=None, lockstep=False,
+        duration=None, seed=0, out=tmp_path, view=False, serve=False, bind="127.0.0.1",
+        faults=["odrive-error@4"],
+    )
+    r = run_one(req, "dsr", echo=lambda s: None)
+    assert r.outcome == "aborted" and r.reason is not None
+    m = json.loads((r.run_dir / "manifest.json").read_text())
+    assert m["clock"] == "realtime" and m["telemetry"]["writer"] == "process"
+    assert [p["phase"] for p in m["phases"]][-2:] == ["SAFE_STOP", "DONE"]
+    cols = _table(r.run_dir)
+    stop = cols["phase"] == float(Phase.SAFE_STOP)
+    assert stop.any() and np.all(cols["u_cmd"][stop] == 0.0)
+    # In real time a late loop skips ticks (counted in the loop's statistics), so the tick
+    # numbers only increase; every row the loop pushed is in the table.
+    assert np.all(np.diff(cols["tick"]) >= 1)
+    assert cols["tick"].size == m["telemetry"]["rows"] > 0
+    assert (r.run_dir / "recording.rrd").stat().st_size > 0
+    assert not (r.run_dir / "telemetry-writer.log").exists()
