@@ -16,7 +16,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from rig.telemetry.errors import TelemetryWriterError
-from rig.telemetry.process_writer import LOG_NAME, ProcessTelemetryWriter
+from rig.telemetry.process_writer import LOG_NAME, WRITER_NICE, ProcessTelemetryWriter
 from rig.telemetry.ring import TelemetryRing
 from rig.telemetry.runs import load_run
 
@@ -41,6 +41,8 @@ def test_rows_and_events_reach_every_file(tmp_path: Path) -> None:
     w = ProcessTelemetryWriter(ring, run, meta=META_N1, flush_period_s=0.01)
     with w:
         assert w.pid is not None and w.pid != os.getpid()
+        own = os.getpriority(os.PRIO_PROCESS, 0)
+        _wait(lambda: os.getpriority(os.PRIO_PROCESS, w.pid) == min(19, own + WRITER_NICE))
         for k, r in enumerate(rows):
             assert ring.push(r)
             w.check()
