@@ -42,7 +42,9 @@ from drivers.base import (
     Tap,
     TimeFn,
     close_port_quietly,
+    never_wait_in_write,
     try_low_latency,
+    write_all,
 )
 from drivers.errors import DeviceTimeoutError, LinkLostError, ProtocolError
 
@@ -391,6 +393,7 @@ class Amt21Bus(DeviceBase):
         self.rx_error_count = 0
         #: Replies that did not arrive in time.
         self.timeout_count = 0
+        never_wait_in_write(port, self.name)
         self.low_latency_enabled = try_low_latency(port, self.name) if low_latency else False
         self.rs485_enabled = False
         if rs485:
@@ -438,7 +441,7 @@ class Amt21Bus(DeviceBase):
             # Drop anything left over (a late reply to a timed-out request) so that it cannot be
             # taken for the answer to this one.
             self._port.reset_input_buffer()
-            self._port.write(data)
+            write_all(self._port, data, self.name)
         except _SERIAL_ERRORS as err:
             raise LinkLostError(f"{self.name}: write failed: {err}") from err
         if self._tap is not None:

@@ -150,6 +150,36 @@ def close_port_quietly(port: serial.Serial) -> None:
         _log.debug("port close failed: %s", err)
 
 
+def never_wait_in_write(port: serial.Serial, name: str) -> None:
+    """Make ``port.write()`` hand the bytes to the OS and return (``write_timeout = 0``).
+
+    With a write timeout (or none), pyserial waits in ``select()`` for the port to be writable
+    after each write. On Linux a ``select()`` of a tty first waits until the kernel's input
+    worker has delivered any bytes on their way *in*, whatever its timeout, and a busy machine
+    runs that worker milliseconds late: an AMT21 request that should take microseconds took
+    2.7 ms on the mock, right after a reply that came late. A request of a few bytes always fits
+    in the output buffer; :func:`write_all` reports a short write.
+    """
+    try:
+        port.write_timeout = 0
+    except (ValueError, AttributeError, serial.SerialException, OSError) as err:
+        _log.debug("%s: cannot make writes non-blocking: %s", name, err)
+
+
+def write_all(port: serial.Serial, data: bytes, name: str) -> None:
+    """``port.write(data)``; a write that took only part of ``data`` is a :class:`LinkLostError`.
+
+    Raises:
+        LinkLostError: The output buffer took fewer bytes than given (the device or adapter has
+            stopped draining it).
+        serial.SerialException, OSError: As ``port.write``.
+    """
+    n = port.write(data)
+    if n is not None and n < len(data):
+        raise LinkLostError(f"{name}: write incomplete: the output buffer took {n} of "
+                            f"{len(data)} bytes")
+
+
 def try_low_latency(port: serial.Serial, name: str) -> bool:
     """Ask for the FTDI latency timer at 1 ms (``set_low_latency_mode``); True if granted.
 

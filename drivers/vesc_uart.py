@@ -45,7 +45,9 @@ from drivers.base import (
     Tap,
     TimeFn,
     close_port_quietly,
+    never_wait_in_write,
     try_low_latency,
+    write_all,
 )
 from drivers.errors import LinkLostError, ProtocolError
 
@@ -881,6 +883,7 @@ class VescUart(DeviceBase):
         self._awaiting_reply = False
         #: Replies that were framed correctly but could not be decoded, or were not understood.
         self.bad_replies = 0
+        never_wait_in_write(port, self.name)
         self.low_latency_enabled = try_low_latency(port, self.name) if low_latency else False
 
     # -- transport ---------------------------------------------------------------------------
@@ -891,7 +894,7 @@ class VescUart(DeviceBase):
     def _write(self, data: bytes) -> None:
         self._check_open()
         try:
-            self._port.write(data)
+            write_all(self._port, data, self.name)
         except _SERIAL_ERRORS as err:
             raise LinkLostError(f"{self.name}: write failed: {err}") from err
         if self._tap is not None:

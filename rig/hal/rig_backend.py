@@ -131,8 +131,10 @@ class DriverBackend(Backend):
             for port, baud in ((p.esc.port, p.esc.baudrate),
                                (p.encoder.port, p.encoder.baudrate)):
                 try:
+                    # Non-blocking both ways (the drivers poll what has arrived and never
+                    # wait in a write: drivers.base.never_wait_in_write).
                     ports.append(serial.serial_for_url(port, baudrate=baud, timeout=0,
-                                                       write_timeout=0.01))
+                                                       write_timeout=0))
                 except (serial.SerialException, OSError, ValueError) as err:
                     raise HardwareError(f"serial port {port}: cannot open ({err})") from err
         except HardwareError:

@@ -304,3 +304,22 @@ def test_receive_polls_what_has_arrived_and_never_blocks_in_the_kernel() -> None
         bus.send_position_request()
         assert bus.receive_position().count == 0x0ABC
         assert late.polls == 4  # read only once the count said the two bytes were there
+
+
+def test_writes_never_wait_and_a_short_write_is_link_lost(pty_port: PtyFactory) -> None:
+    """pyserial waits in select() after a write unless write_timeout is 0, and a select() of a
+    tty waits for the kernel's input worker: the drivers make their ports' writes non-blocking."""
+    from drivers import vesc_uart as v
+
+    _, port = pty_port()
+    assert port.write_timeout is None
+    with a.Amt21Bus(port):
+        assert port.write_timeout == 0
+    _, port2 = pty_port()
+    with v.VescUart(port2, pole_pairs=7):
+        assert port2.write_timeout == 0
+    full = _LateKernelPort(arrive_after=None)
+    full.write = lambda data: 0  # type: ignore[method-assign]  # the output buffer is full
+    with a.Amt21Bus(full, timeout_s=0.01) as bus:  # type: ignore[arg-type]
+        with pytest.raises(LinkLostError, match="write incomplete: the output buffer took 0 of 1"):
+            bus.send_position_request()
