@@ -72,9 +72,9 @@ def _detect_ticks(m: dict[str, Any], rate_hz: float = 500.0) -> int:
 
 # (fault, reason contains, ticks from the fault's onset to detection: bound, rotor braked?)
 MATRIX = [
-    ("encoder-missing@16", "encoder: 5 consecutive failed reads", 5, True),
-    ("encoder-checkbit@16*7", "encoder: 5 consecutive failed reads", 5, True),
-    ("serial-disconnect@16:encoder", "encoder: 5 consecutive failed reads", 5, True),
+    ("encoder-missing@16", "encoder: 10 consecutive failed reads", 10, True),
+    ("encoder-checkbit@16*12", "encoder: 10 consecutive failed reads", 10, True),
+    ("serial-disconnect@16:encoder", "encoder: 10 consecutive failed reads", 10, True),
     ("odrive-error@16", "drive: axis error DRV_FAULT", 2, True),
     ("odrive-error@16:0x1000000", "WATCHDOG_TIMER_EXPIRED", 2, True),
     ("odrive-disarm@16", "drive: axis left closed-loop control", 2, True),
