@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import logging
 import math
-import os
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -45,6 +44,7 @@ from drivers.base import (
     never_wait_in_write,
     try_low_latency,
     write_all,
+    yield_cpu,
 )
 from drivers.errors import DeviceTimeoutError, LinkLostError, ProtocolError
 
@@ -321,9 +321,6 @@ class Position:
 
 _SERIAL_ERRORS = SERIAL_ERRORS
 
-#: Give the CPU to another runnable thread (the kernel's tty worker) without sleeping.
-_yield = getattr(os, "sched_yield", None) or (lambda: time.sleep(0))
-
 
 class Amt21Bus(DeviceBase):
     """One or more AMT21 encoders on one half-duplex RS-485 port.
@@ -463,7 +460,7 @@ class Amt21Bus(DeviceBase):
             if waiting < n:
                 deadline = time.monotonic() + timeout_s
                 while waiting < n and time.monotonic() < deadline:
-                    _yield()
+                    yield_cpu()
                     waiting = port.in_waiting
             data = bytes(port.read(min(n, waiting))) if waiting else b""
         except _SERIAL_ERRORS as err:

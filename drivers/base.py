@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import logging
 import math
+import os
 import time
 from abc import ABC, abstractmethod
 from collections.abc import Callable
@@ -148,6 +149,14 @@ def close_port_quietly(port: serial.Serial) -> None:
         port.close()
     except SERIAL_ERRORS as err:
         _log.debug("port close failed: %s", err)
+
+
+def yield_cpu() -> None:
+    """Give the CPU to another runnable thread (e.g. the kernel's tty worker) without sleeping."""
+    if hasattr(os, "sched_yield"):
+        os.sched_yield()
+    else:  # Windows
+        time.sleep(0)
 
 
 def never_wait_in_write(port: serial.Serial, name: str) -> None:

@@ -29,10 +29,8 @@ from typing import Any
 
 import serial
 
+from drivers.base import yield_cpu
 from rig.errors import HardwareError
-
-#: Give the CPU to another runnable thread (the kernel's tty worker) without sleeping.
-_yield = getattr(os, "sched_yield", None) or (lambda: time.sleep(0))
 
 
 class SettleTimeoutError(HardwareError, TimeoutError):
@@ -218,7 +216,7 @@ class PtySim:
                 # arrive when the scheduler preempts the loop (up to a scheduler tick later).
                 if time.monotonic() >= deadline:
                     return
-                _yield()
+                yield_cpu()
                 continue
             left = deadline - time.monotonic()
             if left <= 0:

@@ -49,16 +49,16 @@ import uuid
 from collections.abc import Mapping
 from dataclasses import asdict, fields
 from pathlib import Path
-from types import TracebackType
 from typing import Any
 
 import numpy as np
 
-from rig.telemetry.errors import TelemetryError, TelemetryOverflowError, TelemetryWriterError
+from rig.telemetry.errors import TelemetryError, TelemetryWriterError
 from rig.telemetry.files import ARROWS_NAME, EVENTS_NAME, PARQUET_NAME, RRD_NAME
 from rig.telemetry.ipc import _json_default
 from rig.telemetry.pacer import TickPacer
 from rig.telemetry.ring import TelemetryRing
+from rig.telemetry.writer import WriterFrontEnd, WriterStats, write_parquet
 
 #: The child's standard error (tracebacks of a crash), removed when it stayed empty.
 LOG_NAME = "telemetry-writer.log"
@@ -71,7 +71,7 @@ _F_SETPIPE_SZ = 1031  # Linux: fcntl.F_SETPIPE_SZ (named only from Python 3.10 o
 _PIPE_BYTES = 1 << 20
 
 
-class ProcessTelemetryWriter:
+class ProcessTelemetryWriter(WriterFrontEnd):
     """Write a run's telemetry in a child process (see the module docstring).
 
     Same arguments as :class:`~rig.telemetry.writer.TelemetryWriter`, except that the live
@@ -111,8 +111,6 @@ class ProcessTelemetryWriter:
     ) -> None:
         if not 0.005 <= flush_period_s <= 1.0:
             raise ValueError(f"flush_period_s={flush_period_s} outside [0.005, 1] s")
-        from rig.telemetry.writer import WriterStats
-
         self.ring = ring
         self.run_dir = Path(run_dir)
         self.flush_period_s = float(flush_period_s)
@@ -209,34 +207,7 @@ class ProcessTelemetryWriter:
         self._thread = threading.Thread(target=self._run, name="telemetry-forward", daemon=True)
         self._thread.start()
 
-    def check(self) -> None:
-        """Raise, once, what went wrong since the last call (cheap; call it every tick).
-
-        Raises:
-            TelemetryWriterError: The child's writer failed or the child died.
-            TelemetryOverflowError: The ring was full and refused rows.
-        """
-        if self._error is not None or self.ring._overflow_rows:
-            self._raise_pending()
-
-    def _raise_pending(self) -> None:
-        err = self._error
-        if err is not None and not self._error_reported:
-            self._error_reported = True
-            raise TelemetryWriterError(f"telemetry writer failed ({self.run_dir}): {err}") \
-                from err
-        if self.ring.overflow_rows and not self._overflow_reported:
-            self._overflow_reported = True
-            raise TelemetryOverflowError(
-                f"telemetry ring full ({self.ring.capacity_rows} rows): the writer fell behind "
-                f"and row {self.ring.first_overflow_at} was refused; stop the run"
-            )
-
-    def event(self, t_s: float, text: str, level: str = "INFO") -> None:
-        """Record an event at run time ``t_s`` (any thread, not every tick: it allocates)."""
-        self._events.append((float(t_s), str(level), str(text)))
-
-    def close(self, timeout_s: float = 30.0) -> Any:
+    def close(self, timeout_s: float = 30.0) -> WriterStats:
         """Forward what is left, let the child finish every file, return its statistics.
 
         Idempotent. If the child failed or died, ``telemetry.parquet`` is written here from the
@@ -274,8 +245,6 @@ class ProcessTelemetryWriter:
         if done is None:
             problem = self._child_gone(f"did not finish within {timeout_s} s")
             try:
-                from rig.telemetry.writer import write_parquet
-
                 write_parquet(self.paths["arrows"], self.paths["parquet"])
             except Exception as err:  # noqa: BLE001 - report the first problem
                 problem += f"; {PARQUET_NAME} not written either ({type(err).__name__}: {err})"
@@ -291,30 +260,12 @@ class ProcessTelemetryWriter:
         return self.stats
 
     @property
-    def stats(self) -> Any:
+    def stats(self) -> WriterStats:
         """A snapshot of the counters (the child's arrive with :meth:`close`)."""
         s = self._stats
         s.ring_overflow_rows = self.ring.overflow_rows
         s.first_overflow_row = self.ring.first_overflow_at
         return s
-
-    def __enter__(self) -> ProcessTelemetryWriter:
-        self.start()
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        if exc is None:
-            self.close()
-            return
-        try:
-            self.close()
-        except TelemetryWriterError as close_err:
-            exc.add_note(f"also: {close_err}")
 
     # --- forwarding thread ----------------------------------------------------------------
 

@@ -27,7 +27,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import TracebackType
-from typing import IO, Any
+from typing import IO, Any, Self
 
 import numpy as np
 import pyarrow.parquet as pq
@@ -68,7 +68,84 @@ class WriterStats:
     files: dict[str, Path] = field(default_factory=dict)
 
 
-class TelemetryWriter:
+class WriterFrontEnd:
+    """What the control loop and the runner call on a writer, whichever does the writing.
+
+    Shared by :class:`TelemetryWriter` (a thread) and
+    :class:`~rig.telemetry.process_writer.ProcessTelemetryWriter` (a child process). A subclass
+    sets ``ring``, ``run_dir``, ``_events``, ``_error`` (a background failure, stored by its
+    thread), ``_error_reported`` and ``_overflow_reported``, and implements ``start`` and
+    ``close``.
+    """
+
+    ring: TelemetryRing
+    run_dir: Path
+    _events: collections.deque[tuple[float, str, str]]
+    _error: BaseException | None
+    _error_reported: bool
+    _overflow_reported: bool
+
+    def start(self) -> None:
+        """Open the files and start the background work."""
+        raise NotImplementedError
+
+    def close(self, timeout_s: float = 30.0) -> WriterStats:
+        """Finish every file and return the statistics (idempotent)."""
+        raise NotImplementedError
+
+    def check(self) -> None:
+        """Raise, once, what went wrong since the last call (cheap; call it every tick).
+
+        Raises:
+            TelemetryWriterError: The writer failed (``__cause__`` is its exception).
+            TelemetryOverflowError: The ring was full and refused rows.
+        """
+        # two attribute reads and no call on the fast path (the loop calls this every tick)
+        if self._error is not None or self.ring._overflow_rows:
+            self._raise_pending()
+
+    def _raise_pending(self) -> None:
+        err = self._error
+        if err is not None and not self._error_reported:
+            self._error_reported = True
+            what = str(err) if isinstance(err, TelemetryWriterError) else (
+                f"{type(err).__name__}: {err}")
+            raise TelemetryWriterError(
+                f"telemetry writer failed ({self.run_dir}): {what}") from err
+        if self.ring.overflow_rows and not self._overflow_reported:
+            self._overflow_reported = True
+            raise TelemetryOverflowError(
+                f"telemetry ring full ({self.ring.capacity_rows} rows): the writer fell behind "
+                f"and row {self.ring.first_overflow_at} was refused; stop the run"
+            )
+
+    def event(self, t_s: float, text: str, level: str = "INFO") -> None:
+        """Record an event (phase change, warning, abort reason) at run time ``t_s``.
+
+        Any thread may call it, but not every tick: it allocates.
+        """
+        self._events.append((float(t_s), str(level), str(text)))
+
+    def __enter__(self) -> Self:
+        self.start()
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        if exc is None:
+            self.close()
+            return
+        try:
+            self.close()
+        except TelemetryWriterError as close_err:
+            exc.add_note(f"also: {close_err}")
+
+
+class TelemetryWriter(WriterFrontEnd):
     """Drain a :class:`TelemetryRing` on a background thread into the run folder's files.
 
     Use as a context manager, or call :meth:`start` and :meth:`close`. The control loop calls
@@ -186,38 +263,6 @@ class TelemetryWriter:
         self._thread = threading.Thread(target=self._run, name="telemetry-writer", daemon=True)
         self._thread.start()
 
-    def check(self) -> None:
-        """Raise, once, what went wrong since the last call (cheap; call it every tick).
-
-        Raises:
-            TelemetryWriterError: The writer thread failed (``__cause__`` is its exception).
-            TelemetryOverflowError: The ring was full and refused rows.
-        """
-        # two attribute reads and no call on the fast path (the loop calls this every tick)
-        if self._error is not None or self.ring._overflow_rows:
-            self._raise_pending()
-
-    def _raise_pending(self) -> None:
-        err = self._error
-        if err is not None and not self._error_reported:
-            self._error_reported = True
-            raise TelemetryWriterError(
-                f"telemetry writer failed ({self.run_dir}): {type(err).__name__}: {err}"
-            ) from err
-        if self.ring.overflow_rows and not self._overflow_reported:
-            self._overflow_reported = True
-            raise TelemetryOverflowError(
-                f"telemetry ring full ({self.ring.capacity_rows} rows): the writer fell behind "
-                f"and row {self.ring.first_overflow_at} was refused; stop the run"
-            )
-
-    def event(self, t_s: float, text: str, level: str = "INFO") -> None:
-        """Record an event (phase change, warning, abort reason) at run time ``t_s``.
-
-        Any thread may call it, but not every tick: it allocates.
-        """
-        self._events.append((float(t_s), str(level), str(text)))
-
     def close(self, timeout_s: float = 30.0) -> WriterStats:
         """Stop the thread after a last drain, finish every file, and return the statistics.
 
@@ -277,24 +322,6 @@ class TelemetryWriter:
         s.first_overflow_row = self.ring.first_overflow_at
         s.live = self.live.stats if self.live is not None else None
         return s
-
-    def __enter__(self) -> TelemetryWriter:
-        self.start()
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        if exc is None:
-            self.close()
-            return
-        try:
-            self.close()
-        except TelemetryWriterError as close_err:
-            exc.add_note(f"also: {close_err}")
 
     # --- writer thread --------------------------------------------------------------------
 
