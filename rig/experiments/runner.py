@@ -45,6 +45,7 @@ from rig.hal.base import Backend, CheckResult
 from rig.hal.rig_backend import DriverBackend
 from rig.hal.traffic import TrafficLog
 from rig.loop import FixedRateLoop, realtime_section
+from rig.telemetry.errors import TelemetryWriterError
 from rig.telemetry.process_writer import ProcessTelemetryWriter
 from rig.telemetry.ring import TelemetryRing
 from rig.telemetry.writer import TelemetryWriter
@@ -354,20 +355,26 @@ def run_one(req: RunRequest, controller: str, echo: Echo,
             progress.stop_event.set()
             progress.join(timeout=1.0)
             progress.flush()
-        stats = writer.close()
-        traffic.close()
+        telemetry_error: str | None = None
+        try:
+            stats = writer.close()
+        except TelemetryWriterError as err:  # e.g. its process died: say so, keep the manifest
+            telemetry_error = str(err)
+            stats = writer.stats
+        finally:
+            traffic.close()
     metrics = _metrics(run_dir, exp, loop, stats, session)
     manifest.update(
         outcome=outcome, reason=reason, fault_tick=fault_tick,
         ended_utc=dt.datetime.now(dt.UTC).isoformat(), metrics=metrics,
         realtime=grant_notes, telemetry={
-            "writer": writer_kind,
+            "writer": writer_kind, "error": telemetry_error,
             "rows": stats.rows_written, "ring_overflow_rows": stats.ring_overflow_rows,
             "live": None if stats.live is None else vars(stats.live),
         },
         phases=[{"phase": p.name, "t": t} for p, t in (session.progress if session else [])],
         clock_t0_s=loop.t0 if loop.stats.n else None,
-        warnings=_warnings(session, rig),
+        warnings=_warnings(session, rig) + ([telemetry_error] if telemetry_error else []),
     )
     try:
         write_manifest(run_dir, manifest)

@@ -399,3 +399,26 @@ def test_realtime_run_stops_safely_with_the_writer_in_its_own_process(tmp_path: 
     assert cols["tick"].size == m["telemetry"]["rows"] > 0
     assert (r.run_dir / "recording.rrd").stat().st_size > 0
     assert not (r.run_dir / "telemetry-writer.log").exists()
+
+
+def test_a_writer_that_fails_to_finish_still_leaves_a_finished_manifest(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The telemetry writer's close() raising (its process died, a file could not be finished)
+    must not leave the manifest at 'running': the run's outcome is recorded with the problem."""
+    from rig.telemetry.errors import TelemetryWriterError
+    from rig.telemetry.writer import TelemetryWriter
+
+    real_close = TelemetryWriter.close
+
+    def failing_close(self: TelemetryWriter, timeout_s: float = 30.0) -> Any:
+        real_close(self, timeout_s)
+        raise TelemetryWriterError("telemetry of the run may be incomplete: disk went away")
+
+    monkeypatch.setattr(TelemetryWriter, "close", failing_close)
+    r = run_one(_request(tmp_path, ["odrive-error@4"]), "dsr", echo=lambda s: None)
+    m = json.loads((r.run_dir / "manifest.json").read_text())
+    assert m["outcome"] == "aborted" and "DRV_FAULT" in m["reason"]
+    assert m["ended_utc"] is not None
+    assert "disk went away" in m["telemetry"]["error"]
+    assert any("disk went away" in w for w in m["warnings"])
+    assert (r.run_dir / "telemetry.parquet").exists() and (r.run_dir / "can.asc").exists()
