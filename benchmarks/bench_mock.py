@@ -53,12 +53,7 @@ def run(seconds: float, substeps: int, free: bool, threads: bool = True) -> dict
         # serial traffic, then advances the plant (rig.hal.mock_backend).
         rig = MockRig(params, seed=1, clock=None, serial_threads=False).start()
 
-        def advance(t: float) -> None:  # as the backend's lockstep hook
-            rig.pump(replies=False)
-            rig.advance_to(t)
-            rig.pump()
-
-        clock.add_hook(advance)
+        clock.add_hook(rig.step_to)  # as the backend's lockstep hook
     bus = can.Bus(interface="virtual", channel=rig.can_channel)
     odrive = OdriveCan(bus, 0, time_fn=clock.now)
     vesc = VescUart(rig.open_port("vesc", baudrate=115200, timeout=0), pole_pairs=7,
@@ -72,8 +67,12 @@ def run(seconds: float, substeps: int, free: bool, threads: bool = True) -> dict
         n = round(seconds / tick)
         t_adv = t_can = t_enc = t_vesc = 0.0
         per_tick: list[float] = []
+        # As rig run's loop (rig.loop.realtime_section, lockstep runs too): the objects so far
+        # frozen out of the collector's reach, the collector off while the ticks run.
         gc.collect()
         gc.freeze()
+        gc_was_enabled = gc.isenabled()
+        gc.disable()
         pc = time.perf_counter
         cpu_start = time.process_time()
         w_start = pc()
@@ -112,6 +111,8 @@ def run(seconds: float, substeps: int, free: bool, threads: bool = True) -> dict
         wall = pc() - w_start
         cpu = time.process_time() - cpu_start
         gc.unfreeze()
+        if gc_was_enabled:
+            gc.enable()
         truth = rig.truth()
         rig.check()
         us = 1e6 / n

@@ -713,6 +713,7 @@ _HB06 = struct.Struct("<IBBB")
 _HB05 = struct.Struct("<IBBBB")
 _SDO = struct.Struct("<BHB4s")
 _ZERO4 = bytes(4)
+_NOT_CMD_OF_11_BIT = ~0x7FF  # bits that must be clear in an 11-bit identifier
 
 
 def make_arbitration_id(node_id: int, cmd: int) -> int:
@@ -804,6 +805,15 @@ def _payload(msg: can.Message, cmd: int, nbytes: int, fw: Firmware, only06: bool
     ``cmd``; the numbers overlap with different 0.5 messages).
     """
     data = bytes(msg.data)
+    if (
+        len(data) >= nbytes
+        and not msg.is_extended_id
+        and not msg.is_remote_frame
+        and msg.arbitration_id & _NOT_CMD_OF_11_BIT == 0
+        and msg.arbitration_id & CMD_ID_MAX == cmd
+        and not (only06 and fw is Firmware.V0_5)
+    ):
+        return data  # the usual case, checked in one go (these run at the loop rate)
     if only06 and fw is Firmware.V0_5:
         raise ProtocolError(
             f"ODrive: {_cmd_name(cmd, fw)} (0x{cmd:02x}) does not exist in firmware 0.5", data

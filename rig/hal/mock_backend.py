@@ -117,9 +117,9 @@ class MockBackend(DriverBackend):
         # virtual tick (after the serial links have settled, so the run is deterministic); in
         # real time just before every deadline, on the loop's thread, so that the plant and the
         # cyclic CAN frames keep pace without a thread competing for the interpreter.
-        # The serial simulators run without threads: their traffic is handled in the same hook,
-        # before the plant moves (in lockstep until every reply is readable, which makes the
-        # run deterministic; in real time for what has arrived, the rest at the next tick).
+        # The serial simulators run without threads: their traffic is handled in the same hook
+        # (in lockstep until every reply is readable, which makes the run deterministic; in real
+        # time for what has arrived, the rest at the next tick).
         mock = MockRig(self.params, seed=self.seed, clock=None, faults=self.faults,
                        serial_threads=False)
         self.mock = mock
@@ -130,12 +130,15 @@ class MockBackend(DriverBackend):
         budget = min(3e-4, 0.2 / self.profile.loop.rate_hz)
 
         def advance(t: float) -> None:
-            # Handle the requests, advance the plant while the replies cross the ptys, then (in
-            # lockstep) wait until they are readable. In real time they have until the deadline.
-            mock.pump(None if lockstep else budget, strict=lockstep, replies=False)
-            mock.advance_to(t)
             if lockstep:
-                mock.pump()
+                # Handle the requests, advance the plant while the bytes cross the ptys, then
+                # wait until every reply is readable (MockRig.step_to).
+                mock.step_to(t)
+            else:
+                # Handle what has arrived, then advance the plant; the replies have until the
+                # deadline.
+                mock.pump(budget, strict=False, replies=False)
+                mock.advance_to(t)
             # The truth for this tick's telemetry row, computed here, before the deadline, so
             # that the mock's bookkeeping does not count as the control loop's compute time.
             tr = mock.truth()

@@ -29,7 +29,7 @@ from drivers import amt21 as am
 from drivers.errors import ProtocolError
 from rig.mock.faults import FaultEdge, FaultSpec
 from rig.mock.noise import NoiseStream
-from rig.mock.plant import GAMMA, THETA, TWO_PI, Plant
+from rig.mock.plant import GAMMA, THETA, TWO_PI, Plant, State
 from rig.mock.serial_sim import PtySim
 
 
@@ -120,6 +120,21 @@ class Amt21Sim(PtySim):
         self._pending_ext: int | None = None
         self.requests = 0
         self.bad_requests = 0
+        #: (t, state) the requests are answered from while latched (see :meth:`latch`).
+        self._latched: tuple[float, State] | None = None
+
+    def latch(self) -> None:
+        """Answer the requests handled from now on as at the plant's present time and state.
+
+        The lockstep rig latches before it advances the plant and handles the requests written
+        before the advance after it: while the plant integrates, the request bytes cross the
+        pty, and the replies are the same as if they had been handled first.
+        """
+        self._latched = (self.plant.t, self.plant.x)
+
+    def release(self) -> None:
+        """Answer from the live plant again."""
+        self._latched = None
 
     def after_advance(self, t: float) -> None:
         """Nothing is time-driven on the bus itself (silence windows are times)."""
@@ -136,7 +151,8 @@ class Amt21Sim(PtySim):
                 enc.missing = edge == "start"
 
     def _angle(self, enc: _Encoder) -> float:
-        raw = self.plant.x[GAMMA] if enc.p.measures == "gimbal" else self.plant.x[THETA]
+        x = self.plant.x if self._latched is None else self._latched[1]
+        raw = x[GAMMA] if enc.p.measures == "gimbal" else x[THETA]
         return enc.p.direction * raw + enc.p.offset_rad - enc.zero_rad
 
     def _counts(self, enc: _Encoder) -> tuple[int, int]:
@@ -149,7 +165,7 @@ class Amt21Sim(PtySim):
     def handle(self, data: bytes) -> bytes:
         """Answer the requests in ``data`` (echo first, if the lines are tied)."""
         out = bytearray()
-        t = self.plant.t
+        t = self.plant.t if self._latched is None else self._latched[0]
         for b in data:
             if self.params.echo:
                 out.append(b)

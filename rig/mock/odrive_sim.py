@@ -209,6 +209,14 @@ TORQUE_CONTROL = int(oc.ControlMode.TORQUE_CONTROL)
 VELOCITY_CONTROL = int(oc.ControlMode.VELOCITY_CONTROL)
 
 _VEL_GAINS = struct.Struct("<ff")
+_F32X2 = struct.Struct("<ff")
+_F32 = struct.Struct("<f")
+_SET_INPUT_TORQUE = int(oc.Cmd.SET_INPUT_TORQUE)
+_F32_MAX = 3.4028234663852886e38
+_ENCODER_ESTIMATES = int(oc.Cmd.GET_ENCODER_ESTIMATES)
+_TORQUES = int(oc.Cmd.GET_TORQUES)
+_IQ = int(oc.Cmd.GET_IQ)
+_BUS_VOLTAGE_CURRENT = int(oc.Cmd.GET_BUS_VOLTAGE_CURRENT)
 
 
 def _decode_set_vel_gains(msg: can.Message) -> tuple[float, float]:
@@ -294,6 +302,8 @@ class OdriveSim:
         self.rx_errors = 0
         self.last_rx_error: ProtocolError | None = None
         self._cyclic = self._make_cyclic(params)
+        self._arbitration_ids = {int(c): oc.make_arbitration_id(self.node_id, int(c))
+                                 for c in oc.Cmd}
 
     # -- lifecycle ---------------------------------------------------------------------------
 
@@ -475,6 +485,11 @@ class OdriveSim:
         fw = self.fw
         if fw is oc.Firmware.V0_5:
             self._last_feed = t  # 0.5 feeds the watchdog on every frame for the axis
+        if cmd == _SET_INPUT_TORQUE and not msg.is_remote_frame and len(msg.data) >= 4:
+            # The set point of every tick: decoded here without the generic path's layers.
+            self.input_torque_nm = _F32.unpack_from(msg.data)[0]
+            self._last_feed = t
+            return
         if msg.is_remote_frame:
             try:
                 reply = self._device_message(cmd, t)
@@ -581,6 +596,21 @@ class OdriveSim:
         vel = x[GAMMA_M_DOT] * self._turns_per_rad + self._vel_noise.sample()
         return pos, vel
 
+    def _f32_pair(self, cmd: int, a: float, b: float) -> can.Message:
+        """A device message of two float32 values, packed here (the hot cyclic messages).
+
+        Packed here rather than with the drivers' codec and its layers of checks: these
+        messages go out at up to the loop rate. The tests check the bytes against ODrive's DBC
+        and the codec. A value beyond float32 becomes ±inf, as a C float conversion gives.
+        """
+        try:
+            data = _F32X2.pack(a, b)
+        except OverflowError:
+            data = _F32X2.pack(*(math.copysign(math.inf, v) if abs(v) > _F32_MAX else v
+                                 for v in (a, b)))
+        return can.Message(arbitration_id=self._arbitration_ids[cmd], is_extended_id=False,
+                           data=data, dlc=8)
+
     def _device_message(self, cmd: int, t: float) -> can.Message:
         """Encode the current value of device message ``cmd``.
 
@@ -589,9 +619,9 @@ class OdriveSim:
         """
         n, fw = self.node_id, self.fw
         e = self.plant.elec
-        if cmd == oc.Cmd.GET_ENCODER_ESTIMATES:
+        if cmd == _ENCODER_ESTIMATES:
             pos, vel = self.estimates()
-            return oc.encode_encoder_estimates(n, oc.EncoderEstimates(pos, vel), fw=fw)
+            return self._f32_pair(cmd, pos, vel)
         if cmd == oc.Cmd.HEARTBEAT:
             err = self.active_errors
             if fw is oc.Firmware.V0_6:
@@ -600,18 +630,17 @@ class OdriveSim:
             else:
                 hb = oc.Heartbeat(err, self.axis_state, trajectory_done=True)
             return oc.encode_heartbeat(n, hb, fw=fw)
-        armed_current = e.motor_current_a if self.armed else 0.0
-        if cmd == oc.Cmd.GET_IQ:
+        armed = self.axis_state == CLOSED_LOOP
+        armed_current = e.motor_current_a if armed else 0.0
+        if cmd == _TORQUES and fw is oc.Firmware.V0_6:
+            return self._f32_pair(cmd, self.torque_setpoint_nm, armed_current * self._kt)
+        if cmd == _IQ:
             sp = self.torque_setpoint_nm / self._kt
-            return oc.encode_iq(n, oc.Iq(sp, armed_current + self._iq_noise.sample()), fw=fw)
-        if cmd == oc.Cmd.GET_BUS_VOLTAGE_CURRENT:
-            i_bus = e.odrive_bus_current_a if self.armed else 0.0
-            return oc.encode_bus_voltage_current(
-                n, oc.BusVoltageCurrent(e.bus_voltage_v, i_bus), fw=fw)
+            return self._f32_pair(cmd, sp, armed_current + self._iq_noise.sample())
+        if cmd == _BUS_VOLTAGE_CURRENT:
+            return self._f32_pair(cmd, e.bus_voltage_v,
+                                  e.odrive_bus_current_a if armed else 0.0)
         if fw is oc.Firmware.V0_6:
-            if cmd == oc.Cmd.GET_TORQUES:
-                return oc.encode_torques(
-                    n, oc.Torques(self.torque_setpoint_nm, armed_current * self._kt), fw=fw)
             if cmd == oc.Cmd.GET_ERROR:
                 return oc.encode_error_status(
                     n, oc.ErrorStatus(self.active_errors, self.disarm_reason), fw=fw)

@@ -37,7 +37,7 @@ import math
 import threading
 import time
 import uuid
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
@@ -296,6 +296,37 @@ class MockRig:
 
     # -- time --------------------------------------------------------------------------------
 
+    def step_to(self, t: float) -> None:
+        """Thread-free lockstep: handle the serial traffic, advance to ``t``, settle the replies.
+
+        The same result as ``pump(replies=False)``, ``advance_to(t)``, ``pump()``, bit for bit,
+        in less wall time: the encoder requests written before the call are answered as at the
+        present time (:meth:`Amt21Sim.latch`), but read after the plant has been integrated, so
+        that their trip through the pty (the kernel's tty worker) overlaps the integration
+        instead of being waited for. The ESC's requests are handled first, as in ``pump``.
+
+        Raises:
+            SettleTimeoutError: A serial port did not settle in time.
+        """
+        if self._state != "started":
+            return
+        limit = self.params.settle_timeout_s
+        t0 = time.perf_counter()
+        self.vesc.pump(self._ports.get("vesc"), limit, strict=True, replies=False)
+        self.time_settle_s += time.perf_counter() - t0
+        self._advance(t, self._pump_latched_encoders)
+        self.pump()
+
+    def _pump_latched_encoders(self) -> None:
+        t0 = time.perf_counter()
+        enc = self.encoders
+        try:
+            enc.pump(self._ports.get("encoder"), self.params.settle_timeout_s, strict=True,
+                     replies=False)
+        finally:
+            enc.release()
+        self.time_settle_s += time.perf_counter() - t0
+
     def advance_to(self, t: float) -> None:
         """Advance the plant and the simulators to time ``t`` [s] (no-op if ``t`` is not later).
 
@@ -306,12 +337,18 @@ class MockRig:
             return
         if self.clock is not None and self.clock.virtual and self._ports:
             self.settle()
+        self._advance(t, None)
+
+    def _advance(self, t: float, after_plant: Callable[[], None] | None) -> None:
+        """The plant's sub-steps, then ``after_plant`` (latched before them), faults, devices."""
         disconnect: list[PtySim] = []
         with self.lock:
             plant = self.plant
             dt = t - plant.t
             if dt <= 0:
                 return
+            if after_plant is not None:
+                self.encoders.latch()
             w0 = time.perf_counter()
             n = max(1, math.ceil(dt / self._h_max - 1e-9))
             h = dt / n
@@ -321,6 +358,10 @@ class MockRig:
                 step(h, od.motor_current(h), ve.rotor_current(h))
             plant.t = t
             w1 = time.perf_counter()
+            self.time_plant_s += w1 - w0
+            if after_plant is not None:
+                after_plant()
+                w1 = time.perf_counter()
             for spec, edge in self.schedule.due(t):
                 self._fault_log.append((t, spec, edge))
                 sim = self._apply_fault(spec, edge)
@@ -330,9 +371,7 @@ class MockRig:
             ve.after_advance(t, dt)
             self.encoders.after_advance(t)
             self.ticks += 1
-            w2 = time.perf_counter()
-            self.time_plant_s += w1 - w0
-            self.time_devices_s += w2 - w1
+            self.time_devices_s += time.perf_counter() - w1
         for sim in disconnect:
             sim.disconnect()
 

@@ -190,6 +190,9 @@ class PtySim:
         """
         if self._closed or self.disconnected:
             return
+        if (port is not None and self.consumed == port.write_count
+                and (not replies or port.consumed_count == self.produced)):
+            return  # settled, and nothing to read (the usual case of a port polled rarely)
         deadline = time.monotonic() + timeout_s
         master = self._master
         while True:

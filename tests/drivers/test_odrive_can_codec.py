@@ -559,6 +559,19 @@ def test_wrong_message_is_a_protocol_error() -> None:
     ext = can.Message(arbitration_id=0x009, data=bytes(8), is_extended_id=True)
     with pytest.raises(ProtocolError, match="extended"):
         od.decode_message(ext)
+    # Each check of the decoders' one-line fast path also has its own message.
+    with pytest.raises(ProtocolError, match="extended"):
+        od.decode_encoder_estimates(ext)
+    rtr = can.Message(arbitration_id=0x009, data=bytes(8), is_extended_id=False,
+                      is_remote_frame=True)
+    with pytest.raises(ProtocolError, match="RTR"):
+        od.decode_encoder_estimates(rtr)
+    wide = can.Message(arbitration_id=0x809, data=bytes(8), is_extended_id=False)
+    with pytest.raises(ProtocolError, match="11-bit"):
+        od.decode_encoder_estimates(wide)
+    assert od.decode_encoder_estimates(
+        can.Message(arbitration_id=0x7E9, data=bytes(8), is_extended_id=False)
+    ) == od.EncoderEstimates(0.0, 0.0)  # node 63
 
 
 @FUZZ

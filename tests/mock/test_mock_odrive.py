@@ -245,3 +245,26 @@ def test_arm_delay_and_idle(make_rig: Any) -> None:
     assert rig.odrive.axis_state == ARMED
     bus.send(frame(0, 0x07, struct.pack("<I", 1) + bytes(4)))
     assert rig.odrive.axis_state == oc.AxisState.IDLE
+
+
+def test_hot_cyclic_messages_match_the_codec_and_saturate_to_inf(make_rig: Any) -> None:
+    """The simulator packs its four float pairs itself: the codec's bytes, ±inf past float32."""
+    rig = rig_with(make_rig)
+    sim = rig.odrive
+    codec = {
+        oc.Cmd.GET_ENCODER_ESTIMATES: lambda a, b: oc.encode_encoder_estimates(
+            0, oc.EncoderEstimates(a, b)),
+        oc.Cmd.GET_TORQUES: lambda a, b: oc.encode_torques(0, oc.Torques(a, b)),
+        oc.Cmd.GET_IQ: lambda a, b: oc.encode_iq(0, oc.Iq(a, b)),
+        oc.Cmd.GET_BUS_VOLTAGE_CURRENT: lambda a, b: oc.encode_bus_voltage_current(
+            0, oc.BusVoltageCurrent(a, b)),
+    }
+    for cmd, encode in codec.items():
+        mine, theirs = sim._f32_pair(int(cmd), 1.25, -3.1e-3), encode(1.25, -3.1e-3)
+        assert bytes(mine.data) == bytes(theirs.data)
+        assert (mine.arbitration_id, mine.dlc, mine.is_extended_id) == \
+            (theirs.arbitration_id, theirs.dlc, theirs.is_extended_id)
+        with pytest.raises(ValueError):
+            encode(1e39, 0.0)  # the host-side codec refuses; the device saturates
+        assert struct.unpack("<ff", sim._f32_pair(int(cmd), 1e39, -1e40).data) == \
+            (math.inf, -math.inf)

@@ -277,3 +277,61 @@ def test_pump_reads_only_when_a_request_is_outstanding(monkeypatch: pytest.Monke
             with pytest.raises(SettleTimeoutError, match="driver wrote"):
                 rig.pump(0.01, strict=True)  # lockstep: waits for it, then says so
             assert reads
+
+
+def _readings_thread_free(seed: int, hook: str, ticks: int = 150) -> list[object]:
+    """Drive a thread-free rig as the lockstep backend does, with one of the two hook forms."""
+    p = MockRigParams(plant=PlantParams(initial=InitialState(omega_rad_s=300.0, gamma_rad=0.5,
+                                                             gamma_dot_rad_s=3.0)))
+    clock = LockstepClock()
+    rig = MockRig(p, seed=seed, serial_threads=False, faults=["encoder-checkbit@0.1*2"]).start()
+    if hook == "step_to":
+        clock.add_hook(rig.step_to)
+    else:
+        def advance(t: float) -> None:
+            rig.pump(replies=False)
+            rig.advance_to(t)
+            rig.pump()
+
+        clock.add_hook(advance)
+    out: list[object] = []
+    vesc = vu.VescUart(rig.open_port("vesc", baudrate=115200, timeout=0), pole_pairs=7,
+                       time_fn=clock.now)
+    enc = am.Amt21Bus(rig.open_port("encoder", baudrate=2_000_000), time_fn=clock.now,
+                      timeout_s=1e-4)
+    try:
+        vesc.send_speed_rad_s(300.0)
+        for k in range(ticks):
+            clock.sleep_until((k + 1) * 0.002)
+            if k:
+                try:
+                    out.append(enc.receive_position().count)
+                except ProtocolError as err:
+                    out.append(str(err))
+            enc.send_position_request()
+            if k % 10 == 0:
+                if vesc.awaiting_reply:
+                    vesc.poll()
+                    values = vesc.latest_values()
+                    out.append(None if values is None else values.value)
+                vesc.request_values()
+        truth = rig.truth()
+        out.append((truth.gamma, truth.gamma_dot, truth.Omega))
+    finally:
+        vesc.close()
+        enc.close()
+        rig.close()
+    return out
+
+
+def test_step_to_gives_what_pump_advance_pump_gives() -> None:
+    """MockRig.step_to answers the encoder after integrating, from the state latched before:
+    every reading (and the check-bit fault's) is the same as handling the requests first."""
+    a = _readings_thread_free(5, "step_to")
+    b = _readings_thread_free(5, "pump-advance-pump")
+    assert a == b
+    assert sum(isinstance(x, str) and "check-bit" in x for x in a) == 2
+    counts = [x for x in a if isinstance(x, int)]
+    # The gimbal turns at 3 rad/s (16 counts per tick): a reading from the state after the
+    # integration instead of before would differ from these.
+    assert len(set(counts)) > 100
