@@ -274,7 +274,9 @@ def run_one(req: RunRequest, controller: str, echo: Echo,
     rate = rig.loop.rate_hz
     capacity = int((req.duration_s + 180.0) * rate)
     ring = TelemetryRing(COLUMNS, capacity)
-    traffic = TrafficLog(run_dir, clock, pace_ring=None if req.lockstep else ring)
+    # Lockstep: a thread writes the traffic logs. Real time: the writer's child process does
+    # (a thread here formatting ASC lines competed with the loop for the interpreter).
+    traffic = TrafficLog(run_dir, clock, files=req.lockstep)
     meta = {
         "experiment": exp.name, "controller": controller, "rate_hz": rate,
         "gimbal_axes": [[0.0, 0.0, 1.0]], "spin_axes0": [[1.0, 0.0, 0.0]],
@@ -286,7 +288,7 @@ def run_one(req: RunRequest, controller: str, echo: Echo,
     writer_kind = "thread" if req.lockstep else "process"
     writer: TelemetryWriter | ProcessTelemetryWriter = (
         TelemetryWriter(ring, run_dir, meta=meta, live=live) if req.lockstep
-        else ProcessTelemetryWriter(ring, run_dir, meta=meta, live=live))
+        else ProcessTelemetryWriter(ring, run_dir, meta=meta, live=live, traffic=traffic))
     writer.start()
     backend = make_backend(req.backend, rig, clock, traffic, seed=req.seed, faults=req.faults,
                            lockstep=req.lockstep)

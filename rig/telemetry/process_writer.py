@@ -11,7 +11,11 @@ the interface of :class:`~rig.telemetry.writer.TelemetryWriter` (``start``, ``ch
   (:class:`~rig.telemetry.pacer.TickPacer`) every ``flush_period_s`` and writes the rows, raw
   float64, to a pipe (the GIL is released while the bytes are written);
 - the child pushes them into its own ring; its writer thread does the rest (Arrow IPC stream,
-  ``recording.rrd``, the live viewer, ``events.jsonl``; ``telemetry.parquet`` on close).
+  ``recording.rrd``, the live viewer, ``events.jsonl``; ``telemetry.parquet`` on close);
+- given the run's :class:`~rig.hal.traffic.TrafficLog` (``traffic=``), the forwarding thread
+  also takes its records and the child writes ``can.asc`` and ``serial.log``: formatting ASC
+  lines is the heaviest Python work of a run after the telemetry, and in a thread of this
+  process it held the interpreter when the loop's clock wanted it (ticks 1-2 ms late).
 
 What happens when something goes wrong:
 
@@ -27,7 +31,8 @@ What happens when something goes wrong:
   runner stops the rig and then closes the writer, which ends the child.
 
 Frames on the pipe (parent to child): a ``<BxxxI`` header (kind, payload length) and the
-payload; ``CONFIG`` (JSON, first), ``ROWS`` (float64, row-major), ``EVENT`` (JSON), ``CLOSE``.
+payload; ``CONFIG`` (JSON, first), ``ROWS`` (float64, row-major), ``EVENT`` (JSON),
+``TRAFFIC`` (pickled CAN and serial records), ``CLOSE``.
 The child answers with JSON lines: ``ready``, ``error`` (at most once), ``closed`` (with the
 writer's statistics).
 """
@@ -39,6 +44,7 @@ import contextlib
 import fcntl
 import json
 import os
+import pickle
 import signal
 import struct
 import subprocess
@@ -53,6 +59,7 @@ from typing import Any
 
 import numpy as np
 
+from rig.hal.traffic import CanRecord, SerialRecord, TrafficFiles, TrafficLog
 from rig.telemetry.errors import TelemetryError, TelemetryWriterError
 from rig.telemetry.files import ARROWS_NAME, EVENTS_NAME, PARQUET_NAME, RRD_NAME
 from rig.telemetry.ipc import _json_default
@@ -62,11 +69,14 @@ from rig.telemetry.writer import WriterFrontEnd, WriterStats, write_parquet
 
 #: The child's standard error (tracebacks of a crash), removed when it stayed empty.
 LOG_NAME = "telemetry-writer.log"
+#: Where the traffic not forwarded to a child that stopped is written, beside its own files.
+TRAFFIC_LEFT_CAN = "can-after-writer-stopped.asc"
+TRAFFIC_LEFT_SERIAL = "serial-after-writer-stopped.log"
 #: The child's niceness: it yields the CPU to the loop's process.
 WRITER_NICE = 10
 
 _HEADER = struct.Struct("<BxxxI")
-CONFIG, ROWS, EVENT, CLOSE = 1, 2, 3, 4
+CONFIG, ROWS, EVENT, CLOSE, TRAFFIC = 1, 2, 3, 4, 5
 _F_SETPIPE_SZ = 1031  # Linux: fcntl.F_SETPIPE_SZ (named only from Python 3.10 on some builds)
 _PIPE_BYTES = 1 << 20
 
@@ -90,6 +100,8 @@ class ProcessTelemetryWriter(WriterFrontEnd):
         fsync_period_s: ``fsync`` the IPC stream at most this often (None: never).
         geometry_rate_hz: Rate of the 3D scene in rerun.
         start_timeout_s: Longest wait for the child to open the files.
+        traffic: The run's traffic log, made with ``files=False``: the child writes its files
+            (``can.asc``, ``serial.log``) from the records forwarded with the rows.
 
     Raises:
         ValueError: ``flush_period_s`` is out of range.
@@ -108,6 +120,7 @@ class ProcessTelemetryWriter(WriterFrontEnd):
         fsync_period_s: float | None = 1.0,
         geometry_rate_hz: float = 50.0,
         start_timeout_s: float = 60.0,
+        traffic: TrafficLog | None = None,
     ) -> None:
         if not 0.005 <= flush_period_s <= 1.0:
             raise ValueError(f"flush_period_s={flush_period_s} outside [0.005, 1] s")
@@ -134,7 +147,10 @@ class ProcessTelemetryWriter(WriterFrontEnd):
             "geometry_rate_hz": geometry_rate_hz,
             "live_url": None if live is None else live.url,
             "live_options": None if live is None else asdict(live.options),
+            "traffic": traffic is not None,
         }
+        self.traffic = traffic
+        self._traffic_unsent: list[tuple[list[CanRecord], list[SerialRecord]]] = []
         self._start_timeout_s = start_timeout_s
         self._stats = WriterStats(files=dict(self.paths))
         self._pacer = TickPacer(ring)
@@ -251,6 +267,8 @@ class ProcessTelemetryWriter(WriterFrontEnd):
         else:
             self._take_stats(done.get("stats") or {})
             problem = done.get("error")
+        if self._traffic_unsent or (self.traffic is not None and self.traffic.pending):
+            problem = self._write_traffic_left(problem)
         self._remove_empty_log()
         if self._error is not None and not self._error_reported:
             self._error_reported = True
@@ -276,7 +294,9 @@ class ProcessTelemetryWriter(WriterFrontEnd):
                 self._forward()
                 self._poll_child()
                 self._stop.wait(self.flush_period_s)
-            while self.ring.pending_rows or self._events:  # the producer has stopped by now
+            # The producer has stopped by now.
+            while self.ring.pending_rows or self._events or (
+                    self.traffic is not None and self.traffic.pending):
                 self._forward()
         except OSError as err:  # the pipe broke: the child is gone
             self._error = TelemetryWriterError(self._child_gone(f"pipe closed ({err})"))
@@ -291,6 +311,14 @@ class ProcessTelemetryWriter(WriterFrontEnd):
         while self._events:
             t_s, level, text = self._events.popleft()
             self._send(EVENT, json.dumps([t_s, level, text]).encode())
+        traffic = self.traffic
+        if traffic is not None and traffic.pending:
+            records = traffic.take()
+            try:
+                self._send(TRAFFIC, pickle.dumps(records, protocol=pickle.HIGHEST_PROTOCOL))
+            except OSError:
+                self._traffic_unsent.append(records)  # written beside by close()
+                raise
 
     def _poll_child(self) -> None:
         results = self._results
@@ -309,6 +337,25 @@ class ProcessTelemetryWriter(WriterFrontEnd):
             view = view[n:]
 
     # --- helpers --------------------------------------------------------------------------
+
+    def _write_traffic_left(self, problem: str | None) -> str:
+        """The child is gone with traffic records not forwarded: write them here, beside."""
+        names = (TRAFFIC_LEFT_CAN, TRAFFIC_LEFT_SERIAL)
+        batches = self._traffic_unsent
+        if self.traffic is not None:
+            batches.append(self.traffic.take())
+        try:
+            files = TrafficFiles(self.run_dir, *names)
+            try:
+                for can_records, serial_records in batches:
+                    files.write(can_records, serial_records)
+            finally:
+                files.close()
+            batches.clear()
+            note = f"the traffic after the writer process stopped is in {' and '.join(names)}"
+        except (OSError, ValueError) as err:
+            note = f"the traffic after the writer process stopped is lost ({err})"
+        return note if problem is None else f"{problem}; {note}"
 
     def _child_gone(self, what: str) -> str:
         code = None if self._proc is None else self._proc.poll()
@@ -450,9 +497,18 @@ def _child(data_fd: int, res_fd: int) -> int:
         fsync_period_s=cfg["fsync_period_s"], geometry_rate_hz=cfg["geometry_rate_hz"],
         pace=False,
     )
+    traffic: TrafficFiles | None = None
     try:
         writer.start()
+        if cfg.get("traffic"):
+            try:
+                traffic = TrafficFiles(Path(cfg["run_dir"]))
+            except OSError as err:
+                raise TelemetryWriterError(
+                    f"{cfg['run_dir']}: cannot open the traffic logs: {err}") from err
     except TelemetryWriterError as err:
+        with contextlib.suppress(Exception):
+            writer.close()
         say(kind="error", text=str(err))
         return 1
     say(kind="ready")
@@ -478,6 +534,12 @@ def _child(data_fd: int, res_fd: int) -> int:
         elif kind == EVENT:
             t_s, level, text = json.loads(body)
             writer.event(t_s, text, level)
+        elif kind == TRAFFIC and traffic is not None and not failed:
+            try:
+                traffic.write(*pickle.loads(body))  # noqa: S301 - our own parent's records
+            except (OSError, ValueError) as err:
+                failed = True
+                say(kind="error", text=f"traffic logs: {type(err).__name__}: {err}")
         if not failed:
             try:
                 writer.check()
@@ -487,11 +549,16 @@ def _child(data_fd: int, res_fd: int) -> int:
                 say(kind="error", text=str(err) if cause is None else
                     f"{type(cause).__name__}: {cause}")
     error: str | None = None
+    if traffic is not None:
+        try:
+            traffic.close()
+        except (OSError, ValueError) as err:
+            error = f"traffic logs not finished: {type(err).__name__}: {err}"
     try:
         stats = writer.close()
     except TelemetryWriterError as err:
         stats = writer.stats
-        error = str(err)
+        error = str(err) if error is None else f"{error}; {err}"
     if live is not None:
         with contextlib.suppress(Exception):
             live.close()

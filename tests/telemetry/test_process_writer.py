@@ -11,10 +11,13 @@ import textwrap
 import time
 from pathlib import Path
 
+import can
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
+from rig.clock import LockstepClock
+from rig.hal.traffic import TrafficLog
 from rig.telemetry.errors import TelemetryWriterError
 from rig.telemetry.process_writer import LOG_NAME, WRITER_NICE, ProcessTelemetryWriter
 from rig.telemetry.ring import TelemetryRing
@@ -168,3 +171,53 @@ def test_flush_period_is_checked(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="flush_period_s"):
         ProcessTelemetryWriter(TelemetryRing(COLUMNS_N1, 10), tmp_path, meta=META_N1,
                                flush_period_s=2.0)
+
+
+def _traffic(run: Path, n: int) -> TrafficLog:
+    clock = LockstepClock()
+    log = TrafficLog(run, clock, files=False)
+    can_tap, ser_tap = log.can_tap(), log.serial_tap("esc")
+    for k in range(n):
+        clock.sleep_until((k + 1) * 0.002)
+        can_tap("rx", can.Message(arbitration_id=0x009, data=bytes([k % 256] * 8),
+                                  is_extended_id=False))
+        ser_tap("tx", bytes([2, 1, k % 256]))
+    return log
+
+
+def test_the_child_writes_the_traffic_logs(tmp_path: Path) -> None:
+    run = tmp_path / "run"
+    ring = TelemetryRing(COLUMNS_N1, 100)
+    traffic = _traffic(run, 300)
+    with ProcessTelemetryWriter(ring, run, meta=META_N1, flush_period_s=0.01,
+                                traffic=traffic) as w:
+        _wait(lambda: not traffic.pending)  # forwarded during the run
+        for k in range(300, 310):  # and the last records at close
+            traffic.serial_tap("encoder")("rx", bytes([k % 256]))
+    assert w.stats.rows_written == 0
+    frames = list(can.ASCReader(str(run / "can.asc")))
+    assert [f.data[0] for f in frames] == [k % 256 for k in range(300)]
+    assert all(f.is_rx for f in frames)
+    lines = (run / "serial.log").read_text().splitlines()
+    assert len(lines) == 1 + 310 and lines[1] == "0.002000 esc tx 02 01 00"
+    assert lines[-1].endswith("encoder rx 35")
+
+
+def test_traffic_not_forwarded_to_a_dead_child_is_written_beside(tmp_path: Path) -> None:
+    from rig.telemetry.process_writer import TRAFFIC_LEFT_CAN, TRAFFIC_LEFT_SERIAL
+
+    run = tmp_path / "run"
+    ring = TelemetryRing(COLUMNS_N1, 100)
+    traffic = _traffic(run, 10)
+    w = ProcessTelemetryWriter(ring, run, meta=META_N1, flush_period_s=0.01, traffic=traffic)
+    w.start()
+    _wait(lambda: (run / "serial.log").read_text().count("\n") == 1 + 10)
+    assert w.pid is not None
+    os.kill(w.pid, signal.SIGKILL)
+    time.sleep(0.2)
+    traffic.serial_tap("esc")("tx", b"\x02\x01\x04")  # the safe stop's traffic, say
+    with pytest.raises(TelemetryWriterError, match=TRAFFIC_LEFT_SERIAL):
+        w.close()
+    assert (run / TRAFFIC_LEFT_SERIAL).read_text().splitlines()[1].endswith("esc tx 02 01 04")
+    assert (run / TRAFFIC_LEFT_CAN).exists()
+    assert len((run / "serial.log").read_text().splitlines()) == 1 + 10  # the child's part
