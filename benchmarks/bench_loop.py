@@ -47,7 +47,7 @@ PRIORITY: int | None = None
 
 def floor(rate: float, seconds: float, spin_s: float, priority: int) -> dict[str, float]:
     """The loop with an empty tick: what the machine alone does to lateness and overruns."""
-    clock = RealtimeClock(spin_s=spin_s)
+    clock = RealtimeClock.for_loop(rate, spin_s=spin_s)
     loop = FixedRateLoop(clock, rate, stats_capacity=int(rate * seconds) + 10)
     with realtime_section(priority, None, enabled=True):
         loop.run(lambda k, d, t: True, max_ticks=int(rate * seconds))
@@ -100,7 +100,7 @@ def _one_rate(rate: float, seconds: float) -> dict[str, float]:
     data["mock"]["plant"] = dict(data["mock"].get("plant") or {})
     data["mock"]["plant"]["initial"] = {"gamma_rad": 3.0, "omega_rad_s": 419.0}
     rig = type(rig).model_validate(data)
-    clock = RealtimeClock(spin_s=rig.loop.spin_s)
+    clock = RealtimeClock.for_loop(rate, spin_s=rig.loop.spin_s)
     backend = MockBackend(rig, clock, None, seed=0, lockstep=False)
     backend.open()
     backend.configure()

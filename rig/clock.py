@@ -42,6 +42,17 @@ class Clock(ABC):
         """Return at (or as soon as possible after) ``deadline_s``."""
 
 
+def hook_lead_for(rate_hz: float) -> float:
+    """How long before each deadline the advance hooks run at ``rate_hz``.
+
+    0.8 ms, but at most half the period: the hooks handle the serial requests the previous tick
+    wrote (they need time to cross the kernel's pty worker) and the replies must be readable by
+    the deadline, so at high rates the hook sits in the middle of the period. With 0.8 ms at
+    2 kHz it ran right after the previous tick, before its requests had arrived.
+    """
+    return min(8e-4, 0.5 / rate_hz)
+
+
 class RealtimeClock(Clock):
     """Wall-clock time with a hybrid sleep-then-spin wait.
 
@@ -61,6 +72,11 @@ class RealtimeClock(Clock):
         self.spin_s = spin_s
         self.hook_lead_s = hook_lead_s
         self._t0 = time.perf_counter()
+
+    @classmethod
+    def for_loop(cls, rate_hz: float, spin_s: float = 3e-4) -> RealtimeClock:
+        """A clock for a loop at ``rate_hz``: the hooks run ``hook_lead_for(rate_hz)`` ahead."""
+        return cls(spin_s=spin_s, hook_lead_s=hook_lead_for(rate_hz))
 
     def now(self) -> float:
         """Return seconds since the clock was made."""

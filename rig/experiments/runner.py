@@ -242,7 +242,8 @@ def run_one(req: RunRequest, controller: str, echo: Echo,
     stamp = utc_stamp()
     run_dir = make_run_dir(req.out, exp.name, controller, stamp)
     started = dt.datetime.now(dt.UTC)
-    clock: Clock = LockstepClock() if req.lockstep else RealtimeClock(spin_s=rig.loop.spin_s)
+    clock: Clock = (LockstepClock() if req.lockstep
+                    else RealtimeClock.for_loop(rig.loop.rate_hz, spin_s=rig.loop.spin_s))
     stop = stop or _StopFlag()
     law = LawAdapter(controller, rig, exp)
     manifest: dict[str, Any] = {

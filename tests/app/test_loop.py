@@ -21,3 +21,14 @@ def test_lockstep_section_asks_for_nothing():
     with realtime_section(50, 0, enabled=False) as grant:
         pass
     assert not any("SCHED_FIFO" in n or "pinned" in n for n in grant.notes)
+
+
+def test_hooks_run_at_most_half_a_period_ahead():
+    """0.8 ms ahead at 500 Hz; at 2 kHz in the middle of the period (after the previous tick's
+    requests have had time to cross the ptys), not right after the previous tick."""
+    from rig.clock import RealtimeClock, hook_lead_for
+
+    assert hook_lead_for(500.0) == 8e-4
+    assert hook_lead_for(2000.0) == 2.5e-4
+    clock = RealtimeClock.for_loop(4000.0, spin_s=1e-4)
+    assert clock.hook_lead_s == 1.25e-4 and clock.spin_s == 1e-4
