@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import time
 from typing import Any
 
@@ -335,3 +336,37 @@ def test_step_to_gives_what_pump_advance_pump_gives() -> None:
     # The gimbal turns at 3 rad/s (16 counts per tick): a reading from the state after the
     # integration instead of before would differ from these.
     assert len(set(counts)) > 100
+
+
+def _closed_loop_truth(substeps: int, seconds: float = 3.0) -> np.ndarray:
+    """The rig's plant with both drives' own controllers in the loop (ODrive torque mode with
+    a varying set point, the VESC's speed loop spinning the rotor up), sampled every tick."""
+    p = MockRigParams(substeps=substeps,
+                      plant=PlantParams(initial=InitialState(gamma_rad=0.5, omega_rad_s=0.0)))
+    out = []
+    with MockRig(p, seed=0, serial_threads=False) as rig:
+        od, ve = rig.odrive, rig.vesc
+        od.axis_state = oc.AxisState.CLOSED_LOOP_CONTROL
+        ve.mode, ve.target_erpm = "rpm", 419.0 * ve._erpm_per_rad_s
+        for k in range(round(seconds / 0.002)):
+            t = (k + 1) * 0.002
+            od._last_feed = ve.last_reset_s = t  # the set points keep coming
+            od.input_torque_nm = 0.05 * math.sin(7.0 * t) + (0.03 if (k // 100) % 2 else -0.03)
+            rig.advance_to(t)
+            tr = rig.truth()
+            out.append((tr.gamma, tr.gamma_dot, tr.Omega))
+    return np.array(out)
+
+
+def test_the_default_sub_steps_are_as_good_as_fine_ones() -> None:
+    """The default sub-step count (4 per 2 ms tick) stays within a tenth of an encoder count
+    (14 bits) of 32 sub-steps, with the drives' own control loops running at the sub-step
+    rate, over a spin-up and a torque profile with steps. (Measured: 0.011 counts; 2 sub-steps
+    give 0.57 counts, 1 gives 4.3, after 3 s.)"""
+    assert MockRigParams().substeps == 4
+    coarse, fine = _closed_loop_truth(4), _closed_loop_truth(32)
+    count = 2 * math.pi / 2**14
+    assert np.max(np.abs(coarse[:, 0] - fine[:, 0])) < 0.1 * count
+    assert np.max(np.abs(coarse[:, 1] - fine[:, 1])) < 0.01  # rad/s
+    assert fine[-1, 2] > 200.0  # the rotor is spinning up (256 rad/s after 3 s)
+    assert np.max(np.abs(coarse[:, 2] - fine[:, 2])) < 0.01 * fine[-1, 2]
