@@ -37,7 +37,7 @@ import math
 import threading
 import time
 import uuid
-from collections.abc import Callable, Iterable
+from collections.abc import Iterable
 from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
@@ -314,7 +314,7 @@ class MockRig:
         t0 = time.perf_counter()
         self.vesc.pump(self._ports.get("vesc"), limit, strict=True, replies=False)
         self.time_settle_s += time.perf_counter() - t0
-        self._advance(t, self._pump_latched_encoders)
+        self._advance(t, latched_encoders=True)
         self.pump()
 
     def _pump_latched_encoders(self) -> None:
@@ -337,17 +337,21 @@ class MockRig:
             return
         if self.clock is not None and self.clock.virtual and self._ports:
             self.settle()
-        self._advance(t, None)
+        self._advance(t)
 
-    def _advance(self, t: float, after_plant: Callable[[], None] | None) -> None:
-        """The plant's sub-steps, then ``after_plant`` (latched before them), faults, devices."""
+    def _advance(self, t: float, *, latched_encoders: bool = False) -> None:
+        """The plant's sub-steps, then the faults and the devices' time-driven work.
+
+        With ``latched_encoders`` the encoder requests are handled between the sub-steps and the
+        faults, from the state latched before the sub-steps (:meth:`step_to`).
+        """
         disconnect: list[PtySim] = []
         with self.lock:
             plant = self.plant
             dt = t - plant.t
             if dt <= 0:
                 return
-            if after_plant is not None:
+            if latched_encoders:
                 self.encoders.latch()
             w0 = time.perf_counter()
             n = max(1, math.ceil(dt / self._h_max - 1e-9))
@@ -359,8 +363,8 @@ class MockRig:
             plant.t = t
             w1 = time.perf_counter()
             self.time_plant_s += w1 - w0
-            if after_plant is not None:
-                after_plant()
+            if latched_encoders:
+                self._pump_latched_encoders()
                 w1 = time.perf_counter()
             for spec, edge in self.schedule.due(t):
                 self._fault_log.append((t, spec, edge))
