@@ -60,26 +60,18 @@ class TrafficFiles:
         self._serial_file.flush()
         self._closed = False
 
-    def write(self, can_records: Iterable[CanRecord], serial_records: Iterable[SerialRecord],
-              checkpoint: Callable[[], None] | None = None, every: int = 16) -> None:
-        """Append the records and flush; ``checkpoint`` is called every ``every`` records."""
-        n = 0
+    def write(self, can_records: Iterable[CanRecord],
+              serial_records: Iterable[SerialRecord]) -> None:
+        """Append the records to the files and flush them."""
         on_message = self._asc.on_message_received
         for t, direction, aid, ext, rtr, err, dlc, data, channel in can_records:
-            n += 1
-            if checkpoint is not None and n % every == 0:
-                checkpoint()
             on_message(can.Message(
                 timestamp=t, arbitration_id=aid, is_extended_id=ext, is_remote_frame=rtr,
                 is_error_frame=err, dlc=dlc, data=data, is_rx=direction == "rx",
                 channel=channel,
             ))
-        lines = []
-        for t, port, direction, data in serial_records:
-            n += 1
-            if checkpoint is not None and n % every == 0:
-                checkpoint()
-            lines.append(f"{t:.6f} {port} {direction} {data.hex(' ')}\n")
+        lines = [f"{t:.6f} {port} {direction} {data.hex(' ')}\n"
+                 for t, port, direction, data in serial_records]
         if lines:
             self._serial_file.writelines(lines)
             self._serial_file.flush()

@@ -58,7 +58,7 @@ def test_without_files_the_records_are_taken_and_written_elsewhere(tmp_path: Pat
     _feed(log, clock, 0)
     assert not log.pending and log.take() == ([], [])
     files = TrafficFiles(tmp_path)
-    files.write(*first, checkpoint=lambda: None, every=4)
+    files.write(*first)
     files.close()
     files.close()  # idempotent
     log.close()
