@@ -208,8 +208,8 @@ CLOSED_LOOP = int(oc.AxisState.CLOSED_LOOP_CONTROL)
 TORQUE_CONTROL = int(oc.ControlMode.TORQUE_CONTROL)
 VELOCITY_CONTROL = int(oc.ControlMode.VELOCITY_CONTROL)
 
-_VEL_GAINS = struct.Struct("<ff")
 _F32X2 = struct.Struct("<ff")
+_VEL_GAINS = _F32X2
 _F32 = struct.Struct("<f")
 _SET_INPUT_TORQUE = int(oc.Cmd.SET_INPUT_TORQUE)
 _F32_MAX = 3.4028234663852886e38
