@@ -33,7 +33,8 @@ What happens when something goes wrong:
 Frames on the pipe (parent to child): a ``<BxxxI`` header (kind, payload length) and the
 payload; ``CONFIG`` (JSON, first), ``ROWS`` (float64, row-major), ``EVENT`` (JSON),
 ``TRAFFIC`` (pickled CAN and serial records), ``CLOSE``.
-The child answers with JSON lines: ``ready``, ``error`` (at most once), ``closed`` (with the
+The child answers with JSON lines: ``ready``, ``error`` (at most once for the telemetry and
+once for the traffic logs: a failure of one does not stop the other), ``closed`` (with the
 writer's statistics).
 """
 
@@ -325,7 +326,7 @@ class ProcessTelemetryWriter(WriterFrontEnd):
         if results is None or self._error is not None:
             return
         for msg in results.poll():
-            if msg.get("kind") == "error":
+            if msg.get("kind") == "error" and self._error is None:  # the first one counts
                 self._error = TelemetryWriterError(str(msg.get("text")))
         if self._error is None and self._proc is not None and self._proc.poll() is not None:
             self._error = TelemetryWriterError(self._child_gone("ended during the run"))
@@ -512,7 +513,7 @@ def _child(data_fd: int, res_fd: int) -> int:
         say(kind="error", text=str(err))
         return 1
     say(kind="ready")
-    failed = False
+    failed = traffic_failed = False
     while True:
         head = _read_exact(data_fd, _HEADER.size)
         if head is None:
@@ -534,11 +535,13 @@ def _child(data_fd: int, res_fd: int) -> int:
         elif kind == EVENT:
             t_s, level, text = json.loads(body)
             writer.event(t_s, text, level)
-        elif kind == TRAFFIC and traffic is not None and not failed:
+        elif kind == TRAFFIC and traffic is not None and not traffic_failed:
             try:
                 traffic.write(*pickle.loads(body))  # noqa: S301 - our own parent's records
-            except (OSError, ValueError) as err:
-                failed = True
+            except Exception as err:  # noqa: BLE001 - reported; the telemetry goes on
+                # The traffic logs stop here, the telemetry does not: the run's safe stop is
+                # still recorded. (The parent's check() raises this and the runner stops.)
+                traffic_failed = True
                 say(kind="error", text=f"traffic logs: {type(err).__name__}: {err}")
         if not failed:
             try:
@@ -552,7 +555,7 @@ def _child(data_fd: int, res_fd: int) -> int:
     if traffic is not None:
         try:
             traffic.close()
-        except (OSError, ValueError) as err:
+        except Exception as err:  # noqa: BLE001 - reported with the statistics
             error = f"traffic logs not finished: {type(err).__name__}: {err}"
     try:
         stats = writer.close()

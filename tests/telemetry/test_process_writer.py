@@ -221,3 +221,35 @@ def test_traffic_not_forwarded_to_a_dead_child_is_written_beside(tmp_path: Path)
     assert (run / TRAFFIC_LEFT_SERIAL).read_text().splitlines()[1].endswith("esc tx 02 01 04")
     assert (run / TRAFFIC_LEFT_CAN).exists()
     assert len((run / "serial.log").read_text().splitlines()) == 1 + 10  # the child's part
+
+
+def test_a_traffic_log_failure_is_reported_and_the_telemetry_goes_on(tmp_path: Path) -> None:
+    """A record the child cannot write stops the traffic logs, not the telemetry: every row,
+    the safe stop's included, still reaches the table."""
+    run = tmp_path / "run"
+    n = 400
+    rows = synthetic_rows(n)
+    ring = TelemetryRing(COLUMNS_N1, 2 * n)
+    traffic = _traffic(run, 5)
+    w = ProcessTelemetryWriter(ring, run, meta=META_N1, flush_period_s=0.01, traffic=traffic)
+    w.start()
+    for r in rows[:100]:
+        ring.push(r)
+    traffic._serial.append((1.0, "esc", "tx", None))  # type: ignore[arg-type]  # not bytes
+
+    def reported() -> bool:
+        try:
+            w.check()
+        except TelemetryWriterError as err:
+            assert "traffic logs" in str(err) and "AttributeError" in str(err)
+            return True
+        return False
+
+    _wait(reported)
+    for r in rows[100:]:  # the rows after the failure (a safe stop's, say)
+        ring.push(r)
+    w.close()  # the failure was reported by check(): close() does not raise it again
+    table = pq.read_table(run / "telemetry.parquet")
+    np.testing.assert_array_equal(np.column_stack([table.column(c).to_numpy()
+                                                   for c in COLUMNS_N1]), rows)
+    assert list(can.ASCReader(str(run / "can.asc")))  # the traffic logs are closed, readable
