@@ -75,8 +75,8 @@ class DriverBackend(Backend):
         clock: The run's clock; stamps every sample (lockstep runs are deterministic).
         traffic: Where raw traffic is logged, or None.
         encoder_timeout_s: Override of the wait for an encoder reply that is still arriving when
-            the tick reads it (the mock in lockstep uses a generous one: wall-clock time does not
-            matter there, and a reply is complete before the tick starts).
+            the tick reads it (the mock in lockstep uses 0.1 ms: there every reply is complete
+            before the tick starts).
     """
 
     kind = "hardware"
