@@ -26,8 +26,6 @@ import pstats
 import statistics
 import time
 
-import can
-
 from drivers.amt21 import Amt21Bus
 from drivers.odrive_can import AxisState, OdriveCan
 from drivers.vesc_uart import ValuesField, VescUart
@@ -54,7 +52,7 @@ def run(seconds: float, substeps: int, free: bool, threads: bool = True) -> dict
         rig = MockRig(params, seed=1, clock=None, serial_threads=False).start()
 
         clock.add_hook(rig.step_to)  # as the backend's lockstep hook
-    bus = can.Bus(interface="virtual", channel=rig.can_channel)
+    bus = rig.open_can_bus()  # python-can's virtual interface (rig.mock.odrive_sim.DriverBus)
     odrive = OdriveCan(bus, 0, time_fn=clock.now)
     vesc = VescUart(rig.open_port("vesc", baudrate=115200, timeout=0), pole_pairs=7,
                     time_fn=clock.now)

@@ -20,7 +20,6 @@ import math
 from collections.abc import Sequence
 from typing import Any
 
-import can
 import numpy as np
 
 from rig.clock import Clock
@@ -146,7 +145,7 @@ class MockBackend(DriverBackend):
 
         self.clock.add_hook(advance)
         p = self.profile
-        bus = can.Bus(interface="virtual", channel=mock.can_channel)
+        bus = mock.open_can_bus()
         esc = mock.open_port("vesc", baudrate=p.esc.baudrate, timeout=0)
         enc = mock.open_port("encoder", baudrate=p.encoder.baudrate, timeout=0)
         return Transports(bus=bus, esc_port=esc, encoder_port=enc)

@@ -8,7 +8,7 @@ connect to it::
 
     rig = MockRig(MockRigParams(), seed=1, clock=clock)
     rig.start()
-    bus = can.Bus(interface="virtual", channel=rig.can_channel)
+    bus = rig.open_can_bus()  # python-can's virtual interface, on the simulator's channel
     odrive = OdriveCan(bus, node_id=rig.params.odrive.node_id, time_fn=clock.now)
     vesc = VescUart(rig.open_port("vesc", baudrate=115200), pole_pairs=7, time_fn=clock.now)
     enc = Amt21Bus(rig.open_port("encoder", baudrate=2_000_000), time_fn=clock.now)
@@ -47,7 +47,7 @@ from rig.errors import ConfigError, HardwareError
 from rig.mock.amt21_sim import Amt21Sim, Amt21SimParams
 from rig.mock.faults import FaultEdge, FaultSchedule, FaultSpec, parse_faults
 from rig.mock.noise import child_generators
-from rig.mock.odrive_sim import OdriveSim, OdriveSimParams
+from rig.mock.odrive_sim import DriverBus, OdriveSim, OdriveSimParams
 from rig.mock.plant import OMEGA, Plant, PlantParams, Truth
 from rig.mock.serial_sim import CountingSerial, PtySim
 from rig.mock.vesc_sim import VescSim, VescSimParams
@@ -148,6 +148,8 @@ class MockRig:
         self.time_plant_s = 0.0
         self.time_devices_s = 0.0
         self.time_settle_s = 0.0
+        #: Set by the first :meth:`step_to`: the ports wait for the replies when read.
+        self._settle_on_read = False
 
     # -- lifecycle ---------------------------------------------------------------------------
 
@@ -246,6 +248,8 @@ class MockRig:
             raise ValueError("mock rig: settle() needs a CountingSerial port "
                              f"(got {type(port).__name__})")
         self._ports[name] = port
+        if self._settle_on_read:
+            port.settle_on_read(self._sim(name), self.params.settle_timeout_s)
 
     def open_port(self, name: PortName, **serial_kwargs: Any) -> CountingSerial:
         """Open the driver side of a simulator's pty as a :class:`CountingSerial` and register it.
@@ -257,6 +261,18 @@ class MockRig:
         port = CountingSerial(self._sim(name).path, **serial_kwargs)
         self.register_port(name, port)
         return port
+
+    def open_can_bus(self, **bus_kwargs: Any) -> DriverBus:
+        """Open a bus for the drivers on the simulator's virtual CAN channel.
+
+        A :class:`~rig.mock.odrive_sim.DriverBus`: python-can's ``virtual`` interface, whose
+        frames are copied more cheaply. ``can.Bus(interface="virtual", channel=rig.can_channel)``
+        works as well.
+
+        Args:
+            **bus_kwargs: Passed to :class:`~can.interfaces.virtual.VirtualBus`.
+        """
+        return DriverBus(channel=self.can_channel, **bus_kwargs)
 
     def settle(self, timeout_s: float | None = None) -> None:
         """Wait until the registered ports and their simulators agree on every byte.
@@ -297,16 +313,23 @@ class MockRig:
     # -- time --------------------------------------------------------------------------------
 
     def step_to(self, t: float) -> None:
-        """Thread-free lockstep: handle the serial traffic, advance to ``t``, settle the replies.
+        """Thread-free lockstep: handle the serial traffic and advance to ``t``.
 
         The same result as ``pump(replies=False)``, ``advance_to(t)``, ``pump()``, bit for bit,
-        in less wall time: the encoder requests written before the call are answered as at the
-        present time (:meth:`Amt21Sim.latch`), but read after the plant has been integrated, so
-        that their trip through the pty (the kernel's tty worker) overlaps the integration
-        instead of being waited for. The ESC's requests are handled first, as in ``pump``.
+        in less wall time:
+
+        * the encoder requests written before the call are answered as at the present time
+          (:meth:`Amt21Sim.latch`), but read after the plant has been integrated, so that their
+          trip through the pty (the kernel's tty worker) overlaps the integration instead of
+          being waited for (the ESC's requests are handled first, as in ``pump``);
+        * the call returns while the replies are still crossing the ptys: from the first call
+          on, the registered ports wait for them when the drivers look at their input
+          (:meth:`CountingSerial.settle_on_read`), so the trip overlaps whatever the caller does
+          first (the CAN poll of a tick).
 
         Raises:
-            SettleTimeoutError: A serial port did not settle in time.
+            SettleTimeoutError: A serial request did not arrive in time (here), or a reply
+                (from the port's ``in_waiting``, when the driver reads).
         """
         if self._state != "started":
             return
@@ -314,8 +337,11 @@ class MockRig:
         t0 = time.perf_counter()
         self.vesc.pump(self._ports.get("vesc"), limit, strict=True, replies=False)
         self.time_settle_s += time.perf_counter() - t0
+        if not self._settle_on_read:
+            self._settle_on_read = True
+            for name, port in self._ports.items():
+                port.settle_on_read(self._sim(name), limit)
         self._advance(t, latched_encoders=True)
-        self.pump()
 
     def _pump_latched_encoders(self) -> None:
         t0 = time.perf_counter()

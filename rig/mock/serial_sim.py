@@ -57,17 +57,79 @@ class CountingSerial(serial.Serial):  # type: ignore[misc]
         self.write_count = 0
         self.read_count = 0
         self.discarded_count = 0
+        #: The simulator whose replies this port waits for before it counts its input
+        #: (:meth:`settle_on_read`), and how many of its bytes are known to be readable.
+        self._settle_sim: PtySim | None = None
+        self._settle_timeout_s = 0.0
+        self._readable_upto = 0
         super().__init__(*args, **kwargs)
 
+    def settle_on_read(self, sim: PtySim | None, timeout_s: float = 1.0) -> None:
+        """Make every look at the input wait until all that ``sim`` produced is readable.
+
+        The thread-free lockstep mock (``MockRig.step_to``) answers the requests and returns
+        while the replies are still crossing the pty. From then on :attr:`in_waiting` first waits
+        (at most ``timeout_s``) until every byte the simulator produced has arrived, once per
+        batch of replies, and then counts the bytes instead of asking the kernel: a driver polling
+        the port sees each reply complete, as determinism needs. None turns this off.
+        """
+        self._settle_sim = sim
+        self._settle_timeout_s = timeout_s
+        self._readable_upto = -1
+
+    @property
+    def in_waiting(self) -> int:
+        """Bytes readable now (see :meth:`settle_on_read`; else pyserial's ``TIOCINQ``).
+
+        Raises:
+            SettleTimeoutError: Settling on read, and the simulator's bytes did not arrive in
+                time.
+        """
+        sim = self._settle_sim
+        if sim is None or not self.is_open or sim.disconnected or sim.closed:
+            return int(super().in_waiting)
+        produced = sim.produced
+        if self._readable_upto != produced:
+            sim.wait_readable(self, self._settle_timeout_s)
+            self._readable_upto = produced
+        return produced - self.read_count - self.discarded_count
+
     def read(self, size: int = 1) -> bytes:
-        """Read as :meth:`serial.Serial.read`, counting the bytes."""
-        data: bytes = super().read(size)
+        """Read as :meth:`serial.Serial.read`, counting the bytes.
+
+        The bytes already in the pty are taken with one ``read`` of the (non-blocking)
+        descriptor, skipping pyserial's ``select()`` and timeout bookkeeping; only what is
+        missing after that goes through :meth:`serial.Serial.read`, with its timeout. Every
+        error, and a closed port, goes through pyserial too, so the exceptions are its own.
+        (pyserial's ``cancel_read()`` is not honoured by bytes that are already there.)
+        """
+        data: bytes = b""
+        if self.is_open and size > 0:
+            try:
+                data = os.read(self.fd, size)
+            except OSError:  # BlockingIOError: none there yet; other errors: pyserial's turn
+                data = b""
+        if len(data) < size:
+            data += super().read(size - len(data))
         self.read_count += len(data)
         return data
 
     def write(self, data: bytes) -> int | None:
-        """Write as :meth:`serial.Serial.write`, counting the bytes."""
-        n: int | None = super().write(data)
+        """Write as :meth:`serial.Serial.write`, counting the bytes.
+
+        With ``write_timeout = 0`` (what the drivers set: ``drivers.base.never_wait_in_write``)
+        pyserial makes one ``write`` of the descriptor and returns its count; this does the same
+        without pyserial's timeout bookkeeping. Other timeouts, a closed port and errors go
+        through :meth:`serial.Serial.write`.
+        """
+        n: int | None
+        if self.is_open and self._write_timeout == 0:
+            try:
+                n = os.write(self.fd, data)
+            except OSError:  # a full buffer (pyserial retries) or an error (pyserial raises)
+                n = super().write(data)
+        else:
+            n = super().write(data)
         self.write_count += len(data) if n is None else n
         return n
 
@@ -335,6 +397,32 @@ class PtySim:
             return True
         return self.consumed == port.write_count
 
+    def wait_readable(self, port: CountingSerial, timeout_s: float) -> None:
+        """Wait until every byte this simulator produced is read or readable on ``port``.
+
+        Unlike :meth:`wait_settled` this does not wait for the driver's requests to be handled
+        (in the thread-free mode a request written now is handled at the next step).
+
+        Raises:
+            SettleTimeoutError: Not within ``timeout_s`` (wall clock); the message gives the
+                byte counts.
+        """
+        deadline = time.monotonic() + timeout_s
+        while True:
+            try:
+                waiting = _kernel_waiting(port)
+            except (OSError, serial.SerialException):
+                return  # the port failed: its next read says so
+            if port.consumed_count + waiting >= self.produced or self.disconnected:
+                return
+            left = deadline - time.monotonic()
+            if left <= 0:
+                raise self._settle_timeout(port, timeout_s)
+            try:
+                select.select([port.fileno()], [], [], min(left, 0.0002))
+            except (OSError, ValueError):
+                return
+
     def settled_with(self, port: CountingSerial) -> bool:
         """True when every byte ``port`` wrote was handled and every reply is readable."""
         if self.disconnected or self._closed or not port.is_open:
@@ -344,7 +432,7 @@ class PtySim:
         if port.consumed_count == self.produced:
             return True  # everything produced was already read: nothing can be waiting
         try:
-            waiting = port.in_waiting
+            waiting = _kernel_waiting(port)
         except (OSError, serial.SerialException):
             return True
         return bool(port.consumed_count + waiting == self.produced)
@@ -378,9 +466,14 @@ class PtySim:
                     return
 
 
+def _kernel_waiting(port: CountingSerial) -> int:
+    """The kernel's count of readable bytes (``TIOCINQ``), never the settled count."""
+    return int(serial.Serial.in_waiting.fget(port))
+
+
 def _waiting(port: CountingSerial) -> int | str:
     try:
-        return int(port.in_waiting)
+        return _kernel_waiting(port)
     except (OSError, serial.SerialException):
         return "?"
 

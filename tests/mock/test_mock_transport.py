@@ -1,0 +1,199 @@
+"""The mock's transports: the drivers' virtual CAN bus and the counting serial port.
+
+Both take shortcuts on the 500 Hz path (a field-by-field frame copy, a lock-free empty poll, one
+``read``/``write`` of the descriptor); these tests hold them to what python-can's ``VirtualBus``
+and pyserial's ``Serial`` do.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+import time
+import tty
+import uuid
+from collections.abc import Iterator
+
+import can
+import pytest
+import serial
+from can.interfaces.virtual import VirtualBus
+
+from rig.mock.odrive_sim import DriverBus
+from rig.mock.serial_sim import CountingSerial
+
+FIELDS = ("arbitration_id", "is_extended_id", "is_remote_frame", "is_error_frame", "dlc",
+          "data", "is_fd", "bitrate_switch", "error_state_indicator", "channel", "is_rx")
+
+FRAMES = (
+    can.Message(arbitration_id=0x00E, is_extended_id=False, data=b"\x01\x02\x03\x04\0\0\0\0"),
+    can.Message(arbitration_id=0x1234567, is_extended_id=True, data=b"\xff"),
+    can.Message(arbitration_id=0x009, is_extended_id=False, is_remote_frame=True, dlc=8),
+    can.Message(arbitration_id=0x000, is_error_frame=True, dlc=0),
+    can.Message(arbitration_id=0x123, is_extended_id=False, is_fd=True, bitrate_switch=True,
+                error_state_indicator=True, data=bytes(range(12))),
+)
+
+
+def _channel() -> str:
+    return f"mock-test-{uuid.uuid4().hex[:8]}"
+
+
+@pytest.fixture
+def buses() -> Iterator[list[can.BusABC]]:
+    made: list[can.BusABC] = []
+    yield made
+    for bus in made:
+        bus.shutdown()
+
+
+def _copy(msg: can.Message) -> can.Message:
+    return can.Message(arbitration_id=msg.arbitration_id, is_extended_id=msg.is_extended_id,
+                       is_remote_frame=msg.is_remote_frame, is_error_frame=msg.is_error_frame,
+                       dlc=msg.dlc, data=bytes(msg.data), is_fd=msg.is_fd,
+                       bitrate_switch=msg.bitrate_switch,
+                       error_state_indicator=msg.error_state_indicator)
+
+
+def _fields(msg: can.Message) -> tuple[object, ...]:
+    return tuple(getattr(msg, f) for f in FIELDS)
+
+
+@pytest.mark.parametrize("preserve", [False, True])
+def test_driver_bus_delivers_what_virtual_bus_delivers(buses: list[can.BusABC],
+                                                       preserve: bool) -> None:
+    ch = _channel()
+    ours = DriverBus(channel=ch, preserve_timestamps=preserve)
+    theirs = VirtualBus(channel=ch, preserve_timestamps=preserve)
+    rx = VirtualBus(channel=ch)
+    buses += [ours, theirs, rx]
+    for frame in FRAMES:
+        sent = _copy(frame)
+        sent.timestamp = 12.5
+        t0 = time.time()
+        theirs.send(sent)
+        ours.send(sent)
+        a, b = rx.recv(0), rx.recv(0)
+        assert a is not None and b is not None
+        assert _fields(b) == _fields(a)
+        assert b.data is not sent.data  # a copy: the sender may reuse its message
+        if preserve:
+            assert b.timestamp == 12.5
+        else:
+            assert t0 <= b.timestamp <= time.time()
+        # The other sender got ours too, and ours got theirs.
+        assert _fields(theirs.recv(0)) == _fields(b)
+        assert _fields(ours.recv(0)) == _fields(a)
+    assert ours.recv(0) is None and rx.recv(0) is None
+
+
+def test_driver_bus_receives_in_order_and_waits_when_asked(buses: list[can.BusABC]) -> None:
+    ch = _channel()
+    ours, tx = DriverBus(channel=ch), VirtualBus(channel=ch)
+    buses += [ours, tx]
+    assert ours.recv(0) is None
+    for i in range(5):
+        tx.send(can.Message(arbitration_id=i, is_extended_id=False))
+    assert [m.arbitration_id for m in iter(lambda: ours.recv(0), None)] == list(range(5))
+    # A receive with a timeout waits for the frame (python-can's own path).
+    timer = threading.Timer(0.05, lambda: tx.send(can.Message(arbitration_id=7,
+                                                              is_extended_id=False)))
+    timer.start()
+    try:
+        msg = ours.recv(timeout=2.0)
+    finally:
+        timer.join()
+    assert msg is not None and msg.arbitration_id == 7
+    assert ours.recv(timeout=0.01) is None
+
+
+def test_driver_bus_own_messages_full_queues_and_shutdown(buses: list[can.BusABC]) -> None:
+    ch = _channel()
+    ours = DriverBus(channel=ch, receive_own_messages=True)
+    small = VirtualBus(channel=ch, rx_queue_size=1)
+    buses += [ours, small]
+    ours.send(FRAMES[0])
+    own = ours.recv(0)
+    assert own is not None and own.is_rx is False and bytes(own.data) == bytes(FRAMES[0].data)
+    assert small.recv(0) is not None
+    ours.send(FRAMES[0])  # fills the small queue
+    ours.recv(0)
+    with pytest.raises(can.CanOperationError, match="one or more recipients"):
+        ours.send(FRAMES[0], timeout=0.01)
+    ours.shutdown()
+    with pytest.raises(can.CanOperationError):
+        ours.send(FRAMES[0])
+    with pytest.raises(can.CanOperationError):
+        ours.recv(0)
+
+
+@pytest.fixture
+def pty_port() -> Iterator[tuple[int, CountingSerial]]:
+    master, slave = os.openpty()
+    tty.setraw(master)
+    tty.setraw(slave)
+    os.set_blocking(master, False)
+    port = CountingSerial(os.ttyname(slave), timeout=0.5)
+    try:
+        yield master, port
+    finally:
+        port.close()
+        os.close(master)
+        os.close(slave)
+
+
+def _settled_read(port: CountingSerial, n: int) -> bytes:
+    deadline = time.monotonic() + 2.0
+    while port.in_waiting < n and time.monotonic() < deadline:
+        time.sleep(0.001)
+    return port.read(n)
+
+
+def test_counting_serial_reads_what_is_there_and_waits_for_the_rest(
+        pty_port: tuple[int, CountingSerial]) -> None:
+    master, port = pty_port
+    os.write(master, b"\x01\x02\x03")
+    assert _settled_read(port, 3) == b"\x01\x02\x03"
+    assert port.read_count == 3
+    # One byte there, the second later: pyserial's read waits for it within the timeout.
+    os.write(master, b"\x04")
+    _settled_read(port, 0)
+    timer = threading.Timer(0.05, lambda: os.write(master, b"\x05"))
+    timer.start()
+    try:
+        assert port.read(2) == b"\x04\x05"
+    finally:
+        timer.join()
+    assert port.read_count == 5
+    port.timeout = 0
+    assert port.read(2) == b""
+    assert port.read(0) == b""
+    assert port.read_count == 5
+
+
+def test_counting_serial_writes_and_counts_in_both_write_modes(
+        pty_port: tuple[int, CountingSerial]) -> None:
+    master, port = pty_port
+    port.write_timeout = 0
+    assert port.write(b"\xaa\xbb") == 2
+    port.write_timeout = None
+    assert port.write(bytearray(b"\xcc")) == 1
+    assert port.write_count == 3
+    deadline = time.monotonic() + 2.0
+    got = b""
+    while len(got) < 3 and time.monotonic() < deadline:
+        try:
+            got += os.read(master, 16)
+        except BlockingIOError:
+            time.sleep(0.001)
+    assert got == b"\xaa\xbb\xcc"
+
+
+def test_counting_serial_keeps_pyserials_errors(pty_port: tuple[int, CountingSerial]) -> None:
+    _, port = pty_port
+    port.close()
+    with pytest.raises(serial.PortNotOpenError):
+        port.read(1)
+    port.write_timeout = 0
+    with pytest.raises(serial.PortNotOpenError):
+        port.write(b"\x01")
