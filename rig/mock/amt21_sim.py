@@ -117,6 +117,8 @@ class Amt21Sim(PtySim):
         self.plant = plant
         self.encoders = {e.address: _Encoder(e, NoiseStream(noise_rng, e.noise_counts))
                          for e in params.encoders}
+        #: Encoders by their position-request byte (address | POSITION), for :meth:`handle`.
+        self._by_position_request = {a | am.Command.POSITION: e for a, e in self.encoders.items()}
         self._pending_ext: int | None = None
         self.requests = 0
         self.bad_requests = 0
@@ -164,8 +166,16 @@ class Amt21Sim(PtySim):
 
     def handle(self, data: bytes) -> bytes:
         """Answer the requests in ``data`` (echo first, if the lines are tied)."""
-        out = bytearray()
         t = self.plant.t if self._latched is None else self._latched[0]
+        if len(data) == 1 and self._pending_ext is None and not self.params.echo:
+            # The request of every tick: one encoder's position, answered without the loop.
+            enc = self._by_position_request.get(data[0])
+            if (enc is not None and not enc.missing and t >= enc.silent_until
+                    and enc.bad_checkbits == 0):
+                self.requests += 1
+                enc.replies += 1
+                return am.encode_position_reply(self._counts(enc)[0], enc.p.bits)
+        out = bytearray()
         for b in data:
             if self.params.echo:
                 out.append(b)

@@ -38,6 +38,7 @@ bus arbitration and wire time (the virtual bus has none).
 
 from __future__ import annotations
 
+import logging
 import math
 import queue
 import struct
@@ -200,19 +201,67 @@ class SimBus(VirtualBus):
             q.put(copy, block=True, timeout=timeout)
 
 
+class _FrameQueue(queue.Queue[can.Message]):
+    """A receive queue whose ``put`` and ``get_nowait`` skip the condition variables' layers.
+
+    With no bound (the virtual bus's default) they take the queue's lock directly and notify a
+    waiting ``get`` only when there is one (checked under that lock, so no wake-up is lost);
+    about 0.8 against 2 µs for a put and a get here. A bounded queue behaves as
+    :class:`queue.Queue` does. Blocking ``get`` is :class:`queue.Queue`'s own.
+    """
+
+    def put(self, item: can.Message, block: bool = True, timeout: float | None = None) -> None:
+        """As :meth:`queue.Queue.put`."""
+        if self.maxsize > 0:
+            super().put(item, block, timeout)
+            return
+        with self.mutex:
+            self.queue.append(item)
+            self.unfinished_tasks += 1
+            if self.not_empty._waiters:  # type: ignore[attr-defined]
+                self.not_empty.notify()
+
+    def get_nowait(self) -> can.Message:
+        """As :meth:`queue.Queue.get_nowait`."""
+        if self.maxsize > 0:
+            return super().get_nowait()
+        with self.mutex:
+            if not self.queue:
+                raise queue.Empty
+            item: can.Message = self.queue.popleft()
+            return item
+
+
+_BUS_LOG = logging.getLogger("can.bus")  # where BusABC.recv logs each received frame
+
+
 class DriverBus(VirtualBus):
     """The drivers' end of the mock's virtual channel: python-can's ``virtual`` bus, leaner.
 
     It behaves as :class:`~can.interfaces.virtual.VirtualBus` (``can.Bus(interface="virtual")``)
     does, frame for frame: every other bus on the channel gets its own copy of a sent frame,
     stamped with the time of sending (or the frame's own, with ``preserve_timestamps``), and a
-    receive returns the frames in order. Two things cost less on the 500 Hz path: the copy is made
-    field by field instead of with ``copy.deepcopy`` (2 against 6-10 µs a frame here), and a
-    receive that must not wait (``timeout=0``, the drivers' poll) looks at the queue without
-    taking its lock and raising ``queue.Empty`` when nothing is there.
+    receive returns the frames in order, filtered as set. What costs less on the 500 Hz path:
+
+    * the copy is made field by field instead of with ``copy.deepcopy`` (2 against 6-10 µs a
+      frame here);
+    * a receive that must not wait (``timeout=0``, the drivers' poll), with no filters set,
+      takes the next frame straight from the queue (or returns None when it is empty) without
+      the generic receive loop;
+    * the receive queue's put and get skip the condition variables' layers (:class:`_FrameQueue`).
 
     ``MockRig.open_can_bus()`` opens one.
     """
+
+    def __init__(self, channel: str, **kwargs: Any) -> None:
+        super().__init__(channel=channel, **kwargs)
+        fast = _FrameQueue(self.queue.maxsize)
+        with channels_lock:
+            for i, q in enumerate(self.channel):
+                if q is self.queue:
+                    self.channel[i] = fast
+                    break
+        self.queue = fast
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         """Deliver a copy of ``msg`` to every other bus on the channel (as VirtualBus does).
@@ -241,17 +290,21 @@ class DriverBus(VirtualBus):
         if not all_sent:
             raise can.CanOperationError("Could not send message to one or more recipients")
 
-    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
-        if timeout == 0:
-            self._check_if_open()
-            q = self.queue
-            if not q.queue:  # a frame being put right now is simply read at the next poll
-                return None, False
-            try:
-                return q.get_nowait(), False
-            except queue.Empty:  # taken by another reader meanwhile
-                return None, False
-        return super()._recv_internal(timeout)
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        """As :meth:`can.BusABC.recv`; ``timeout=0`` without filters takes the short way."""
+        if timeout != 0 or self._filters is not None:
+            return super().recv(timeout)
+        self._check_if_open()
+        q = self.queue
+        if not q.queue:  # a frame being put right now is simply read at the next poll
+            return None
+        try:
+            msg = q.get_nowait()
+        except queue.Empty:  # taken by another reader meanwhile
+            return None
+        if _BUS_LOG.isEnabledFor(self.RECV_LOGGING_LEVEL):
+            _BUS_LOG.log(self.RECV_LOGGING_LEVEL, "Received: %s", msg)
+        return msg
 
 
 # ---------------------------------------------------------------------------------------------

@@ -127,6 +127,42 @@ def test_driver_bus_own_messages_full_queues_and_shutdown(buses: list[can.BusABC
         ours.recv(0)
 
 
+def test_driver_bus_filters_logs_and_wakes_a_waiting_receive(
+        buses: list[can.BusABC], caplog: pytest.LogCaptureFixture) -> None:
+    ch = _channel()
+    ours, theirs, tx = DriverBus(channel=ch), VirtualBus(channel=ch), VirtualBus(channel=ch)
+    buses += [ours, theirs, tx]
+    # Filters set: the poll takes python-can's own path and filters (a frame filtered out
+    # ends a receive with timeout 0 there, so a poll returns None and the next one goes on).
+    for bus in (ours, theirs):
+        bus.set_filters([{"can_id": 0x10, "can_mask": 0x7FF, "extended": False}])
+    for aid in (0x11, 0x10, 0x12, 0x10):
+        tx.send(can.Message(arbitration_id=aid, is_extended_id=False))
+
+    def polls(bus: can.BusABC) -> list[int | None]:
+        return [None if (m := bus.recv(0)) is None else m.arbitration_id for _ in range(5)]
+
+    assert polls(ours) == polls(theirs) == [None, 0x10, None, 0x10, None]
+    ours.set_filters(None)
+    # python-can logs every received frame at level 9; so does the short way.
+    with caplog.at_level(ours.RECV_LOGGING_LEVEL, logger="can.bus"):
+        tx.send(can.Message(arbitration_id=0x33, is_extended_id=False))
+        assert ours.recv(0) is not None
+    assert any(r.getMessage().startswith("Received:") for r in caplog.records)
+    # A reader blocked in the queue's get is woken by a put from another thread (the queue's
+    # own put skips the condition variable's layers, not the notification).
+    got: list[can.Message] = []
+    reader = threading.Thread(target=lambda: got.append(ours.queue.get(timeout=30.0)))
+    reader.start()
+    deadline = time.monotonic() + 10.0
+    while not ours.queue.not_empty._waiters and time.monotonic() < deadline:  # type: ignore[attr-defined]
+        time.sleep(0.001)
+    tx.send(can.Message(arbitration_id=0x44, is_extended_id=False))
+    reader.join(timeout=10.0)
+    assert not reader.is_alive(), "the put did not wake the waiting get"
+    assert got[0].arbitration_id == 0x44
+
+
 @pytest.fixture
 def pty_port() -> Iterator[tuple[int, CountingSerial]]:
     master, slave = os.openpty()
