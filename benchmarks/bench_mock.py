@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import cProfile
 import gc
+import math
 import os
 import pstats
 import statistics
@@ -36,7 +37,8 @@ from rig.mock.plant import InitialState, PendulumParams, PlantParams
 MASK = ValuesField.RPM | ValuesField.CURRENT_MOTOR | ValuesField.V_IN | ValuesField.FAULT
 
 
-def run(seconds: float, substeps: int, free: bool, threads: bool = True) -> dict[str, float]:
+def run(seconds: float, substeps: int | None, free: bool,
+        threads: bool = True) -> dict[str, float]:
     tick = 0.002
     params = MockRigParams(
         plant=PlantParams(initial=InitialState(omega_rad_s=419.0, gamma_rad=3.14159),
@@ -144,8 +146,9 @@ def run(seconds: float, substeps: int, free: bool, threads: bool = True) -> dict
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=10.0, help="simulated seconds")
-    ap.add_argument("--substeps", type=int, default=MockRigParams().substeps,
-                    help="RK4 sub-steps per 2 ms tick (default: the mock's)")
+    ap.add_argument("--substeps", type=int, default=None,
+                    help="RK4 sub-steps per 2 ms tick (default: the mock's, steps of at most "
+                         "max_step_s = 0.5 ms, i.e. 4)")
     ap.add_argument("--free", action="store_true", help="free pendulum (general RK4 path)")
     ap.add_argument("--repeat", type=int, default=3, help="runs; the median run is shown")
     ap.add_argument("--profile", action="store_true", help="cProfile the run")
@@ -164,7 +167,8 @@ def main() -> None:
         pstats.Stats(prof).sort_stats("tottime").print_stats(25)
     mode = "free pendulum" if args.free else "held pendulum"
     load = os.getloadavg()[0]
-    print(f"mock rig, lockstep, 500 Hz, {args.substeps} RK4 sub-steps/tick, {mode} "
+    substeps = args.substeps or math.ceil(0.002 / MockRigParams().max_step_s - 1e-9)
+    print(f"mock rig, lockstep, 500 Hz, {substeps} RK4 sub-steps/tick, {mode} "
           f"({os.cpu_count()} CPUs, load average {load:.1f} at the end); goal >= 10x real time")
     print(f"  {'':<28}{'threads':>12}{'pump (rig run)':>16}")
     rt, rp = results["threads"][0], results["pump"][0]

@@ -18,9 +18,9 @@ connect to it::
 Time. With a :class:`~rig.clock.LockstepClock`, :meth:`MockRig.start` registers
 :meth:`MockRig.advance_to` as the clock's advance hook: every ``sleep_until`` first settles the
 serial ports (every byte the drivers wrote is handled before the plant moves), then steps the
-plant from the last time to the new one with RK4 sub-steps (``substeps`` per ``tick_s``), runs
-the drives' controllers every sub-step, applies due fault edges, checks the ODrive watchdog and
-the VESC timeout and emits the due cyclic CAN frames. With a real-time clock a background thread
+plant from the last time to the new one with RK4 sub-steps (none longer than ``max_step_s``),
+runs the drives' controllers every sub-step, applies due fault edges, checks the ODrive watchdog
+and the VESC timeout and emits the due cyclic CAN frames. With a real-time clock a background thread
 calls ``advance_to(clock.now())`` at ``realtime_rate_hz``; its exception (and those of the serial
 simulators' threads) is stored and raised by :meth:`MockRig.check`. Without a clock, call
 :meth:`MockRig.advance_to` yourself.
@@ -63,10 +63,16 @@ class MockRigParams(BaseModel):
         odrive: The simulated ODrive.
         vesc: The simulated VESC.
         encoders: The simulated AMT21 bus.
-        tick_s: The loop period the sub-steps are counted in.
-        substeps: RK4 sub-steps per ``tick_s`` (the largest step is ``tick_s / substeps``).
-            Four (0.5 ms) keep every logged gimbal angle of the pi and pi/2 experiments, SW and
-            DSR, within one encoder count (3.8e-4 rad) of a 32-sub-step run; eight do no better.
+        tick_s: The loop period (the ODrive simulator's ``can-delay`` counts in it, and
+            ``substeps`` when given).
+        max_step_s: The largest RK4 sub-step: each advance is split into as many equal steps
+            as it takes (4 per 2 ms tick at 500 Hz, 1 per tick at 2 kHz). The drives'
+            controllers run once per sub-step. 0.5 ms keeps the gimbal angle within 0.011
+            encoder counts (14 bits) of 62.5 µs steps over 3 s with both drives' loops running,
+            and every logged gimbal angle of the pi and pi/2 experiments within two counts of a
+            32-sub-step run.
+        substeps: Instead of ``max_step_s``: this many sub-steps per ``tick_s`` (the largest
+            step is then ``tick_s / substeps``).
         realtime_rate_hz: Rate of the background advance thread with a real-time clock.
         settle_timeout_s: Default wall-clock limit of :meth:`MockRig.settle`.
         faults: Injected faults (CLI strings or tables, see :mod:`rig.mock.faults`).
@@ -79,7 +85,8 @@ class MockRigParams(BaseModel):
     vesc: VescSimParams = VescSimParams()
     encoders: Amt21SimParams = Amt21SimParams()
     tick_s: float = Field(0.002, gt=0, le=1.0)
-    substeps: int = Field(4, ge=1, le=1000)
+    max_step_s: float = Field(0.0005, gt=0, le=0.1)
+    substeps: int | None = Field(None, ge=1, le=1000)
     realtime_rate_hz: float = Field(2000.0, gt=0, le=20_000)
     settle_timeout_s: float = Field(1.0, gt=0, le=60)
     faults: tuple[FaultSpec, ...] = ()
@@ -136,7 +143,7 @@ class MockRig:
                                 noise_rng=rng_odrive, tick_s=p.tick_s)
         self.vesc = VescSim(p.vesc, self.plant, lock=self.lock, noise_rng=rng_vesc)
         self.encoders = Amt21Sim(p.encoders, self.plant, lock=self.lock, noise_rng=rng_enc)
-        self._h_max = p.tick_s / p.substeps
+        self._h_max = p.tick_s / p.substeps if p.substeps is not None else p.max_step_s
         self._ports: dict[str, CountingSerial] = {}
         self._state: Literal["new", "started", "closed"] = "new"
         self._rt_thread: threading.Thread | None = None

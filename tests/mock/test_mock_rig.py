@@ -338,18 +338,20 @@ def test_step_to_gives_what_pump_advance_pump_gives() -> None:
     assert len(set(counts)) > 100
 
 
-def _closed_loop_truth(substeps: int, seconds: float = 3.0) -> np.ndarray:
+def _closed_loop_truth(substeps: int | None, seconds: float = 3.0,
+                      tick: float = 0.002) -> np.ndarray:
     """The rig's plant with both drives' own controllers in the loop (ODrive torque mode with
-    a varying set point, the VESC's speed loop spinning the rotor up), sampled every tick."""
-    p = MockRigParams(substeps=substeps,
+    a varying set point, the VESC's speed loop spinning the rotor up), sampled every tick.
+    ``substeps`` per tick, or None for the default (``max_step_s``)."""
+    p = MockRigParams(tick_s=tick, substeps=substeps,
                       plant=PlantParams(initial=InitialState(gamma_rad=0.5, omega_rad_s=0.0)))
     out = []
     with MockRig(p, seed=0, serial_threads=False) as rig:
         od, ve = rig.odrive, rig.vesc
         od.axis_state = oc.AxisState.CLOSED_LOOP_CONTROL
         ve.mode, ve.target_erpm = "rpm", 419.0 * ve._erpm_per_rad_s
-        for k in range(round(seconds / 0.002)):
-            t = (k + 1) * 0.002
+        for k in range(round(seconds / tick)):
+            t = (k + 1) * tick
             od._last_feed = ve.last_reset_s = t  # the set points keep coming
             od.input_torque_nm = 0.05 * math.sin(7.0 * t) + (0.03 if (k // 100) % 2 else -0.03)
             rig.advance_to(t)
@@ -358,13 +360,16 @@ def _closed_loop_truth(substeps: int, seconds: float = 3.0) -> np.ndarray:
     return np.array(out)
 
 
-def test_the_default_sub_steps_are_as_good_as_fine_ones() -> None:
-    """The default sub-step count (4 per 2 ms tick) stays within a tenth of an encoder count
-    (14 bits) of 32 sub-steps, with the drives' own control loops running at the sub-step
-    rate, over a spin-up and a torque profile with steps. (Measured: 0.011 counts; 2 sub-steps
-    give 0.57 counts, 1 gives 4.3, after 3 s.)"""
-    assert MockRigParams().substeps == 4
-    coarse, fine = _closed_loop_truth(4), _closed_loop_truth(32)
+@pytest.mark.parametrize("tick", [0.002, 0.0005])
+def test_the_default_sub_steps_are_as_good_as_fine_ones(tick: float) -> None:
+    """The default sub-step (at most 0.5 ms: 4 per 2 ms tick at 500 Hz, 1 per tick at 2 kHz)
+    stays within a tenth of an encoder count (14 bits) of 32 sub-steps per 2 ms, with the
+    drives' own control loops running at the sub-step rate, over a spin-up and a torque
+    profile with steps. (Measured at 500 Hz: 0.011 counts; 2 sub-steps give 0.57 counts, 1
+    gives 4.3, after 3 s.)"""
+    assert MockRigParams().max_step_s == 0.0005 and MockRigParams().substeps is None
+    coarse = _closed_loop_truth(None, tick=tick)
+    fine = _closed_loop_truth(round(32 * tick / 0.002), tick=tick)
     count = 2 * math.pi / 2**14
     assert np.max(np.abs(coarse[:, 0] - fine[:, 0])) < 0.1 * count
     assert np.max(np.abs(coarse[:, 1] - fine[:, 1])) < 0.01  # rad/s
