@@ -11,7 +11,8 @@ encoder's reply timeout is set to a quarter of the period (the profile's 1 ms is
 2 kHz), as one would configure a rig for such a rate.
 
 Next to each figure, the machine's floor: the same loop (same clock, same wait, same
-scheduling) with an empty tick, for as long. Whatever the floor shows (stalls of the machine
+scheduling) with an empty tick, for as long; and on a virtual machine the vCPU time its host
+took away meanwhile (``steal`` in ``/proc/stat``). Whatever the floor shows (stalls of the machine
 itself: a virtual machine's vCPU descheduled by its host, kernel work) no program running on it
 can beat; the difference is the mock's and the loop's own.
 
@@ -45,6 +46,18 @@ SPIN_S: float | None = None
 PRIORITY: int | None = None
 
 
+def steal_s() -> float:
+    """Time the host took the machine's vCPUs away so far, summed over them [s] (Linux:
+    the ``steal`` column of ``/proc/stat``; NaN where there is none). A stolen vCPU runs
+    nothing: a loop on it is stalled for as long, whatever the program does."""
+    try:
+        with open("/proc/stat") as f:
+            fields = f.readline().split()
+        return int(fields[8]) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return float("nan")
+
+
 def floor(rate: float, seconds: float, spin_s: float, priority: int) -> dict[str, float]:
     """The loop with an empty tick: what the machine alone does to lateness and overruns."""
     clock = RealtimeClock.for_loop(rate, spin_s=spin_s)
@@ -61,7 +74,9 @@ def part_run(duration_s: float) -> None:
         duration=duration_s, seed=0, out=out, view=False, serve=False, bind="127.0.0.1",
         faults=[],
     )
+    stolen = steal_s()
     res = run_request(req, echo=lambda s: None)[0]
+    stolen = steal_s() - stolen
     m = json.loads((res.run_dir / "manifest.json").read_text())["metrics"]
     period = 1.0 / req.rig.loop.rate_hz
     print(f"real-time mock run, pi/dsr, profile {duration_s:g} s, {req.rig.loop.rate_hz:g} Hz "
@@ -73,12 +88,15 @@ def part_run(duration_s: float) -> None:
           f"{m['compute_p99_s'] * 1e6:8.1f} µs   max {m['compute_max_s'] * 1e6:8.1f} µs   "
           f"= {m['compute_p50_s'] / period:.1%} / {m['compute_p99_s'] / period:.1%} of the "
           "period (goal ≤ 10 %)")
-    print(f"  overruns {m['overruns']:.0f} (goal 0)")
+    print(f"  overruns {m['overruns']:.0f} (goal 0); the host stole {stolen * 1e3:.0f} ms of vCPU "
+          "time meanwhile (both vCPUs, the whole run)")
+    stolen = steal_s()
     f = floor(req.rig.loop.rate_hz, duration_s, req.rig.loop.spin_s,
               req.rig.loop.realtime_priority)
+    stolen = steal_s() - stolen
     print(f"  machine floor, empty tick, {duration_s:g} s: lateness p99 "
           f"{f['late_p99_s'] * 1e6:.1f} µs, max {f['late_max_s'] * 1e6:.1f} µs, "
-          f"{f['overruns']:.0f} overruns")
+          f"{f['overruns']:.0f} overruns; host steal {stolen * 1e3:.0f} ms")
 
 
 def _one_rate(rate: float, seconds: float) -> dict[str, float]:
@@ -132,7 +150,9 @@ def _one_rate(rate: float, seconds: float) -> dict[str, float]:
         with realtime_section(rig.loop.realtime_priority, None, enabled=True):
             loop.run(tick, max_ticks=warm)
             loop.stats = type(loop.stats)(n_ticks + 10)
+            stolen = steal_s()
             loop.run(tick, max_ticks=n_ticks)
+            stolen = steal_s() - stolen
         mock = backend.mock
         assert mock is not None
         mock_s = mock.time_plant_s + mock.time_devices_s + mock.time_settle_s
@@ -144,7 +164,10 @@ def _one_rate(rate: float, seconds: float) -> dict[str, float]:
     # The mock's own work per tick (plant, simulators, serial pump), on the loop's thread
     # before each deadline; not part of the tick's compute time.
     out["mock_s"] = mock_s / max(ticks0, 1)
+    out["steal_s"] = stolen
+    floor_stolen = steal_s()
     fl = floor(rate, seconds, rig.loop.spin_s, rig.loop.realtime_priority)
+    out["floor_steal_s"] = steal_s() - floor_stolen
     out["floor_overruns"] = fl["overruns"]
     out["floor_late_p99_s"] = fl["late_p99_s"]
     return out
@@ -153,7 +176,8 @@ def _one_rate(rate: float, seconds: float) -> dict[str, float]:
 def part_rates(rates: list[float], seconds: float) -> None:
     print(f"highest sustained rate: the full tick for {seconds:g} s per rate, rotor at speed")
     print(f"{'rate Hz':>8} {'overruns':>9} {'floor':>6} {'late p99 µs':>12} {'floor':>6} "
-          f"{'compute p50 µs':>15} {'compute p99 µs':>15} {'mock µs':>8} {'busy/period':>12}")
+          f"{'compute p50 µs':>15} {'compute p99 µs':>15} {'mock µs':>8} {'busy/period':>12} "
+          f"{'steal ms':>9} {'floor':>6}")
     best = None
     for rate in rates:
         s = _one_rate(rate, seconds)
@@ -163,12 +187,13 @@ def part_rates(rates: list[float], seconds: float) -> None:
         print(f"{rate:8.0f} {s['overruns']:9.0f} {s['floor_overruns']:6.0f} "
               f"{s['late_p99_s'] * 1e6:12.1f} {s['floor_late_p99_s'] * 1e6:6.1f} "
               f"{s['compute_p50_s'] * 1e6:15.1f} {s['compute_p99_s'] * 1e6:15.1f} "
-              f"{s['mock_s'] * 1e6:8.1f} {(s['compute_p50_s'] + s['mock_s']) * rate:12.1%}")
+              f"{s['mock_s'] * 1e6:8.1f} {(s['compute_p50_s'] + s['mock_s']) * rate:12.1%} "
+              f"{s['steal_s'] * 1e3:9.0f} {s['floor_steal_s'] * 1e3:6.0f}")
     print(f"highest rate without overruns: {best:g} Hz (goal ≥ 2000 Hz)" if best else
           "no rate ran without overruns")
     print("floor: the same loop with an empty tick, as long; mock: the mock's work per tick "
           "(plant, simulators, serial), done before each deadline; busy: (compute p50 + mock) "
-          "/ period")
+          "/ period; steal: vCPU time the host took (both vCPUs), during the rate and its floor")
 
 
 def main() -> None:
