@@ -42,20 +42,11 @@ from rig.hal.mock_backend import MockBackend
 from rig.loop import FixedRateLoop, realtime_section
 from rig.telemetry.ring import TelemetryRing
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from machine import steal_s  # noqa: E402
+
 SPIN_S: float | None = None
 PRIORITY: int | None = None
-
-
-def steal_s() -> float:
-    """Time the host took the machine's vCPUs away so far, summed over them [s] (Linux:
-    the ``steal`` column of ``/proc/stat``; NaN where there is none). A stolen vCPU runs
-    nothing: a loop on it is stalled for as long, whatever the program does."""
-    try:
-        with open("/proc/stat") as f:
-            fields = f.readline().split()
-        return int(fields[8]) / os.sysconf("SC_CLK_TCK")
-    except (OSError, IndexError, ValueError):
-        return float("nan")
 
 
 def floor(rate: float, seconds: float, spin_s: float, priority: int) -> dict[str, float]:

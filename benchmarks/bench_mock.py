@@ -25,7 +25,9 @@ import math
 import os
 import pstats
 import statistics
+import sys
 import time
+from pathlib import Path
 
 from drivers.amt21 import Amt21Bus
 from drivers.odrive_can import AxisState, OdriveCan
@@ -33,6 +35,9 @@ from drivers.vesc_uart import ValuesField, VescUart
 from rig.clock import LockstepClock
 from rig.mock import MockRig, MockRigParams
 from rig.mock.plant import InitialState, PendulumParams, PlantParams
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from machine import steal_s  # noqa: E402
 
 MASK = ValuesField.RPM | ValuesField.CURRENT_MOTOR | ValuesField.V_IN | ValuesField.FAULT
 
@@ -74,6 +79,7 @@ def run(seconds: float, substeps: int | None, free: bool,
         gc_was_enabled = gc.isenabled()
         gc.disable()
         pc = time.perf_counter
+        stolen = steal_s()
         cpu_start = time.process_time()
         w_start = pc()
         t = 0.0
@@ -110,6 +116,7 @@ def run(seconds: float, substeps: int | None, free: bool,
             per_tick.append(w4 - w0)
         wall = pc() - w_start
         cpu = time.process_time() - cpu_start
+        stolen = steal_s() - stolen
         gc.unfreeze()
         if gc_was_enabled:
             gc.enable()
@@ -135,6 +142,7 @@ def run(seconds: float, substeps: int | None, free: bool,
             "vesc_us": t_vesc * us,
             "odrive_frames_per_tick": rig.odrive.frames_sent / n,
             "Omega_end": truth.Omega,
+            "steal_ms": stolen * 1e3,
         }
     finally:
         odrive.close()
@@ -186,6 +194,9 @@ def main() -> None:
     for key in ("tick_us_mean", "tick_us_p50", "tick_us_p99", "advance_us", "  plant_us",
                 "  devices_us", "  settle_us", "can_us", "encoder_us", "vesc_us"):
         row(key + " (us)", f"{rt[key]:.1f}", f"{rp[key]:.1f}")
+    for label in ("threads", "pump"):
+        print(f"    host steal per run, {label} (ms, both vCPUs): "
+              + ", ".join(f"{x['steal_ms']:.0f}" for x in results[label][1]))
     print(f"  ratio pump/threads: {rp['realtime_factor'] / rt['realtime_factor']:.2f}; "
           f"Omega at the end {rt['Omega_end']:.1f} / {rp['Omega_end']:.1f} rad/s")
 
