@@ -228,6 +228,38 @@ def test_thread_free_serial_mode_answers_through_pump() -> None:
             rig.pump(0.001, strict=False)  # nothing pending: returns at once
 
 
+def test_after_step_to_the_ports_wait_for_the_replies_when_read() -> None:
+    """step_to returns while a reply crosses the pty; the port's in_waiting waits for it (and
+    then counts it without asking the kernel), and one that never comes is a clear error."""
+    p = MockRigParams(plant=PlantParams(initial=InitialState(gamma_rad=0.5)))
+    with MockRig(p, seed=3, serial_threads=False) as rig:
+        port = rig.open_port("encoder", baudrate=2_000_000, timeout=0)
+        vesc_port = rig.open_port("vesc", baudrate=115200, timeout=0)
+        with port, vesc_port:
+            port.write(am.encode_position_request(0x54))
+            rig.step_to(0.002)
+            assert port.in_waiting == 2  # the whole reply, whenever the kernel delivers it
+            reply = port.read(2)
+            assert abs(am.decode_position_reply(reply) * 2 * math.pi / 2**14 - 0.5) < 2e-3
+            assert port.in_waiting == 0 and port.read(2) == b""
+            assert vesc_port.in_waiting == 0  # registered before the first step too
+            # A request written after the step is not waited for (it is handled at the next).
+            port.write(am.encode_position_request(0x54))
+            assert port.in_waiting == 0
+            rig.step_to(0.004)
+            assert port.in_waiting == 2
+            port.reset_input_buffer()  # discards the counted bytes
+            assert port.discarded_count == 2 and port.in_waiting == 0
+            # Bytes the simulator counts but that never arrive: the wait ends, naming the port.
+            port.settle_on_read(rig.encoders, 0.05)
+            rig.encoders.produced += 2
+            try:
+                with pytest.raises(SettleTimeoutError, match="not settled within 0.05 s"):
+                    _ = port.in_waiting
+            finally:
+                rig.encoders.produced -= 2
+
+
 def test_pump_without_replies_returns_once_the_requests_are_handled() -> None:
     """replies=False: every request is handled; a second pump() waits for the reply itself."""
     p = MockRigParams(plant=PlantParams(initial=InitialState(omega_rad_s=200.0, gamma_rad=0.5)))
