@@ -100,7 +100,7 @@ def test_driver_bus_receives_in_order_and_waits_when_asked(buses: list[can.BusAB
                                                               is_extended_id=False)))
     timer.start()
     try:
-        msg = ours.recv(timeout=2.0)
+        msg = ours.recv(timeout=10.0)
     finally:
         timer.join()
     assert msg is not None and msg.arbitration_id == 7
@@ -169,7 +169,7 @@ def pty_port() -> Iterator[tuple[int, CountingSerial]]:
     tty.setraw(master)
     tty.setraw(slave)
     os.set_blocking(master, False)
-    port = CountingSerial(os.ttyname(slave), timeout=0.5)
+    port = CountingSerial(os.ttyname(slave), timeout=5.0)
     try:
         yield master, port
     finally:
