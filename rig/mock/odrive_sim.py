@@ -134,6 +134,16 @@ class OdriveSimParams(_Model):
 # The synchronous virtual bus
 
 
+def _swap_queue(bus: VirtualBus, new: queue.Queue[can.Message]) -> None:
+    """Put ``new`` in place of ``bus``'s receive queue, in the channel's list of queues too."""
+    with channels_lock:
+        for i, q in enumerate(bus.channel):
+            if q is bus.queue:
+                bus.channel[i] = new
+                break
+    bus.queue = new
+
+
 class _DirectQueue(queue.Queue[can.Message]):
     """Stands in for a bus's receive queue: ``put()`` runs the handler immediately."""
 
@@ -164,13 +174,7 @@ class SimBus(VirtualBus):
 
     def __init__(self, channel: str, handler: Handler) -> None:
         super().__init__(channel=channel, receive_own_messages=False, preserve_timestamps=True)
-        direct = _DirectQueue(handler)
-        with channels_lock:
-            for i, q in enumerate(self.channel):
-                if q is self.queue:
-                    self.channel[i] = direct
-                    break
-        self.queue = direct
+        _swap_queue(self, _DirectQueue(handler))
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         del timeout
@@ -255,13 +259,7 @@ class DriverBus(VirtualBus):
 
     def __init__(self, channel: str, **kwargs: Any) -> None:
         super().__init__(channel=channel, **kwargs)
-        fast = _FrameQueue(self.queue.maxsize)
-        with channels_lock:
-            for i, q in enumerate(self.channel):
-                if q is self.queue:
-                    self.channel[i] = fast
-                    break
-        self.queue = fast
+        _swap_queue(self, _FrameQueue(self.queue.maxsize))
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         """Deliver a copy of ``msg`` to every other bus on the channel (as VirtualBus does).
