@@ -68,7 +68,8 @@ class CountingSerial(serial.Serial):  # type: ignore[misc]
         """Make every look at the input wait until all that ``sim`` produced is readable.
 
         The thread-free lockstep mock (``MockRig.step_to``) answers the requests and returns
-        while the replies are still crossing the pty. From then on :attr:`in_waiting` first waits
+        while the replies are still crossing the pty. From then on :attr:`in_waiting` (and
+        :meth:`read`, when it comes without a look at :attr:`in_waiting` first) waits
         (at most ``timeout_s``) until every byte the simulator produced has arrived, once per
         batch of replies, and then counts the bytes instead of asking the kernel: a driver polling
         the port sees each reply complete, as determinism needs. None turns this off.
@@ -103,6 +104,9 @@ class CountingSerial(serial.Serial):  # type: ignore[misc]
         error, and a closed port, goes through pyserial too, so the exceptions are its own.
         (pyserial's ``cancel_read()`` is not honoured by bytes that are already there.)
         """
+        sim = self._settle_sim
+        if sim is not None and self._readable_upto != sim.produced:
+            _ = self.in_waiting  # settling on read: a read without a look first waits as well
         data: bytes = b""
         if self.is_open and size > 0:
             try:

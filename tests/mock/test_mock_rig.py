@@ -250,6 +250,10 @@ def test_after_step_to_the_ports_wait_for_the_replies_when_read() -> None:
             assert port.in_waiting == 2
             port.reset_input_buffer()  # discards the counted bytes
             assert port.discarded_count == 2 and port.in_waiting == 0
+            # A read without a look at in_waiting first waits for the reply as well.
+            port.write(am.encode_position_request(0x54))
+            rig.step_to(0.006)
+            assert len(port.read(2)) == 2
             # Bytes the simulator counts but that never arrive: the wait ends, naming the port.
             port.settle_on_read(rig.encoders, 0.05)
             rig.encoders.produced += 2
