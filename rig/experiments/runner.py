@@ -293,6 +293,7 @@ def run_one(req: RunRequest, controller: str, echo: Echo,
     writer.start()
     backend = make_backend(req.backend, rig, clock, traffic, seed=req.seed, faults=req.faults,
                            lockstep=req.lockstep)
+    manifest["backend_details"] = dict(backend.info.details)
     echo(f"run {run_dir}  [{controller}] backend: {backend.info.kind} "
          f"({backend.info.description}); clock: {manifest['clock']}")
     outcome: Literal["completed", "aborted"] = "aborted"

@@ -18,7 +18,7 @@ from __future__ import annotations
 import copy
 import math
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
@@ -98,6 +98,14 @@ class MockBackend(DriverBackend):
         self.seed = seed
         self.faults = list(faults)
         self.lockstep = lockstep
+        # The serial links (serial_link = "auto"): ptys in lockstep, where the drivers open a
+        # real tty and the settling makes every byte deterministic; socket pairs in real time,
+        # where a pty's bytes wait for the kernel's tty worker, woken on the other CPU at every
+        # write (on a virtual machine up to a millisecond late: replies missed their tick).
+        link = self.params.serial_link
+        #: ``pty`` or ``socket``: how the serial simulators reach the drivers' ports.
+        self.serial_link: Literal["pty", "socket"] = (
+            ("pty" if lockstep else "socket") if link == "auto" else link)
         self.mock: MockRig | None = None
         self._truth: tuple[float, float, float, float] | None = None
 
@@ -108,7 +116,7 @@ class MockBackend(DriverBackend):
             kind="mock",
             description=("real drivers on a virtual CAN bus and pty pairs, byte-exact ODrive/"
                          "VESC/AMT21 simulators, CMG-on-pendulum physics"),
-            details={"seed": str(self.seed)},
+            details={"seed": str(self.seed), "serial_link": self.serial_link},
         )
 
     def _open_transports(self) -> Transports:
@@ -120,7 +128,7 @@ class MockBackend(DriverBackend):
         # (in lockstep until every reply is readable, which makes the run deterministic; in real
         # time for what has arrived, the rest at the next tick).
         mock = MockRig(self.params, seed=self.seed, clock=None, faults=self.faults,
-                       serial_threads=False)
+                       serial_threads=False, serial_link=self.serial_link)
         self.mock = mock
         mock.start()
         lockstep = self.lockstep

@@ -108,11 +108,12 @@ class Amt21Sim(PtySim):
         plant: The plant (γ, θ).
         lock: The rig lock.
         noise_rng: Generator for the readings' noise.
+        link: The serial link, ``pty`` or ``socket`` (:class:`~rig.mock.serial_sim.PtySim`).
     """
 
     def __init__(self, params: Amt21SimParams, plant: Plant, *, lock: threading.RLock,
-                 noise_rng: Any) -> None:
-        super().__init__("amt21", lock)
+                 noise_rng: Any, link: str = "pty") -> None:
+        super().__init__("amt21", lock, link)
         self.params = params
         self.plant = plant
         self.encoders = {e.address: _Encoder(e, NoiseStream(noise_rng, e.noise_counts))

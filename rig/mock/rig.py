@@ -75,6 +75,10 @@ class MockRigParams(BaseModel):
             step is then ``tick_s / substeps``).
         realtime_rate_hz: Rate of the background advance thread with a real-time clock.
         settle_timeout_s: Default wall-clock limit of :meth:`MockRig.settle`.
+        serial_link: How the serial simulators are connected to the drivers' ports: ``pty``
+            (a raw pty pair each), ``socket`` (an ``AF_UNIX`` socket pair each: the same bytes
+            without the kernel's tty worker, see :mod:`rig.mock.serial_sim`), or ``auto``:
+            ``pty``, except in the mock backend's real-time runs, which use ``socket``.
         faults: Injected faults (CLI strings or tables, see :mod:`rig.mock.faults`).
     """
 
@@ -89,6 +93,7 @@ class MockRigParams(BaseModel):
     substeps: int | None = Field(None, ge=1, le=1000)
     realtime_rate_hz: float = Field(2000.0, gt=0, le=20_000)
     settle_timeout_s: float = Field(1.0, gt=0, le=60)
+    serial_link: Literal["auto", "pty", "socket"] = "auto"
     faults: tuple[FaultSpec, ...] = ()
 
     @model_validator(mode="before")
@@ -114,6 +119,8 @@ class MockRig:
             traffic on the caller's thread (the mock backend calls it from the clock's hook),
             which keeps the interpreter lock for the control loop in real time and makes a
             lockstep tick cheaper.
+        serial_link: ``pty`` or ``socket``, overriding ``params.serial_link`` (whose ``auto``
+            means ``pty`` here; the mock backend resolves it by its clock).
 
     Raises:
         ConfigError: An invalid fault string.
@@ -127,8 +134,12 @@ class MockRig:
         clock: Clock | None = None,
         faults: Iterable[str | FaultSpec] = (),
         serial_threads: bool = True,
+        serial_link: Literal["pty", "socket"] | None = None,
     ) -> None:
         self.params = params or MockRigParams()
+        link = serial_link or self.params.serial_link
+        #: The serial link of both simulators (``pty`` or ``socket``).
+        self.serial_link = "pty" if link == "auto" else link
         self.serial_threads = serial_threads
         self.seed = seed
         self.clock = clock
@@ -141,8 +152,10 @@ class MockRig:
         p = self.params
         self.odrive = OdriveSim(p.odrive, self.plant, channel=self.can_channel, lock=self.lock,
                                 noise_rng=rng_odrive, tick_s=p.tick_s)
-        self.vesc = VescSim(p.vesc, self.plant, lock=self.lock, noise_rng=rng_vesc)
-        self.encoders = Amt21Sim(p.encoders, self.plant, lock=self.lock, noise_rng=rng_enc)
+        self.vesc = VescSim(p.vesc, self.plant, lock=self.lock, noise_rng=rng_vesc,
+                            link=self.serial_link)
+        self.encoders = Amt21Sim(p.encoders, self.plant, lock=self.lock, noise_rng=rng_enc,
+                                 link=self.serial_link)
         self._h_max = p.tick_s / p.substeps if p.substeps is not None else p.max_step_s
         self._ports: dict[str, CountingSerial] = {}
         self._state: Literal["new", "started", "closed"] = "new"
@@ -259,13 +272,16 @@ class MockRig:
             port.settle_on_read(self._sim(name), self.params.settle_timeout_s)
 
     def open_port(self, name: PortName, **serial_kwargs: Any) -> CountingSerial:
-        """Open the driver side of a simulator's pty as a :class:`CountingSerial` and register it.
+        """Open the driver side of a simulator's link as a :class:`CountingSerial`; register it.
+
+        On a pty, the slave opened by path; on a socket pair, a
+        :class:`~rig.mock.serial_sim.SocketSerial` on the driver's end.
 
         Args:
             name: ``vesc`` or ``encoder``.
             **serial_kwargs: Passed to :class:`serial.Serial` (``baudrate``, ``timeout`` ...).
         """
-        port = CountingSerial(self._sim(name).path, **serial_kwargs)
+        port = self._sim(name).open_port(**serial_kwargs)
         self.register_port(name, port)
         return port
 

@@ -1,9 +1,19 @@
-"""Serial transport of the simulators: a raw pty pair per port, a reader thread, byte counting.
+"""Serial transport of the simulators: a raw pty pair (or a socket pair) per port, byte counting.
 
-The simulator owns the pty master; the driver opens the slave path (``path``) with pyserial,
-preferably as a :class:`CountingSerial`. Both ends are put in raw mode first: in cooked mode the
-line discipline would eat the VESC stop byte 0x03 (VINTR), translate CR/LF and echo input.
-Baud rate and parity are ignored by a pty, so there is no wire time.
+**pty (the default).** The simulator owns the pty master; the driver opens the slave path
+(``path``) with pyserial, preferably as a :class:`CountingSerial`. Both ends are put in raw mode
+first: in cooked mode the line discipline would eat the VESC stop byte 0x03 (VINTR), translate
+CR/LF and echo input. Baud rate and parity are ignored by a pty, so there is no wire time.
+
+**Socket pair** (``link="socket"``; the mock backend's real-time runs). The same bytes through an
+``AF_UNIX`` stream socket pair; the driver's end is a :class:`SocketSerial`, a
+:class:`CountingSerial` (so a pyserial ``Serial``: the same ``read``, ``write``, ``in_waiting``
+and exceptions) that adopts its descriptor instead of opening a device and has no line settings.
+The difference is in the kernel: a pty hands every write to the kernel's tty worker, a thread
+woken (usually on another CPU) to move the bytes to the other end, while a socket delivers them
+within the writer's system call. On a virtual machine that worker's hops cost the real-time loop:
+at 2 kHz, 3,200 inter-processor interrupts a second to a vCPU that wakes from halt up to a
+millisecond late, and replies that miss their tick (docs/architecture.md).
 
 **Settling (lockstep determinism).** Bytes through a pty arrive asynchronously (the kernel
 pushes them through a work queue) and the simulator answers on its own thread. Each simulator
@@ -20,6 +30,7 @@ import errno
 import fcntl
 import os
 import select
+import socket
 import struct
 import termios
 import threading
@@ -31,6 +42,9 @@ import serial
 
 from drivers.base import yield_cpu
 from rig.errors import HardwareError
+
+#: The serial links a simulator can have (see the module docstring).
+LINKS = ("pty", "socket")
 
 
 class SettleTimeoutError(HardwareError, TimeoutError):
@@ -151,8 +165,64 @@ class CountingSerial(serial.Serial):  # type: ignore[misc]
         return self.read_count + self.discarded_count
 
 
+class SocketSerial(CountingSerial):
+    """The driver's end of a simulator's socket pair, as a :class:`CountingSerial`.
+
+    Everything a driver calls is pyserial's own code on the adopted descriptor (``read`` and
+    ``write`` with their timeouts and exceptions, ``in_waiting`` by ``TIOCINQ``, which is
+    ``FIONREAD`` on a socket). What needs a terminal is left out: there are no line settings to
+    apply (baud rate and parity mean nothing here, as on a pty), ``reset_input_buffer`` reads
+    and drops what is buffered, and ``flush`` has nothing to wait for. The modem lines, low
+    latency mode and RS-485 mode fail as they do on a pty (``ENOTTY``, ``ValueError``).
+
+    A closed simulator end makes a read raise :class:`serial.SerialException` ("readiness to
+    read but returned no data") and a write raise it too (broken pipe), as a closed pty master
+    does.
+
+    Args:
+        fd: The driver's end of the socket pair (duplicated: the port owns its copy).
+        name: The port's name (``socket:<device>``), for messages.
+        **kwargs: As :class:`serial.Serial` (``baudrate``, ``timeout`` ...), except ``port``.
+    """
+
+    def __init__(self, fd: int, name: str, **kwargs: Any) -> None:
+        self._link_fd = fd
+        super().__init__(None, **kwargs)
+        self.port = name  # pyserial keeps the name; open() adopts the descriptor instead
+        self.open()
+
+    def open(self) -> None:
+        """Adopt (a duplicate of) the socket descriptor; make the cancel pipes pyserial uses."""
+        if getattr(self, "is_open", False):
+            raise serial.SerialException("Port is already open.")
+        fd = os.dup(self._link_fd)
+        os.set_blocking(fd, False)
+        self.fd = fd
+        self.pipe_abort_read_r, self.pipe_abort_read_w = os.pipe()
+        self.pipe_abort_write_r, self.pipe_abort_write_w = os.pipe()
+        os.set_blocking(self.pipe_abort_read_r, False)
+        os.set_blocking(self.pipe_abort_write_r, False)
+        self.is_open = True
+
+    def _reconfigure_port(self, force_update: bool = False) -> None:
+        """No line settings on a socket (pyserial calls this when a setting changes)."""
+
+    def _reset_input_buffer(self) -> None:
+        while True:
+            try:
+                if not os.read(self.fd, 4096):
+                    return
+            except OSError:  # nothing left (or the link is gone: the next read says so)
+                return
+
+    def flush(self) -> None:
+        """Nothing to wait for: a socket has delivered the bytes when ``write`` returns."""
+        if not self.is_open:
+            raise serial.PortNotOpenError()
+
+
 class PtySim:
-    """Base of a serial device simulator: a raw pty pair and a reader thread.
+    """Base of a serial device simulator: a raw pty pair (or a socket pair) and a reader thread.
 
     A subclass implements :meth:`handle` (bytes in → bytes out), called on the reader thread
     with the rig lock held. Exceptions on the thread are stored in :attr:`error` (the rig's
@@ -161,23 +231,38 @@ class PtySim:
     Args:
         name: Device name for messages and the thread name.
         lock: The rig lock.
+        link: ``pty`` (a raw pty pair; the driver opens :attr:`path`) or ``socket`` (an
+            ``AF_UNIX`` socket pair; the driver's port is :meth:`open_port`'s
+            :class:`SocketSerial`). See the module docstring.
+
+    Raises:
+        ValueError: Unknown ``link``.
     """
 
-    def __init__(self, name: str, lock: threading.RLock) -> None:
+    def __init__(self, name: str, lock: threading.RLock, link: str = "pty") -> None:
+        if link not in LINKS:
+            raise ValueError(f"mock {name}: unknown serial link {link!r}; valid: "
+                             f"{', '.join(LINKS)}")
         self.name = name
         self.lock = lock
+        self.link = link
         self.consumed = 0
         self.produced = 0
         self.error: BaseException | None = None
         self.disconnected = False
-        self._master, self._slave = os.openpty()
-        tty.setraw(self._master)
-        tty.setraw(self._slave)
+        if link == "pty":
+            self._master, self._slave = os.openpty()
+            tty.setraw(self._master)
+            tty.setraw(self._slave)
+            self.path = os.ttyname(self._slave)
+        else:
+            a, b = socket.socketpair(socket.AF_UNIX, socket.SOCK_STREAM)
+            self._master, self._slave = a.detach(), b.detach()
+            self.path = f"socket:{name}"
         # Never block on a full pty (a driver that stops reading): the bytes are lost, as on a
         # real UART whose receiver overflows, and counted in overflow_bytes.
         os.set_blocking(self._master, False)
         self.overflow_bytes = 0
-        self.path = os.ttyname(self._slave)
         self._wake_r, self._wake_w = os.pipe()
         self._handled = threading.Condition(threading.Lock())
         self._stop = False
@@ -192,6 +277,16 @@ class PtySim:
             self._thread = threading.Thread(target=self._run, name=f"mock-{self.name}",
                                             daemon=True)
             self._thread.start()
+
+    def open_port(self, **serial_kwargs: Any) -> CountingSerial:
+        """Open the driver's end: :class:`CountingSerial` on the pty, or :class:`SocketSerial`.
+
+        Args:
+            **serial_kwargs: As :class:`serial.Serial` (``baudrate``, ``timeout`` ...).
+        """
+        if self.link == "socket":
+            return SocketSerial(self._slave, self.path, **serial_kwargs)
+        return CountingSerial(self.path, **serial_kwargs)
 
     def _stop_thread(self) -> None:
         self._stop = True
@@ -382,8 +477,8 @@ class PtySim:
         """Write without blocking; what does not fit is lost (and no longer counted)."""
         try:
             n = os.write(self._master, data)
-        except BlockingIOError:
-            n = 0
+        except (BlockingIOError, BrokenPipeError, ConnectionResetError):
+            n = 0  # full, or (socket pair) the driver's end is closed: nobody receives them
         if n < len(data):
             lost = len(data) - n
             self.overflow_bytes += lost

@@ -106,11 +106,12 @@ class VescSim(PtySim):
         plant: The plant (rotor state, pole pairs, Kt, electrics).
         lock: The rig lock.
         noise_rng: Generator for the reported values' noise.
+        link: The serial link, ``pty`` or ``socket`` (:class:`~rig.mock.serial_sim.PtySim`).
     """
 
     def __init__(self, params: VescSimParams, plant: Plant, *, lock: threading.RLock,
-                 noise_rng: Any) -> None:
-        super().__init__("vesc", lock)
+                 noise_rng: Any, link: str = "pty") -> None:
+        super().__init__("vesc", lock, link)
         self.params = params
         self.plant = plant
         self.decoder = vu.FrameDecoder()

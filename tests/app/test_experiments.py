@@ -152,6 +152,30 @@ def test_lockstep_same_seed_same_log(tmp_path: Path, runs: dict[str, RunResult])
     assert not same(runs["pi/dsr"].run_dir, other.run_dir)  # the seed drives the noise
 
 
+def test_lockstep_logs_are_the_same_through_sockets_and_ptys(
+        tmp_path: Path, runs: dict[str, RunResult]) -> None:
+    """The serial link (``[mock] serial_link``) carries the same bytes: the same run, bit for bit,
+    with its serial log line for line; real-time runs use sockets (``auto``)."""
+    req = RunRequest.from_cli(
+        experiment="pi", controller="dsr", rig="mock", backend=None, lockstep=True,
+        duration=None, seed=0, out=tmp_path, view=False, serve=False, bind="127.0.0.1",
+        faults=[],
+    )
+    req.rig = req.rig.model_copy(update={"mock": {**req.rig.mock, "serial_link": "socket"}})
+    sock = run_request(req, echo=lambda s: None)[0]
+    pty = runs["pi/dsr"]
+    assert sock.outcome == "completed"
+    a = pq.read_table(pty.run_dir / "telemetry.parquet").to_pydict()
+    b = pq.read_table(sock.run_dir / "telemetry.parquet").to_pydict()
+    assert a.keys() == b.keys()
+    for k in a:
+        assert np.array_equal(np.asarray(a[k], float), np.asarray(b[k], float), equal_nan=True), k
+    assert (pty.run_dir / "serial.log").read_text() == (sock.run_dir / "serial.log").read_text()
+    links = [json.loads((r.run_dir / "manifest.json").read_text())["backend_details"]
+             ["serial_link"] for r in (pty, sock)]
+    assert links == ["pty", "socket"]
+
+
 def test_cli_list_check_logs(runs: dict[str, RunResult]) -> None:
     from typer.testing import CliRunner
 

@@ -389,6 +389,7 @@ def test_realtime_run_stops_safely_with_the_writer_in_its_own_process(tmp_path: 
     assert r.outcome == "aborted" and r.reason is not None
     m = json.loads((r.run_dir / "manifest.json").read_text())
     assert m["clock"] == "realtime" and m["telemetry"]["writer"] == "process"
+    assert m["backend_details"]["serial_link"] == "socket"  # auto: sockets in real time
     assert [p["phase"] for p in m["phases"]][-2:] == ["SAFE_STOP", "DONE"]
     cols = _table(r.run_dir)
     stop = cols["phase"] == float(Phase.SAFE_STOP)

@@ -1,7 +1,9 @@
 """Fixtures for the mock-backend tests: rigs and driver ports that are always closed.
 
-The autouse fixture fails a test that leaves a pty, pipe, virtual CAN channel or simulator
-thread behind (after the other fixtures have closed what they made).
+The autouse fixture fails a test that leaves a pty, socket, pipe, virtual CAN channel or
+simulator thread behind (after the other fixtures have closed what they made). ``make_rig`` runs
+each test that uses it on both serial links (``pty`` and ``socket``, see
+:mod:`rig.mock.serial_sim`).
 """
 
 from __future__ import annotations
@@ -31,11 +33,12 @@ def _open_fds() -> dict[int, str]:
 
 @pytest.fixture(autouse=True)
 def no_leaks() -> Iterator[None]:
-    """Fail the test if it leaked a pty, a pipe, a virtual channel or a simulator thread."""
+    """Fail the test if it leaked a pty, a socket, a pipe, a virtual channel or a thread."""
     fds = _open_fds()
     yield
     new = {fd: target for fd, target in _open_fds().items()
-           if fd not in fds and ("pts" in target or "ptmx" in target or "pipe:" in target)}
+           if fd not in fds and ("pts" in target or "ptmx" in target or "pipe:" in target
+                                      or "socket:" in target)}
     channels = [c for c in virtual.channels if str(c).startswith(("cmg-mock-", "mock-test-"))]
     threads = [t.name for t in threading.enumerate() if t.name.startswith("mock-")
                and t.is_alive()]
@@ -47,7 +50,8 @@ def no_leaks() -> Iterator[None]:
 class RigFactory:
     """Makes mock rigs (and driver-side buses) and closes them all at teardown."""
 
-    def __init__(self) -> None:
+    def __init__(self, serial_link: str = "pty") -> None:
+        self.serial_link = serial_link
         self.rigs: list[MockRig] = []
         self.buses: list[can.BusABC] = []
         self.closers: list[Callable[[], None]] = []
@@ -55,7 +59,8 @@ class RigFactory:
     def __call__(self, params: MockRigParams | None = None, *, seed: int | None = 1,
                  clock: Any = "lockstep", faults: Any = ()) -> MockRig:
         clk = LockstepClock() if clock == "lockstep" else clock
-        rig = MockRig(params, seed=seed, clock=clk, faults=faults)
+        link = None if params is not None and params.serial_link != "auto" else self.serial_link
+        rig = MockRig(params, seed=seed, clock=clk, faults=faults, serial_link=link)
         self.rigs.append(rig)
         return rig.start()
 
@@ -76,9 +81,9 @@ class RigFactory:
             rig.close()
 
 
-@pytest.fixture
-def make_rig() -> Iterator[RigFactory]:
-    """``make_rig(params, seed=..., clock=..., faults=...)`` → a started MockRig."""
-    factory = RigFactory()
+@pytest.fixture(params=["pty", "socket"])
+def make_rig(request: pytest.FixtureRequest) -> Iterator[RigFactory]:
+    """``make_rig(params, seed=..., clock=..., faults=...)`` → a started MockRig, on each link."""
+    factory = RigFactory(request.param)
     yield factory
     factory.close()

@@ -25,7 +25,8 @@ def test_start_and_close_are_idempotent(make_rig: Any) -> None:
     rig = make_rig()
     assert rig.start() is rig
     paths = (rig.vesc_port_path, rig.encoder_port_path)
-    assert all(p.startswith("/dev/pts/") for p in paths) and paths[0] != paths[1]
+    prefix = "/dev/pts/" if rig.serial_link == "pty" else "socket:"
+    assert all(p.startswith(prefix) for p in paths) and paths[0] != paths[1]
     rig.close()
     rig.close()
     assert rig.closed
@@ -186,7 +187,7 @@ def test_register_port_needs_a_counting_serial(make_rig: Any) -> None:
         rig.open_port("odrive")
     import serial
 
-    plain = serial.Serial(rig.vesc_port_path)
+    plain = serial.serial_for_url("loop://")
     try:
         with pytest.raises(ValueError, match="CountingSerial"):
             rig.register_port("vesc", plain)

@@ -2,12 +2,14 @@
 
 Both take shortcuts on the 500 Hz path (a field-by-field frame copy, a lock-free empty poll, one
 ``read``/``write`` of the descriptor); these tests hold them to what python-can's ``VirtualBus``
-and pyserial's ``Serial`` do.
+and pyserial's ``Serial`` do. The serial port is tested on both links: the slave of a raw pty
+(:class:`CountingSerial`) and the driver's end of a socket pair (:class:`SocketSerial`).
 """
 
 from __future__ import annotations
 
 import os
+import socket
 import threading
 import time
 import tty
@@ -19,8 +21,9 @@ import pytest
 import serial
 from can.interfaces.virtual import VirtualBus
 
+from rig.mock import MockRig, MockRigParams
 from rig.mock.odrive_sim import DriverBus
-from rig.mock.serial_sim import CountingSerial
+from rig.mock.serial_sim import CountingSerial, SocketSerial
 
 FIELDS = ("arbitration_id", "is_extended_id", "is_remote_frame", "is_error_frame", "dlc",
           "data", "is_fd", "bitrate_switch", "error_state_indicator", "channel", "is_rx")
@@ -163,13 +166,20 @@ def test_driver_bus_filters_logs_and_wakes_a_waiting_receive(
     assert got[0].arbitration_id == 0x44
 
 
-@pytest.fixture
-def pty_port() -> Iterator[tuple[int, CountingSerial]]:
-    master, slave = os.openpty()
-    tty.setraw(master)
-    tty.setraw(slave)
+@pytest.fixture(params=["pty", "socket"])
+def pty_port(request: pytest.FixtureRequest) -> Iterator[tuple[int, CountingSerial]]:
+    """(the simulator's end, the driver's port) of a pty pair or a socket pair."""
+    port: CountingSerial
+    if request.param == "pty":
+        master, slave = os.openpty()
+        tty.setraw(master)
+        tty.setraw(slave)
+        port = CountingSerial(os.ttyname(slave), timeout=5.0)
+    else:
+        a, b = socket.socketpair(socket.AF_UNIX, socket.SOCK_STREAM)
+        master, slave = a.detach(), b.detach()
+        port = SocketSerial(slave, "socket:test", timeout=5.0)
     os.set_blocking(master, False)
-    port = CountingSerial(os.ttyname(slave), timeout=5.0)
     try:
         yield master, port
     finally:
@@ -233,3 +243,60 @@ def test_counting_serial_keeps_pyserials_errors(pty_port: tuple[int, CountingSer
     port.write_timeout = 0
     with pytest.raises(serial.PortNotOpenError):
         port.write(b"\x01")
+
+
+def test_socket_serial_does_what_a_pty_port_does(pty_port: tuple[int, CountingSerial]) -> None:
+    """Input count, discard, flush, settings and the tty-only calls: the same on both links."""
+    master, port = pty_port
+    os.write(master, b"\x10\x11\x12")
+    deadline = time.monotonic() + 2.0
+    while port.in_waiting < 3 and time.monotonic() < deadline:
+        time.sleep(0.001)
+    assert port.in_waiting == 3
+    port.reset_input_buffer()
+    assert port.in_waiting == 0 and port.discarded_count == 3 and port.consumed_count == 3
+    port.baudrate = 2_000_000  # accepted and meaningless, as on a pty
+    port.timeout = 0
+    assert port.read(1) == b""
+    port.write(b"\x20")
+    port.flush()
+    with pytest.raises(OSError):
+        port.rts = False  # no modem lines (ENOTTY)
+    with pytest.raises(ValueError):
+        port.set_low_latency_mode(True)
+
+
+def test_a_closed_simulator_end_fails_reads_and_writes_as_on_a_pty(
+        pty_port: tuple[int, CountingSerial]) -> None:
+    master, port = pty_port
+    port.timeout = 0.5
+    null = os.open(os.devnull, os.O_RDONLY)  # for the fixture to close in the master's place
+    os.close(master)
+    try:
+        with pytest.raises(serial.SerialException, match="returned no data|read failed"):
+            port.read(1)
+        with pytest.raises(serial.SerialException):
+            for _ in range(10_000):  # a pty may take some bytes before it fails
+                port.write(b"\x01" * 64)
+    finally:
+        os.dup2(null, master)
+        os.close(null)
+
+
+@pytest.mark.parametrize("link", ["pty", "socket"])
+def test_mock_rig_opens_the_drivers_port_on_its_link(link: str) -> None:
+    with MockRig(MockRigParams(serial_link=link), seed=1, serial_threads=False) as rig:
+        assert rig.serial_link == link
+        port = rig.open_port("encoder", baudrate=2_000_000, timeout=0)
+        try:
+            assert type(port) is (SocketSerial if link == "socket" else CountingSerial)
+            assert port.port == rig.encoder_port_path
+            port.write(b"\x54")  # the gimbal encoder's position request
+            rig.pump(1.0, strict=True)
+            assert len(port.read(2)) == 2
+        finally:
+            port.close()
+    with MockRig(MockRigParams(), seed=1, serial_link="socket") as rig:
+        assert rig.serial_link == "socket"  # the argument overrides the parameters' auto
+    with MockRig(MockRigParams(), seed=1) as rig:
+        assert rig.serial_link == "pty"  # auto, outside the mock backend
