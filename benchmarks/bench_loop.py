@@ -16,6 +16,15 @@ took away meanwhile (``steal`` in ``/proc/stat``). Whatever the floor shows (sta
 itself: a virtual machine's vCPU descheduled by its host, kernel work) no program running on it
 can beat; the difference is the mock's and the loop's own.
 
+Part 2 also tells each overrun's cause. The loop thread never sleeps at these rates (it spins up
+to every deadline), so between two tick starts its CPU clock (which a KVM guest's
+steal clock keeps from advancing while the host runs something else on the vCPU:
+``time.thread_time``) falls behind the
+wall clock only when the thread did not run: the host's doing if the guest switched to no other
+task meanwhile (the thread's context switch counts did not move). An overrun is **the host's**
+when, without that time, the tick would have started less than a period late; the others are
+the tick's own.
+
     python benchmarks/bench_loop.py                 # both parts
     python benchmarks/bench_loop.py --part rates --seconds 5
     python benchmarks/bench_loop.py --part rates --priority 50   # ask for SCHED_FIFO 50
@@ -26,8 +35,10 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
@@ -49,13 +60,58 @@ SPIN_S: float | None = None
 PRIORITY: int | None = None
 
 
+class RunClock:
+    """The loop thread's CPU time and context switches at every tick's start (preallocated)."""
+
+    def __init__(self, capacity: int) -> None:
+        self.wall = np.zeros(capacity)
+        self.cpu = np.zeros(capacity)
+        self.switches = np.zeros(capacity)
+        self.n = 0
+
+    def mark(self, t_start: float) -> None:
+        """Record at the start of a tick (``t_start``: the loop's clock)."""
+        i = self.n
+        if i < self.wall.shape[0]:
+            ru = resource.getrusage(resource.RUSAGE_THREAD)
+            self.wall[i] = t_start
+            # Not ru_utime + ru_stime: those are scheduler-tick samples (4 ms steps here).
+            self.cpu[i] = time.thread_time()
+            self.switches[i] = ru.ru_nvcsw + ru.ru_nivcsw
+        self.n = i + 1
+
+    def host_overruns(self, late_s: np.ndarray, period: float) -> int:
+        """Overruns that the host's time alone explains (see the module docstring).
+
+        ``late_s[i]`` must be the lateness of the tick marked ``i``.
+        """
+        n = min(self.n, late_s.shape[0])
+        count = 0
+        for i in np.nonzero(late_s[1:n] > period)[0] + 1:
+            if self.switches[i] != self.switches[i - 1]:
+                continue  # the guest ran another task: not provably the host's
+            stolen = (self.wall[i] - self.wall[i - 1]) - (self.cpu[i] - self.cpu[i - 1])
+            if late_s[i] - stolen <= period:
+                count += 1
+        return count
+
+
 def floor(rate: float, seconds: float, spin_s: float, priority: int) -> dict[str, float]:
     """The loop with an empty tick: what the machine alone does to lateness and overruns."""
     clock = RealtimeClock.for_loop(rate, spin_s=spin_s)
-    loop = FixedRateLoop(clock, rate, stats_capacity=int(rate * seconds) + 10)
+    n = int(rate * seconds)
+    loop = FixedRateLoop(clock, rate, stats_capacity=n + 10)
+    marks = RunClock(n + 10)
+
+    def tick(k: int, deadline: float, t_start: float) -> bool:
+        marks.mark(t_start)
+        return True
+
     with realtime_section(priority, None, enabled=True):
-        loop.run(lambda k, d, t: True, max_ticks=int(rate * seconds))
-    return loop.stats.summary()
+        loop.run(tick, max_ticks=n)
+    out = loop.stats.summary()
+    out["host_overruns"] = float(marks.host_overruns(loop.stats.late_s, 1.0 / rate))
+    return out
 
 
 def part_run(duration_s: float) -> None:
@@ -123,8 +179,12 @@ def _one_rate(rate: float, seconds: float) -> dict[str, float]:
     loop = FixedRateLoop(clock, rate)
     n_ticks = int(seconds * rate)
     warm = int(0.5 * rate)
+    marks = RunClock(n_ticks + 10)
+    measured = type(loop.stats)(n_ticks + 10)
 
     def tick(k: int, deadline: float, t_start: float) -> bool:
+        if loop.stats is measured:  # one mark per tick of the measured run, as in its stats
+            marks.mark(t_start)
         backend.read(meas)
         if k >= warm:
             e = est.update(meas.gamma, meas.gamma_dot, meas.Omega)
@@ -140,7 +200,7 @@ def _one_rate(rate: float, seconds: float) -> dict[str, float]:
     try:
         with realtime_section(rig.loop.realtime_priority, None, enabled=True):
             loop.run(tick, max_ticks=warm)
-            loop.stats = type(loop.stats)(n_ticks + 10)
+            loop.stats = measured
             stolen = steal_s()
             loop.run(tick, max_ticks=n_ticks)
             stolen = steal_s() - stolen
@@ -152,6 +212,7 @@ def _one_rate(rate: float, seconds: float) -> dict[str, float]:
         backend.disarm()
         backend.close()
     out = loop.stats.summary()
+    out["host_overruns"] = float(marks.host_overruns(loop.stats.late_s, 1.0 / rate))
     # The mock's own work per tick (plant, simulators, serial pump), on the loop's thread
     # before each deadline; not part of the tick's compute time.
     out["mock_s"] = mock_s / max(ticks0, 1)
@@ -160,31 +221,39 @@ def _one_rate(rate: float, seconds: float) -> dict[str, float]:
     fl = floor(rate, seconds, rig.loop.spin_s, rig.loop.realtime_priority)
     out["floor_steal_s"] = steal_s() - floor_stolen
     out["floor_overruns"] = fl["overruns"]
+    out["floor_host_overruns"] = fl["host_overruns"]
     out["floor_late_p99_s"] = fl["late_p99_s"]
     return out
 
 
 def part_rates(rates: list[float], seconds: float) -> None:
     print(f"highest sustained rate: the full tick for {seconds:g} s per rate, rotor at speed")
-    print(f"{'rate Hz':>8} {'overruns':>9} {'floor':>6} {'late p99 µs':>12} {'floor':>6} "
-          f"{'compute p50 µs':>15} {'compute p99 µs':>15} {'mock µs':>8} {'busy/period':>12} "
-          f"{'steal ms':>9} {'floor':>6}")
-    best = None
+    print(f"{'rate Hz':>8} {'overruns':>9} {'host':>5} {'own':>4} {'floor':>6} {'host':>5} "
+          f"{'late p99 µs':>12} {'floor':>6} {'compute p50 µs':>15} {'compute p99 µs':>15} "
+          f"{'mock µs':>8} {'busy/period':>12} {'steal ms':>9} {'floor':>6}")
+    best = best_own = None
     for rate in rates:
         s = _one_rate(rate, seconds)
-        ok = s["overruns"] == 0
-        if ok:
+        own = s["overruns"] - s["host_overruns"]
+        if s["overruns"] == 0:
             best = rate
-        print(f"{rate:8.0f} {s['overruns']:9.0f} {s['floor_overruns']:6.0f} "
+        if own == 0:
+            best_own = rate
+        print(f"{rate:8.0f} {s['overruns']:9.0f} {s['host_overruns']:5.0f} {own:4.0f} "
+              f"{s['floor_overruns']:6.0f} {s['floor_host_overruns']:5.0f} "
               f"{s['late_p99_s'] * 1e6:12.1f} {s['floor_late_p99_s'] * 1e6:6.1f} "
               f"{s['compute_p50_s'] * 1e6:15.1f} {s['compute_p99_s'] * 1e6:15.1f} "
               f"{s['mock_s'] * 1e6:8.1f} {(s['compute_p50_s'] + s['mock_s']) * rate:12.1%} "
               f"{s['steal_s'] * 1e3:9.0f} {s['floor_steal_s'] * 1e3:6.0f}")
     print(f"highest rate without overruns: {best:g} Hz (goal ≥ 2000 Hz)" if best else
           "no rate ran without overruns")
-    print("floor: the same loop with an empty tick, as long; mock: the mock's work per tick "
-          "(plant, simulators, serial), done before each deadline; busy: (compute p50 + mock) "
-          "/ period; steal: vCPU time the host took (both vCPUs), during the rate and its floor")
+    print(f"highest rate without overruns of its own: {best_own:g} Hz" if best_own else
+          "no rate ran without overruns of its own")
+    print("host: overruns the host's time alone explains (the loop thread got no CPU, and the "
+          "guest ran nothing else; module docstring); own: the rest. floor: the same loop with "
+          "an empty tick, as long; mock: the mock's work per tick (plant, simulators, serial), "
+          "done before each deadline; busy: (compute p50 + mock) / period; steal: vCPU time the "
+          "host took (both vCPUs), during the rate and its floor")
 
 
 def main() -> None:
