@@ -2,10 +2,10 @@
 
 Only the wire and the hardware are replaced. The ODrive driver gets a python-can ``virtual`` bus
 on the mock rig's unique channel; the VESC and AMT21 drivers get the driver ends of the
-simulators' pty pairs (as :class:`~rig.mock.serial_sim.CountingSerial`, so that a lockstep run can
-wait until every byte has been handled). Behind the simulators the plant of
-:mod:`rig.mock.plant` is advanced by the lockstep clock's hook or, in real time, by the mock
-rig's own thread.
+simulators' serial links (as :class:`~rig.mock.serial_sim.CountingSerial`, so that a lockstep run
+can wait until every byte has been handled): pty pairs in lockstep, socket pairs in real time
+(``[mock] serial_link``). Behind the simulators the plant of :mod:`rig.mock.plant` is advanced by
+the run clock's hook, on the loop's thread, in both modes.
 
 The mock's parameters come from the rig profile's ``[mock]`` table (see
 :class:`~rig.mock.rig.MockRigParams`); what the rig profile already says (Table I inertias, gear
@@ -114,8 +114,8 @@ class MockBackend(DriverBackend):
         """What this backend is."""
         return BackendInfo(
             kind="mock",
-            description=("real drivers on a virtual CAN bus and pty pairs, byte-exact ODrive/"
-                         "VESC/AMT21 simulators, CMG-on-pendulum physics"),
+            description=(f"real drivers on a virtual CAN bus and {self.serial_link} pairs, "
+                         "byte-exact ODrive/VESC/AMT21 simulators, CMG-on-pendulum physics"),
             details={"seed": str(self.seed), "serial_link": self.serial_link},
         )
 

@@ -2,8 +2,9 @@
 
 * :mod:`rig.mock.plant` — the plant ``(t, x, u, params)`` and its RK4 integrator.
 * :mod:`rig.mock.odrive_sim` — an ODrive on python-can's ``virtual`` bus (CAN Simple).
-* :mod:`rig.mock.vesc_sim` — a VESC on a pty (VESC UART).
-* :mod:`rig.mock.amt21_sim` — AMT21 encoders on a pty (RS-485).
+* :mod:`rig.mock.vesc_sim` — a VESC on a pty or a socket pair (VESC UART).
+* :mod:`rig.mock.amt21_sim` — AMT21 encoders on a pty or a socket pair (RS-485).
+* :mod:`rig.mock.serial_sim` — the serial links and the drivers' counting ports.
 * :mod:`rig.mock.faults` — fault injection (``kind@at[+duration][*count][:value]``).
 * :mod:`rig.mock.rig` — :class:`MockRig`, which owns and advances all of them.
 

@@ -1,8 +1,8 @@
 """The mock rig: the plant and the device simulators, advanced together.
 
 :class:`MockRig` owns the plant (:mod:`rig.mock.plant`), a simulated ODrive on a unique python-can
-``virtual`` channel (:mod:`rig.mock.odrive_sim`), a simulated VESC on a pty
-(:mod:`rig.mock.vesc_sim`) and simulated AMT21 encoders on another pty
+``virtual`` channel (:mod:`rig.mock.odrive_sim`), a simulated VESC on a pty (or a socket pair,
+``serial_link``; :mod:`rig.mock.vesc_sim`) and simulated AMT21 encoders on another
 (:mod:`rig.mock.amt21_sim`), plus the fault schedule (:mod:`rig.mock.faults`). The real drivers
 connect to it::
 
@@ -242,12 +242,12 @@ class MockRig:
 
     @property
     def vesc_port_path(self) -> str:
-        """Path of the VESC's pty (open it with :class:`CountingSerial`)."""
+        """Path of the VESC's pty (``socket:vesc`` on a socket pair; see :meth:`open_port`)."""
         return self.vesc.path
 
     @property
     def encoder_port_path(self) -> str:
-        """Path of the encoder bus' pty."""
+        """Path of the encoder bus' pty (``socket:amt21`` on a socket pair)."""
         return self.encoders.path
 
     def _sim(self, name: str) -> PtySim:
