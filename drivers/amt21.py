@@ -41,6 +41,7 @@ from drivers.base import (
     Tap,
     TimeFn,
     close_port_quietly,
+    io_failed,
     never_wait_in_write,
     try_low_latency,
     write_all,
@@ -440,7 +441,7 @@ class Amt21Bus(DeviceBase):
             self._port.reset_input_buffer()
             write_all(self._port, data, self.name)
         except _SERIAL_ERRORS as err:
-            raise LinkLostError(f"{self.name}: write failed: {err}") from err
+            raise LinkLostError(io_failed(self.name, "write", err)) from err
         if self._tap is not None:
             self._tap("tx", data)
 
@@ -464,7 +465,7 @@ class Amt21Bus(DeviceBase):
                     waiting = port.in_waiting
             data = bytes(port.read(min(n, waiting))) if waiting else b""
         except _SERIAL_ERRORS as err:
-            raise LinkLostError(f"{self.name}: read failed: {err}") from err
+            raise LinkLostError(io_failed(self.name, "read", err)) from err
         if data and self._tap is not None:
             self._tap("rx", data)
         return data

@@ -189,6 +189,17 @@ def write_all(port: serial.Serial, data: bytes, name: str) -> None:
                             f"{len(data)} bytes")
 
 
+def io_failed(name: str, what: str, err: BaseException) -> str:
+    """The message of a failed read or write: ``"<name>: <what> failed: <err>"``, said once.
+
+    pyserial's own messages may already start so (``SerialException('write failed: [Errno 32]
+    Broken pipe')``); the words are not repeated.
+    """
+    text = str(err)
+    head = f"{what} failed"
+    return f"{name}: {text}" if text.startswith(head) else f"{name}: {head}: {text}"
+
+
 def try_low_latency(port: serial.Serial, name: str) -> bool:
     """Ask for the FTDI latency timer at 1 ms (``set_low_latency_mode``); True if granted.
 

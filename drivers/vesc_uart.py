@@ -45,6 +45,7 @@ from drivers.base import (
     Tap,
     TimeFn,
     close_port_quietly,
+    io_failed,
     never_wait_in_write,
     try_low_latency,
     write_all,
@@ -896,7 +897,7 @@ class VescUart(DeviceBase):
         try:
             write_all(self._port, data, self.name)
         except _SERIAL_ERRORS as err:
-            raise LinkLostError(f"{self.name}: write failed: {err}") from err
+            raise LinkLostError(io_failed(self.name, "write", err)) from err
         if self._tap is not None:
             self._tap("tx", data)
 
@@ -1015,7 +1016,7 @@ class VescUart(DeviceBase):
             n = self._port.in_waiting
             data = self._port.read(n) if n else b""
         except _SERIAL_ERRORS as err:
-            raise LinkLostError(f"{self.name}: read failed: {err}") from err
+            raise LinkLostError(io_failed(self.name, "read", err)) from err
         if not data:
             return 0
         if self._tap is not None:

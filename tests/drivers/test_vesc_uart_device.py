@@ -150,8 +150,18 @@ def test_vanished_peer_is_link_lost(pty_port: PtyFactory, resources: Resources) 
         with pytest.raises(LinkLostError, match="read failed") as info:
             vesc.poll()
         assert isinstance(info.value.__cause__, (OSError, serial.SerialException))
-        with pytest.raises(LinkLostError, match="write failed"):
+        with pytest.raises(LinkLostError, match="write failed") as info:
             vesc.send_alive()
+        assert str(info.value).count("write failed") == 1  # pyserial's words, not repeated
+
+
+def test_io_error_messages_say_what_failed_once() -> None:
+    from drivers.base import io_failed
+
+    err = serial.SerialException("write failed: [Errno 32] Broken pipe")
+    assert io_failed("vesc", "write", err) == "vesc: write failed: [Errno 32] Broken pipe"
+    assert io_failed("vesc", "read", OSError(5, "Input/output error")) == \
+        "vesc: read failed: [Errno 5] Input/output error"
 
 
 def test_close_is_idempotent(pty_port: PtyFactory) -> None:
