@@ -16,14 +16,14 @@ took away meanwhile (``steal`` in ``/proc/stat``). Whatever the floor shows (sta
 itself: a virtual machine's vCPU descheduled by its host, kernel work) no program running on it
 can beat; the difference is the mock's and the loop's own.
 
-Part 2 also tells each overrun's cause. The loop thread never sleeps at these rates (it spins up
-to every deadline), so between two tick starts its CPU clock (which a KVM guest's
-steal clock keeps from advancing while the host runs something else on the vCPU:
-``time.thread_time``) falls behind the
-wall clock only when the thread did not run: the host's doing if the guest switched to no other
-task meanwhile (the thread's context switch counts did not move). An overrun is **the host's**
-when, without that time, the tick would have started less than a period late; the others are
-the tick's own.
+Part 2 also tells each overrun's cause. Between two tick starts the loop thread's CPU clock
+(``time.thread_time``, which a KVM guest's steal clock keeps from advancing while the host runs
+something else on the vCPU) falls behind the wall clock only when the thread did not run. That is
+the host's doing if the guest switched to no other task meanwhile: the thread's context switch
+counts (``getrusage``) did not move, so it neither slept (with the profile's ``spin_s`` it spins
+up to every deadline) nor was preempted. An overrun is **the host's** when, without that time,
+the tick would have started less than a period late; the others are the tick's own. The two
+calls cost about 1 µs a tick, in the full tick and in the floor alike.
 
     python benchmarks/bench_loop.py                 # both parts
     python benchmarks/bench_loop.py --part rates --seconds 5
@@ -231,24 +231,26 @@ def part_rates(rates: list[float], seconds: float) -> None:
     print(f"{'rate Hz':>8} {'overruns':>9} {'host':>5} {'own':>4} {'floor':>6} {'host':>5} "
           f"{'late p99 µs':>12} {'floor':>6} {'compute p50 µs':>15} {'compute p99 µs':>15} "
           f"{'mock µs':>8} {'busy/period':>12} {'steal ms':>9} {'floor':>6}")
-    best = best_own = None
+    clean: list[float] = []
+    clean_own: list[float] = []
     for rate in rates:
         s = _one_rate(rate, seconds)
         own = s["overruns"] - s["host_overruns"]
         if s["overruns"] == 0:
-            best = rate
+            clean.append(rate)
         if own == 0:
-            best_own = rate
+            clean_own.append(rate)
         print(f"{rate:8.0f} {s['overruns']:9.0f} {s['host_overruns']:5.0f} {own:4.0f} "
               f"{s['floor_overruns']:6.0f} {s['floor_host_overruns']:5.0f} "
               f"{s['late_p99_s'] * 1e6:12.1f} {s['floor_late_p99_s'] * 1e6:6.1f} "
               f"{s['compute_p50_s'] * 1e6:15.1f} {s['compute_p99_s'] * 1e6:15.1f} "
               f"{s['mock_s'] * 1e6:8.1f} {(s['compute_p50_s'] + s['mock_s']) * rate:12.1%} "
               f"{s['steal_s'] * 1e3:9.0f} {s['floor_steal_s'] * 1e3:6.0f}")
-    print(f"highest rate without overruns: {best:g} Hz (goal ≥ 2000 Hz)" if best else
-          "no rate ran without overruns")
-    print(f"highest rate without overruns of its own: {best_own:g} Hz" if best_own else
-          "no rate ran without overruns of its own")
+    def hz(rs: list[float]) -> str:
+        return ", ".join(f"{r:g}" for r in rs) + " Hz" if rs else "none"
+
+    print(f"rates without overruns: {hz(clean)} (goal: up to ≥ 2000 Hz)")
+    print(f"rates without overruns of their own: {hz(clean_own)}")
     print("host: overruns the host's time alone explains (the loop thread got no CPU, and the "
           "guest ran nothing else; module docstring); own: the rest. floor: the same loop with "
           "an empty tick, as long; mock: the mock's work per tick (plant, simulators, serial), "

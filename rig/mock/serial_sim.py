@@ -259,8 +259,9 @@ class PtySim:
             a, b = socket.socketpair(socket.AF_UNIX, socket.SOCK_STREAM)
             self._master, self._slave = a.detach(), b.detach()
             self.path = f"socket:{name}"
-        # Never block on a full pty (a driver that stops reading): the bytes are lost, as on a
-        # real UART whose receiver overflows, and counted in overflow_bytes.
+        # Never block on a full pty or socket (a driver that stops reading): the bytes are lost,
+        # as on a real UART whose receiver overflows, and counted in overflow_bytes. (A socket
+        # buffers far more than a pty's 4 KiB before that happens.)
         os.set_blocking(self._master, False)
         self.overflow_bytes = 0
         self._wake_r, self._wake_w = os.pipe()
