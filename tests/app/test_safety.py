@@ -14,6 +14,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -178,18 +179,30 @@ def test_exception_in_the_law_is_a_safe_stop(tmp_path: Path,
 
 
 def test_disk_full_stops_safely(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The disk fills up mid-run (at the batch that holds tick 1000): the run stops safely.
+
+    Deterministic whatever the writer thread's pace: the loop waits at tick 1500 until the
+    writer has failed (it has 1500 rows to write by then), and its next check sees the error.
+    """
     from rig.telemetry import ipc
 
-    calls = {"n": 0}
-    original = ipc.ArrowStreamWriter.write
+    failed = threading.Event()
+    original_write = ipc.ArrowStreamWriter.write
+    original_tick = Session.tick
 
-    def write(self: Any, *args: Any, **kwargs: Any) -> Any:
-        calls["n"] += 1
-        if calls["n"] > 20:
+    def write(self: Any, rows: np.ndarray) -> Any:
+        if rows.shape[0] and rows[-1, COL["tick"]] >= 1000:
+            failed.set()
             raise OSError(errno.ENOSPC, "No space left on device")
-        return original(self, *args, **kwargs)
+        return original_write(self, rows)
+
+    def tick(self: Any, k: int, t_deadline: float, t_start: float) -> bool:
+        if k == 1500:
+            assert failed.wait(30.0), "the writer never reached tick 1000"
+        return bool(original_tick(self, k, t_deadline, t_start))
 
     monkeypatch.setattr(ipc.ArrowStreamWriter, "write", write)
+    monkeypatch.setattr(Session, "tick", tick)
     r = run_one(_request(tmp_path, []), "dsr", echo=lambda s: None)
     assert r.outcome == "aborted"
     assert r.reason is not None and "logging failed" in r.reason

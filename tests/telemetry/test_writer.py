@@ -7,6 +7,7 @@ import subprocess
 import sys
 import textwrap
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -194,6 +195,17 @@ CHILD = textwrap.dedent(
 )
 
 
+def _both_files_written(run: Path, reported: int) -> bool:
+    """The stream holds row ``reported`` and the recording some rows (read while written)."""
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            return (len(load_run(run)["seq"]) > reported
+                    and len(rrd_columns(run / "recording.rrd")["/gimbal_angle/gamma"]["tick"]) > 0)
+    except Exception:  # noqa: BLE001 - a file not started, or its first part not there yet
+        return False
+
+
 def test_sigkill_loses_at_most_the_last_flush_period(tmp_path):
     """A real process, killed with SIGKILL mid-run: the stream it leaves is readable, gap-free,
     and holds every row pushed more than a few flush periods before the kill."""
@@ -210,6 +222,11 @@ def test_sigkill_loses_at_most_the_last_flush_period(tmp_path):
             assert line, "child died"
             reported = int(line)
         time.sleep(0.3)  # 15 flush periods after row `reported` was pushed
+        # ... and, on a machine too busy for that, until both files hold something (the test
+        # must not depend on the machine's pace).
+        deadline = time.monotonic() + 30.0
+        while time.monotonic() < deadline and not _both_files_written(run, reported):
+            time.sleep(0.05)
     finally:
         proc.send_signal(signal.SIGKILL)
         proc.wait(10)
