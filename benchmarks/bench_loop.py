@@ -46,7 +46,7 @@ import numpy as np
 from rig.clock import RealtimeClock
 from rig.config import load_experiment, load_rig
 from rig.experiments.estimator import RigEstimator
-from rig.experiments.laws import LawAdapter
+from rig.experiments.law_adapter import LawAdapter
 from rig.experiments.runner import RunRequest, run_request
 from rig.hal.base import Command, Measurements
 from rig.hal.mock_backend import MockBackend

@@ -117,7 +117,7 @@ def list_cmd() -> None:
             except ConfigError as err:
                 typer.echo(f"  {n:<10} (invalid: {err})")
         typer.echo("controllers:")
-        from rig.experiments.laws import describe_controllers
+        from rig.experiments.law_adapter import describe_controllers
 
         for c in CONTROLLERS:
             typer.echo(f"  {c:<10} {describe_controllers()[c]}")
@@ -161,7 +161,7 @@ def logs_cmd(
     """Recent runs with their outcome and headline metrics."""
 
     def go() -> None:
-        from rig.experiments.runs import list_runs
+        from rig.telemetry.run_folder import list_runs
 
         rows = list_runs(out, last)
         if not rows:

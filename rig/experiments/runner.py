@@ -30,24 +30,24 @@ from rig.config import (
     load_rig,
 )
 from rig.errors import ConfigError, HardwareError, RigError
-from rig.experiments.laws import LawAdapter
+from rig.experiments.law_adapter import LawAdapter
 from rig.experiments.metrics import run_metrics
-from rig.experiments.runs import (
+from rig.experiments.session import COLUMNS, Fail, FloatArray, Phase, Session
+from rig.hal import make_backend
+from rig.hal.base import Backend, CheckResult
+from rig.hal.rig_backend import DriverBackend
+from rig.loop import FixedRateLoop, realtime_section
+from rig.telemetry.errors import TelemetryWriterError
+from rig.telemetry.process_writer import ProcessTelemetryWriter
+from rig.telemetry.ring import TelemetryRing
+from rig.telemetry.run_folder import (
     git_revision,
     make_run_dir,
     package_versions,
     utc_stamp,
     write_manifest,
 )
-from rig.experiments.session import COLUMNS, Fail, FloatArray, Phase, Session
-from rig.hal import make_backend
-from rig.hal.base import Backend, CheckResult
-from rig.hal.rig_backend import DriverBackend
-from rig.hal.traffic import TrafficLog
-from rig.loop import FixedRateLoop, realtime_section
-from rig.telemetry.errors import TelemetryWriterError
-from rig.telemetry.process_writer import ProcessTelemetryWriter
-from rig.telemetry.ring import TelemetryRing
+from rig.telemetry.traffic import TrafficLog
 from rig.telemetry.writer import TelemetryWriter
 
 Echo = Callable[[str], None]
@@ -122,7 +122,7 @@ class RunRequest:
                     fault_specs.append(parse_fault(text))
                 except ValueError as err:
                     raise ConfigError(f"command line: --fault = {text!r}: {err}") from err
-        from rig.experiments.laws import control_params
+        from rig.experiments.law_adapter import control_params
 
         for c in controllers:
             control_params(c, rig_prof, exp, str(exp_path))
@@ -434,7 +434,7 @@ def _live_sink(req: RunRequest, echo: Echo) -> Any:
 
 def _metrics(run_dir: Path, exp: ExperimentProfile, loop: FixedRateLoop, stats: Any,
              session: Session | None) -> dict[str, Any]:
-    from rig.telemetry.runs import load_run
+    from rig.telemetry.run_folder import load_run
 
     out: dict[str, Any] = {}
     try:

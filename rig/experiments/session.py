@@ -24,7 +24,7 @@ import numpy.typing as npt
 
 from rig.config import ExperimentProfile, RigProfile
 from rig.experiments.estimator import RigEstimator
-from rig.experiments.laws import LawAdapter
+from rig.experiments.law_adapter import LawAdapter
 from rig.hal.base import Backend, Command, Measurements
 from rig.loop import LoopStats
 

@@ -14,7 +14,7 @@ from rig.clock import Clock
 from rig.config import RigProfile
 from rig.errors import ConfigError
 from rig.hal.base import Backend, Command, Measurements
-from rig.hal.traffic import TrafficLog
+from rig.telemetry.traffic import TrafficLog
 
 #: Backend name → "module:class".
 BACKENDS = {

@@ -26,8 +26,8 @@ from rig.clock import Clock
 from rig.config import RigProfile, validate
 from rig.hal.base import BackendInfo
 from rig.hal.rig_backend import DriverBackend, Transports
-from rig.hal.traffic import TrafficLog
 from rig.mock.rig import MockRig, MockRigParams
+from rig.telemetry.traffic import TrafficLog
 
 
 def _merge(base: dict[str, Any], extra: dict[str, Any]) -> dict[str, Any]:

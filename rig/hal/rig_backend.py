@@ -49,7 +49,7 @@ from rig.clock import Clock
 from rig.config import RigProfile
 from rig.errors import HardwareError
 from rig.hal.base import Backend, BackendInfo, CheckResult, Command, Measurements
-from rig.hal.traffic import TrafficLog
+from rig.telemetry.traffic import TrafficLog
 
 TWO_PI = 2.0 * math.pi
 

@@ -4,9 +4,10 @@
   as the pure function ``dynamics(t, x, u, params)``; attitude as a quaternion, Euler 3-2-3 out.
 - :mod:`rig.sim.integrate`: RK4 with the input held over each control tick.
 - :mod:`rig.sim.simulate`: the 500 Hz closed loop with an allocation law of :mod:`rig.control`.
-- :mod:`rig.sim.metrics`: escape delays, overshoot, cross-axis error, power, energy, the fall.
+- :mod:`rig.sim.backpack_metrics`: escape delays, overshoot, cross-axis error, power, energy,
+  the fall.
 - :mod:`rig.sim.backpack`: ``rig sim backpack`` (Fig. 5), run folders with telemetry.
-- :mod:`rig.sim.measures`: ``rig sim measures`` (Fig. 3).
+- :mod:`rig.sim.fig3_measures`: ``rig sim measures`` (Fig. 3).
 - :mod:`rig.sim.cli`: the typer app ``sim_app``.
 
 Names are imported lazily (``import rig.sim.cli`` does not pull in matplotlib or rerun).
@@ -19,7 +20,7 @@ from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     from rig.sim.backpack import BackpackReport, run_backpack
-    from rig.sim.measures import MeasuresReport, run_measures
+    from rig.sim.fig3_measures import MeasuresReport, run_measures
     from rig.sim.simulate import SimConfig, SimResult, simulate
 
 _WHERE = {

@@ -23,15 +23,8 @@ import numpy.typing as npt
 
 from rig.control.geometry import backpack_geometry
 from rig.errors import RigError
-from rig.experiments.runs import (
-    git_revision,
-    make_run_dir,
-    package_versions,
-    utc_stamp,
-    write_manifest,
-)
+from rig.sim.backpack_metrics import backpack_metrics
 from rig.sim.figures import LABELS, fig5_backpack, save
-from rig.sim.metrics import backpack_metrics
 from rig.sim.simulate import (
     Controller,
     SimConfig,
@@ -40,6 +33,13 @@ from rig.sim.simulate import (
     columns_for,
     setup,
     simulate,
+)
+from rig.telemetry.run_folder import (
+    git_revision,
+    make_run_dir,
+    package_versions,
+    utc_stamp,
+    write_manifest,
 )
 
 __all__ = [
@@ -93,7 +93,7 @@ class BackpackRun:
     Attributes:
         controller: The law.
         result: The simulation.
-        metrics: Its headline numbers (:func:`rig.sim.metrics.backpack_metrics`).
+        metrics: Its headline numbers (:func:`rig.sim.backpack_metrics.backpack_metrics`).
         run_dir: Its run folder (None when nothing was written).
         figure: Its own Fig. 5 (None when nothing was written).
     """

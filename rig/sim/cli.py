@@ -168,7 +168,7 @@ def measures_cmd(
     """Fig. 3: δ_SR, δ_SDA, δ_O from anti-saturation to saturation; the times of their minima."""
 
     def go() -> None:
-        from rig.sim.measures import run_measures
+        from rig.sim.fig3_measures import run_measures
 
         if out.exists() and not out.is_dir():
             raise ConfigError(f"--out {out}: exists and is not a folder")

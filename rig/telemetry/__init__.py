@@ -25,7 +25,7 @@ if TYPE_CHECKING:
     from rig.telemetry.report import write_report
     from rig.telemetry.rerun_sink import LiveOptions, LiveSink, LiveStats, make_blueprint
     from rig.telemetry.ring import TelemetryRing
-    from rig.telemetry.runs import Run, load_run
+    from rig.telemetry.run_folder import Run, load_run
     from rig.telemetry.viewer import ViewerHandle, open_runs, serve_runs
     from rig.telemetry.writer import TelemetryWriter, WriterStats, rebuild_recording
 

@@ -12,7 +12,7 @@ the interface of :class:`~rig.telemetry.writer.TelemetryWriter` (``start``, ``ch
   float64, to a pipe (the GIL is released while the bytes are written);
 - the child pushes them into its own ring; its writer thread does the rest (Arrow IPC stream,
   ``recording.rrd``, the live viewer, ``events.jsonl``; ``telemetry.parquet`` on close);
-- given the run's :class:`~rig.hal.traffic.TrafficLog` (``traffic=``), the forwarding thread
+- given the run's :class:`~rig.telemetry.traffic.TrafficLog` (``traffic=``), the forwarding thread
   also takes its records and the child writes ``can.asc`` and ``serial.log``: formatting ASC
   lines is the heaviest Python work of a run after the telemetry, and in a thread of this
   process it held the interpreter when the loop's clock wanted it (ticks 1-2 ms late).
@@ -60,12 +60,12 @@ from typing import Any
 
 import numpy as np
 
-from rig.hal.traffic import CanRecord, SerialRecord, TrafficFiles, TrafficLog
 from rig.telemetry.errors import TelemetryError, TelemetryWriterError
 from rig.telemetry.files import ARROWS_NAME, EVENTS_NAME, PARQUET_NAME, RRD_NAME
 from rig.telemetry.ipc import _json_default
 from rig.telemetry.pacer import TickPacer
 from rig.telemetry.ring import TelemetryRing
+from rig.telemetry.traffic import CanRecord, SerialRecord, TrafficFiles, TrafficLog
 from rig.telemetry.writer import WriterFrontEnd, WriterStats, write_parquet
 
 #: The child's standard error (tracebacks of a crash), removed when it stayed empty.

@@ -30,7 +30,7 @@ from matplotlib.ticker import FuncFormatter, MultipleLocator
 from rig.telemetry.channels import per_cmg
 from rig.telemetry.errors import RunFolderError
 from rig.telemetry.files import REPORT_NAME
-from rig.telemetry.runs import METRIC_KEYS, Run, load_run
+from rig.telemetry.run_folder import METRIC_KEYS, Run, load_run
 from rig.telemetry.style import DPI, FIGURE_RC, hex_color, run_colors, run_labels
 
 FIGSIZE_IN = (7.0, 9.0)
@@ -260,7 +260,7 @@ def write_report(run_dirs: Sequence[Path], out_dir: Path | None = None) -> list[
     """Write the figures (one PNG per start angle) and ``report.md``; return their paths.
 
     Args:
-        run_dirs: Run folders (read with :func:`rig.telemetry.runs.load_run`).
+        run_dirs: Run folders (read with :func:`rig.telemetry.run_folder.load_run`).
         out_dir: Where to write; default: the run folder for one run, else ``report/`` in the
             runs' common parent folder.
 

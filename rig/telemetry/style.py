@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-from rig.telemetry.runs import Run
+from rig.telemetry.run_folder import Run
 
 RGB = tuple[int, int, int]
 

@@ -41,7 +41,7 @@ from rig.telemetry.rerun_sink import (
     TICK_TIMELINE,
     TIMELINE,
 )
-from rig.telemetry.runs import Run, load_run
+from rig.telemetry.run_folder import Run, load_run
 from rig.telemetry.style import lighter, run_colors, run_labels
 
 _REFERENCE_BASES = {"M_ref", "M_ref_u", "M_ref_v", "M_ref_w", "gamma_dot_ref", "u_cmd"}

@@ -8,7 +8,7 @@ Files of a run folder written here:
 - ``recording.rrd``: the rerun recording, every row (batched every ``rrd_period_s`` so that its
   chunks stay compact), with the blueprint.
 - ``telemetry.parquet``: the whole table, written on :meth:`TelemetryWriter.close` from the IPC
-  stream (missing after a kill; :func:`rig.telemetry.runs.load_run` then reads the stream).
+  stream (missing after a kill; :func:`rig.telemetry.run_folder.load_run` then reads the stream).
 - ``events.jsonl``: the events passed to :meth:`TelemetryWriter.event` (one JSON object a line),
   also logged to rerun as ``/events`` text.
 
@@ -39,7 +39,7 @@ from rig.telemetry.ipc import ArrowStreamWriter, make_schema, read_arrow_stream
 from rig.telemetry.pacer import TickPacer
 from rig.telemetry.rerun_sink import TIMELINE, LiveSink, LiveStats, RerunFileSink
 from rig.telemetry.ring import FloatArray, TelemetryRing
-from rig.telemetry.runs import load_run
+from rig.telemetry.run_folder import load_run
 
 
 @dataclass

@@ -219,7 +219,7 @@ def test_out_that_is_a_file(tmp_path: Path) -> None:
      ("x" * 100, "x" * 64)],
 )
 def test_run_folder_names_are_sanitised(name: str, safe: str) -> None:
-    from rig.experiments.runs import sanitize
+    from rig.telemetry.run_folder import sanitize
 
     assert sanitize(name) == safe
     assert "/" not in sanitize(name) and sanitize(name) not in (".", "..")

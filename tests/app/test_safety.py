@@ -161,7 +161,7 @@ def test_can_send_failure(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, code:
 
 def test_exception_in_the_law_is_a_safe_stop(tmp_path: Path,
                                              monkeypatch: pytest.MonkeyPatch) -> None:
-    from rig.experiments.laws import LawAdapter
+    from rig.experiments.law_adapter import LawAdapter
 
     def boom(self: LawAdapter, *args: Any) -> None:
         raise ZeroDivisionError("bug in a law")
@@ -239,7 +239,7 @@ class _StubBackend(Backend):
 
 
 def _session() -> Session:
-    from rig.experiments.laws import LawAdapter
+    from rig.experiments.law_adapter import LawAdapter
 
     rig, _ = load_rig("mock")
     exp, _ = load_experiment("pi")
@@ -381,7 +381,7 @@ def test_sigkill_leaves_a_readable_log(tmp_path: Path) -> None:
     run_dir = _run_dir(tmp_path)
     m = json.loads((run_dir / "manifest.json").read_text())
     assert m["outcome"] == "running"  # the kill left no chance to finish it ...
-    from rig.telemetry.runs import load_run
+    from rig.telemetry.run_folder import load_run
 
     run = load_run(run_dir)  # ... but the Arrow stream is readable without the Parquet file
     ticks = run.columns["tick"]

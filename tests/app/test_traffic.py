@@ -9,7 +9,7 @@ from pathlib import Path
 import can
 
 from rig.clock import LockstepClock
-from rig.hal.traffic import TrafficFiles, TrafficLog
+from rig.telemetry.traffic import TrafficFiles, TrafficLog
 
 
 def _feed(log: TrafficLog, clock: LockstepClock, n: int) -> None:

@@ -86,7 +86,7 @@ def test_runs_are_deterministic():
 
 
 def test_run_folders_have_telemetry_manifest_and_figures(tmp_path):
-    from rig.telemetry.runs import load_run
+    from rig.telemetry.run_folder import load_run
 
     report = run_backpack(("sw-wie", "dsr"), duration_s=0.04, out=tmp_path, asymmetry_rad=1e-5)
     assert [r.controller for r in report.runs] == ["sw-wie", "dsr"]

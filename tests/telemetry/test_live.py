@@ -10,7 +10,7 @@ import pytest
 from rig.telemetry._process import free_port
 from rig.telemetry.rerun_sink import LiveOptions, LiveSink
 from rig.telemetry.ring import TelemetryRing
-from rig.telemetry.runs import load_run
+from rig.telemetry.run_folder import load_run
 from rig.telemetry.writer import TelemetryWriter
 
 from ._support import (

@@ -17,11 +17,11 @@ import pyarrow.parquet as pq
 import pytest
 
 from rig.clock import LockstepClock
-from rig.hal.traffic import TrafficLog
 from rig.telemetry.errors import TelemetryWriterError
 from rig.telemetry.process_writer import LOG_NAME, WRITER_NICE, ProcessTelemetryWriter
 from rig.telemetry.ring import TelemetryRing
-from rig.telemetry.runs import load_run
+from rig.telemetry.run_folder import load_run
+from rig.telemetry.traffic import TrafficLog
 
 from ._support import COLUMNS_N1, META_N1, synthetic_rows
 

@@ -8,7 +8,7 @@ import pytest
 
 from rig.telemetry.errors import RunFolderError
 from rig.telemetry.report import angle_label, write_report
-from rig.telemetry.runs import METRIC_KEYS, load_run
+from rig.telemetry.run_folder import METRIC_KEYS, load_run
 
 from ._support import write_run
 

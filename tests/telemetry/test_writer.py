@@ -19,7 +19,7 @@ from rerun.error_utils import RerunWarning
 from rig.telemetry.errors import TelemetryOverflowError, TelemetryWriterError
 from rig.telemetry.rerun_sink import entity_path
 from rig.telemetry.ring import TelemetryRing
-from rig.telemetry.runs import load_run
+from rig.telemetry.run_folder import load_run
 from rig.telemetry.writer import TelemetryWriter, rebuild_recording
 
 from ._support import COLUMNS_N1, META_N1, synthetic_rows

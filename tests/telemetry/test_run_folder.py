@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from rig.telemetry.errors import RunFolderError
-from rig.telemetry.runs import load_manifest, load_run
+from rig.telemetry.run_folder import load_manifest, load_run
 
 
 def test_load_run_reads_parquet_and_manifest(runs_pi):

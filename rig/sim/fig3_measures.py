@@ -23,9 +23,9 @@ import numpy as np
 import numpy.typing as npt
 
 from rig.errors import ConfigError
-from rig.experiments.runs import utc_stamp
 from rig.sim.figures import fig3_measures, save
 from rig.sim.simulate import SimConfig, SimResult, simulate
+from rig.telemetry.run_folder import utc_stamp
 
 __all__ = [
     "MEASURES",

@@ -11,7 +11,7 @@ from typer.testing import CliRunner
 
 from rig.sim.backpack import result_metrics
 from rig.sim.cli import sim_app
-from rig.sim.measures import measure_minima, run_measures
+from rig.sim.fig3_measures import measure_minima, run_measures
 
 
 @pytest.fixture(scope="module")
