@@ -33,7 +33,8 @@ from pathlib import Path
 import numpy as np
 import rerun as rr
 
-from rig.telemetry.rerun_sink import LiveSink, entity_path
+from rig.telemetry.rerun_blueprint import entity_path
+from rig.telemetry.rerun_live import LiveSink
 from rig.telemetry.ring import TelemetryRing
 from rig.telemetry.writer import TelemetryWriter
 

@@ -417,7 +417,7 @@ def _live_sink(req: RunRequest, echo: Echo) -> Any:
     """The live viewer for ``--view`` / ``--serve`` (one for all the runs of a request)."""
     if not (req.view or req.serve):
         return None
-    from rig.telemetry.rerun_sink import LiveSink
+    from rig.telemetry.rerun_live import LiveSink
 
     try:
         if req.serve:

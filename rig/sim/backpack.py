@@ -254,7 +254,7 @@ def run_backpack(
         duration_s: Simulated time (default: ``base``'s, 0.6 s).
         seed: None: perturb along α; an int: a random direction from this seed.
         out: Parent folder of the run folders; None: write nothing (numbers only).
-        live: A :class:`rig.telemetry.rerun_sink.LiveSink` to stream to, or None.
+        live: A :class:`rig.telemetry.rerun_live.LiveSink` to stream to, or None.
         echo: Progress lines (default: silent).
         base: Everything else (default: :class:`SimConfig` defaults, the paper's Sec. V.A).
 

@@ -92,14 +92,14 @@ def _guarded(debug: bool, fn: Callable[[], T]) -> T:
 
 def _live_sink() -> Any:
     """Open the native rerun viewer (the telemetry package's helper if it has one)."""
-    from rig.telemetry import rerun_sink
+    from rig.telemetry import rerun_live
     from rig.telemetry.errors import ViewerUnavailableError
 
-    opener = getattr(rerun_sink, "open_live_sink", None)
+    opener = getattr(rerun_live, "open_live_sink", None)
     try:
         if callable(opener):
             return opener(view=True, serve=False, bind="127.0.0.1")
-        return rerun_sink.LiveSink.spawn_viewer()
+        return rerun_live.LiveSink.spawn_viewer()
     except ViewerUnavailableError as err:
         raise ViewerUnavailableError(
             f"{err}; or run without --view and open the run folders with `rig view`"

@@ -23,7 +23,8 @@ if TYPE_CHECKING:
     )
     from rig.telemetry.process_writer import ProcessTelemetryWriter
     from rig.telemetry.report import write_report
-    from rig.telemetry.rerun_sink import LiveOptions, LiveSink, LiveStats, make_blueprint
+    from rig.telemetry.rerun_blueprint import make_blueprint
+    from rig.telemetry.rerun_live import LiveOptions, LiveSink, LiveStats
     from rig.telemetry.ring import TelemetryRing
     from rig.telemetry.run_folder import Run, load_run
     from rig.telemetry.viewer import ViewerHandle, open_runs, serve_runs
@@ -37,10 +38,10 @@ _WHERE = {
     "ViewerUnavailableError": "errors",
     "ProcessTelemetryWriter": "process_writer",
     "write_report": "report",
-    "LiveOptions": "rerun_sink",
-    "LiveSink": "rerun_sink",
-    "LiveStats": "rerun_sink",
-    "make_blueprint": "rerun_sink",
+    "LiveOptions": "rerun_live",
+    "LiveSink": "rerun_live",
+    "LiveStats": "rerun_live",
+    "make_blueprint": "rerun_blueprint",
     "TelemetryRing": "ring",
     "Run": "runs",
     "load_run": "runs",

@@ -87,14 +87,14 @@ class ProcessTelemetryWriter(WriterFrontEnd):
 
     Same arguments as :class:`~rig.telemetry.writer.TelemetryWriter`, except that the live
     viewer is given by its gRPC URL: the child connects its own
-    :class:`~rig.telemetry.rerun_sink.LiveSink` to it (the caller's sink keeps the server).
+    :class:`~rig.telemetry.rerun_live.LiveSink` to it (the caller's sink keeps the server).
 
     Args:
         ring: The ring the control thread pushes into.
         run_dir: The run folder (created if missing).
         meta: Facts of the run stored with the data (JSON-serialisable; numpy arrays allowed).
         flush_period_s: How often the ring is drained (0.005 to 1 s).
-        live: A :class:`~rig.telemetry.rerun_sink.LiveSink` whose viewer the child feeds, or
+        live: A :class:`~rig.telemetry.rerun_live.LiveSink` whose viewer the child feeds, or
             None.
         rrd_period_s: How often the rows go to ``recording.rrd``.
         recording_id: The rerun recording id (default: a new UUID).
@@ -380,7 +380,7 @@ class ProcessTelemetryWriter(WriterFrontEnd):
         self._closed = True
 
     def _take_stats(self, d: Mapping[str, Any]) -> None:
-        from rig.telemetry.rerun_sink import LiveStats
+        from rig.telemetry.rerun_live import LiveStats
 
         s = self._stats
         for name in ("rows_written", "batches_written", "max_flush_s", "events", "live_error"):
@@ -482,7 +482,7 @@ def _child(data_fd: int, res_fd: int) -> int:
         say(kind="error", text="no configuration")
         return 1
     cfg = json.loads(body)
-    from rig.telemetry.rerun_sink import LiveOptions, LiveSink
+    from rig.telemetry.rerun_live import LiveOptions, LiveSink
     from rig.telemetry.writer import TelemetryWriter
 
     columns = cfg["columns"]

@@ -34,7 +34,7 @@ from rig.telemetry._process import (
 from rig.telemetry.channels import GROUPS, channel
 from rig.telemetry.errors import RunFolderError, ViewerUnavailableError
 from rig.telemetry.files import RRD_NAME
-from rig.telemetry.rerun_sink import (
+from rig.telemetry.rerun_blueprint import (
     APPLICATION_ID,
     PAPER_GROUPS,
     SIDE_GROUPS,

@@ -37,7 +37,9 @@ from rig.telemetry.errors import TelemetryOverflowError, TelemetryWriterError
 from rig.telemetry.files import ARROWS_NAME, EVENTS_NAME, PARQUET_NAME, RRD_NAME
 from rig.telemetry.ipc import ArrowStreamWriter, make_schema, read_arrow_stream
 from rig.telemetry.pacer import TickPacer
-from rig.telemetry.rerun_sink import TIMELINE, LiveSink, LiveStats, RerunFileSink
+from rig.telemetry.rerun_blueprint import TIMELINE
+from rig.telemetry.rerun_file import RerunFileSink
+from rig.telemetry.rerun_live import LiveSink, LiveStats
 from rig.telemetry.ring import FloatArray, TelemetryRing
 from rig.telemetry.run_folder import load_run
 
@@ -156,7 +158,7 @@ class TelemetryWriter(WriterFrontEnd):
         run_dir: The run folder (created if missing).
         meta: Facts of the run stored with the data (JSON-serialisable; numpy arrays allowed):
             ``rate_hz``, the geometry (``gimbal_axes``, ``spin_axes0``, ``J_Ws``, see
-            :class:`~rig.telemetry.rerun_sink.CmgGeometry`), and anything else.
+            :class:`~rig.telemetry.rerun_scene.CmgGeometry`), and anything else.
         flush_period_s: How often the ring is drained (0.005 to 1 s).
         live: A live viewer to feed (it may drop batches; the files never do).
         rrd_period_s: How often the accumulated rows go to ``recording.rrd``.

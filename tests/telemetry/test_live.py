@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from rig.telemetry._process import free_port
-from rig.telemetry.rerun_sink import LiveOptions, LiveSink
+from rig.telemetry.rerun_live import LiveOptions, LiveSink
 from rig.telemetry.ring import TelemetryRing
 from rig.telemetry.run_folder import load_run
 from rig.telemetry.writer import TelemetryWriter

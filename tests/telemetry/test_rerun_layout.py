@@ -5,7 +5,8 @@ import pytest
 import rerun.blueprint as rrb
 
 from rig.telemetry.channels import channel, cmg_count, per_cmg
-from rig.telemetry.rerun_sink import CmgGeometry, entity_path, make_blueprint, series_color
+from rig.telemetry.rerun_blueprint import entity_path, make_blueprint, series_color
+from rig.telemetry.rerun_scene import CmgGeometry
 
 from ._support import COLUMNS_N1
 

@@ -17,7 +17,7 @@ from rerun.chunk import RrdReader
 from rerun.error_utils import RerunWarning
 
 from rig.telemetry.errors import TelemetryOverflowError, TelemetryWriterError
-from rig.telemetry.rerun_sink import entity_path
+from rig.telemetry.rerun_blueprint import entity_path
 from rig.telemetry.ring import TelemetryRing
 from rig.telemetry.run_folder import load_run
 from rig.telemetry.writer import TelemetryWriter, rebuild_recording

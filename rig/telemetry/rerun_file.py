@@ -1,0 +1,68 @@
+"""The rerun recording file of a run, ``<run_dir>/recording.rrd``: every row, nothing dropped.
+
+:class:`RerunFileSink` logs on the writer thread (:class:`~rig.telemetry.writer.TelemetryWriter`)
+with the same recording id as the live stream (:mod:`rig.telemetry.rerun_live`), so that the
+viewer treats both as one recording.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import rerun as rr
+
+from rig.telemetry.pacer import TickPacer
+from rig.telemetry.rerun_blueprint import APPLICATION_ID, make_blueprint
+from rig.telemetry.rerun_logger import RerunLogger
+from rig.telemetry.ring import FloatArray
+
+
+class RerunFileSink:
+    """``<run_dir>/recording.rrd``: one :class:`rerun.RecordingStream` per run, every row.
+
+    Args:
+        path: The ``.rrd`` file (overwritten).
+        columns: The run's columns.
+        meta: The run's meta.
+        recording_id: Shared with the live stream, so the viewer treats both as one recording.
+        geometry_rate_hz: Rate of the 3D scene.
+        pacer: Slices the logging between the control loop's ticks.
+    """
+
+    def __init__(
+        self,
+        path: Path,
+        columns: Sequence[str],
+        meta: Mapping[str, Any],
+        *,
+        recording_id: str,
+        geometry_rate_hz: float = 50.0,
+        pacer: TickPacer | None = None,
+    ) -> None:
+        self.path = Path(path)
+        self.rec = rr.RecordingStream(
+            application_id=APPLICATION_ID, recording_id=recording_id, send_properties=True
+        )
+        self.logger = RerunLogger(
+            self.rec, columns, meta, geometry_rate_hz=geometry_rate_hz, pacer=pacer
+        )
+        self.rec.set_sinks(
+            rr.FileSink(self.path),
+            default_blueprint=make_blueprint(columns, with_geometry=self.logger.has_geometry),
+        )
+        self.logger.log_static()
+        self._closed = False
+
+    def log_batch(self, rows: FloatArray, first_seq: int) -> None:
+        """Log one batch (see :meth:`RerunLogger.log_batch`)."""
+        self.logger.log_batch(rows, first_seq)
+
+    def close(self) -> None:
+        """Flush everything and finish the file (footer); idempotent."""
+        if self._closed:
+            return
+        self._closed = True
+        self.rec.flush()
+        self.rec.disconnect()

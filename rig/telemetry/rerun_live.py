@@ -1,0 +1,422 @@
+"""The live rerun viewer of a session: the ``rerun`` viewer process and the stream feeding it.
+
+Files never lose data; the live viewer may. :class:`LiveSink` owns a second recording stream with
+the *same* recording id as the run's ``recording.rrd`` (:mod:`rig.telemetry.rerun_file`), fed by
+its own thread through a bounded queue: when the viewer falls behind (the queue is full, or a
+flush of the gRPC sink takes longer than ``LiveOptions.flush_timeout_s``), batches are dropped
+and counted (:class:`LiveStats`), and the writer thread never waits for it.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import queue
+import threading
+import time
+import urllib.parse
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import rerun as rr
+
+from rig.telemetry._process import (
+    RerunProcess,
+    connect_host,
+    display_problem,
+    free_port,
+    url_host,
+)
+from rig.telemetry.errors import ViewerUnavailableError
+from rig.telemetry.pacer import TickPacer
+from rig.telemetry.rerun_blueprint import APPLICATION_ID, make_blueprint
+from rig.telemetry.rerun_logger import RerunLogger
+from rig.telemetry.ring import FloatArray, TelemetryRing
+
+
+@dataclass
+class LiveStats:
+    """Counters of a :class:`LiveSink` (since it was created).
+
+    Each counter has one writing thread: ``offered``/``queue_full_*`` the writer thread, the
+    others the live thread.
+    """
+
+    offered_batches: int = 0
+    queue_full_batches: int = 0
+    queue_full_rows: int = 0
+    sent_batches: int = 0
+    stalled_batches: int = 0
+    stalled_rows: int = 0
+    stalls: int = 0
+    errors: int = 0
+    last_error: str | None = None
+
+    @property
+    def dropped_batches(self) -> int:
+        """Batches the viewer never got (queue full, viewer stalled, or a send error)."""
+        return self.queue_full_batches + self.stalled_batches + self.errors
+
+    @property
+    def dropped_rows(self) -> int:
+        """Rows in the batches dropped because of a full queue or a stalled viewer."""
+        return self.queue_full_rows + self.stalled_rows
+
+
+_Batch = tuple[FloatArray, int]  # (rows, sequence number of the first row)
+_Queue = queue.Queue[_Batch | None]  # None: the end of the run
+
+
+def _consecutive(items: list[_Batch]) -> list[tuple[FloatArray, int, int]]:
+    """Join queued ``(rows, first_seq)`` batches that follow each other without a gap."""
+    groups: list[tuple[list[FloatArray], int, int]] = []  # (parts, first_seq, next_seq)
+    for rows, first_seq in items:
+        if groups and groups[-1][2] == first_seq:
+            parts, start, _ = groups[-1]
+            parts.append(rows)
+            groups[-1] = (parts, start, first_seq + rows.shape[0])
+        else:
+            groups.append(([rows], first_seq, first_seq + rows.shape[0]))
+    return [
+        (parts[0] if len(parts) == 1 else np.concatenate(parts), start, len(parts))
+        for parts, start, _ in groups
+    ]
+
+
+@dataclass(frozen=True)
+class LiveOptions:
+    """How a :class:`LiveSink` feeds its viewer.
+
+    Attributes:
+        backlog_batches: Queue length between the writer thread and the live thread (32
+            batches: 1.6 s at the writer's default 50 ms); a batch offered to a full queue is
+            dropped.
+        flush_timeout_s: A gRPC flush slower than this marks the viewer as stalled; batches
+            are then dropped until a flush succeeds again.
+        end_timeout_s: How long the end of a run waits for the live thread to send what is
+            queued (then it leaves the daemon thread behind).
+        min_period_s: The live thread sends at most this often, joining the batches queued
+            meanwhile (the viewer needs no more than ~10 updates a second).
+        geometry_rate_hz: Rate of the 3D scene.
+    """
+
+    backlog_batches: int = 32
+    flush_timeout_s: float = 0.25
+    end_timeout_s: float = 2.0
+    min_period_s: float = 0.1
+    geometry_rate_hz: float = 50.0
+
+
+class LiveSink:
+    """A live rerun viewer fed from the writer thread, never slowing it and never blocking it.
+
+    Build one with :meth:`serve_web` (``--serve``), :meth:`spawn_viewer` (``--view``) or
+    :meth:`connect` (an existing viewer or server); hand it to
+    :class:`~rig.telemetry.writer.TelemetryWriter` (which calls :meth:`begin_run`, :meth:`offer`
+    and :meth:`end_run`); :meth:`close` it when the session ends. One LiveSink can serve several
+    runs in a row: each run is one recording in the viewer.
+
+    Args:
+        url: gRPC URL of the server (``rerun+http://HOST:PORT/proxy``).
+        process: The ``rerun`` process we started for it, if any.
+        web_url: Web viewer URL to show the user (``--serve``).
+        own_process: Stop ``process`` on :meth:`close` (served viewer: yes; native viewer: no,
+            the window stays open for the user).
+        options: Queue length, timeouts and rates (:class:`LiveOptions`).
+    """
+
+    def __init__(
+        self,
+        url: str,
+        *,
+        process: RerunProcess | None = None,
+        web_url: str | None = None,
+        own_process: bool = True,
+        options: LiveOptions | None = None,
+    ) -> None:
+        self.url = url
+        self.web_url = web_url
+        self.process = process
+        self._own_process = own_process
+        self.options = opts = options or LiveOptions()
+        self._backlog = max(1, opts.backlog_batches)
+        self._flush_timeout_s = opts.flush_timeout_s
+        self._end_timeout_s = opts.end_timeout_s
+        self._min_period_s = opts.min_period_s
+        self._geometry_rate_hz = opts.geometry_rate_hz
+        self.stats = LiveStats()
+        self._queue: _Queue | None = None
+        self._thread: threading.Thread | None = None
+        self._pacer = TickPacer(None)
+        self._stalled = False
+
+    # --- constructors ---------------------------------------------------------------------
+
+    @classmethod
+    def serve_web(
+        cls,
+        *,
+        bind: str = "127.0.0.1",
+        grpc_port: int | None = None,
+        web_port: int | None = None,
+        server_memory_limit: str = "1GiB",
+        log_path: Path | None = None,
+        timeout_s: float = 15.0,
+        options: LiveOptions | None = None,
+    ) -> LiveSink:
+        """Start ``rerun --serve-web --bind BIND`` (gRPC proxy + web viewer) and connect to it.
+
+        ``rr.serve_grpc``/``rr.serve_web_viewer`` of rerun-sdk 0.41 listen on every interface
+        and take no address; the CLI does, so the server is the ``rerun`` binary as a child
+        process. Ports default to free ones.
+
+        Raises:
+            ViewerUnavailableError: The server did not start or listen.
+        """
+        grpc_port = grpc_port or free_port(bind)
+        web_port = web_port or free_port(bind)
+        proc = RerunProcess(
+            [
+                "--serve-web",
+                "--bind", bind,
+                "--port", str(grpc_port),
+                "--web-viewer-port", str(web_port),
+                "--server-memory-limit", server_memory_limit,
+            ],
+            log_path=log_path,
+        )  # fmt: skip
+        host = connect_host(bind)
+        proc.wait_listening(host, [grpc_port, web_port], timeout_s=timeout_s)
+        url = f"rerun+http://{url_host(host)}:{grpc_port}/proxy"
+        web_url = f"http://{url_host(host)}:{web_port}/?url={urllib.parse.quote(url, safe='')}"
+        return cls(url, process=proc, web_url=web_url, own_process=True, options=options)
+
+    @classmethod
+    def spawn_viewer(
+        cls,
+        *,
+        bind: str = "127.0.0.1",
+        port: int | None = None,
+        memory_limit: str = "75%",
+        timeout_s: float = 15.0,
+        options: LiveOptions | None = None,
+    ) -> LiveSink:
+        """Open the native viewer (its gRPC server on ``bind``) and connect to it.
+
+        The viewer is detached: it stays open after the run for the user to explore.
+
+        Raises:
+            ViewerUnavailableError: No display, or the viewer did not start.
+        """
+        problem = display_problem()
+        if problem is not None:
+            raise ViewerUnavailableError(
+                f"cannot open the native viewer: {problem}; use --serve (web viewer) instead"
+            )
+        port = port or free_port(bind)
+        proc = RerunProcess(
+            ["--bind", bind, "--port", str(port), "--memory-limit", memory_limit,
+             "--expect-data-soon"],
+            detach=True,
+        )  # fmt: skip
+        host = connect_host(bind)
+        proc.wait_listening(host, [port], timeout_s=timeout_s)
+        url = f"rerun+http://{url_host(host)}:{port}/proxy"
+        return cls(url, process=proc, own_process=False, options=options)
+
+    @classmethod
+    def connect(cls, url: str, *, options: LiveOptions | None = None) -> LiveSink:
+        """Stream to an existing viewer or server at gRPC ``url``."""
+        return cls(url, process=None, own_process=False, options=options)
+
+    # --- per run (writer thread) ----------------------------------------------------------
+
+    def begin_run(
+        self,
+        recording_id: str,
+        columns: Sequence[str],
+        meta: Mapping[str, Any],
+        *,
+        ring: TelemetryRing | None = None,
+    ) -> None:
+        """Start the live thread for one run (returns at once).
+
+        The recording stream is opened on the live thread: connecting a gRPC sink to a server
+        that does not answer blocks for about 5 s in rerun 0.41, which must not delay the run.
+
+        Args:
+            recording_id: The run's recording id (the same as its ``.rrd`` file's).
+            columns: The run's columns.
+            meta: The run's meta.
+            ring: The run's ring: the live thread then works between the loop's ticks
+                (:class:`~rig.telemetry.pacer.TickPacer`).
+        """
+        self.end_run()
+        self._stalled = False
+        self._queue = queue.Queue(maxsize=self._backlog)
+        self._pacer = TickPacer(ring)
+        self._thread = threading.Thread(
+            target=self._run,
+            args=(recording_id, tuple(columns), dict(meta), self._queue, self._pacer),
+            name="telemetry-live",
+            daemon=True,
+        )
+        self._thread.start()
+
+    def offer(self, rows: FloatArray, first_seq: int) -> bool:
+        """Queue a batch for the viewer without waiting; False (and counted) when dropped."""
+        q = self._queue
+        self.stats.offered_batches += 1
+        if q is None:
+            return False
+        try:
+            q.put_nowait((rows, first_seq))
+        except queue.Full:
+            self.stats.queue_full_batches += 1
+            self.stats.queue_full_rows += rows.shape[0]
+            return False
+        return True
+
+    def end_run(self, timeout_s: float | None = None) -> None:
+        """Send what is queued (within ``timeout_s``, default ``end_timeout_s``), close the run."""
+        timeout_s = self._end_timeout_s if timeout_s is None else timeout_s
+        q, th = self._queue, self._thread
+        self._queue = None
+        self._thread = None
+        if q is None or th is None:
+            return
+        self._pacer.stop()  # the run's loop has ended: send what is left without waiting
+        deadline = time.monotonic() + timeout_s
+        while True:
+            try:
+                q.put(None, timeout=0.05)
+                break
+            except queue.Full:
+                if time.monotonic() > deadline:
+                    self._drop_queued(q)
+        th.join(max(0.0, deadline - time.monotonic()))
+        # a thread still stuck in a gRPC disconnect is a daemon; it cannot hold up the run
+
+    def _drop_queued(self, q: _Queue) -> None:
+        with contextlib.suppress(queue.Empty):
+            while True:
+                item = q.get_nowait()
+                if item is not None:
+                    self.stats.queue_full_batches += 1
+                    self.stats.queue_full_rows += item[0].shape[0]
+
+    def _run(
+        self,
+        recording_id: str,
+        columns: tuple[str, ...],
+        meta: dict[str, Any],
+        q: _Queue,
+        pacer: TickPacer,
+    ) -> None:
+        try:
+            rec = rr.RecordingStream(application_id=APPLICATION_ID, recording_id=recording_id)
+            logger = RerunLogger(
+                rec, columns, meta, geometry_rate_hz=self._geometry_rate_hz, pacer=pacer
+            )
+            rec.set_sinks(
+                rr.GrpcSink(self.url),
+                default_blueprint=make_blueprint(columns, with_geometry=logger.has_geometry),
+            )
+            logger.log_static()
+        except Exception as err:  # noqa: BLE001 - no live view for this run, the run goes on
+            self.stats.last_error = f"cannot open the live stream: {type(err).__name__}: {err}"
+            self._dead_run(q)
+            return
+        stop = False
+        last_send = -math.inf
+        while not stop:
+            item = q.get()
+            if item is None:
+                break
+            # at most one send per min_period_s: fewer, bigger send_columns calls, less GIL time
+            wait = last_send + self._min_period_s - time.monotonic()
+            if wait > 0:
+                time.sleep(wait)
+            items = [item]
+            with contextlib.suppress(queue.Empty):
+                while True:
+                    more = q.get_nowait()
+                    if more is None:
+                        stop = True
+                        break
+                    items.append(more)
+            for rows, first_seq, n_batches in _consecutive(items):
+                pacer.wait_for_tick()
+                self._send(rec, logger, rows, first_seq, n_batches)
+            last_send = time.monotonic()
+        with contextlib.suppress(Exception):
+            rec.flush(timeout_sec=1.0)
+        with contextlib.suppress(Exception):
+            rec.disconnect()
+
+    def _send(
+        self,
+        rec: rr.RecordingStream,
+        logger: RerunLogger,
+        rows: FloatArray,
+        first_seq: int,
+        n_batches: int,
+    ) -> None:
+        if self._stalled:
+            try:
+                rec.flush(timeout_sec=0.02)
+                self._stalled = False
+            except Exception:  # noqa: BLE001 - rerun raises RuntimeError on timeout
+                self.stats.stalled_batches += n_batches
+                self.stats.stalled_rows += rows.shape[0]
+                return
+        try:
+            logger.log_batch(rows, first_seq)
+            self.stats.sent_batches += n_batches
+        except Exception as err:  # noqa: BLE001 - the live view must never stop a run
+            self.stats.errors += n_batches
+            self.stats.last_error = f"{type(err).__name__}: {err}"
+            return
+        try:
+            rec.flush(timeout_sec=self._flush_timeout_s)
+        except Exception as err:  # noqa: BLE001
+            self._stalled = True
+            self.stats.stalls += 1
+            self.stats.last_error = f"{type(err).__name__}: {err}"
+
+    def _dead_run(self, q: _Queue) -> None:
+        """Swallow (and count) the batches of a run whose live stream could not be opened."""
+        while True:
+            item = q.get()
+            if item is None:
+                return
+            self.stats.stalled_batches += 1
+            self.stats.stalled_rows += item[0].shape[0]
+
+    # --- session --------------------------------------------------------------------------
+
+    @property
+    def viewer_pid(self) -> int | None:
+        """Pid of the ``rerun`` process we started, if any."""
+        return None if self.process is None else self.process.pid
+
+    def describe(self) -> str:
+        """One line for the user: where to look."""
+        if self.web_url is not None:
+            return f"rerun web viewer: {self.web_url}"
+        return f"rerun viewer at {self.url}"
+
+    def close(self) -> None:
+        """End the current run, then stop the server we own (idempotent)."""
+        self.end_run()
+        if self.process is not None and self._own_process:
+            self.process.stop()
+
+    def __enter__(self) -> LiveSink:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
