@@ -29,7 +29,7 @@ class RerunLogger:
         rec: The stream (file or live).
         columns: The run's columns (``t`` becomes the ``time`` timeline).
         meta: The run's meta (``rate_hz`` and the geometry keys of
-            :class:`~rig.telemetry.rerun_scene.CmgGeometry`).
+            :class:`~rig.telemetry.rerun_scene.SceneGeometry`).
         geometry_rate_hz: Rate of the 3D scene (decimated by row number).
         pacer: Slices the logging between the control loop's ticks (default: no pacing).
     """

@@ -5,6 +5,9 @@ Decimated to ``geometry_rate_hz`` (50 Hz by default): per CMG ``i`` the gimbal f
 (length Ω/Ω_nom), the transverse axis ĝ_t (the direction a positive γ̇ pushes the output
 moment), the fixed gimbal axis ĝ_g; and for the whole assembly the output moment ``/cmg/M`` and
 the command ``/cmg/tau_ref`` (length M / M_scale).
+
+:class:`SceneGeometry` is what the scene needs to know of the geometry, read from the run's
+``meta``; the control law's geometry is :class:`rig.control.geometry.CmgGeometry`.
 """
 
 from __future__ import annotations
@@ -33,7 +36,7 @@ def _unit_rows(a: Any, n: int, what: str) -> npt.NDArray[np.float64]:
 
 
 @dataclass(frozen=True)
-class CmgGeometry:
+class SceneGeometry:
     """Where the CMGs are and how they turn (from the run's ``meta``).
 
     ``meta`` keys: ``gimbal_axes`` (N×3), ``spin_axes0`` (N×3, spin axes at γ = 0), ``J_Ws``
@@ -59,7 +62,7 @@ class CmgGeometry:
         return int(self.gimbal_axes.shape[0])
 
     @classmethod
-    def from_meta(cls, meta: Mapping[str, Any], n: int) -> CmgGeometry | None:
+    def from_meta(cls, meta: Mapping[str, Any], n: int) -> SceneGeometry | None:
         """The geometry of ``n`` CMGs, or None when ``meta`` lacks it (and N != 1).
 
         Raises:
@@ -107,7 +110,7 @@ class CmgScene:
         every: Log the moving parts on the rows whose sequence number is a multiple of this.
     """
 
-    def __init__(self, geometry: CmgGeometry, columns: Sequence[str], *, every: int) -> None:
+    def __init__(self, geometry: SceneGeometry, columns: Sequence[str], *, every: int) -> None:
         self.geometry = geometry
         self._every = every
         columns = tuple(columns)
@@ -137,7 +140,7 @@ class CmgScene:
         Raises:
             ValueError: The axes in ``meta`` have the wrong shape or are degenerate.
         """
-        geometry = CmgGeometry.from_meta(meta, len(per_cmg(tuple(columns), "gamma")))
+        geometry = SceneGeometry.from_meta(meta, len(per_cmg(tuple(columns), "gamma")))
         return None if geometry is None else cls(geometry, columns, every=every)
 
     def log_static(self, rec: rr.RecordingStream) -> None:
@@ -213,7 +216,7 @@ class CmgScene:
 
     @staticmethod
     def _vector(
-        geo: CmgGeometry, rows: FloatArray, comps: list[int | None] | None, scalar: int | None
+        geo: SceneGeometry, rows: FloatArray, comps: list[int | None] | None, scalar: int | None
     ) -> npt.NDArray[np.float64] | None:
         if comps is not None:
             out = np.zeros((rows.shape[0], 3))

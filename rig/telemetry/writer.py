@@ -158,7 +158,7 @@ class TelemetryWriter(WriterFrontEnd):
         run_dir: The run folder (created if missing).
         meta: Facts of the run stored with the data (JSON-serialisable; numpy arrays allowed):
             ``rate_hz``, the geometry (``gimbal_axes``, ``spin_axes0``, ``J_Ws``, see
-            :class:`~rig.telemetry.rerun_scene.CmgGeometry`), and anything else.
+            :class:`~rig.telemetry.rerun_scene.SceneGeometry`), and anything else.
         flush_period_s: How often the ring is drained (0.005 to 1 s).
         live: A live viewer to feed (it may drop batches; the files never do).
         rrd_period_s: How often the accumulated rows go to ``recording.rrd``.

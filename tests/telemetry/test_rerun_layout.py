@@ -6,7 +6,7 @@ import rerun.blueprint as rrb
 
 from rig.telemetry.channels import channel, cmg_count, per_cmg
 from rig.telemetry.rerun_blueprint import entity_path, make_blueprint, series_color
-from rig.telemetry.rerun_scene import CmgGeometry
+from rig.telemetry.rerun_scene import SceneGeometry
 
 from ._support import COLUMNS_N1
 
@@ -44,19 +44,19 @@ def test_blueprint_builds(columns):
 
 
 def test_geometry_follows_the_sign_convention():
-    geo = CmgGeometry.from_meta({}, 1)  # the rig's geometry of docs/architecture.md
+    geo = SceneGeometry.from_meta({}, 1)  # the rig's geometry of docs/architecture.md
     assert geo is not None
     np.testing.assert_allclose(geo.transverse0[0], [0, 1, 0])  # ĝ_t = ĝ_g × ĝ_s
     meta = {"gimbal_axes": [[0, 0, 2], [0, 0, 1]], "spin_axes0": [[1, 0, 0.3], [0, 1, 0]]}
-    geo2 = CmgGeometry.from_meta(meta, 2)
+    geo2 = SceneGeometry.from_meta(meta, 2)
     assert geo2 is not None
     np.testing.assert_allclose(geo2.gimbal_axes[0], [0, 0, 1])
     np.testing.assert_allclose(geo2.spin_axes0[0], [1, 0, 0])  # made normal to ĝ_g
     np.testing.assert_allclose(geo2.transverse0[1], [-1, 0, 0])
-    assert CmgGeometry.from_meta({}, 2) is None
-    assert CmgGeometry.from_meta({}, 0) is None
+    assert SceneGeometry.from_meta({}, 2) is None
+    assert SceneGeometry.from_meta({}, 0) is None
     with pytest.raises(ValueError, match="zero vector"):
-        CmgGeometry.from_meta({"gimbal_axes": [[0, 0, 0]], "spin_axes0": [[1, 0, 0]]}, 1)
+        SceneGeometry.from_meta({"gimbal_axes": [[0, 0, 0]], "spin_axes0": [[1, 0, 0]]}, 1)
 
 
 def test_series_colors_are_stable_and_distinct_per_cmg():
