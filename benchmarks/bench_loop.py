@@ -149,24 +149,29 @@ def part_run(duration_s: float) -> None:
 def _one_rate(rate: float, seconds: float) -> dict[str, float]:
     exp, _ = load_experiment("pi")
     rig, _ = load_rig("mock")
-    data = rig.model_dump()
+    # Only what the profile sets, plus the changes: a full dump would make the mock's defaults
+    # explicit and override what the backend derives from the profile (e.g. its tick).
+    data = rig.model_dump(exclude_unset=True)
+    for section in ("loop", "esc", "drive", "encoder"):
+        data.setdefault(section, {})
     data["loop"]["rate_hz"] = rate
     data["esc"]["poll_rate_hz"] = 50.0
     data["drive"]["stale_after_s"] = max(3.0 / rate, 0.003)
     # The wait for an encoder reply still on its way: at most a quarter of the period (the
     # profile's 1 ms is two periods at 2 kHz); a reply later than that is a missed reading.
-    data["encoder"]["timeout_s"] = min(data["encoder"]["timeout_s"], 0.25 / rate)
+    data["encoder"]["timeout_s"] = min(rig.encoder.timeout_s, 0.25 / rate)
     if PRIORITY is not None:
         data["loop"]["realtime_priority"] = PRIORITY
     # At most the whole period; 90 % of it under SCHED_FIFO (the profile's rule).
-    spin_max = (0.9 if data["loop"]["realtime_priority"] > 0 else 1.0) / rate
-    data["loop"]["spin_s"] = min(data["loop"]["spin_s"] if SPIN_S is None else SPIN_S, spin_max)
-    data["mock"] = dict(data.get("mock") or {})
-    data["mock"]["plant"] = dict(data["mock"].get("plant") or {})
-    data["mock"]["plant"]["initial"] = {"gamma_rad": 3.0, "omega_rad_s": 419.0}
+    priority = data["loop"].get("realtime_priority", rig.loop.realtime_priority)
+    spin_max = (0.9 if priority > 0 else 1.0) / rate
+    data["loop"]["spin_s"] = min(rig.loop.spin_s if SPIN_S is None else SPIN_S, spin_max)
+    data["backend"] = dict(data.get("backend") or {"kind": "mock"})
+    data["backend"]["plant"] = dict(data["backend"].get("plant") or {})
+    data["backend"]["plant"]["initial"] = {"gamma_rad": 3.0, "omega_rad_s": 419.0}
     rig = type(rig).model_validate(data)
     clock = RealtimeClock.for_loop(rate, spin_s=rig.loop.spin_s)
-    backend = MockBackend(rig, clock, None, seed=0, lockstep=False)
+    backend = MockBackend(rig, clock, None)
     backend.open()
     backend.configure()
     backend.arm()

@@ -10,9 +10,11 @@ from __future__ import annotations
 import sys
 import traceback
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any
 
+import click
 import typer
 
 from rig.errors import ConfigError, RigError
@@ -28,22 +30,38 @@ run_app = typer.Typer(no_args_is_help=True, help="Run something on the rig.")
 app.add_typer(run_app, name="run")
 app.add_typer(sim_app, name="sim")
 
-_state: dict[str, bool] = {"debug": False}
+@dataclass
+class _Settings:
+    """What the top-level options set, kept in the root click context's ``obj``."""
+
+    debug: bool = False
+
+
+def _settings() -> _Settings:
+    """This invocation's settings (defaults outside a command, e.g. in tests)."""
+    ctx = click.get_current_context(silent=True)
+    root = ctx.find_root() if ctx is not None else None
+    if root is None:
+        return _Settings()
+    if not isinstance(root.obj, _Settings):
+        root.obj = _Settings()
+    return root.obj
 
 
 @app.callback()
 def _main(
     debug: Annotated[bool, typer.Option("--debug", help="Show tracebacks.")] = False,
 ) -> None:
-    _state["debug"] = debug
+    _settings().debug = debug
 
 
 def _guarded(fn: Callable[[], Any]) -> Any:
     """Run ``fn``; turn errors into one line and an exit code."""
+    debug = _settings().debug
     try:
         return fn()
     except RigError as err:
-        if _state["debug"]:
+        if debug:
             traceback.print_exc()
         typer.echo(f"error: {err}", err=True)
         raise typer.Exit(err.exit_code) from None
@@ -53,7 +71,7 @@ def _guarded(fn: Callable[[], Any]) -> Any:
     except (typer.Exit, typer.Abort):
         raise
     except Exception as err:
-        if _state["debug"]:
+        if debug:
             traceback.print_exc()
         typer.echo(f"internal error: {type(err).__name__}: {err} (run with --debug for details)",
                    err=True)
@@ -73,7 +91,8 @@ def run_experiment(
         help="Mock only: virtual time (fast, deterministic) or wall-clock time. "
              "Default: lockstep, or real time with --view/--serve.")] = None,
     duration: Annotated[float | None, typer.Option(help="Profile duration, s.")] = None,
-    seed: Annotated[int, typer.Option(help="Seed of the mock's noise.")] = 0,
+    seed: Annotated[int | None, typer.Option(
+        help="Seed of the mock's noise (default: the rig profile's, 0).")] = None,
     out: Annotated[Path, typer.Option(help="Parent folder of the run folders.")] = Path("logs"),
     view: Annotated[bool, typer.Option(help="Open the native rerun viewer live.")] = False,
     serve: Annotated[bool, typer.Option(
@@ -85,7 +104,7 @@ def run_experiment(
 ) -> None:
     """Run an experiment: preflight, spin-up, the moment profile with each law, safe stop."""
     if debug:
-        _state["debug"] = True
+        _settings().debug = True
 
     def go() -> None:
         from rig.experiments.runner import RunRequest, run_request
@@ -125,7 +144,7 @@ def list_cmd() -> None:
         for n in list_profiles("rig"):
             try:
                 prof, path = load_rig(n)
-                typer.echo(f"  {n:<10} backend={prof.backend} ({path.name})")
+                typer.echo(f"  {n:<10} backend={prof.backend_kind} ({path.name})")
             except ConfigError as err:
                 typer.echo(f"  {n:<10} (invalid: {err})")
 

@@ -3,7 +3,9 @@
 Two kinds of profile:
 
 * a **rig profile** (``rig-mock.toml``, ``rig.toml``): the hardware, Table I's physical
-  parameters, limits, links and the loop rate;
+  parameters, limits, links, the loop rate, the time limits of a run's phases, and the backend
+  (``[backend]``, a table whose ``kind`` says which: ``hardware`` or ``mock``, the mock's
+  plant, simulators, faults, serial links and seed typed in :mod:`rig.config.mock`);
 * an **experiment profile** (``pi.toml``, ``pi-half.toml``): the start angle, the moment profile,
   the duration and the controllers with their gains.
 
@@ -22,6 +24,7 @@ from typing import Annotated, Any, Literal, TypeVar
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from rig.errors import ConfigError
+from rig.mock.rig import MockRigParams
 
 #: Folder of the profiles that ship with the project.
 PROFILES_DIR = Path(__file__).resolve().parent.parent.parent / "profiles"
@@ -105,6 +108,7 @@ class DriveSection(_Model):
         motor_torque_max_nm: The drive's own motor-side torque limit.
         control_mode: ``torque`` sends u/gear_ratio each tick (eq. 9 and 3); ``velocity`` sends
             γ̇_ref to the drive's velocity loop (PAPER-NOTES point 11).
+        current_limit_a: The motor current limit the run sets on the drive (Set_Limits).
         watchdog_timeout_s: The ODrive watchdog timeout the rig expects to be configured.
         stale_after_s: A drive sample older than this is a fault, never silently reused.
         heartbeat_lost_s: No heartbeat for this long is a fault.
@@ -118,6 +122,7 @@ class DriveSection(_Model):
     gear_ratio: float = Field(10.0, gt=0, le=200)
     motor_torque_max_nm: float = Field(1.2, gt=0, le=50)
     control_mode: Literal["torque", "velocity"] = "torque"
+    current_limit_a: float = Field(60.0, gt=0, le=300)
     watchdog_timeout_s: float = Field(0.1, ge=0.005, le=2.0)
     stale_after_s: float = Field(0.006, gt=0, le=1.0)
     heartbeat_lost_s: float = Field(0.35, gt=0, le=5.0)
@@ -233,6 +238,70 @@ class LoopSection(_Model):
         return self
 
 
+class SequenceSection(_Model):
+    """The phases of a run: how long each may take, and when a gimbal or a rotor counts as at rest.
+
+    Every limit ends the run in a safe stop, with the reason, when it runs out.
+
+    Attributes:
+        arm_timeout_s: ARM: closed-loop control confirmed and every sample fresh within this.
+        hold_bandwidth_hz: MOVE, SPINUP, STEADY, SPINDOWN: natural frequency of the gimbal's
+            critically damped PD hold (and of the slow move to the start angle).
+        steady_timeout_s: STEADY: the rotor steady at Ω within this, after the ramp.
+        arrest_timeout_s: ARREST: the gimbal at rest within this after the profile.
+        rest_rate_rad_s: ARREST: the gimbal is at rest below this rate ...
+        rest_time_s: ... held for this long.
+        spin_down_timeout_s: SPINDOWN: the rotor stopped within this.
+        safe_stop_timeout_s: SAFE_STOP: the rotor stopped within this (then the run ends, the
+            rotor coasting).
+        rotor_stopped_fraction: The rotor counts as stopped below this fraction of Ω ...
+        rotor_stopped_min_rad_s: ... or below this speed, whichever is higher.
+    """
+
+    arm_timeout_s: float = Field(2.0, gt=0, le=60)
+    hold_bandwidth_hz: float = Field(4.0, gt=0, le=50)
+    steady_timeout_s: float = Field(10.0, gt=0, le=600)
+    arrest_timeout_s: float = Field(5.0, gt=0, le=60)
+    rest_rate_rad_s: float = Field(0.02, gt=0, le=1.0)
+    rest_time_s: float = Field(0.2, ge=0, le=10)
+    spin_down_timeout_s: float = Field(60.0, gt=0, le=3600)
+    safe_stop_timeout_s: float = Field(60.0, gt=0, le=3600)
+    rotor_stopped_fraction: float = Field(0.02, ge=0, le=0.5)
+    rotor_stopped_min_rad_s: float = Field(10.0, ge=0, le=200)
+
+
+class HardwareConfig(_Model):
+    """``[backend] kind = "hardware"``: the real buses and ports of the other sections.
+
+    Attributes:
+        kind: The discriminator.
+    """
+
+    kind: Literal["hardware"] = "hardware"
+
+
+class MockConfig(MockRigParams):
+    """``[backend] kind = "mock"``: the device simulators and the physics of the mock.
+
+    The fields of :class:`~rig.config.mock.MockRigParams` (plant, ODrive, VESC, encoders,
+    serial links, faults …) plus the seed. What the rest of the rig profile already says (Table
+    I inertias, gear ratio, node id, firmware, pole pairs, encoder addresses, the loop period) is
+    filled in from it when the backend is built; a value given here wins.
+
+    Attributes:
+        kind: The discriminator.
+        seed: Seed of the simulators' noise (``--seed`` overrides it).
+    """
+
+    kind: Literal["mock"] = "mock"
+    seed: int = Field(0, ge=0, lt=2**32)
+
+
+BackendConfig = Annotated[HardwareConfig | MockConfig, Field(discriminator="kind")]
+#: The backends a rig profile can name.
+BACKEND_KINDS = ("hardware", "mock")
+
+
 class RigProfile(_Model):
     """A rig profile: everything about the hardware (or the mock of it).
 
@@ -245,18 +314,62 @@ class RigProfile(_Model):
         esc: The rotor ESC (VESC, UART).
         encoder: The absolute encoder(s) (AMT21, RS-485).
         loop: The control loop.
-        mock: Parameters of the mock plant and simulators (see :mod:`rig.mock`).
+        sequence: Time limits and thresholds of the run's phases.
+        backend: Which backend, and its settings (``kind`` = ``hardware`` or ``mock``).
     """
 
     name: str = Field("rig", min_length=1, max_length=64)
-    backend: Literal["mock", "hardware"] = "mock"
+    backend: BackendConfig = MockConfig()
     cmg: CmgSection = CmgSection()
     limits: LimitsSection = LimitsSection()
     drive: DriveSection = DriveSection()
     esc: EscSection = EscSection()
     encoder: EncoderSection = EncoderSection()
     loop: LoopSection = LoopSection()
-    mock: dict[str, Any] = Field(default_factory=dict)
+    sequence: SequenceSection = SequenceSection()
+
+    @model_validator(mode="before")
+    @classmethod
+    def _old_backend_shape(cls, data: Any) -> Any:
+        # Profiles written before the backend became a table: say how to write it now.
+        if isinstance(data, dict):
+            if isinstance(data.get("backend"), str):
+                raise _field_error("backend", data["backend"],
+                                   f'the backend is a table now: write [backend] with kind = '
+                                   f'"{data["backend"]}" (see profiles/rig-mock.toml)')
+            if "mock" in data:
+                raise _field_error("mock", "{...}", 'the mock\'s settings moved to [backend] '
+                                   '(kind = "mock"): rename [mock] to [backend] and [mock.x] to '
+                                   '[backend.x]')
+        return data
+
+    @property
+    def backend_kind(self) -> Literal["hardware", "mock"]:
+        """``hardware`` or ``mock``."""
+        return self.backend.kind
+
+    def with_backend(self, kind: Literal["hardware", "mock"]) -> RigProfile:
+        """This profile on another backend (``--backend``): that backend's defaults."""
+        if kind == self.backend.kind:
+            return self
+        return self.model_copy(update={"backend": MockConfig() if kind == "mock"
+                                       else HardwareConfig()})
+
+    def with_mock_run(self, seed: int | None, faults: list[str]) -> RigProfile:
+        """This (mock) profile with the command line's seed and extra faults.
+
+        Raises:
+            ConfigError: A fault is invalid (the message names it).
+        """
+        b = self.backend
+        if not isinstance(b, MockConfig) or (seed is None and not faults):
+            return self
+        data = b.model_dump(exclude_unset=True)
+        if seed is not None:
+            data["seed"] = seed
+        if faults:
+            data["faults"] = [*b.faults, *faults]
+        return self.model_copy(update={"backend": validate(MockConfig, data, "command line")})
 
     @model_validator(mode="after")
     def _cross(self) -> RigProfile:

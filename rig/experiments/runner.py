@@ -12,30 +12,24 @@ from __future__ import annotations
 
 import contextlib
 import datetime as dt
-import math
 import signal
 import threading
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from types import FrameType
 from typing import Any, Literal
 
 from rig.clock import Clock, LockstepClock, RealtimeClock
-from rig.config import (
-    CONTROLLERS,
-    ExperimentProfile,
-    RigProfile,
-    load_experiment,
-    load_rig,
-)
-from rig.errors import ConfigError, HardwareError, RigError
+from rig.config import ExperimentProfile, RigProfile
+from rig.errors import HardwareError, RigError
 from rig.experiments.law_adapter import LawAdapter
 from rig.experiments.metrics import run_metrics
-from rig.experiments.session import COLUMNS, Fail, FloatArray, Phase, Session
+from rig.experiments.request import CheckOptions, RunOptions, RunRequest
+from rig.experiments.session import Fail, Phase, Session
+from rig.experiments.states import PHASE_TEXT, phase_names
 from rig.hal import make_backend
-from rig.hal.base import Backend, CheckResult
-from rig.hal.rig_backend import DriverBackend
+from rig.hal.base import CheckResult
 from rig.loop import FixedRateLoop, realtime_section
 from rig.telemetry.errors import TelemetryWriterError
 from rig.telemetry.process_writer import ProcessTelemetryWriter
@@ -47,93 +41,14 @@ from rig.telemetry.run_folder import (
     utc_stamp,
     write_manifest,
 )
+from rig.telemetry.schema import NAMES
 from rig.telemetry.traffic import TrafficLog
-from rig.telemetry.writer import TelemetryWriter
+from rig.telemetry.writer import TelemetryWriter, WriterStats
+
+__all__ = ["CheckOptions", "RunOptions", "RunRequest", "RunResult", "run_check", "run_one",
+           "run_request"]
 
 Echo = Callable[[str], None]
-
-
-@dataclass
-class RunRequest:
-    """Everything one ``rig run experiment`` needs, validated."""
-
-    experiment: ExperimentProfile
-    experiment_path: Path
-    rig: RigProfile
-    rig_path: Path
-    controllers: list[str]
-    backend: Literal["mock", "hardware"]
-    lockstep: bool
-    duration_s: float
-    seed: int
-    out: Path
-    view: bool = False
-    serve: bool = False
-    bind: str = "127.0.0.1"
-    faults: list[Any] = field(default_factory=list)
-
-    @classmethod
-    def from_cli(
-        cls, *, experiment: str, controller: str | None, rig: str, backend: str | None,
-        lockstep: bool | None, duration: float | None, seed: int, out: Path, view: bool,
-        serve: bool, bind: str, faults: list[str],
-    ) -> RunRequest:
-        """Load the profiles and check the command-line values (one-line errors, exit 2).
-
-        Raises:
-            ConfigError: A bad profile or option.
-        """
-        exp, exp_path = load_experiment(experiment)
-        rig_prof, rig_path = load_rig(rig)
-        if backend is not None and backend not in ("mock", "hardware"):
-            raise ConfigError(f"command line: --backend = {backend!r}: allowed: mock, hardware")
-        kind: Literal["mock", "hardware"] = (
-            rig_prof.backend if backend is None else ("mock" if backend == "mock" else "hardware")
-        )
-        if controller is None:
-            controllers = list(exp.controllers)
-        elif controller == "all":
-            controllers = list(CONTROLLERS)
-        elif controller in CONTROLLERS:
-            controllers = [controller]
-        else:
-            raise ConfigError(f"command line: --controller = {controller!r}: allowed: "
-                              f"{', '.join(CONTROLLERS)}, all")
-        if duration is not None and not (0 < duration <= 600) or (
-                duration is not None and math.isnan(duration)):
-            raise ConfigError(f"command line: --duration = {duration}: allowed: 0 < duration "
-                              "<= 600 s")
-        if not 0 <= seed < 2**32:
-            raise ConfigError(f"command line: --seed = {seed}: allowed: 0 <= seed < 2**32")
-        if view and serve:
-            raise ConfigError("command line: --view and --serve: choose one")
-        if kind == "hardware" and lockstep:
-            raise ConfigError("command line: --lockstep: only the mock backend has virtual time")
-        if kind == "hardware" and faults:
-            raise ConfigError("command line: --fault: fault injection needs the mock backend")
-        if not bind.strip():
-            raise ConfigError("command line: --bind = '': give an address, e.g. 127.0.0.1")
-        fault_specs: list[Any] = []
-        if faults:
-            from rig.mock.faults import parse_fault
-
-            for text in faults:
-                try:
-                    fault_specs.append(parse_fault(text))
-                except ValueError as err:
-                    raise ConfigError(f"command line: --fault = {text!r}: {err}") from err
-        from rig.experiments.law_adapter import control_params
-
-        for c in controllers:
-            control_params(c, rig_prof, exp, str(exp_path))
-        use_lockstep = (kind == "mock") and (lockstep if lockstep is not None
-                                             else not (view or serve))
-        return cls(
-            experiment=exp, experiment_path=exp_path, rig=rig_prof, rig_path=rig_path,
-            controllers=controllers, backend=kind, lockstep=use_lockstep,
-            duration_s=duration if duration is not None else exp.duration_s, seed=seed,
-            out=out, view=view, serve=serve, bind=bind, faults=fault_specs,
-        )
 
 
 @dataclass
@@ -213,40 +128,164 @@ class _Progress(threading.Thread):
         while not self.stop_event.wait(0.1):
             self.flush()
 
-
-PHASE_TEXT = {
-    Phase.ARM: "arming the gimbal drive",
-    Phase.MOVE: "moving the gimbal to the start angle",
-    Phase.SPINUP: "spinning the rotor up",
-    Phase.STEADY: "waiting for a steady rotor speed",
-    Phase.PROFILE: "running the moment profile",
-    Phase.ARREST: "arresting the gimbal",
-    Phase.SPINDOWN: "spinning the rotor down",
-    Phase.SAFE_STOP: "SAFE STOP: gimbal torque zero, rotor spinning down",
-    Phase.DONE: "done",
-}
+    def finish(self) -> None:
+        """Stop the thread and print what is left."""
+        self.stop_event.set()
+        self.join(timeout=1.0)
+        self.flush()
 
 
 # ---------------------------------------------------------------------------------- one run
 
 
-def _truth_filler(backend: Backend) -> Callable[[FloatArray], None] | None:
-    fill = getattr(backend, "fill_truth", None)
-    return fill if callable(fill) else None
+@dataclass
+class _Teardown:
+    """What the end of a run learns while it tears down (filled by the exit stack's steps)."""
+
+    completed: bool = False
+    stats: WriterStats | None = None
+    telemetry_error: str | None = None
 
 
 def run_one(req: RunRequest, controller: str, echo: Echo,
             stop: _StopFlag | None = None, live: Any = None) -> RunResult:
-    """Run the experiment once with one law; always leaves a complete run folder."""
+    """Run the experiment once with one law; always leaves a complete run folder.
+
+    The run's resources are entered into one :class:`contextlib.ExitStack` in the order they
+    are made, so they are released in the reverse order whatever fails: the emergency stop
+    (when the run did not complete), the drive disarmed, the backend closed, the console thread
+    stopped, the telemetry writer closed, the traffic logs closed. The manifest is written
+    after all of them.
+    """
     exp, rig = req.experiment, req.rig
-    stamp = utc_stamp()
-    run_dir = make_run_dir(req.out, exp.name, controller, stamp)
+    run_dir = make_run_dir(req.out, exp.name, controller, utc_stamp())
     started = dt.datetime.now(dt.UTC)
     clock: Clock = (LockstepClock() if req.lockstep
                     else RealtimeClock.for_loop(rig.loop.rate_hz, spin_s=rig.loop.spin_s))
     stop = stop or _StopFlag()
     law = LawAdapter(controller, rig, exp)
-    manifest: dict[str, Any] = {
+    manifest = _manifest(req, controller, law, started)
+    write_manifest(run_dir, manifest)
+    rate = rig.loop.rate_hz
+    ring = TelemetryRing(NAMES, int((req.duration_s + 180.0) * rate))
+    # Lockstep: a thread writes the traffic logs. Real time: the writer's child process does
+    # (a thread here formatting ASC lines competed with the loop for the interpreter).
+    traffic = TrafficLog(run_dir, clock, files=req.lockstep)
+    meta = {
+        "experiment": exp.name, "controller": controller, "rate_hz": rate,
+        "gimbal_axes": [[0.0, 0.0, 1.0]], "spin_axes0": [[1.0, 0.0, 0.0]],
+        "command_axis": list(exp.moment.direction), "J_Ws": rig.cmg.J_Ws,
+        "phases": phase_names(),
+    }
+    # In real time the files are written by a child process: a writer thread here would compete
+    # with the loop for the interpreter (late ticks). Lockstep runs have no deadlines to miss and
+    # keep the thread (it starts at once).
+    writer_kind = "thread" if req.lockstep else "process"
+    writer: TelemetryWriter | ProcessTelemetryWriter = (
+        TelemetryWriter(ring, run_dir, meta=meta, live=live) if req.lockstep
+        else ProcessTelemetryWriter(ring, run_dir, meta=meta, live=live, traffic=traffic))
+    reason: str | None = None
+    fault_tick: int | None = None
+    session: Session | None = None
+    loop = FixedRateLoop(clock, rate)
+    grant_notes: list[str] = []
+    end = _Teardown()
+    progress: _Progress | None = None
+
+    def finish_progress() -> None:
+        if progress is not None:
+            progress.finish()
+
+    def close_writer() -> None:
+        try:
+            end.stats = writer.close()
+        except TelemetryWriterError as err:  # e.g. its process died: say so, keep the manifest
+            end.telemetry_error = str(err)
+            end.stats = writer.stats
+
+    def checks() -> None:
+        try:
+            writer.check()
+            traffic.check()
+        except Exception as err:  # disk full, a dead writer thread, a full ring
+            cause = err.__cause__ or err
+            raise Fail(f"logging failed: {type(cause).__name__}: {cause}") from err
+        if stop.reason is not None and session is not None and session.stop_request is None:
+            session.stop_request = stop.reason
+
+    with contextlib.ExitStack() as stack:
+        stack.callback(traffic.close)
+        writer.start()
+        stack.callback(close_writer)
+        stack.callback(finish_progress)
+        try:
+            backend = make_backend(rig, clock, traffic)
+            manifest["backend_details"] = dict(backend.info.details)
+            echo(f"run {run_dir}  [{controller}] backend: {backend.info.kind} "
+                 f"({backend.info.description}); clock: {manifest['clock']}")
+            stack.callback(backend.close)
+            stack.callback(backend.disarm)
+            stack.callback(lambda: None if end.completed else backend.emergency_stop())
+            backend.open()
+            _preflight(backend.preflight(), manifest)
+            backend.configure()
+            backend.arm()
+            session = Session(rig, exp, law, backend, ring.push, checks, loop.stats, clock.now,
+                              req.duration_s)
+            progress = _Progress(session, echo, controller, writer.event)
+            progress.start()
+            with realtime_section(rig.loop.realtime_priority, rig.loop.cpu,
+                                  enabled=not req.lockstep) as grant:
+                grant_notes = grant.notes
+                for note in grant.notes:
+                    if "not granted" in note or "not available" in note:
+                        echo(f"  [{controller}] note: {note}")
+                loop.run(session.tick)
+            if session.fault is None:
+                end.completed = True
+            else:
+                reason = session.fault.reason
+                fault_tick = session.fault.tick
+        except RigError as err:
+            reason = str(err)
+        except Exception as err:  # a bug or a library failure outside the drivers: still stop
+            reason = f"internal error: {type(err).__name__}: {err}"
+            if session is not None:
+                fault_tick = loop.k
+    outcome: Literal["completed", "aborted"] = "completed" if end.completed else "aborted"
+    stats = end.stats if end.stats is not None else writer.stats
+    metrics = _metrics(run_dir, exp, loop, session)
+    manifest.update(
+        outcome=outcome, reason=reason, fault_tick=fault_tick,
+        ended_utc=dt.datetime.now(dt.UTC).isoformat(), metrics=metrics,
+        realtime=grant_notes, telemetry={
+            "writer": writer_kind, "error": end.telemetry_error,
+            "rows": stats.rows_written, "ring_overflow_rows": stats.ring_overflow_rows,
+            "live": None if stats.live is None else vars(stats.live),
+        },
+        phases=[{"phase": p.name, "t": t} for p, t in (session.progress if session else [])],
+        clock_t0_s=loop.t0 if loop.stats.n else None,
+        warnings=_warnings(session, rig) + ([end.telemetry_error] if end.telemetry_error
+                                            else []),
+    )
+    try:
+        write_manifest(run_dir, manifest)
+    except OSError as err:  # e.g. the disk is full: say so, the stop itself has happened
+        echo(f"  [{controller}] could not write {run_dir / 'manifest.json'}: {err.strerror}")
+    for w in manifest["warnings"]:
+        echo(f"  [{controller}] warning: {w}")
+    if outcome == "completed":
+        echo(f"  [{controller}] completed; logs in {run_dir}")
+    else:
+        echo(f"  [{controller}] ABORTED: {reason}; logs kept in {run_dir}")
+    return RunResult(controller, run_dir, outcome, reason, metrics)
+
+
+def _manifest(req: RunRequest, controller: str, law: LawAdapter,
+              started: dt.datetime) -> dict[str, Any]:
+    """The manifest as written before the loop starts (``outcome = running``)."""
+    exp, rig = req.experiment, req.rig
+    return {
         "experiment": exp.name,
         "controller": controller,
         "start_angle_rad": exp.start_angle_rad,
@@ -254,7 +293,7 @@ def run_one(req: RunRequest, controller: str, echo: Echo,
         "backend": req.backend,
         "clock": "lockstep" if req.lockstep else "realtime",
         "seed": req.seed,
-        "faults": [str(f) for f in req.faults],
+        "faults": list(req.faults),
         "outcome": "running",
         "reason": None,
         "fault_tick": None,
@@ -268,129 +307,24 @@ def run_one(req: RunRequest, controller: str, echo: Echo,
                            "values": exp.model_dump(mode="json")},
         },
         "control_params": law.params_dump(),
-        "columns": list(COLUMNS),
+        "columns": list(NAMES),
         "metrics": {},
     }
-    write_manifest(run_dir, manifest)
-    rate = rig.loop.rate_hz
-    capacity = int((req.duration_s + 180.0) * rate)
-    ring = TelemetryRing(COLUMNS, capacity)
-    # Lockstep: a thread writes the traffic logs. Real time: the writer's child process does
-    # (a thread here formatting ASC lines competed with the loop for the interpreter).
-    traffic = TrafficLog(run_dir, clock, files=req.lockstep)
-    meta = {
-        "experiment": exp.name, "controller": controller, "rate_hz": rate,
-        "gimbal_axes": [[0.0, 0.0, 1.0]], "spin_axes0": [[1.0, 0.0, 0.0]],
-        "command_axis": list(exp.moment.direction), "J_Ws": rig.cmg.J_Ws,
-    }
-    # In real time the files are written by a child process: a writer thread here would compete
-    # with the loop for the interpreter (late ticks). Lockstep runs have no deadlines to miss and
-    # keep the thread (it starts at once).
-    writer_kind = "thread" if req.lockstep else "process"
-    writer: TelemetryWriter | ProcessTelemetryWriter = (
-        TelemetryWriter(ring, run_dir, meta=meta, live=live) if req.lockstep
-        else ProcessTelemetryWriter(ring, run_dir, meta=meta, live=live, traffic=traffic))
-    writer.start()
-    backend = make_backend(req.backend, rig, clock, traffic, seed=req.seed, faults=req.faults,
-                           lockstep=req.lockstep)
-    manifest["backend_details"] = dict(backend.info.details)
-    echo(f"run {run_dir}  [{controller}] backend: {backend.info.kind} "
-         f"({backend.info.description}); clock: {manifest['clock']}")
-    outcome: Literal["completed", "aborted"] = "aborted"
-    reason: str | None = None
-    fault_tick: int | None = None
-    session: Session | None = None
-    loop = FixedRateLoop(clock, rate)
-    progress: _Progress | None = None
-    grant_notes: list[str] = []
 
-    def checks() -> None:
-        try:
-            writer.check()
-            traffic.check()
-        except Exception as err:  # disk full, a dead writer thread, a full ring
-            cause = err.__cause__ or err
-            raise Fail(f"logging failed: {type(cause).__name__}: {cause}") from err
-        if stop.reason is not None and session is not None and session.stop_request is None:
-            session.stop_request = stop.reason
 
-    try:
-        backend.open()
-        rows = backend.preflight()
-        manifest["preflight"] = [
-            {"device": r.device, "check": r.check, "ok": r.ok, "detail": r.detail} for r in rows
-        ]
-        failed = [r for r in rows if not r.ok]
-        if failed:
-            raise HardwareError("preflight failed: " + "; ".join(
-                f"{r.device} {r.check}: {r.detail}" for r in failed))
-        backend.configure()
-        backend.arm()
-        session = Session(rig, exp, law, backend, ring.push, checks, loop.stats, clock.now,
-                          _truth_filler(backend), req.duration_s)
-        progress = _Progress(session, echo, controller, writer.event)
-        progress.start()
-        with realtime_section(rig.loop.realtime_priority, rig.loop.cpu,
-                              enabled=not req.lockstep) as grant:
-            grant_notes = grant.notes
-            for note in grant.notes:
-                if "not granted" in note or "not available" in note:
-                    echo(f"  [{controller}] note: {note}")
-            loop.run(session.tick)
-        if session.fault is None:
-            outcome = "completed"
-        else:
-            reason = session.fault.reason
-            fault_tick = session.fault.tick
-    except RigError as err:
-        reason = str(err)
-    except Exception as err:  # a bug or a library failure outside the drivers: still stop safely
-        reason = f"internal error: {type(err).__name__}: {err}"
-        if session is not None:
-            fault_tick = loop.k
-    finally:
-        if isinstance(backend, DriverBackend) and outcome != "completed":
-            backend.emergency_stop()
-        try:
-            backend.disarm()
-        finally:
-            backend.close()
-        if progress is not None:
-            progress.stop_event.set()
-            progress.join(timeout=1.0)
-            progress.flush()
-        telemetry_error: str | None = None
-        try:
-            stats = writer.close()
-        except TelemetryWriterError as err:  # e.g. its process died: say so, keep the manifest
-            telemetry_error = str(err)
-            stats = writer.stats
-        finally:
-            traffic.close()
-    metrics = _metrics(run_dir, exp, loop, stats, session)
-    manifest.update(
-        outcome=outcome, reason=reason, fault_tick=fault_tick,
-        ended_utc=dt.datetime.now(dt.UTC).isoformat(), metrics=metrics,
-        realtime=grant_notes, telemetry={
-            "writer": writer_kind, "error": telemetry_error,
-            "rows": stats.rows_written, "ring_overflow_rows": stats.ring_overflow_rows,
-            "live": None if stats.live is None else vars(stats.live),
-        },
-        phases=[{"phase": p.name, "t": t} for p, t in (session.progress if session else [])],
-        clock_t0_s=loop.t0 if loop.stats.n else None,
-        warnings=_warnings(session, rig) + ([telemetry_error] if telemetry_error else []),
-    )
-    try:
-        write_manifest(run_dir, manifest)
-    except OSError as err:  # e.g. the disk is full: say so, the stop itself has happened
-        echo(f"  [{controller}] could not write {run_dir / 'manifest.json'}: {err.strerror}")
-    for w in manifest["warnings"]:
-        echo(f"  [{controller}] warning: {w}")
-    if outcome == "completed":
-        echo(f"  [{controller}] completed; logs in {run_dir}")
-    else:
-        echo(f"  [{controller}] ABORTED: {reason}; logs kept in {run_dir}")
-    return RunResult(controller, run_dir, outcome, reason, metrics)
+def _preflight(rows: list[CheckResult], manifest: dict[str, Any]) -> None:
+    """Record the preflight in the manifest.
+
+    Raises:
+        HardwareError: A check failed (every failed row in one line).
+    """
+    manifest["preflight"] = [
+        {"device": r.device, "check": r.check, "ok": r.ok, "detail": r.detail} for r in rows
+    ]
+    failed = [r for r in rows if not r.ok]
+    if failed:
+        raise HardwareError("preflight failed: " + "; ".join(
+            f"{r.device} {r.check}: {r.detail}" for r in failed))
 
 
 #: Share of the profile's ticks with a hard limit active above which the run says so.
@@ -432,7 +366,7 @@ def _live_sink(req: RunRequest, echo: Echo) -> Any:
     return sink
 
 
-def _metrics(run_dir: Path, exp: ExperimentProfile, loop: FixedRateLoop, stats: Any,
+def _metrics(run_dir: Path, exp: ExperimentProfile, loop: FixedRateLoop,
              session: Session | None) -> dict[str, Any]:
     from rig.telemetry.run_folder import load_run
 
@@ -533,16 +467,15 @@ def summary_table(req: RunRequest, results: list[RunResult]) -> list[str]:
 
 
 def run_check(rig: str, backend: str | None) -> list[CheckResult]:
-    """``rig check``: open the backend, run the preflight, close."""
-    prof, _ = load_rig(rig)
-    if backend is not None and backend not in ("mock", "hardware"):
-        raise ConfigError(f"command line: --backend = {backend!r}: allowed: mock, hardware")
-    kind: Literal["mock", "hardware"] = prof.backend if backend is None else (
-        "mock" if backend == "mock" else "hardware")
-    clock: Clock = LockstepClock() if kind == "mock" else RealtimeClock()
-    b = make_backend(kind, prof, clock, None, seed=0, faults=[], lockstep=kind == "mock")
-    try:
+    """``rig check``: open the backend, run the preflight, close.
+
+    Raises:
+        ConfigError: A bad profile or option.
+    """
+    prof = CheckOptions.parse(rig=rig, backend=backend).load_rig()
+    clock: Clock = LockstepClock() if prof.backend_kind == "mock" else RealtimeClock()
+    with contextlib.ExitStack() as stack:
+        b = make_backend(prof, clock, None)
+        stack.callback(b.close)
         b.open()
         return b.preflight()
-    finally:
-        b.close()

@@ -1,14 +1,15 @@
 """The hardware abstraction: what the control loop talks to, whatever is behind it.
 
-Backends are chosen by name (the rig profile's ``backend`` or ``--backend``) from a registry that
-imports lazily, so the mock's simulators are never imported on a real rig.
+Backends are chosen by the rig profile's ``[backend] kind`` (``--backend`` overrides it) from a
+registry that imports lazily, so the mock's simulators are never imported on a real rig. Every
+backend is built the same way: ``cls(profile, clock, traffic)``; what a backend needs beyond
+that (the mock's seed, faults and plant) is in its typed section of the profile.
 """
 
 from __future__ import annotations
 
 import importlib
-from collections.abc import Sequence
-from typing import Any
+from collections.abc import Callable
 
 from rig.clock import Clock
 from rig.config import RigProfile
@@ -16,30 +17,29 @@ from rig.errors import ConfigError
 from rig.hal.base import Backend, Command, Measurements
 from rig.telemetry.traffic import TrafficLog
 
-#: Backend name → "module:class".
+#: Backend kind → "module:class".
 BACKENDS = {
     "hardware": "rig.hal.rig_backend:DriverBackend",
     "mock": "rig.hal.mock_backend:MockBackend",
 }
 
-__all__ = ["BACKENDS", "Backend", "Command", "Measurements", "make_backend"]
+#: What every backend class is: built from the profile, the run's clock and the traffic log.
+BackendFactory = Callable[[RigProfile, Clock, TrafficLog | None], Backend]
+
+__all__ = ["BACKENDS", "Backend", "BackendFactory", "Command", "Measurements", "make_backend"]
 
 
-def make_backend(kind: str, profile: RigProfile, clock: Clock, traffic: TrafficLog | None, *,
-                 seed: int = 0, faults: Sequence[Any] = (), lockstep: bool = False) -> Backend:
-    """Build the backend called ``kind``.
+def make_backend(profile: RigProfile, clock: Clock, traffic: TrafficLog | None) -> Backend:
+    """Build the backend that ``profile.backend.kind`` names.
 
     Raises:
-        ConfigError: Unknown backend name (the message lists the valid ones).
+        ConfigError: Unknown backend kind (the message lists the valid ones), or the backend's
+            section of the profile is invalid.
     """
+    kind = profile.backend.kind
     target = BACKENDS.get(kind)
     if target is None:
         raise ConfigError(f"backend {kind!r}: allowed: {', '.join(sorted(BACKENDS))}")
     module, cls_name = target.split(":")
-    cls = getattr(importlib.import_module(module), cls_name)
-    if kind == "mock":
-        backend: Backend = cls(profile, clock, traffic, seed=seed, faults=list(faults),
-                               lockstep=lockstep)
-    else:
-        backend = cls(profile, clock, traffic)
-    return backend
+    factory: BackendFactory = getattr(importlib.import_module(module), cls_name)
+    return factory(profile, clock, traffic)

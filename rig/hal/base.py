@@ -2,11 +2,14 @@
 
 Lifecycle: :meth:`Backend.open` → :meth:`Backend.configure` → :meth:`Backend.arm` → per tick
 :meth:`Backend.read` and :meth:`Backend.write` → :meth:`Backend.disarm` → :meth:`Backend.close`.
-:meth:`Backend.close` is idempotent and safe to call from any state (it is the last step of
-every safe stop).
+:meth:`Backend.close` is idempotent and safe to call from any state. When the loop itself
+failed, :meth:`Backend.emergency_stop` does what it can (zero torque, idle, brake).
 
 :class:`Measurements` and :class:`Command` are slotted records that the loop allocates once and
-the backend fills in place every tick, so the 500 Hz path allocates nothing.
+the backend fills (or reads) in place every tick: no new record per tick. (A backend may still
+allocate small objects inside its drivers, e.g. a received CAN frame.) A safe stop goes through
+the same :meth:`Backend.write` as every tick: it clears :attr:`Command.drive_enabled`, and the
+backend idles the drive on that write.
 """
 
 from __future__ import annotations
@@ -26,7 +29,9 @@ class Measurements:
     """One tick's view of the rig, in SI units, gimbal side.
 
     Every sample carries its age (``now - receive time``) so the loop tells a fresh sample from
-    a stale one; ``nan`` means "never received".
+    a stale one; a ``nan`` sample (age ``inf``) was never received. The exceptions: ``theta``
+    and ``theta_dot`` are 0 unless a pendulum encoder is fitted (the pendulum is clamped upright
+    then), and the ``*_true`` fields are the mock's physics, NaN on hardware.
 
     Attributes:
         t: Clock time of the read, s.
@@ -48,14 +53,22 @@ class Measurements:
         age_drive_s: Age of ``gamma_dot``.
         age_esc_s: Age of ``Omega``.
         age_heartbeat_s: Age of the drive's last heartbeat.
-        drive_state: ODrive axis state (8 = closed loop control).
-        drive_error: ODrive active axis error bits (0 = none).
-        esc_fault: VESC fault code (0 = none).
+        drive_armed: True while the drive's axis is in closed-loop control.
+        drive_state: The axis state's name (``CLOSED_LOOP_CONTROL``, ``IDLE`` …; ``UNKNOWN``
+            before the first heartbeat), for messages.
+        drive_error: Active axis error bits (0 = none).
+        drive_error_text: ``drive_error`` by name (``MOTOR_FAILED|…``; empty when none).
+        esc_fault: ESC fault code (0 = none).
+        esc_fault_text: ``esc_fault`` by name (empty when none).
         encoder_ok: False if the last encoder read failed (missing reply or check bits).
         encoder_errors: Consecutive encoder read failures.
         drive_link_ok: False once the CAN link failed (bus-off, adapter gone).
         esc_link_ok: False once the ESC's serial link failed.
         link_error: The last link failure, for the log (empty when none).
+        gamma_true: Mock only: the plant's gimbal angle, rad (NaN on hardware).
+        gamma_dot_true: Mock only: the plant's gimbal rate, rad/s.
+        Omega_true: Mock only: the plant's rotor speed, rad/s.
+        M_true: Mock only: the plant's moment on the CMG along x, N m.
     """
 
     t: float = 0.0
@@ -76,14 +89,21 @@ class Measurements:
     age_drive_s: float = math.inf
     age_esc_s: float = math.inf
     age_heartbeat_s: float = math.inf
-    drive_state: int = 0
+    drive_armed: bool = False
+    drive_state: str = "UNKNOWN"
     drive_error: int = 0
+    drive_error_text: str = ""
     esc_fault: int = 0
+    esc_fault_text: str = ""
     encoder_ok: bool = False
     encoder_errors: int = 0
     drive_link_ok: bool = True
     esc_link_ok: bool = True
     link_error: str = ""
+    gamma_true: float = NAN
+    gamma_dot_true: float = NAN
+    Omega_true: float = NAN
+    M_true: float = NAN
 
 
 RotorMode = Literal["speed", "brake", "coast"]
@@ -101,6 +121,9 @@ class Command:
         gimbal_velocity_rad_s: Gimbal velocity setpoint.
         rotor_mode: ``speed`` (hold ``rotor_speed_rad_s``), ``brake`` (brake current) or ``coast``.
         rotor_speed_rad_s: Rotor speed setpoint for ``speed`` mode.
+        drive_enabled: False idles the gimbal drive on this write (after a zero setpoint); the
+            safe stop clears it once the zero torque has gone out. The drive stays idle for the
+            rest of the run.
     """
 
     gimbal_mode: Literal["torque", "velocity"] = "torque"
@@ -108,6 +131,7 @@ class Command:
     gimbal_velocity_rad_s: float = 0.0
     rotor_mode: RotorMode = "coast"
     rotor_speed_rad_s: float = 0.0
+    drive_enabled: bool = True
 
 
 @dataclass(slots=True)
@@ -178,7 +202,11 @@ class Backend(ABC):
         self._state = "armed"
 
     def disarm(self) -> None:
-        """Zero the gimbal setpoint and idle the drive. Safe to call in any open state."""
+        """Zero the gimbal setpoint and idle the drive (the runner's last step, outside the loop).
+
+        Safe to call in any open state. Inside the loop, a safe stop idles the drive through
+        :meth:`write` instead (:attr:`Command.drive_enabled`).
+        """
         if self._state in ("armed", "configured", "open"):
             self._do_disarm()
             if self._state == "armed":
@@ -201,6 +229,17 @@ class Backend(ABC):
         if self._state != state:
             raise HardwareError(f"cannot {action} the backend in state {self._state!r}")
 
+    def emergency_stop(self) -> None:
+        """Best effort when the loop itself has failed: zero torque, idle the drive, brake.
+
+        Never raises. The default idles the drive through :meth:`disarm`; a backend with a
+        rotor brakes it too.
+        """
+        try:
+            self.disarm()
+        except Exception:  # noqa: BLE001 - an emergency stop must not raise
+            pass
+
     @abstractmethod
     def preflight(self) -> list[CheckResult]:
         """Check that every device answers and is healthy; one row per check."""
@@ -217,6 +256,7 @@ class Backend(ABC):
     def write(self, cmd: Command) -> None:
         """Send this tick's command (and feed the drive watchdog).
 
+        With ``cmd.drive_enabled`` False the drive is idled on this write (once) and stays idle.
         Like :meth:`read`, a failing link is recorded in the next measurements, not raised.
         """
 

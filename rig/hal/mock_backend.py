@@ -4,27 +4,28 @@ Only the wire and the hardware are replaced. The ODrive driver gets a python-can
 on the mock rig's unique channel; the VESC and AMT21 drivers get the driver ends of the
 simulators' serial links (as :class:`~rig.mock.serial_sim.CountingSerial`, so that a lockstep run
 can wait until every byte has been handled): pty pairs in lockstep, socket pairs in real time
-(``[mock] serial_link``). Behind the simulators the plant of :mod:`rig.mock.plant` is advanced by
-the run clock's hook, on the loop's thread, in both modes.
+(``[backend] serial_link``). Behind the simulators the plant of :mod:`rig.mock.plant` is advanced
+by the run clock's hook, on the loop's thread, in both modes. :meth:`MockBackend.read` adds the
+plant's truth (γ, γ̇, Ω, M) to the measurements, which hardware leaves NaN.
 
-The mock's parameters come from the rig profile's ``[mock]`` table (see
-:class:`~rig.mock.rig.MockRigParams`); what the rig profile already says (Table I inertias, gear
+The mock's parameters come from the rig profile's ``[backend]`` table (``kind = "mock"``,
+:class:`~rig.config.MockConfig`); what the rig profile already says (Table I inertias, gear
 ratio, the drive's torque limit, node id, firmware, watchdog, pole pairs, encoder address,
-resolution and echo, the loop period) is filled in from it so that the two cannot disagree.
+resolution and echo, the loop period) is filled in from it so that the two cannot disagree,
+unless the table says otherwise.
+
+This is the only module of ``rig`` outside ``rig/mock`` that imports :mod:`rig.mock`.
 """
 
 from __future__ import annotations
 
 import copy
-import math
-from collections.abc import Sequence
 from typing import Any, Literal
 
-import numpy as np
-
 from rig.clock import Clock
-from rig.config import RigProfile, validate
-from rig.hal.base import BackendInfo
+from rig.config import MockConfig, RigProfile, validate
+from rig.errors import ConfigError
+from rig.hal.base import BackendInfo, Measurements
 from rig.hal.rig_backend import DriverBackend, Transports
 from rig.mock.rig import MockRig, MockRigParams
 from rig.telemetry.traffic import TrafficLog
@@ -41,12 +42,16 @@ def _merge(base: dict[str, Any], extra: dict[str, Any]) -> dict[str, Any]:
 
 
 def mock_params(profile: RigProfile) -> MockRigParams:
-    """The mock rig's parameters: the profile's ``[mock]`` table, tied to the rest of it.
+    """The mock rig's parameters: the profile's ``[backend]`` table, tied to the rest of it.
 
     Raises:
-        ConfigError: The ``[mock]`` table is invalid (names ``mock.<key>``).
+        ConfigError: The profile's backend is not the mock, or the merged table is invalid
+            (names ``backend.<key>``).
     """
     p = profile
+    if not isinstance(p.backend, MockConfig):
+        raise ConfigError(f"rig profile {p.name!r}: backend kind = {p.backend.kind!r}, "
+                          "not the mock")
     derived: dict[str, Any] = {
         "tick_s": 1.0 / p.loop.rate_hz,
         "plant": {
@@ -68,35 +73,38 @@ def mock_params(profile: RigProfile) -> MockRigParams:
                  "measures": "pendulum"}] if p.encoder.pendulum_address is not None else []),
         },
     }
-    # The user's [mock] table wins where it says something (e.g. a different initial state).
-    data = _merge(derived, p.mock)
-    return validate(MockRigParams, data, "rig profile: mock")
+    # The user's [backend] table wins where it says something (e.g. a different initial state).
+    data = _merge(derived, p.backend.model_dump(exclude_unset=True, exclude={"kind", "seed"}))
+    return validate(MockRigParams, data, "rig profile: backend")
 
 
 class MockBackend(DriverBackend):
     """:class:`DriverBackend` whose links lead to a :class:`~rig.mock.rig.MockRig`.
 
     Args:
-        profile: The rig profile.
-        clock: Lockstep (deterministic; the plant advances in the clock's hook) or real time.
+        profile: The rig profile; its ``backend`` is a :class:`~rig.config.MockConfig` (seed,
+            faults, serial links, plant).
+        clock: Lockstep (virtual: deterministic, the plant advances in the clock's hook) or
+            real time.
         traffic: Traffic log, or None.
-        seed: Seed of the simulators' noise.
-        faults: Faults to inject (:class:`~rig.mock.faults.FaultSpec`).
-        lockstep: True with a lockstep clock.
+
+    Raises:
+        ConfigError: The profile's backend is not the mock, or its table is invalid.
     """
 
     kind = "mock"
 
-    def __init__(self, profile: RigProfile, clock: Clock, traffic: TrafficLog | None = None, *,
-                 seed: int = 0, faults: Sequence[Any] = (), lockstep: bool = True) -> None:
-        # In lockstep the clock hook settles the serial links before every tick, so a reply the
-        # encoder simulator sent is already readable: the tick need not wait for one (and a
-        # missing reply, e.g. an injected fault, costs no wall-clock time).
-        super().__init__(profile, clock, traffic,
-                         encoder_timeout_s=1e-4 if lockstep else None)
+    def __init__(self, profile: RigProfile, clock: Clock,
+                 traffic: TrafficLog | None = None) -> None:
+        super().__init__(profile, clock, traffic)
+        lockstep = clock.virtual
+        if lockstep:
+            # The clock hook settles the serial links before every tick, so a reply the encoder
+            # simulator sent is already readable: the tick need not wait for one (and a missing
+            # reply, e.g. an injected fault, costs no wall-clock time).
+            self._encoder_timeout_s = 1e-4
         self.params = mock_params(profile)
-        self.seed = seed
-        self.faults = list(faults)
+        self.seed = profile.backend.seed if isinstance(profile.backend, MockConfig) else 0
         self.lockstep = lockstep
         # The serial links (serial_link = "auto"): ptys in lockstep, where the drivers open a
         # real tty and the settling makes every byte deterministic; socket pairs in real time,
@@ -107,7 +115,8 @@ class MockBackend(DriverBackend):
         self.serial_link: Literal["pty", "socket"] = (
             ("pty" if lockstep else "socket") if link == "auto" else link)
         self.mock: MockRig | None = None
-        self._truth: tuple[float, float, float, float] | None = None
+        nan = float("nan")
+        self._truth: tuple[float, float, float, float] = (nan, nan, nan, nan)
 
     @property
     def info(self) -> BackendInfo:
@@ -127,8 +136,8 @@ class MockBackend(DriverBackend):
         # The serial simulators run without threads: their traffic is handled in the same hook
         # (in lockstep until every reply is readable, which makes the run deterministic; in real
         # time for what has arrived, the rest at the next tick).
-        mock = MockRig(self.params, seed=self.seed, clock=None, faults=self.faults,
-                       serial_threads=False, serial_link=self.serial_link)
+        mock = MockRig(self.params, seed=self.seed, clock=None, serial_threads=False,
+                       serial_link=self.serial_link)
         self.mock = mock
         mock.start()
         lockstep = self.lockstep
@@ -158,22 +167,13 @@ class MockBackend(DriverBackend):
         enc = mock.open_port("encoder", baudrate=p.encoder.baudrate, timeout=0)
         return Transports(bus=bus, esc_port=esc, encoder_port=enc)
 
-    def read(self, m: Any) -> None:
-        """As on hardware, after checking the simulators' threads."""
+    def read(self, m: Measurements) -> None:
+        """As on hardware, after checking the simulators; plus the plant's truth."""
         mock = self.mock
         if mock is not None:
             mock.check()
         super().read(m)
-
-    def fill_truth(self, row: np.ndarray) -> None:
-        """Write the plant's truth into the telemetry row (mock only)."""
-        from rig.experiments.session import COL
-
-        tr = self._truth
-        if tr is None:
-            return
-        row[COL["gamma_true"]], row[COL["gamma_dot_true"]], row[COL["Omega_true"]], \
-            row[COL["M_true"]] = tr
+        m.gamma_true, m.gamma_dot_true, m.Omega_true, m.M_true = self._truth
 
     def _do_close(self) -> None:
         try:
@@ -181,8 +181,3 @@ class MockBackend(DriverBackend):
         finally:
             if self.mock is not None:
                 self.mock.close()
-
-    def start_angle(self, gamma_rad: float) -> None:
-        """Put the (resting) gimbal at ``gamma_rad`` before the run (tests, demos)."""
-        if self.mock is not None and math.isfinite(gamma_rad):
-            self.mock.set_state(gamma=gamma_rad)

@@ -7,7 +7,9 @@ gimbal-side SI units (rad, rad/s, N m); the drive speaks motor turns and motor t
 Per tick, :meth:`read` drains the CAN bus and the ESC's serial buffer and collects the encoder
 reply to the request sent at the end of the previous tick (so the adapter's latency, about 1 ms
 for an FTDI cable at latency_timer 1, overlaps the wait for the next deadline instead of
-blocking the tick; the angle is then one period old, and its age says so). :meth:`write` sends
+blocking the tick). The angle was sampled when the encoder answered, up to one period before the
+tick; ``age_encoder_s`` counts from when the driver took the reply off the port, so it is about
+zero whenever the reading succeeded and grows only while readings fail. :meth:`write` sends
 one CAN setpoint (which feeds the ODrive watchdog), the next encoder request and, every
 ``loop.rate_hz / esc.poll_rate_hz`` ticks, one coalesced serial write to the ESC: its speed (or
 brake) command plus a selective GET_VALUES poll. A failing device never raises out of
@@ -74,20 +76,17 @@ class DriverBackend(Backend):
         profile: The rig profile.
         clock: The run's clock; stamps every sample (lockstep runs are deterministic).
         traffic: Where raw traffic is logged, or None.
-        encoder_timeout_s: Override of the wait for an encoder reply that is still arriving when
-            the tick reads it (the mock in lockstep uses 0.1 ms: there every reply is complete
-            before the tick starts).
     """
 
     kind = "hardware"
 
-    def __init__(self, profile: RigProfile, clock: Clock, traffic: TrafficLog | None = None,
-                 encoder_timeout_s: float | None = None) -> None:
+    def __init__(self, profile: RigProfile, clock: Clock,
+                 traffic: TrafficLog | None = None) -> None:
         super().__init__()
         self.profile = profile
         self.clock = clock
         self.traffic = traffic
-        self._encoder_timeout_s = encoder_timeout_s or profile.encoder.timeout_s
+        self._encoder_timeout_s = profile.encoder.timeout_s
         self._encoder_pending = False
         self.odrive: OdriveCan | None = None
         self.vesc: VescUart | None = None
@@ -104,6 +103,14 @@ class DriverBackend(Backend):
         self._link_error = ""
         self._rotor_released = False
         self._armed_requested = False
+        self._drive_enabled = False
+        # Names of the last error codes seen (computed when a code changes, not every tick).
+        self._axis_state = -1
+        self._axis_state_name = "UNKNOWN"
+        self._axis_error = 0
+        self._axis_error_text = ""
+        self._esc_fault = 0
+        self._esc_fault_text = ""
 
     # ------------------------------------------------------------------------------ lifecycle
 
@@ -183,7 +190,7 @@ class DriverBackend(Backend):
                     else ControlMode.TORQUE_CONTROL)
             od.set_controller_mode(mode, InputMode.PASSTHROUGH)
             vel_limit_rev_s = 1.5 * p.limits.gimbal_rate_max_rad_s * self._gear / TWO_PI
-            od.set_limits(vel_limit_rev_s, 60.0)
+            od.set_limits(vel_limit_rev_s, p.drive.current_limit_a)
             vesc.release()
         except DriverError as err:
             raise HardwareError(f"configure: {err}") from err
@@ -198,8 +205,10 @@ class DriverBackend(Backend):
             raise HardwareError(f"arm: {err}") from err
         self._request_encoder()
         self._armed_requested = True
+        self._drive_enabled = True
 
     def _do_disarm(self) -> None:
+        self._drive_enabled = False
         od = self.odrive
         if od is None or od.closed:
             return
@@ -357,8 +366,21 @@ class DriverBackend(Backend):
         hb = od.latest_heartbeat()
         if hb is not None:
             m.age_heartbeat_s = now - hb.t_rx_s
-            m.drive_state = hb.value.axis_state
-            m.drive_error = hb.value.axis_error
+            state = hb.value.axis_state
+            if state != self._axis_state:
+                self._axis_state = state
+                try:
+                    self._axis_state_name = AxisState(state).name
+                except ValueError:
+                    self._axis_state_name = f"UNKNOWN_STATE_{state}"
+            m.drive_armed = state == AxisState.CLOSED_LOOP_CONTROL
+            m.drive_state = self._axis_state_name
+            error = hb.value.axis_error
+            if error != self._axis_error:
+                self._axis_error = error
+                self._axis_error_text = "|".join(error_names(error, ODriveError))
+            m.drive_error = error
+            m.drive_error_text = self._axis_error_text
         vals = vesc.latest_values()
         if vals is not None:
             v = vals.value
@@ -368,7 +390,12 @@ class DriverBackend(Backend):
                 m.esc_v = v.v_in_v
             if v.current_motor_a is not None:
                 m.esc_current_a = v.current_motor_a
-            m.esc_fault = v.fault or 0
+            fault = v.fault or 0
+            if fault != self._esc_fault:
+                self._esc_fault = fault
+                self._esc_fault_text = fault_name(fault) if fault else ""
+            m.esc_fault = fault
+            m.esc_fault_text = self._esc_fault_text
             m.age_esc_s = now - vals.t_rx_s
         if self.profile.encoder.pendulum_address is not None:
             ps = enc.latest(self.profile.encoder.pendulum_address)
@@ -379,9 +406,16 @@ class DriverBackend(Backend):
         m.link_error = self._link_error
 
     def write(self, cmd: Command) -> None:
-        """Send the gimbal setpoint every tick and the rotor command at the ESC poll rate."""
+        """Send the gimbal setpoint every tick and the rotor command at the ESC poll rate.
+
+        The first write with ``cmd.drive_enabled`` False idles the drive (zero setpoint, then
+        ``IDLE``) before this tick's setpoint goes out.
+        """
         od, vesc, _ = self._devices()
         g = self._gear
+        if not cmd.drive_enabled and self._drive_enabled:
+            self._drive_enabled = False
+            self._do_disarm()
         if self._drive_link_ok:
             try:
                 if cmd.gimbal_mode == "velocity":

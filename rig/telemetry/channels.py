@@ -11,6 +11,8 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass
 
+from rig.telemetry import schema
+
 __all__ = [
     "GROUPS",
     "Channel",
@@ -91,7 +93,14 @@ _SUBSCRIPT = str.maketrans("0123456789", "₀₁₂₃₄₅₆₇₈₉")
 
 
 def channel(name: str) -> Channel:
-    """Describe column ``name`` (unknown names land in the ``other`` group, unit ``""``)."""
+    """Describe column ``name`` (unknown names land in the ``other`` group, unit ``""``).
+
+    The unit of a column of :mod:`rig.telemetry.schema` comes from there.
+    """
+    col = schema.by_name(name)
+    if col is not None:
+        unit, label, group = _KNOWN.get(name, (col.unit, name, "other"))
+        return Channel(name, name, None, col.unit, label, group)
     if name in _KNOWN:
         unit, label, group = _KNOWN[name]
         return Channel(name, name, None, unit, label, group)

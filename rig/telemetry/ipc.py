@@ -1,7 +1,8 @@
 """The run's Arrow IPC stream (``telemetry.arrows``): schema, crash-safe appends, tolerant reading.
 
-The stream is the primary record of a run: one float64 column per channel (SI units, the unit in
-each field's metadata), the run's ``meta`` dict as JSON in the schema metadata, and one record
+The stream is the primary record of a run: one column per channel (SI units, the unit and the
+description in each field's metadata; float64, or int64 where :mod:`rig.telemetry.schema` says
+so: ``tick`` and ``phase``), the run's ``meta`` dict as JSON in the schema metadata, and one record
 batch per writer flush. Each batch is handed to the OS as soon as it is written, so a SIGKILL of
 the process loses at most the rows that were still in the ring (one flush period); an ``fsync``
 every ``fsync_period_s`` bounds what a power cut can take. A stream that was never closed is
@@ -21,6 +22,7 @@ from typing import IO, Any
 import numpy as np
 import pyarrow as pa
 
+from rig.telemetry import schema as rig_schema
 from rig.telemetry.channels import channel
 from rig.telemetry.errors import RunFolderError
 from rig.telemetry.ring import FloatArray
@@ -60,17 +62,34 @@ def decode_meta(metadata: Mapping[bytes, bytes] | None) -> dict[str, Any]:
 
 
 def make_schema(columns: Sequence[str], meta: Mapping[str, Any]) -> pa.Schema:
-    """One float64 field per column, with its SI unit as field metadata, and ``meta`` attached."""
+    """One field per column, with its unit (and description) as field metadata, ``meta`` attached.
+
+    A column of :data:`rig.telemetry.schema.COLUMNS` gets that schema's dtype, unit and
+    description; any other column is float64 with the unit :func:`~rig.telemetry.channels.channel`
+    knows.
+    """
     fields = []
     for name in columns:
-        unit = channel(name).unit
-        fields.append(pa.field(name, pa.float64(), metadata={b"unit": unit.encode()}))
+        col = rig_schema.by_name(name)
+        if col is None:
+            fields.append(pa.field(name, pa.float64(),
+                                   metadata={b"unit": channel(name).unit.encode()}))
+            continue
+        kind = pa.int64() if col.dtype == "int64" else pa.float64()
+        fields.append(pa.field(name, kind, metadata={b"unit": col.unit.encode(),
+                                                     b"description": col.description.encode()}))
     return pa.schema(fields, metadata={META_KEY: encode_meta(meta), FORMAT_KEY: FORMAT_VERSION})
 
 
 def rows_to_batch(rows: FloatArray, schema: pa.Schema) -> pa.RecordBatch:
-    """A record batch from an ``(n, len(schema))`` float64 array."""
-    arrays = [pa.array(np.ascontiguousarray(rows[:, j])) for j in range(rows.shape[1])]
+    """A record batch from an ``(n, len(schema))`` float64 array (integer fields cast)."""
+    arrays = []
+    for j in range(rows.shape[1]):
+        col = np.ascontiguousarray(rows[:, j])
+        if pa.types.is_integer(schema.field(j).type):
+            arrays.append(pa.array(col.astype(np.int64)))
+        else:
+            arrays.append(pa.array(col))
     return pa.RecordBatch.from_arrays(arrays, schema=schema)
 
 

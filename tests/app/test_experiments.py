@@ -154,14 +154,15 @@ def test_lockstep_same_seed_same_log(tmp_path: Path, runs: dict[str, RunResult])
 
 def test_lockstep_logs_are_the_same_through_sockets_and_ptys(
         tmp_path: Path, runs: dict[str, RunResult]) -> None:
-    """The serial link (``[mock] serial_link``) carries the same bytes: the same run, bit for bit,
+    """The serial link (``[backend] serial_link``) carries the same bytes: the same run, bit for bit,
     with its serial log line for line; real-time runs use sockets (``auto``)."""
     req = RunRequest.from_cli(
         experiment="pi", controller="dsr", rig="mock", backend=None, lockstep=True,
         duration=None, seed=0, out=tmp_path, view=False, serve=False, bind="127.0.0.1",
         faults=[],
     )
-    req.rig = req.rig.model_copy(update={"mock": {**req.rig.mock, "serial_link": "socket"}})
+    req.rig = req.rig.model_copy(
+        update={"backend": req.rig.backend.model_copy(update={"serial_link": "socket"})})
     sock = run_request(req, echo=lambda s: None)[0]
     pty = runs["pi/dsr"]
     assert sock.outcome == "completed"

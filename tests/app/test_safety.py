@@ -26,9 +26,11 @@ import pytest
 
 from rig.config import load_experiment, load_rig
 from rig.experiments.runner import RunRequest, RunResult, run_one
-from rig.experiments.session import COL, Fail, Phase, Session
-from rig.hal.base import Backend, BackendInfo, CheckResult, Command, Measurements
-from rig.loop import LoopStats
+from rig.experiments.guard import Guard
+from rig.experiments.safety import SafetyLimits, check
+from rig.experiments.session import Phase, Session
+from rig.hal.base import Command, Measurements
+from rig.telemetry.schema import COL
 
 FAULT_AT = 16.0
 
@@ -214,46 +216,16 @@ def test_disk_full_stops_safely(tmp_path: Path, monkeypatch: pytest.MonkeyPatch)
 # ----------------------------------------------------------------------------------- checks
 
 
-class _StubBackend(Backend):
-    @property
-    def info(self) -> BackendInfo:
-        return BackendInfo("stub", "stub")
-
-    def preflight(self) -> list[CheckResult]:
-        return []
-
-    def read(self, m: Measurements) -> None:
-        pass
-
-    def write(self, cmd: Command) -> None:
-        pass
-
-    def service(self) -> None:
-        pass
-
-    def _do_open(self) -> None: ...
-    def _do_configure(self) -> None: ...
-    def _do_arm(self) -> None: ...
-    def _do_disarm(self) -> None: ...
-    def _do_close(self) -> None: ...
-
-
-def _session() -> Session:
-    from rig.experiments.law_adapter import LawAdapter
-
+def _limits() -> SafetyLimits:
     rig, _ = load_rig("mock")
-    exp, _ = load_experiment("pi")
-    stats = LoopStats(10)
-    s = Session(rig, exp, LawAdapter("dsr", rig, exp), _StubBackend(), lambda r: True,
-                lambda: None, stats, lambda: 0.0, None, 3.0)
-    s.phase = Phase.PROFILE
-    return s
+    return SafetyLimits.from_profile(rig)
 
 
 def _healthy() -> Measurements:
     return Measurements(t=1.0, gamma=3.0, gamma_dot=0.1, Omega=419.0, bus_v=24.0,
                         age_encoder_s=0.002, age_drive_s=0.002, age_esc_s=0.02,
-                        age_heartbeat_s=0.05, drive_state=8, encoder_ok=True)
+                        age_heartbeat_s=0.05, drive_armed=True,
+                        drive_state="CLOSED_LOOP_CONTROL", encoder_ok=True)
 
 
 @pytest.mark.parametrize(
@@ -267,39 +239,68 @@ def _healthy() -> Measurements:
         ({"age_heartbeat_s": 0.5}, "heartbeat lost"),
         ({"age_esc_s": 0.5}, "ESC: no telemetry"),
         ({"esc_link_ok": False, "link_error": "gone"}, "ESC: serial link lost (gone)"),
+        ({"drive_link_ok": False, "link_error": "bus off"}, "drive: CAN link lost (bus off)"),
+        ({"encoder_errors": 10}, "encoder: 10 consecutive failed reads (limit 10)"),
+        ({"age_drive_s": 0.01}, "drive: encoder estimates stale (10.0 ms old, limit 6.0 ms)"),
+        ({"drive_error": 0x1000000, "drive_error_text": "WATCHDOG_TIMER_EXPIRED"},
+         "drive: axis error WATCHDOG_TIMER_EXPIRED (0x1000000)"),
+        ({"drive_armed": False, "drive_state": "IDLE"},
+         "drive: axis left closed-loop control (state IDLE)"),
+        ({"esc_fault": 1, "esc_fault_text": "FAULT_CODE_OVER_VOLTAGE"},
+         "ESC: fault FAULT_CODE_OVER_VOLTAGE (1)"),
     ],
     ids=["jump", "bus-voltage", "overspeed", "stall", "gimbal-rate", "heartbeat", "esc-stale",
-         "esc-link"],
+         "esc-link", "can-link", "encoder-errors", "drive-stale", "drive-error", "drive-state",
+         "esc-fault"],
 )
 def test_checks(change: dict[str, Any], reason: str) -> None:
-    s = _session()
-    s._check(_healthy(), 0)  # healthy passes
+    """The safety checks as the pure function the session calls every tick."""
+    lim = _limits()
+    assert check(_healthy(), lim, Phase.PROFILE, prev_gamma=3.0) is None  # healthy passes
     bad = _healthy()
     for k, v in change.items():
         setattr(bad, k, v)
-    with pytest.raises(Fail, match=reason.replace("(", r"\(").replace(")", r"\)")):
-        s._check(bad, 1)
+    got = check(bad, lim, Phase.PROFILE, prev_gamma=3.0)
+    assert got is not None and reason in got, got
+
+
+def test_arming_checks_only_links_and_encoder() -> None:
+    lim = _limits()
+    waiting = _healthy()
+    waiting.drive_armed = False
+    waiting.age_drive_s = math.inf
+    assert check(waiting, lim, Phase.ARM) is None
+    assert check(waiting, lim, Phase.MOVE) is not None
+    waiting.esc_link_ok = False
+    assert check(waiting, lim, Phase.ARM) == "ESC: serial link lost ()"
+
+
+def test_stall_only_in_the_profile() -> None:
+    slow = _healthy()
+    slow.Omega = 100.0
+    assert check(slow, _limits(), Phase.SPINUP) is None
+    assert "below the window" in (check(slow, _limits(), Phase.PROFILE) or "")
 
 
 def test_overruns_beyond_threshold() -> None:
-    s = _session()
-    s._stats.overruns = s.rig.loop.overruns_max + 1
-    with pytest.raises(Fail, match="loop: 26 overruns"):
-        s._check(_healthy(), 0)
+    lim = _limits()
+    assert check(_healthy(), lim, Phase.PROFILE, overruns=lim.overruns_max) is None
+    got = check(_healthy(), lim, Phase.PROFILE, overruns=lim.overruns_max + 1)
+    assert got == f"loop: {lim.overruns_max + 1} overruns (limit {lim.overruns_max})"
 
 
 def test_guard_never_sends_beyond_limits() -> None:
-    s = _session()
-    s.meas = _healthy()
-    s.meas.gamma_dot = 30.0
-    s._set_gimbal(50.0, 99.0)
-    assert abs(s.cmd.gimbal_torque_nm) <= 10.0
-    assert abs(s.cmd.gimbal_torque_nm * 30.0) <= 150.0 + 1e-9
-    assert abs(s.cmd.gimbal_velocity_rad_s) <= 12.0
-    s._set_gimbal(math.nan, math.inf)
-    assert s.cmd.gimbal_torque_nm == 0.0 and s.cmd.gimbal_velocity_rad_s == 0.0
-    assert s.guard_clips >= 4 and s.rate_clips >= 1
-    assert COL["u_cmd"] >= 0
+    rig, _ = load_rig("mock")
+    guard = Guard(rig.limits)
+    cmd = Command()
+    guard.set_gimbal(cmd, 50.0, 99.0, 30.0)
+    assert abs(cmd.gimbal_torque_nm) <= 10.0
+    assert abs(cmd.gimbal_torque_nm * 30.0) <= 150.0 + 1e-9
+    assert abs(cmd.gimbal_velocity_rad_s) <= 12.0
+    assert guard.guard_clips == 2 and guard.rate_clips == 1
+    guard.set_gimbal(cmd, math.nan, math.inf, 0.0)
+    assert cmd.gimbal_torque_nm == 0.0 and cmd.gimbal_velocity_rad_s == 0.0
+    assert guard.guard_clips == 4 and guard.rate_clips == 1
 
 
 # ----------------------------------------------------------------------------------- signals

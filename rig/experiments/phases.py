@@ -1,0 +1,316 @@
+"""One handler per phase of a run: what the tick does in that phase, and when the next begins.
+
+Every handler's :meth:`PhaseHandler.step` runs once per tick, after the safety checks passed,
+with the tick's measurements in ``ctx.meas``; it sets ``ctx.cmd`` (through the guard) and calls
+:meth:`RunContext.enter` to change phase, or raises :class:`~rig.experiments.states.Fail` when a
+phase's own time limit (``[sequence]`` of the rig profile) runs out. :class:`SafeStop` is the
+one handler that also runs when a check failed, and never raises.
+
+Nothing here does I/O or talks to a backend: the session writes ``ctx.cmd`` every tick.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from rig.config import ExperimentProfile, RigProfile
+from rig.experiments.estimator import Estimate, RigEstimator
+from rig.experiments.guard import Guard, hold_setpoints, wrap_pi
+from rig.experiments.law_adapter import LawAdapter
+from rig.experiments.states import Fail, Phase
+from rig.hal.base import Command, Measurements
+
+
+@dataclass
+class RunContext:
+    """What the phases of one run share (one object per run, mutated in place).
+
+    Attributes:
+        rig: The rig profile.
+        exp: The experiment profile.
+        law: The allocation law of the PROFILE phase.
+        est: The moment/torque/power estimator.
+        guard: The last guard before the drive.
+        meas: This tick's measurements (filled by the backend).
+        cmd: This tick's command (sent by the session).
+        dt: Loop period, s.
+        duration_s: Length of the moment profile, s.
+        phase: The current phase.
+        phase_t0: When it began (MOVE: when its trajectory began), run clock, s.
+        progress: Every phase change, ``(phase, t)``, in order (read by the console thread).
+        t_profile0: When PROFILE began (None before).
+        profile_ticks: Ticks of PROFILE so far.
+        limit_ticks: PROFILE ticks in which a hard limit bound the law.
+        omega_ref: The rotor speed reference of the ramps, rad/s.
+        hold: The angle the gimbal is held at between phases, rad.
+        law_ran: True when the law stepped this tick (its columns go in the row).
+        estimate: The estimate of this tick, or None when the estimator did not run.
+    """
+
+    rig: RigProfile
+    exp: ExperimentProfile
+    law: LawAdapter
+    est: RigEstimator
+    guard: Guard
+    meas: Measurements
+    cmd: Command
+    dt: float
+    duration_s: float
+    phase: Phase = Phase.ARM
+    phase_t0: float = 0.0
+    progress: list[tuple[Phase, float]] = field(default_factory=list)
+    t_profile0: float | None = None
+    profile_ticks: int = 0
+    limit_ticks: int = 0
+    omega_ref: float = 0.0
+    hold: float = math.nan
+    law_ran: bool = False
+    estimate: Estimate | None = None
+
+    def enter(self, phase: Phase, t: float) -> None:
+        """Begin ``phase`` at ``t``."""
+        self.phase = phase
+        self.phase_t0 = t
+        self.progress.append((phase, t))
+
+    def set_gimbal(self, u: float, vel: float) -> None:
+        """Gimbal setpoints through the guard."""
+        self.guard.set_gimbal(self.cmd, u, vel, self.meas.gamma_dot)
+
+    def hold_gimbal(self, gamma_target: float, rate_target: float) -> None:
+        """Hold the gimbal at an angle (and rate) with the PD hold."""
+        m = self.meas
+        self.set_gimbal(*hold_setpoints(self.guard, m.gamma, m.gamma_dot, gamma_target,
+                                        rate_target, self.rig.cmg.J_Tg,
+                                        self.rig.sequence.hold_bandwidth_hz))
+
+    def spin_down_rotor(self) -> None:
+        """The rotor command of a spin-down: brake, or ramp the speed reference to zero."""
+        esc = self.rig.esc
+        if esc.spin_down == "brake":
+            self.cmd.rotor_mode = "brake"
+        else:
+            self.omega_ref = max(0.0, self.omega_ref - esc.spin_up_rate_rad_s2 * self.dt)
+            self.cmd.rotor_mode = "speed"
+            self.cmd.rotor_speed_rad_s = self.omega_ref
+
+    def rotor_stopped_rad_s(self) -> float:
+        """Below this speed the rotor counts as stopped."""
+        seq = self.rig.sequence
+        return max(seq.rotor_stopped_min_rad_s,
+                   seq.rotor_stopped_fraction * self.rig.cmg.Omega_rad_s)
+
+
+class PhaseHandler:
+    """What one phase does each tick (subclasses override :meth:`step`)."""
+
+    def step(self, ctx: RunContext, t: float) -> None:
+        """One tick of this phase at run time ``t``.
+
+        Raises:
+            FaultDetectedError: The phase's own limit ran out.
+        """
+        raise NotImplementedError
+
+
+class Arm(PhaseHandler):
+    """Zero setpoint until the drive reports closed-loop control and every sample is fresh."""
+
+    def step(self, ctx: RunContext, t: float) -> None:
+        """See the class."""
+        m, rig = ctx.meas, ctx.rig
+        ctx.set_gimbal(0.0, 0.0)
+        ctx.cmd.rotor_mode = "coast"
+        fresh = (m.age_drive_s <= rig.drive.stale_after_s and m.encoder_ok
+                 and m.age_esc_s <= rig.esc.stale_after_s)
+        if m.drive_armed and fresh:
+            ctx.enter(Phase.MOVE, t)
+        elif t - ctx.phase_t0 > rig.sequence.arm_timeout_s:
+            raise Fail(f"drive: not armed {rig.sequence.arm_timeout_s:g} s after the request "
+                       f"(state {m.drive_state}, drive sample age {m.age_drive_s * 1e3:.0f} ms, "
+                       f"encoder {'ok' if m.encoder_ok else 'failing'}, ESC sample age "
+                       f"{m.age_esc_s * 1e3:.0f} ms)")
+
+
+class Move(PhaseHandler):
+    """The gimbal to the start angle on a cosine trajectory, rotor at rest; then a settle time."""
+
+    def __init__(self) -> None:
+        self._from = math.nan
+        self._to = math.nan
+        self._T = 0.0
+
+    def step(self, ctx: RunContext, t: float) -> None:
+        """See the class."""
+        m, exp = ctx.meas, ctx.exp
+        if math.isnan(self._from):
+            self._from = m.gamma
+            dist = wrap_pi(exp.start_angle_rad - m.gamma)
+            self._to = m.gamma + dist
+            # Smooth (cosine) profile with peak rate move_rate·π/2.
+            self._T = max(abs(dist) / exp.move_rate_rad_s, 0.2)
+            ctx.phase_t0 = t
+        tau = min((t - ctx.phase_t0) / self._T, 1.0)
+        d = self._to - self._from
+        g_ref = self._from + d * 0.5 * (1.0 - math.cos(math.pi * tau))
+        r_ref = d * 0.5 * math.pi / self._T * math.sin(math.pi * tau) if tau < 1 else 0.0
+        ctx.hold_gimbal(g_ref, r_ref)
+        ctx.cmd.rotor_mode = "coast"
+        if tau >= 1.0 and (t - ctx.phase_t0) >= self._T + exp.settle_time_s:
+            ctx.hold = self._to
+            ctx.enter(Phase.SPINUP, t)
+
+
+class SpinUp(PhaseHandler):
+    """SPINUP ramps the rotor to Ω (gimbal held); STEADY waits until Ω stays in its band."""
+
+    def __init__(self) -> None:
+        self._steady_since: float | None = None
+
+    def step(self, ctx: RunContext, t: float) -> None:
+        """See the class."""
+        m, rig = ctx.meas, ctx.rig
+        ctx.hold_gimbal(ctx.hold, 0.0)
+        target = rig.cmg.Omega_rad_s
+        ctx.omega_ref = min(target, ctx.omega_ref + rig.esc.spin_up_rate_rad_s2 * ctx.dt)
+        ctx.cmd.rotor_mode = "speed"
+        ctx.cmd.rotor_speed_rad_s = ctx.omega_ref
+        if ctx.phase == Phase.SPINUP and ctx.omega_ref >= target:
+            ctx.enter(Phase.STEADY, t)
+        if ctx.phase != Phase.STEADY:
+            return
+        if abs(m.Omega - target) <= rig.esc.steady_tolerance * target:
+            if self._steady_since is None:
+                self._steady_since = t
+            if t - self._steady_since >= rig.esc.steady_time_s:
+                ctx.enter(Phase.PROFILE, t)
+                ctx.t_profile0 = t
+                ctx.est.reset()
+                ctx.law.reset()
+        else:
+            self._steady_since = None
+            limit = rig.sequence.steady_timeout_s
+            if t - ctx.phase_t0 > limit:
+                raise Fail(f"ESC: rotor not steady at {target:g} rad/s after "
+                           f"{limit:g} s (at {m.Omega:.1f} rad/s)")
+
+
+class Profile(PhaseHandler):
+    """The moment profile with the allocation law (the experiment itself)."""
+
+    def step(self, ctx: RunContext, t: float) -> None:
+        """See the class."""
+        m = ctx.meas
+        t0 = ctx.t_profile0
+        if t0 is None:  # entered only through STEADY, which sets it
+            raise Fail("internal: PROFILE without a start time")
+        tp = t - t0
+        ctx.estimate = ctx.est.update(m.gamma, m.gamma_dot, m.Omega, m.theta_dot)
+        law = ctx.law
+        law.step(tp, m.gamma, m.gamma_dot, m.Omega, m.theta_dot)
+        ctx.law_ran = True
+        if law.limit_active:
+            ctx.limit_ticks += 1
+        ctx.set_gimbal(law.u_cmd, law.gamma_dot_ref)
+        ctx.cmd.rotor_mode = "speed"
+        ctx.cmd.rotor_speed_rad_s = ctx.rig.cmg.Omega_rad_s
+        ctx.profile_ticks += 1
+        if tp >= ctx.duration_s:
+            ctx.enter(Phase.ARREST, t)
+
+
+class Arrest(PhaseHandler):
+    """The gimbal damped to rest after the profile (eq. 9 with γ̇_ref = 0, saturated)."""
+
+    def __init__(self) -> None:
+        self._rest_since: float | None = None
+
+    def step(self, ctx: RunContext, t: float) -> None:
+        """See the class."""
+        m, rig = ctx.meas, ctx.rig
+        ctx.estimate = ctx.est.update(m.gamma, m.gamma_dot, m.Omega, m.theta_dot)
+        # Saturated by design at the torque limit (active above ~0.67 rad/s) and the power limit.
+        ctx.set_gimbal(ctx.guard.saturate(-rig.cmg.J_Tg * ctx.law.k_gamma * m.gamma_dot,
+                                          m.gamma_dot), 0.0)
+        seq = rig.sequence
+        if abs(m.gamma_dot) < seq.rest_rate_rad_s:
+            if self._rest_since is None:
+                self._rest_since = t
+            if t - self._rest_since >= seq.rest_time_s:
+                ctx.hold = m.gamma
+                ctx.enter(Phase.SPINDOWN, t)
+        else:
+            self._rest_since = None
+        if t - ctx.phase_t0 > seq.arrest_timeout_s and ctx.phase == Phase.ARREST:
+            raise Fail(f"gimbal not at rest {seq.arrest_timeout_s:g} s after the profile "
+                       f"(rate {m.gamma_dot:.2f} rad/s)")
+
+
+class SpinDown(PhaseHandler):
+    """The rotor braked (or ramped) to a stop, the gimbal held; then DONE."""
+
+    def step(self, ctx: RunContext, t: float) -> None:
+        """See the class."""
+        m = ctx.meas
+        ctx.hold_gimbal(ctx.hold, 0.0)
+        ctx.spin_down_rotor()
+        limit = ctx.rig.sequence.spin_down_timeout_s
+        if m.Omega < ctx.rotor_stopped_rad_s():
+            ctx.cmd.rotor_mode = "coast"
+            ctx.set_gimbal(0.0, 0.0)
+            ctx.enter(Phase.DONE, t)
+        elif t - ctx.phase_t0 > limit:
+            raise Fail(f"rotor still at {m.Omega:.0f} rad/s {limit:g} s into spin-down")
+
+
+class SafeStop(PhaseHandler):
+    """Gimbal torque zero, then the drive idled; the rotor braked (coasting if its link is gone).
+
+    :meth:`begin` runs on the tick the fault was seen (the zero setpoint goes out on that
+    tick); :meth:`step` on every tick after it, whatever else fails, until the rotor has
+    stopped, its link is gone and its last sample is stale, or ``safe_stop_timeout_s``.
+    """
+
+    def __init__(self) -> None:
+        self._esc_gone = False
+        self._drive_idled = False
+
+    def begin(self, ctx: RunContext) -> None:
+        """The tick of the fault: zero the gimbal, start the rotor's spin-down."""
+        ctx.set_gimbal(0.0, 0.0)
+        m = ctx.meas
+        ctx.omega_ref = m.Omega if math.isfinite(m.Omega) else 0.0
+        ctx.spin_down_rotor()
+        self._esc_gone = False
+        self._drive_idled = False
+
+    def step(self, ctx: RunContext, t: float) -> None:
+        """See the class."""
+        m, cmd = ctx.meas, ctx.cmd
+        ctx.set_gimbal(0.0, 0.0)
+        if not self._drive_idled:
+            # The zero setpoint went out last tick; idle the axis now (the gimbal coasts).
+            self._drive_idled = True
+            cmd.drive_enabled = False
+        if not m.esc_link_ok:
+            self._esc_gone = True
+        if self._esc_gone:
+            cmd.rotor_mode = "coast"
+        else:
+            ctx.spin_down_rotor()
+        omega = m.Omega
+        spun_down = math.isfinite(omega) and omega < ctx.rotor_stopped_rad_s()
+        stale = m.age_esc_s > ctx.rig.esc.stale_after_s
+        timed_out = t - ctx.phase_t0 > ctx.rig.sequence.safe_stop_timeout_s
+        if spun_down or timed_out or (self._esc_gone and stale):
+            cmd.rotor_mode = "coast"
+            ctx.enter(Phase.DONE, t)
+
+
+def make_handlers() -> dict[Phase, PhaseHandler]:
+    """A fresh handler for every phase that has logic (DONE has none)."""
+    spin = SpinUp()
+    return {Phase.ARM: Arm(), Phase.MOVE: Move(), Phase.SPINUP: spin, Phase.STEADY: spin,
+            Phase.PROFILE: Profile(), Phase.ARREST: Arrest(), Phase.SPINDOWN: SpinDown(),
+            Phase.SAFE_STOP: SafeStop()}

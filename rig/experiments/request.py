@@ -1,0 +1,226 @@
+"""What ``rig run experiment`` and ``rig check`` were asked for: the options, validated once.
+
+:class:`RunOptions` and :class:`CheckOptions` are the command line's options as one model each
+(the ``--backend`` check is written once, in :class:`_BackendOptions`); every bad value becomes
+one :class:`~rig.errors.ConfigError` line ``command line: --option = value: allowed: …`` (exit
+code 2). :class:`RunRequest` is what the runner needs: the loaded profiles, the rig profile
+already on the chosen backend, with the mock's seed and faults from the command line.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal, Self
+
+from pydantic import BaseModel, ConfigDict, ValidationError, model_validator
+
+from rig.config import (
+    BACKEND_KINDS,
+    CONTROLLERS,
+    ExperimentProfile,
+    RigProfile,
+    load_experiment,
+    load_rig,
+)
+from rig.errors import ConfigError
+
+BackendKind = Literal["hardware", "mock"]
+
+
+class _OptionError(ValueError):
+    """An option's value is not allowed (the message is the whole line after "command line: ")."""
+
+
+class _BackendOptions(BaseModel):
+    """Options every command that opens a backend has.
+
+    Attributes:
+        rig: Rig profile name or path.
+        backend: ``mock`` or ``hardware`` (overrides the profile), or None.
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    rig: str = "mock"
+    backend: str | None = None
+
+    @model_validator(mode="after")
+    def _backend_known(self) -> Self:
+        if self.backend is not None and self.backend not in BACKEND_KINDS:
+            raise _OptionError(f"--backend = {self.backend!r}: allowed: "
+                               f"{', '.join(sorted(BACKEND_KINDS))}")
+        return self
+
+    @classmethod
+    def parse(cls, **values: Any) -> Self:
+        """Validate the options.
+
+        Raises:
+            ConfigError: One line naming the option, its value and what is allowed.
+        """
+        try:
+            return cls(**values)
+        except ValidationError as err:
+            e = err.errors(include_url=False)[0]
+            inner = (e.get("ctx") or {}).get("error")
+            if isinstance(inner, _OptionError):
+                raise ConfigError(f"command line: {inner}") from err
+            loc = ".".join(str(p) for p in e.get("loc", ()))
+            raise ConfigError(f"command line: --{loc.replace('_', '-')} = {e.get('input')!r}: "
+                              f"{e.get('msg', 'invalid')}") from err
+
+    def load_rig(self) -> RigProfile:
+        """The rig profile, on the backend ``--backend`` names (else the profile's own).
+
+        Raises:
+            ConfigError: The profile is missing or invalid.
+        """
+        prof, _ = load_rig(self.rig)
+        return prof if self.backend is None else prof.with_backend(
+            "mock" if self.backend == "mock" else "hardware")
+
+
+class CheckOptions(_BackendOptions):
+    """``rig check``'s options."""
+
+
+class RunOptions(_BackendOptions):
+    """``rig run experiment``'s options (see ``rig run experiment --help``).
+
+    Attributes:
+        experiment: Experiment profile name or path.
+        controller: A law, ``all``, or None (the profile's list).
+        lockstep: True/False (``--lockstep``/``--realtime``), or None (lockstep unless a live
+            viewer is asked for).
+        duration: Profile duration, s, or None (the profile's).
+        seed: The mock's seed, or None (the profile's).
+        out: Parent folder of the run folders.
+        view: The native live viewer.
+        serve: The served web viewer.
+        bind: The address the served viewer listens on.
+        faults: Faults to inject on the mock (``kind@t[:value]``).
+    """
+
+    experiment: str
+    controller: str | None = None
+    lockstep: bool | None = None
+    duration: float | None = None
+    seed: int | None = None
+    out: Path = Path("logs")
+    view: bool = False
+    serve: bool = False
+    bind: str = "127.0.0.1"
+    faults: tuple[str, ...] = ()
+
+    @model_validator(mode="after")
+    def _values(self) -> Self:
+        c = self.controller
+        if c is not None and c != "all" and c not in CONTROLLERS:
+            raise _OptionError(f"--controller = {c!r}: allowed: {', '.join(CONTROLLERS)}, all")
+        d = self.duration
+        if d is not None and (math.isnan(d) or not 0 < d <= 600):
+            raise _OptionError(f"--duration = {d}: allowed: 0 < duration <= 600 s")
+        if self.seed is not None and not 0 <= self.seed < 2**32:
+            raise _OptionError(f"--seed = {self.seed}: allowed: 0 <= seed < 2**32")
+        if self.view and self.serve:
+            raise _OptionError("--view and --serve: choose one")
+        if not self.bind.strip():
+            raise _OptionError("--bind = '': give an address, e.g. 127.0.0.1")
+        return self
+
+    def controllers(self, exp: ExperimentProfile) -> list[str]:
+        """The laws to run, in order."""
+        if self.controller is None:
+            return list(exp.controllers)
+        if self.controller == "all":
+            return list(CONTROLLERS)
+        return [self.controller]
+
+
+@dataclass
+class RunRequest:
+    """Everything one ``rig run experiment`` needs, validated.
+
+    Attributes:
+        experiment: The experiment profile.
+        experiment_path: Where it came from.
+        rig: The rig profile, on the chosen backend (the mock's seed and faults included).
+        rig_path: Where it came from.
+        controllers: The laws to run, in order.
+        backend: The backend's kind.
+        lockstep: Virtual time (mock only).
+        duration_s: The profile's duration.
+        seed: The mock's seed (recorded on hardware too, where nothing uses it).
+        out: Parent folder of the run folders.
+        view: Native live viewer.
+        serve: Served web viewer.
+        bind: Its address.
+        faults: The command line's faults (also in ``rig.backend.faults``).
+    """
+
+    experiment: ExperimentProfile
+    experiment_path: Path
+    rig: RigProfile
+    rig_path: Path
+    controllers: list[str]
+    backend: BackendKind
+    lockstep: bool
+    duration_s: float
+    seed: int
+    out: Path
+    view: bool = False
+    serve: bool = False
+    bind: str = "127.0.0.1"
+    faults: tuple[str, ...] = ()
+
+    @classmethod
+    def from_options(cls, opts: RunOptions) -> RunRequest:
+        """Load the profiles and combine them with the options.
+
+        Raises:
+            ConfigError: A bad profile, or an option the chosen backend cannot take.
+        """
+        exp, exp_path = load_experiment(opts.experiment)
+        _, rig_path = load_rig(opts.rig)
+        rig_prof = opts.load_rig()
+        kind = rig_prof.backend_kind
+        if kind == "hardware" and opts.lockstep:
+            raise ConfigError("command line: --lockstep: only the mock backend has virtual time")
+        if kind == "hardware" and opts.faults:
+            raise ConfigError("command line: --fault: fault injection needs the mock backend")
+        from rig.mock.faults import parse_fault
+
+        for text in opts.faults:
+            try:
+                parse_fault(text)
+            except ValueError as err:
+                raise ConfigError(f"command line: --fault = {text!r}: {err}") from err
+        rig_prof = rig_prof.with_mock_run(opts.seed, list(opts.faults))
+        controllers = opts.controllers(exp)
+        from rig.experiments.law_adapter import control_params
+
+        for c in controllers:
+            control_params(c, rig_prof, exp, str(exp_path))
+        lockstep = kind == "mock" and (opts.lockstep if opts.lockstep is not None
+                                       else not (opts.view or opts.serve))
+        seed = getattr(rig_prof.backend, "seed", 0) if opts.seed is None else opts.seed
+        return cls(
+            experiment=exp, experiment_path=exp_path, rig=rig_prof, rig_path=rig_path,
+            controllers=controllers, backend=kind, lockstep=lockstep,
+            duration_s=opts.duration if opts.duration is not None else exp.duration_s,
+            seed=seed, out=opts.out, view=opts.view, serve=opts.serve, bind=opts.bind,
+            faults=opts.faults,
+        )
+
+    @classmethod
+    def from_cli(cls, **options: Any) -> RunRequest:
+        """:meth:`from_options` of :meth:`RunOptions.parse` (``faults`` may be a list).
+
+        Raises:
+            ConfigError: A bad option or profile.
+        """
+        if "faults" in options and options["faults"] is not None:
+            options["faults"] = tuple(options["faults"])
+        return cls.from_options(RunOptions.parse(**options))

@@ -1,0 +1,130 @@
+"""The safety checks of every tick: a pure function of the measurements, the limits and the phase.
+
+:func:`check` returns the reason to stop (one line naming the device, the value and the limit)
+or None. The session calls it every tick before the phase's logic; the fault matrix tests call
+it directly. It allocates nothing unless a check fails. Order matters only for which reason is
+reported when several fail: links first, then the encoder, then (after arming) the drive, the
+supply, the ESC and the rates.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from rig.config import RigProfile
+from rig.experiments.states import Phase
+from rig.hal.base import Measurements
+
+#: The gimbal's rate may overshoot its commanded limit by this factor before the run stops.
+GIMBAL_RATE_TRIP_FACTOR = 1.25
+
+
+@dataclass(frozen=True, slots=True)
+class SafetyLimits:
+    """What :func:`check` compares against (from the rig profile; see its sections for units).
+
+    Attributes:
+        encoder_errors_max: Consecutive failed encoder reads tolerated.
+        encoder_jump_max_rad: Largest change of γ between two good readings.
+        drive_stale_after_s: Oldest drive sample allowed.
+        heartbeat_lost_s: Oldest drive heartbeat allowed.
+        bus_voltage_min_v: Lowest drive bus voltage.
+        bus_voltage_max_v: Highest drive bus voltage.
+        esc_stale_after_s: Oldest ESC sample allowed.
+        rotor_speed_min_rad_s: Lowest rotor speed while the profile runs.
+        rotor_speed_max_rad_s: Overspeed.
+        gimbal_rate_max_rad_s: The commanded rate limit (the trip is 1.25 × this).
+        overruns_max: Loop overruns tolerated.
+    """
+
+    encoder_errors_max: int
+    encoder_jump_max_rad: float
+    drive_stale_after_s: float
+    heartbeat_lost_s: float
+    bus_voltage_min_v: float
+    bus_voltage_max_v: float
+    esc_stale_after_s: float
+    rotor_speed_min_rad_s: float
+    rotor_speed_max_rad_s: float
+    gimbal_rate_max_rad_s: float
+    overruns_max: int
+
+    @classmethod
+    def from_profile(cls, rig: RigProfile) -> SafetyLimits:
+        """The limits a rig profile sets."""
+        return cls(
+            encoder_errors_max=rig.encoder.checkbit_errors_max,
+            encoder_jump_max_rad=rig.encoder.max_jump_rad,
+            drive_stale_after_s=rig.drive.stale_after_s,
+            heartbeat_lost_s=rig.drive.heartbeat_lost_s,
+            bus_voltage_min_v=rig.limits.bus_voltage_min_v,
+            bus_voltage_max_v=rig.limits.bus_voltage_max_v,
+            esc_stale_after_s=rig.esc.stale_after_s,
+            rotor_speed_min_rad_s=rig.limits.rotor_speed_min_rad_s,
+            rotor_speed_max_rad_s=rig.limits.rotor_speed_max_rad_s,
+            gimbal_rate_max_rad_s=rig.limits.gimbal_rate_max_rad_s,
+            overruns_max=rig.loop.overruns_max,
+        )
+
+
+def check(m: Measurements, limits: SafetyLimits, phase: Phase, *,
+          prev_gamma: float = math.nan, overruns: int = 0) -> str | None:
+    """Why the run must stop now, or None.
+
+    While ``ARM`` runs only the links and the encoder are checked (the drive's state and the
+    samples' ages are what arming waits for); ``PROFILE`` adds the rotor's lower speed limit.
+
+    Args:
+        m: This tick's measurements.
+        limits: The limits.
+        phase: The phase whose logic runs this tick.
+        prev_gamma: The last good encoder reading (NaN: none yet), for the jump check.
+        overruns: The loop's overruns so far.
+    """
+    lim = limits
+    if not m.drive_link_ok:
+        return f"drive: CAN link lost ({m.link_error})"
+    if not m.esc_link_ok:
+        return f"ESC: serial link lost ({m.link_error})"
+    if m.encoder_errors >= lim.encoder_errors_max:
+        return (f"encoder: {m.encoder_errors} consecutive failed reads "
+                f"(limit {lim.encoder_errors_max})")
+    if not math.isnan(prev_gamma) and m.encoder_ok:
+        jump = abs(m.gamma - prev_gamma)
+        if jump > lim.encoder_jump_max_rad:
+            return (f"encoder: jump of {jump:.3f} rad in one tick "
+                    f"(limit {lim.encoder_jump_max_rad:g} rad)")
+    if phase == Phase.ARM:
+        return None
+    if m.age_drive_s > lim.drive_stale_after_s:
+        return (f"drive: encoder estimates stale ({m.age_drive_s * 1e3:.1f} ms "
+                f"old, limit {lim.drive_stale_after_s * 1e3:.1f} ms)")
+    if m.age_heartbeat_s > lim.heartbeat_lost_s:
+        return (f"drive: heartbeat lost ({m.age_heartbeat_s * 1e3:.0f} ms, "
+                f"limit {lim.heartbeat_lost_s * 1e3:.0f} ms)")
+    if m.drive_error:
+        return f"drive: axis error {m.drive_error_text or 'UNKNOWN'} (0x{m.drive_error:x})"
+    if not m.drive_armed:
+        return f"drive: axis left closed-loop control (state {m.drive_state})"
+    if not math.isnan(m.bus_v) and not (lim.bus_voltage_min_v <= m.bus_v
+                                        <= lim.bus_voltage_max_v):
+        return (f"drive: bus voltage {m.bus_v:.1f} V outside "
+                f"[{lim.bus_voltage_min_v:g}, {lim.bus_voltage_max_v:g}] V")
+    if m.esc_fault:
+        return f"ESC: fault {m.esc_fault_text} ({m.esc_fault})"
+    if m.age_esc_s > lim.esc_stale_after_s:
+        return (f"ESC: no telemetry for {m.age_esc_s * 1e3:.0f} ms "
+                f"(limit {lim.esc_stale_after_s * 1e3:.0f} ms)")
+    if m.Omega > lim.rotor_speed_max_rad_s:
+        return (f"ESC: rotor overspeed {m.Omega:.0f} rad/s "
+                f"(limit {lim.rotor_speed_max_rad_s:g} rad/s)")
+    if phase == Phase.PROFILE and m.Omega < lim.rotor_speed_min_rad_s:
+        return (f"ESC: rotor speed {m.Omega:.0f} rad/s below the window "
+                f"({lim.rotor_speed_min_rad_s:g} rad/s): stall?")
+    if abs(m.gamma_dot) > GIMBAL_RATE_TRIP_FACTOR * lim.gimbal_rate_max_rad_s:
+        return (f"gimbal rate {m.gamma_dot:.2f} rad/s beyond {GIMBAL_RATE_TRIP_FACTOR:g} × "
+                f"{lim.gimbal_rate_max_rad_s:g} rad/s")
+    if overruns > lim.overruns_max:
+        return f"loop: {overruns} overruns (limit {lim.overruns_max})"
+    return None

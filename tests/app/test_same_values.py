@@ -1,0 +1,59 @@
+"""Same seed, same values: every column of nine lockstep runs against the recorded reference.
+
+The reference (``tests/app/golden/``) was recorded from the code before the architecture change
+of issue 16 (the commit that added it says so), by ``python -m tests.app.golden.record``. A run
+here must give every column bit for bit (a SHA-256 of its float64 values); when one differs,
+the stored every-25th row shows where. Re-record only for a change that is meant to change what
+a run writes, and say so in its commit.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rig.telemetry import schema
+from tests.app.golden.record import (
+    CASES,
+    INDEX,
+    REFERENCE,
+    STRIDE,
+    UNSTABLE,
+    case_key,
+    digest,
+    run_case,
+)
+
+_INDEX = json.loads(INDEX.read_text(encoding="utf-8"))
+
+
+def test_reference_covers_every_column() -> None:
+    for key, entry in _INDEX.items():
+        assert set(entry["sha256"]) == set(schema.NAMES) - set(UNSTABLE), key
+
+
+@pytest.mark.parametrize(("experiment", "controller", "faults"), CASES,
+                         ids=[case_key(*c) for c in CASES])
+def test_same_values(tmp_path: Path, experiment: str, controller: str,
+                     faults: tuple[str, ...]) -> None:
+    key = case_key(experiment, controller, faults)
+    ref = _INDEX[key]
+    cols = run_case(tmp_path, experiment, controller, faults)
+    assert list(cols) == [n for n in schema.NAMES if n not in UNSTABLE]
+    assert next(iter(cols.values())).size == ref["rows"], key
+    stored = np.load(REFERENCE)
+    wrong = []
+    for name, values in cols.items():
+        if digest(values) != ref["sha256"][name]:
+            sample = stored[f"{key}|{name}"]
+            mine = values[::STRIDE]
+            n = min(sample.size, mine.size)
+            bad = np.flatnonzero(~((sample[:n] == mine[:n])
+                                   | (np.isnan(sample[:n]) & np.isnan(mine[:n]))))
+            where = f"first stored row differing: {bad[0] * STRIDE}" if bad.size else \
+                "differs between the stored rows"
+            wrong.append(f"{name} ({where})")
+    assert not wrong, f"{key}: columns not the same as recorded: {', '.join(wrong)}"
