@@ -154,8 +154,8 @@ def test_lockstep_same_seed_same_log(tmp_path: Path, runs: dict[str, RunResult])
 
 def test_lockstep_logs_are_the_same_through_sockets_and_ptys(
         tmp_path: Path, runs: dict[str, RunResult]) -> None:
-    """The serial link (``[backend] serial_link``) carries the same bytes: the same run, bit for bit,
-    with its serial log line for line; real-time runs use sockets (``auto``)."""
+    """The serial link (``[backend] serial_link``) carries the same bytes: the same run, bit for
+    bit, with its serial log line for line; real-time runs use sockets (``auto``)."""
     req = RunRequest.from_cli(
         experiment="pi", controller="dsr", rig="mock", backend=None, lockstep=True,
         duration=None, seed=0, out=tmp_path, view=False, serve=False, bind="127.0.0.1",

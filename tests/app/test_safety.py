@@ -24,9 +24,9 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from rig.config import load_experiment, load_rig
-from rig.experiments.runner import RunRequest, RunResult, run_one
+from rig.config import load_rig
 from rig.experiments.guard import Guard
+from rig.experiments.runner import RunRequest, RunResult, run_one
 from rig.experiments.safety import SafetyLimits, check
 from rig.experiments.session import Phase, Session
 from rig.hal.base import Command, Measurements
