@@ -3,26 +3,13 @@
 from __future__ import annotations
 
 import os
-import sys
 from collections.abc import Callable, Iterator
-from pathlib import Path
 
-# Other test folders are packages (they have __init__.py) while tests/ is not, so pytest puts
-# tests/ itself on sys.path; this folder, tests/drivers/, would then shadow the real `drivers`
-# package as a namespace package (the editable install's finder comes after the path finder).
-# Put the project root first and drop a namespace `drivers` imported by mistake. A project-level
-# `pythonpath = ["."]` in [tool.pytest.ini_options] would make this unnecessary.
-_ROOT = str(Path(__file__).resolve().parents[2])
-if _ROOT not in sys.path:
-    sys.path.insert(0, _ROOT)
-if getattr(sys.modules.get("drivers"), "__file__", "") is None:
-    for _name in [m for m in sys.modules if m == "drivers" or m.startswith("drivers.")]:
-        del sys.modules[_name]
+import can
+import pytest
+import serial
 
-import can  # noqa: E402
-import pytest  # noqa: E402
-import serial  # noqa: E402
-from _drivers_support import Resources  # noqa: E402
+from ._drivers_support import Resources
 
 
 @pytest.fixture(autouse=True)

@@ -9,12 +9,13 @@ from collections.abc import Callable, Iterator
 
 import pytest
 import serial
-from _drivers_support import FUZZ, FakeAmt21, Resources, read_fd, wait_until
 from hypothesis import given
 from hypothesis import strategies as st
 
 from drivers import DeviceTimeoutError, DriverError, LinkLostError, ProtocolError
 from drivers import amt21 as a
+
+from ._drivers_support import FUZZ, FakeAmt21, Resources, read_fd, wait_until
 
 PtyFactory = Callable[..., tuple[int, serial.Serial]]
 

@@ -12,12 +12,13 @@ from typing import Any
 import can
 import cantools
 import pytest
-from _drivers_support import FEW, FUZZ
 from hypothesis import given
 from hypothesis import strategies as st
 
 from drivers import DriverError, ProtocolError
 from drivers import odrive_can as od
+
+from ._drivers_support import FEW, FUZZ
 
 V5, V6 = od.Firmware.V0_5, od.Firmware.V0_6
 

@@ -8,11 +8,12 @@ from collections.abc import Iterator
 
 import can
 import pytest
-from _drivers_support import FakeOdrive, Resources, wait_until
 from can.interfaces.virtual import VirtualBus
 
 from drivers import DeviceFaultError, DeviceTimeoutError, DriverError, LinkLostError
 from drivers import odrive_can as od
+
+from ._drivers_support import FakeOdrive, Resources, wait_until
 
 
 class FakeClock:

@@ -6,12 +6,13 @@ import dataclasses
 import struct
 
 import pytest
-from _drivers_support import FEW, FUZZ
 from hypothesis import given
 from hypothesis import strategies as st
 
 from drivers import DriverError, ProtocolError
 from drivers import vesc_uart as v
+
+from ._drivers_support import FEW, FUZZ
 
 # -- golden frames (PROTOCOLS.md, measured) -----------------------------------------------------
 

@@ -7,10 +7,11 @@ from collections.abc import Callable
 
 import pytest
 import serial
-from _drivers_support import Resources, read_fd, wait_until
 
 from drivers import LinkLostError
 from drivers import vesc_uart as v
+
+from ._drivers_support import Resources, read_fd, wait_until
 
 PtyFactory = Callable[..., tuple[int, serial.Serial]]
 

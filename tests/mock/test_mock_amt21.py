@@ -6,12 +6,13 @@ import math
 from typing import Any
 
 import pytest
-from _mock_support import step
 
 from drivers import amt21 as am
 from rig.mock import CountingSerial, MockRig, MockRigParams
 from rig.mock.amt21_sim import Amt21EncoderParams, Amt21SimParams
 from rig.mock.plant import GimbalDriveParams, InitialState, PendulumParams, PlantParams
+
+from ._mock_support import step
 
 
 def _rig(make_rig: Any, encoders: tuple[Amt21EncoderParams, ...] = (),

@@ -7,7 +7,6 @@ from typing import Any
 
 import can
 import pytest
-from _mock_support import step
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -18,6 +17,8 @@ from drivers.errors import DeviceTimeoutError, LinkLostError, ProtocolError
 from rig.errors import ConfigError
 from rig.mock import FAULT_KINDS, FaultSchedule, FaultSpec, MockRig, MockRigParams, parse_fault
 from rig.mock.plant import InitialState, PlantParams
+
+from ._mock_support import step
 
 # -- grammar ---------------------------------------------------------------------------------
 

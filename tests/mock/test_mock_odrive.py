@@ -11,12 +11,13 @@ from typing import Any
 import can
 import cantools
 import pytest
-from _mock_support import step
 
 from drivers import odrive_can as oc
 from rig.mock import MockRig, MockRigParams
 from rig.mock.odrive_sim import CyclicRates, OdriveSimParams
 from rig.mock.plant import InitialState, PlantParams
+
+from ._mock_support import step
 
 ARMED = oc.AxisState.CLOSED_LOOP_CONTROL
 

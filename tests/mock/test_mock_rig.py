@@ -9,7 +9,6 @@ from typing import Any
 import can
 import numpy as np
 import pytest
-from _mock_support import step
 
 from drivers import amt21 as am
 from drivers import odrive_can as oc
@@ -19,6 +18,8 @@ from rig.clock import LockstepClock, RealtimeClock
 from rig.errors import HardwareError
 from rig.mock import MockRig, MockRigParams, SettleTimeoutError
 from rig.mock.plant import InitialState, PlantParams
+
+from ._mock_support import step
 
 
 def test_start_and_close_are_idempotent(make_rig: Any) -> None:

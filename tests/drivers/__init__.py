@@ -1,0 +1,1 @@
+"""Tests of the drivers against golden bytes, references and scripted devices."""

@@ -1,0 +1,1 @@
+"""Tests of the mock backend: simulators, plant, transports and the assembled rig."""
