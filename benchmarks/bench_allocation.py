@@ -15,6 +15,8 @@ from __future__ import annotations
 import argparse
 import statistics
 import time
+from collections.abc import Callable
+from functools import partial
 
 import numpy as np
 
@@ -53,7 +55,7 @@ def random_states(
     return out
 
 
-def time_per_call(fn, calls: int) -> float:
+def time_per_call(fn: Callable[[], object], calls: int) -> float:
     t0 = time.perf_counter_ns()
     for _ in range(calls):
         fn()
@@ -88,12 +90,10 @@ def bench(
     ref_samples: list[float] = []
     for _ in range(repeat):
         for st, M in states:
-            fast_samples.append(time_per_call(lambda st=st, M=M: law.step(st, M), 50))
+            fast_samples.append(time_per_call(partial(law.step, st, M), 50))
         for st, M in states[: max(1, n_states // 10)]:
             ref_samples.append(
-                time_per_call(
-                    lambda st=st, M=M: reference_step(name, params, geometry, st, M, ref_out), 2
-                )
+                time_per_call(partial(reference_step, name, params, geometry, st, M, ref_out), 2)
             )
     return (
         statistics.median(fast_samples),

@@ -6,6 +6,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 
 from rig.control import (
     TABLE_I_EXP,
@@ -19,6 +20,8 @@ from rig.control import (
     rig_geometry,
 )
 from rig.control.reference_impl import wie_W_M
+
+FloatArray = npt.NDArray[np.float64]
 
 
 @dataclass(frozen=True)
@@ -51,11 +54,11 @@ LAW_CASE_IDS = [f"{c.label}-{name}" for c, name in LAW_CASES]
 
 def make_state(
     case: Case,
-    gamma: object,
-    gamma_dot: object = 0.0,
-    Omega: object = None,
-    omega: object = (0.0, 0.0, 0.0),
-    omega_dot: object = (0.0, 0.0, 0.0),
+    gamma: npt.ArrayLike,
+    gamma_dot: npt.ArrayLike = 0.0,
+    Omega: npt.ArrayLike | None = None,
+    omega: npt.ArrayLike = (0.0, 0.0, 0.0),
+    omega_dot: npt.ArrayLike = (0.0, 0.0, 0.0),
     t: float = 0.0,
 ) -> CmgState:
     st = CmgState(case.n, case.params.Omega_rad_s)
@@ -91,12 +94,12 @@ def random_state(
 class AffineProblem:
     """Every quantity of eq. (10)-(17) as an affine map of x = γ̇_ref, built from the model only."""
 
-    M0: np.ndarray  # (3,)  predicted moment at x = 0, eq. (10)
-    EM: np.ndarray  # (3, N)
-    u0: np.ndarray  # (N,)  torque at x = 0, eq. (3) with eq. (9)
-    Eu: np.ndarray  # (N,)  ∂u_i/∂x_i
-    W_M: np.ndarray  # (3, 3)
-    gamma_dot: np.ndarray
+    M0: FloatArray  # (3,)  predicted moment at x = 0, eq. (10)
+    EM: FloatArray  # (3, N)
+    u0: FloatArray  # (N,)  torque at x = 0, eq. (3) with eq. (9)
+    Eu: FloatArray  # (N,)  ∂u_i/∂x_i
+    W_M: FloatArray  # (3, 3)
+    gamma_dot: FloatArray
     k: float
     params: ControlParams
 
@@ -109,7 +112,8 @@ class AffineProblem:
 
     def p_lin(self, X: np.ndarray) -> np.ndarray:
         """Eq. (16): the true future power x·u minus the linearisation error kJ·(x − γ̇)²."""
-        return X * self.torque(X) - self.Eu * (X - self.gamma_dot) ** 2
+        power: FloatArray = X * self.torque(X) - self.Eu * (X - self.gamma_dot) ** 2
+        return power
 
     def sw_cost(self, X: np.ndarray, M_ref: np.ndarray) -> np.ndarray:
         """Eq. (11) with the moment error weighted by W_M."""
@@ -117,11 +121,12 @@ class AffineProblem:
         u = self.torque(X)
         pl = self.p_lin(X)
         p = self.params
-        return (
+        cost: FloatArray = (
             np.einsum("...i,ij,...j->...", e, self.W_M, e)
             + p.w_u * (u * u).sum(-1)
             + p.w_p * (pl * pl).sum(-1)
         )
+        return cost
 
     def feasible(self, X: np.ndarray, lin: bool, slack: float = 1e-9) -> np.ndarray:
         """Torque, true power (now and at the end of the tick), and optionally linearised power."""
@@ -134,7 +139,8 @@ class AffineProblem:
         ok &= np.abs(gd_end * u) <= p.p_max_w * (1 + slack)
         if lin:
             ok &= np.abs(self.p_lin(X)) <= p.p_max_w * (1 + slack)
-        return ok.all(-1)
+        every: np.ndarray = ok.all(-1)
+        return every
 
 
 def affine_problem(

@@ -5,12 +5,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from rig.control import make_law
+from rig.control import AllocationResult, CmgState, make_law
 
 from ._support import (
     BACKPACK,
     LAW_CASE_IDS,
     LAW_CASES,
+    AffineProblem,
+    Case,
     affine_problem,
     law_cost,
     make_state,
@@ -34,7 +36,9 @@ def check_limits(case, st, res) -> None:
     assert res.clipped == bool(np.any(res.active != 0))
 
 
-def grid_optimum(case, law, st, M, res, n1: int, n2: int):
+def grid_optimum(
+    case: Case, law: str, st: CmgState, M: np.ndarray, res: AllocationResult, n1: int, n2: int
+) -> tuple[np.ndarray, float, AffineProblem, np.ndarray | None]:
     """Best feasible point of the law's cost on a grid over the torque box, refined once (N = 2)."""
     ap = affine_problem(case, law, st, delta_uns=res.delta_uns)
     v = sda_direction(case, st, case.params) if law == "sda" else None
@@ -43,12 +47,12 @@ def grid_optimum(case, law, st, M, res, n1: int, n2: int):
     lo = (-u_max - ap.u0) / ap.Eu
     hi = (u_max - ap.u0) / ap.Eu
 
-    def best(axes):
+    def best(axes: list[np.ndarray]) -> tuple[np.ndarray, float]:
         X = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, case.n)
         J = law_cost(ap, law, X, M, res, v)
         J[~ap.feasible(X, lin)] = np.inf
         i = int(np.argmin(J))
-        return X[i], J[i]
+        return X[i], float(J[i])
 
     if case.n == 1:
         return (*best([np.linspace(lo[0], hi[0], n1)]), ap, v)

@@ -11,7 +11,9 @@ from rig.control import (
     LAW_NAMES,
     AllocationResult,
     CmgArray,
+    CmgState,
     ControlInputError,
+    ControlParams,
     make_law,
 )
 from rig.control.measures import normalised_tracked_jacobian
@@ -33,11 +35,19 @@ from ._support import (
 PI = math.pi
 
 
-def no_limits(case: Case, **update):
+def no_limits(case: Case, **update: object) -> ControlParams:
     return case.params.model_copy(update={"enforce_limits": False, **update})
 
 
-def weighted_lstsq(case, law, st, M_ref, params, extra=None, delta_uns=1.0):
+def weighted_lstsq(
+    case: Case,
+    law: str,
+    st: CmgState,
+    M_ref: np.ndarray,
+    params: ControlParams,
+    extra: tuple[np.ndarray, np.ndarray] | None = None,
+    delta_uns: float = 1.0,
+) -> np.ndarray:
     """Eq. (18) solved independently: least squares on √W·E, √W·f, from the model's affine maps."""
     ap = affine_problem(case, law, st, params, delta_uns=delta_uns)
     n = case.n
@@ -56,7 +66,8 @@ def weighted_lstsq(case, law, st, M_ref, params, extra=None, delta_uns=1.0):
         w2, V2 = np.linalg.eigh(D)
         sqD = V2 @ np.diag(np.sqrt(np.clip(w2, 0, None))) @ V2.T
         A, b = np.vstack([A, sqD]), np.concatenate([b, sqD @ target])
-    return np.linalg.lstsq(A, b, rcond=None)[0]
+    x: np.ndarray = np.linalg.lstsq(A, b, rcond=None)[0]
+    return x
 
 
 @pytest.mark.parametrize("case", CASES, ids=lambda c: c.label)

@@ -14,6 +14,7 @@ from rig.control import (
     TABLE_I_SIM,
     CmgArray,
     CmgGeometry,
+    ControlParams,
     backpack_geometry,
     rig_geometry,
 )
@@ -90,7 +91,8 @@ def test_momentum_derivative_is_net_moment_at_rest_body() -> None:
         g = np.array([0.3 + 2.0 * t + 1.5 * t * t, -1.0 - 0.7 * t + 3.0 * t * t])
         gd = np.array([2.0 + 3.0 * t, -0.7 + 6.0 * t])
         fr = model.frames(g)
-        return (p.J_Ws * Om * fr.g_s + p.J_Tg * gd * fr.g_g).sum(axis=1)
+        H: np.ndarray = (p.J_Ws * Om * fr.g_s + p.J_Tg * gd * fr.g_g).sum(axis=1)
+        return H
 
     t, h = 0.4, 1e-5
     dH = (H_total(t + h) - H_total(t - h)) / (2 * h)
@@ -100,7 +102,17 @@ def test_momentum_derivative_is_net_moment_at_rest_body() -> None:
     np.testing.assert_allclose(M, dH, rtol=1e-8, atol=1e-8)
 
 
-def _euler(p, g_s, g_t, g_g, gamma_dot, gamma_ddot, Omega, omega, omega_dot):
+def _euler(
+    p: ControlParams,
+    g_s: np.ndarray,
+    g_t: np.ndarray,
+    g_g: np.ndarray,
+    gamma_dot: float,
+    gamma_ddot: float,
+    Omega: float,
+    omega: np.ndarray,
+    omega_dot: np.ndarray,
+) -> np.ndarray:
     """ḣ + ω_G × h of one gimbal+rotor body, body frame (Schaub's derivation, written out here).
 
     h in the gimbal frame: (J_Ts·ω_s + J_Ws·Ω, J_Tt·ω_t, J_Tg·(ω_g + γ̇)); the frame turns at
@@ -118,7 +130,8 @@ def _euler(p, g_s, g_t, g_g, gamma_dot, gamma_ddot, Omega, omega, omega_dot):
         ]
     )
     wG = w + np.array([0.0, 0.0, gamma_dot])
-    return R @ (hdot + np.cross(wG, h))
+    rate: np.ndarray = R @ (hdot + np.cross(wG, h))
+    return rate
 
 
 @pytest.mark.parametrize("case", CASES, ids=lambda c: c.label)

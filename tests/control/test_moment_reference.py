@@ -78,4 +78,4 @@ def test_specs_by_kind_and_validation() -> None:
     with pytest.raises(ValidationError):
         RampHoldSpec(rate_nm_s=0.0, peak_nm=1.0)
     with pytest.raises(ValidationError, match="Extra inputs"):
-        StepSpec(peak_nm=1.0, rate_nm_s=3.0)
+        StepSpec.model_validate({"peak_nm": 1.0, "rate_nm_s": 3.0})

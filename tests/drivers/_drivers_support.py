@@ -68,7 +68,7 @@ class Resources:
         os.close(fd)
 
     def serial(self, path: str, **kwargs: object) -> serial.Serial:
-        port = serial.Serial(path, **kwargs)  # type: ignore[arg-type]
+        port = serial.Serial(path, **kwargs)
         self.ports.append(port)
         return port
 

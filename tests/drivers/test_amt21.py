@@ -293,7 +293,7 @@ class _LateKernelPort:
 
 def test_receive_polls_what_has_arrived_and_never_blocks_in_the_kernel() -> None:
     port = _LateKernelPort(arrive_after=None)
-    with a.Amt21Bus(port, timeout_s=0.01) as bus:  # type: ignore[arg-type]
+    with a.Amt21Bus(port, timeout_s=0.01) as bus:
         bus.send_position_request()
         t0 = time.monotonic()
         with pytest.raises(DeviceTimeoutError, match="no reply to 0x54 within 0.01 s"):
@@ -301,7 +301,7 @@ def test_receive_polls_what_has_arrived_and_never_blocks_in_the_kernel() -> None
         assert 0.01 <= time.monotonic() - t0 < 0.5  # the timeout, not the kernel, ends the wait
         assert port.polls > 1 and bus.timeout_count == 1
     late = _LateKernelPort(arrive_after=3)
-    with a.Amt21Bus(late, timeout_s=1.0) as bus:  # type: ignore[arg-type]
+    with a.Amt21Bus(late, timeout_s=1.0) as bus:
         bus.send_position_request()
         assert bus.receive_position().count == 0x0ABC
         assert late.polls == 4  # read only once the count said the two bytes were there
@@ -321,6 +321,6 @@ def test_writes_never_wait_and_a_short_write_is_link_lost(pty_port: PtyFactory) 
         assert port2.write_timeout == 0
     full = _LateKernelPort(arrive_after=None)
     full.write = lambda data: 0  # type: ignore[method-assign]  # the output buffer is full
-    with a.Amt21Bus(full, timeout_s=0.01) as bus:  # type: ignore[arg-type]
+    with a.Amt21Bus(full, timeout_s=0.01) as bus:
         with pytest.raises(LinkLostError, match="write incomplete: the output buffer took 0 of 1"):
             bus.send_position_request()

@@ -38,7 +38,7 @@ four = st.binary(min_size=4, max_size=4)
 
 
 def _f(x: float) -> float:
-    return struct.unpack("<f", struct.pack("<f", x))[0]
+    return float(struct.unpack("<f", struct.pack("<f", x))[0])
 
 
 @dataclass(frozen=True)

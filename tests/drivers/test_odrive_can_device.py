@@ -229,7 +229,7 @@ def test_tap_sees_tx_and_rx(can_pair: tuple[can.BusABC, can.BusABC]) -> None:
     assert [d for d, _ in seen] == ["tx", "rx"]
 
 
-class FlakyBus(VirtualBus):  # type: ignore[misc]
+class FlakyBus(VirtualBus):
     """A virtual bus whose send/recv can be made to fail."""
 
     send_error: can.CanError | None = None

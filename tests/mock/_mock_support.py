@@ -8,7 +8,7 @@ from rig.clock import LockstepClock
 from rig.mock import MockRig
 
 
-def step(rig: MockRig, ticks: int = 1, before: Callable[[], None] | None = None) -> None:
+def step(rig: MockRig, ticks: int = 1, before: Callable[[], object] | None = None) -> None:
     """Advance a lockstep rig by ``ticks`` ticks, calling ``before()`` at the start of each."""
     clock = rig.clock
     assert isinstance(clock, LockstepClock)

@@ -11,7 +11,7 @@ from __future__ import annotations
 import os
 import threading
 from collections.abc import Callable, Iterator
-from typing import Any
+from typing import Any, Literal
 
 import can
 import pytest
@@ -50,7 +50,7 @@ def no_leaks() -> Iterator[None]:
 class RigFactory:
     """Makes mock rigs (and driver-side buses) and closes them all at teardown."""
 
-    def __init__(self, serial_link: str = "pty") -> None:
+    def __init__(self, serial_link: Literal["pty", "socket"] = "pty") -> None:
         self.serial_link = serial_link
         self.rigs: list[MockRig] = []
         self.buses: list[can.BusABC] = []

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import struct
 from collections import Counter
+from collections.abc import Callable
 from importlib import resources
 from typing import Any
 
@@ -43,7 +44,8 @@ def frame(node: int, cmd: int, data: bytes = b"", rtr: bool = False) -> can.Mess
 
 
 def rig_with(make_rig: Any, **odrive: Any) -> MockRig:
-    return make_rig(MockRigParams(odrive=OdriveSimParams(**odrive)))  # type: ignore[no-any-return]
+    rig: MockRig = make_rig(MockRigParams(odrive=OdriveSimParams(**odrive)))
+    return rig
 
 
 def arm(rig: MockRig, bus: can.BusABC, node: int = 0) -> None:
@@ -139,7 +141,8 @@ def test_watchdog_disarms_when_setpoints_stop(make_rig: Any) -> None:
     (hb,) = drain(bus)
     beat = oc.decode_heartbeat(hb)
     assert beat.axis_state == oc.AxisState.IDLE
-    assert beat.axis_error == oc.ODriveError.WATCHDOG_TIMER_EXPIRED == 0x1000000
+    assert beat.axis_error == oc.ODriveError.WATCHDOG_TIMER_EXPIRED
+    assert int(oc.ODriveError.WATCHDOG_TIMER_EXPIRED) == 0x1000000
     bus.send(frame(0, oc.Cmd.GET_ERROR, rtr=True))
     (err,) = drain(bus)
     assert oc.decode_error_status(err).disarm_reason == 0x1000000
@@ -197,7 +200,8 @@ def _driver(make_rig: Any, rig: MockRig, **kw: Any) -> oc.OdriveCan:
 def test_torque_mode_through_the_driver(make_rig: Any) -> None:
     rig = make_rig(MockRigParams(plant=PlantParams(initial=InitialState(gamma_rad=0.5))))
     drv = _driver(make_rig, rig)
-    assert drv.request(oc.Cmd.GET_VERSION, 0.1).fw_version_minor == 6
+    version = drv.request(oc.Cmd.GET_VERSION, 0.1)
+    assert isinstance(version, oc.Version) and version.fw_version_minor == 6
     drv.set_controller_mode(oc.ControlMode.TORQUE_CONTROL)
     drv.set_axis_state(ARMED)
     step(rig, 60, before=lambda: drv.set_input_torque(0.0))
@@ -252,7 +256,7 @@ def test_hot_cyclic_messages_match_the_codec_and_saturate_to_inf(make_rig: Any) 
     """The simulator packs its four float pairs itself: the codec's bytes, ±inf past float32."""
     rig = rig_with(make_rig)
     sim = rig.odrive
-    codec = {
+    codec: dict[oc.Cmd, Callable[[float, float], can.Message]] = {
         oc.Cmd.GET_ENCODER_ESTIMATES: lambda a, b: oc.encode_encoder_estimates(
             0, oc.EncoderEstimates(a, b)),
         oc.Cmd.GET_TORQUES: lambda a, b: oc.encode_torques(0, oc.Torques(a, b)),

@@ -21,6 +21,7 @@ from rig.mock.plant import (
     PlantInput,
     PlantParams,
     RotorParams,
+    State,
     SupplyParams,
     _rk4_free_rigid,
     _rk4_held_rigid,
@@ -44,11 +45,11 @@ def _free(**kw: object) -> PlantParams:
     pend = kw.pop("pendulum", PendulumParams(held=False, theta0_rad=0.05))
     init = kw.pop("initial", InitialState(gamma_rad=0.3, gamma_dot_rad_s=1.5, omega_rad_s=419.0,
                                           theta_dot_rad_s=0.2))
-    return PlantParams(pendulum=pend, initial=init, **{**FRICTIONLESS, **kw})  # type: ignore[arg-type]
+    return PlantParams(pendulum=pend, initial=init, **{**FRICTIONLESS, **kw})
 
 
 def _integrate(p: PlantParams, seconds: float, u: PlantInput = ZERO_INPUT,
-               h: float = H) -> list[tuple[float, ...]]:
+               h: float = H) -> list[State]:
     k = PlantConstants.from_params(p)
     x = initial_state(p)
     out = [x]
@@ -87,14 +88,14 @@ def test_energy_is_conserved_with_backlash_and_no_damping() -> None:
     p = _free(gimbal=gimbal, initial=InitialState(gamma_rad=0.3, gamma_dot_rad_s=1.5,
                                                   omega_rad_s=200.0, theta_dot_rad_s=0.1))
     k = PlantConstants.from_params(p)
-    x = list(initial_state(p))
-    x[5] = -1.0  # the motor side moves against the gimbal: the teeth hit
-    k_state = tuple(x)
-    e0 = energy(k_state, k)  # type: ignore[arg-type]
+    x0 = initial_state(p)
+    # The motor side moves against the gimbal: the teeth hit.
+    k_state: State = (*x0[:5], -1.0, *x0[6:])
+    e0 = energy(k_state, k)
     xs = [k_state]
     for _ in range(4000):
-        xs.append(rk4_step(xs[-1], PlantInput(), H / 2, k))  # type: ignore[arg-type]
-    e = np.array([energy(s, k) for s in xs])  # type: ignore[arg-type]
+        xs.append(rk4_step(xs[-1], PlantInput(), H / 2, k))
+    e = np.array([energy(s, k) for s in xs])
     assert np.ptp([s[4] - s[2] for s in xs]) > 0.01  # the gear crossed its dead band
     assert np.abs(e - e0).max() / e0 < 1e-6
     # The contact is not smooth, so RK4 is less exact across it: within 5 % of the motor side's

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import os
 import time
 from typing import Any
 
@@ -48,11 +49,13 @@ def _run(make_rig: Any, seed: int, ticks: int = 300) -> tuple[np.ndarray, list[b
     p = MockRigParams(plant=PlantParams(initial=InitialState(omega_rad_s=300.0, gamma_rad=1.0)))
     rig: MockRig = make_rig(p, seed=seed, faults=["encoder-checkbit@0.2*2"])
     clock = rig.clock
+    assert clock is not None
     rx: list[bytes] = []
 
     def tap(direction: str, obj: object) -> None:
         if direction == "rx":
-            rx.append(bytes(obj.data) if isinstance(obj, can.Message) else bytes(obj))  # type: ignore[call-overload]
+            assert isinstance(obj, can.Message | bytes | bytearray)
+            rx.append(bytes(obj.data) if isinstance(obj, can.Message) else bytes(obj))
 
     odrive = oc.OdriveCan(can.Bus(interface="virtual", channel=rig.can_channel), 0,
                           time_fn=clock.now, tap=tap)
@@ -113,7 +116,7 @@ def test_realtime_thread_advances_and_reports_errors(make_rig: Any) -> None:
     def boom(*_: object) -> None:
         raise RuntimeError("plant exploded")
 
-    rig.plant.step = boom  # type: ignore[method-assign]
+    rig.plant.step = boom
     while rig._error is None and time.monotonic() < deadline:
         time.sleep(0.005)
     with pytest.raises(HardwareError, match="plant exploded"):
@@ -138,7 +141,7 @@ def test_serial_thread_error_is_raised_by_check(make_rig: Any) -> None:
     def broken(data: bytes) -> bytes:
         raise ValueError("decoder bug")
 
-    rig.vesc.handle = broken  # type: ignore[method-assign]
+    rig.vesc.handle = broken
     port.write(vu.encode_alive())
     with pytest.raises(HardwareError, match="decoder bug"):
         rig.settle(timeout_s=2.0)
@@ -285,8 +288,6 @@ def test_pump_without_replies_returns_once_the_requests_are_handled() -> None:
 def test_pump_reads_only_when_a_request_is_outstanding(monkeypatch: pytest.MonkeyPatch) -> None:
     """No read system call for a settled port; in real time, no read of bytes not yet arrived
     (a pty read waits for the kernel's worker), while lockstep waits for them."""
-    from rig.mock import serial_sim
-
     p = MockRigParams(plant=PlantParams(initial=InitialState(omega_rad_s=200.0, gamma_rad=0.5)))
     with MockRig(p, seed=3, serial_threads=False) as rig:
         port = rig.open_port("encoder", baudrate=2_000_000)
@@ -294,14 +295,14 @@ def test_pump_reads_only_when_a_request_is_outstanding(monkeypatch: pytest.Monke
         with enc:
             sim = rig._sim("encoder")
             reads: list[int] = []
-            real_read = serial_sim.os.read
+            real_read = os.read
 
             def counting_read(fd: int, n: int) -> bytes:
                 if fd == sim._master:
                     reads.append(fd)
                 return real_read(fd, n)
 
-            monkeypatch.setattr(serial_sim.os, "read", counting_read)
+            monkeypatch.setattr("rig.mock.serial_sim.os.read", counting_read)
             enc.send_position_request()
             rig.pump(1.0, strict=True)
             assert reads and sim.settled_with(port)

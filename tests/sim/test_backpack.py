@@ -31,7 +31,7 @@ def test_dsr_escapes_the_anti_saturation_singularity_sooner(pair):
     assert dsr["escape_time_10_s"] < sw["escape_time_10_s"]
     assert dsr["escape_time_50_s"] < sw["escape_time_50_s"]
     ratio = compare({"sw-wie": sw, "dsr": dsr})["dsr_over_sw_wie_escape_delay_10_s"]
-    assert ratio < 0.6
+    assert ratio is not None and ratio < 0.6
 
 
 def test_dsr_damps_the_saturation_singularity_sw_wie_overshoots(pair):
@@ -70,12 +70,13 @@ def test_dsr_scissor_has_no_cross_axis_moment_wie_dithers(pair):
 
 def test_sw_wie_escape_is_set_by_the_initial_asymmetry():
     # PAPER-NOTES 6: two identical CMGs at anti-saturation; Wie's W_M cannot split their rates
-    def t10(a):
+    def t10(a: float) -> float | None:
         res = simulate(SimConfig(controller="sw-wie", duration_s=0.06, asymmetry_rad=a))
         return result_metrics(res)["escape_time_10_s"]
 
     assert t10(0.0) is None
-    assert t10(1e-3) < t10(1e-9)
+    sooner, later = t10(1e-3), t10(1e-9)  # the larger asymmetry escapes sooner
+    assert sooner is not None and later is not None and sooner < later
 
 
 def test_runs_are_deterministic():
@@ -118,12 +119,12 @@ def test_run_folders_have_telemetry_manifest_and_figures(tmp_path):
     assert "SW + Wie" in table and "DSR" in table and "escape time 10 %" in table
 
 
-def _app():
+def _app() -> typer.Typer:
     app = typer.Typer()
     app.add_typer(sim_app, name="sim")
 
     @app.callback()
-    def _root():
+    def _root() -> None:
         pass
 
     return app

@@ -30,6 +30,7 @@ def test_all_measures_flag_the_start_and_saturation(report):
 
 def test_only_sr_and_sda_flag_the_unaligned_singularity(report):
     t_sat = result_metrics(report.result)["t_saturation_s"]
+    assert t_sat is not None
     cols = report.result.columns
     t = cols["t"]
     inside = {

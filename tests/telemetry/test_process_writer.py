@@ -9,6 +9,7 @@ import subprocess
 import sys
 import textwrap
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import can
@@ -28,7 +29,7 @@ from ._support import COLUMNS_N1, META_N1, synthetic_rows
 REPO = Path(__file__).resolve().parents[2]
 
 
-def _wait(cond, timeout_s: float = 20.0) -> None:  # type: ignore[no-untyped-def]
+def _wait(cond: Callable[[], object], timeout_s: float = 20.0) -> None:
     deadline = time.monotonic() + timeout_s
     while not cond():
         if time.monotonic() > deadline:
@@ -43,9 +44,10 @@ def test_rows_and_events_reach_every_file(tmp_path: Path) -> None:
     run = tmp_path / "run"
     w = ProcessTelemetryWriter(ring, run, meta=META_N1, flush_period_s=0.01)
     with w:
-        assert w.pid is not None and w.pid != os.getpid()
+        pid = w.pid
+        assert pid is not None and pid != os.getpid()
         own = os.getpriority(os.PRIO_PROCESS, 0)
-        _wait(lambda: os.getpriority(os.PRIO_PROCESS, w.pid) == min(19, own + WRITER_NICE))
+        _wait(lambda: os.getpriority(os.PRIO_PROCESS, pid) == min(19, own + WRITER_NICE))
         for k, r in enumerate(rows):
             assert ring.push(r)
             w.check()

@@ -27,7 +27,7 @@ from ._support import COLUMNS_N1, META_N1, synthetic_rows
 
 def rrd_columns(path: Path) -> dict[str, dict[str, np.ndarray]]:
     """entity -> {"tick": ..., "time_s": ..., "<component>": values} of the temporal chunks."""
-    out: dict[str, dict[str, list]] = {}
+    out: dict[str, dict[str, list[object]]] = {}
     for chunk in RrdReader(path).stream():
         batch = chunk.to_record_batch()
         if "tick" not in batch.schema.names and "time" not in batch.schema.names:

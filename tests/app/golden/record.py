@@ -80,7 +80,7 @@ def main() -> int:
             for name, v in cols.items():
                 arrays[f"{key}|{name}"] = v[::STRIDE]
             print(f"{key}: {index[key]['rows']} rows, {len(cols)} columns")
-    np.savez_compressed(REFERENCE, **arrays)
+    np.savez_compressed(REFERENCE, **arrays)  # type: ignore[arg-type]  # the stub fears a key "allow_pickle"
     INDEX.write_text(json.dumps(index, indent=1, sort_keys=True) + "\n")
     return 0
 
