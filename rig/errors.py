@@ -20,9 +20,3 @@ class ConfigError(RigError, ValueError):
 
 class HardwareError(RigError):
     """A device or link failed, or a preflight check did not pass."""
-
-
-class SafetyStopError(RigError):
-    """A run was ended by the safety layer; the rig was brought to a safe stop."""
-
-    exit_code = 3
