@@ -1,0 +1,1 @@
+"""Acceptance tests on a rig: run with ``pytest --hardware --rig PROFILE``."""
