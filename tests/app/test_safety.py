@@ -65,12 +65,13 @@ def _assert_safe_stop(r: RunResult) -> dict[str, Any]:
     frames = list(can.LogReader(str(r.run_dir / "can.asc")))
     idle = [f for f in frames if f.arbitration_id == 0x007 and bytes(f.data[:4]) == b"\x01\0\0\0"]
     assert idle, "no Set_Axis_State(IDLE) sent"
+    assert isinstance(m, dict)
     return m
 
 
 def _detect_ticks(m: dict[str, Any], rate_hz: float = 500.0) -> int:
     fault_tick_observable = math.ceil((FAULT_AT - m["clock_t0_s"]) * rate_hz - 1e-9)
-    return int(m["fault_tick"]) - fault_tick_observable
+    return int(m["fault_tick"]) - int(fault_tick_observable)
 
 
 # (fault, reason contains, ticks from the fault's onset to detection: bound, rotor braked?)
@@ -125,7 +126,7 @@ class _FailingBus(can.BusABC):
         self.code = code
         self.sent = 0
         self.channel_info = inner.channel_info
-        super().__init__(channel=None)
+        super().__init__(channel=inner.channel_info)
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         self.sent += 1

@@ -2,7 +2,7 @@
 
 Run with ``pytest --hardware --rig PROFILE tests/hardware`` (``--rig mock`` runs them on the
 mock backend). The backend is built as ``rig check`` and ``rig run`` build it: the profile's
-``backend``, a lockstep clock for the mock and the loop's real-time clock otherwise. Nothing is
+``[backend]``, a lockstep clock for the mock and the loop's real-time clock otherwise. Nothing is
 armed: the gimbal drive stays idle and the rotor is left coasting.
 """
 
@@ -37,12 +37,10 @@ class OpenRig:
 @pytest.fixture
 def rig(rig_profile: RigProfile) -> Iterator[OpenRig]:
     """The backend the profile names, opened; closed afterwards."""
-    kind = rig_profile.backend
     loop = rig_profile.loop
-    clock: Clock = (LockstepClock() if kind == "mock"
+    clock: Clock = (LockstepClock() if rig_profile.backend_kind == "mock"
                     else RealtimeClock.for_loop(loop.rate_hz, spin_s=loop.spin_s))
-    backend = make_backend(kind, rig_profile, clock, None, seed=0, faults=[],
-                           lockstep=kind == "mock")
+    backend = make_backend(rig_profile, clock, None)
     backend.open()
     try:
         yield OpenRig(backend, clock)
