@@ -19,6 +19,7 @@ import pytest
 
 from rig.clock import LockstepClock
 from rig.telemetry.errors import TelemetryWriterError
+from rig.telemetry.ipc import read_arrow_stream
 from rig.telemetry.process_writer import LOG_NAME, WRITER_NICE, ProcessTelemetryWriter
 from rig.telemetry.ring import TelemetryRing
 from rig.telemetry.run_folder import load_run
@@ -87,7 +88,8 @@ def test_a_dead_child_is_reported_by_check_and_the_table_is_kept(tmp_path: Path)
     for r in rows[:200]:
         ring.push(r)
     _wait(lambda: w.rows_forwarded == 200)
-    _wait(lambda: (run / "telemetry.arrows").stat().st_size > 5000)  # a batch is on disk
+    # A batch is on disk (the schema alone, with each field's unit and description, is ~5 kB).
+    _wait(lambda: read_arrow_stream(run / "telemetry.arrows").table.num_rows > 0)
     assert w.pid is not None
     os.kill(w.pid, signal.SIGKILL)
 
