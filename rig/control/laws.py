@@ -23,15 +23,20 @@ solved exactly — for N = 1 by clipping, for N = 2 by the free optimum or the b
 minimisers (the same point eq. (19) gives for the one active set out of 3^N that satisfies KKT),
 with the KKT conditions checked on the result.
 
-For N = 1 and N = 2 the step is written in scalar float arithmetic (no numpy calls on the hot
-path beyond reading the inputs and one buffer assignment; numpy's per-call overhead of about 1 µs
-would dominate 2 × 2 algebra). For N ≥ 3 the step uses the straightforward implementation of
+Code structure: :class:`AllocationLaw` owns the step — every gimbal's terms from the one kernel
+:func:`rig.control.kernel.gimbal_terms`, the measures, H and g, the limits, the outputs. A law is a
+subclass that overrides its hooks: :meth:`AllocationLaw._W_M` (the moment weight, Wie's eq. 20)
+and ``_system1``/``_system2`` (what it does to H and g for N = 1 and N = 2). For N = 1 and N = 2
+the step is written in scalar float arithmetic (numpy's per-call overhead of about 1 µs would
+dominate 2 × 2 algebra). For N ≥ 3 the step uses the straightforward implementation of
 :mod:`rig.control.reference_impl`. The tests check that both give the same results.
 """
 
 from __future__ import annotations
 
 import math
+from abc import ABC, abstractmethod
+from math import exp, inf, isfinite, sin, sqrt
 from typing import ClassVar
 
 import numpy as np
@@ -39,6 +44,7 @@ import numpy.typing as npt
 
 from rig.control.errors import ControlInputError
 from rig.control.geometry import CmgGeometry
+from rig.control.kernel import box_qp2, gimbal_interval, gimbal_terms
 from rig.control.measures import P_TIE_RTOL as _P_TIE_RTOL
 from rig.control.params import ControlParams
 from rig.control.records import AllocationResult, CmgState
@@ -59,152 +65,30 @@ __all__ = [
 ]
 
 FloatArray = npt.NDArray[np.float64]
+#: What the base hands a law's N = 1 hook besides H and g: (w_sat^# of eq. 27 floored, w_uns of
+#: eq. 24, γ̇_uns of eq. 23 in rad/s, the normalisation ν = 1/(√N·J_Ws·max(|Ω|, Ω_min)) of
+#: eq. 4-6, δ_SR, δ_SDA).
+Terms1 = tuple[float, float, float, float, float, float]
+#: The same for N = 2: (w_sat^#, w_uns, γ̇_uns,1, γ̇_uns,2, ν_1, ν_2, δ_SR, δ_SDA, then the Gram
+#: ÂᵀÂ of the normalised tracked A: G11, G12, G22, its det and its largest eigenvalue).
+Terms2 = tuple[
+    float, float, float, float, float, float, float, float, float, float, float, float, float
+]
+#: (M11, q1, λ) of a law's N = 1 system M·x = q.
+System1 = tuple[float, float, float]
+#: (M11, M12, M22, q1, q2, λ) of a law's N = 2 system M·x = q (M symmetric).
+System2 = tuple[float, float, float, float, float, float]
 
-_SW, _WIE, _DSR, _SR, _SDA = range(5)
-_INF = math.inf
-
-
-def _interval(
-    gd: float,
-    fu: float,
-    Ep: float,
-    fp: float,
-    kJ: float,
-    u_max: float,
-    p_max: float,
-    c: float,
-    use_true: bool,
-    use_lin: bool,
-) -> tuple[float, float, float, float, bool]:
-    """Return the feasible interval of γ̇_ref,i, the true-bound torque interval, and a drop flag.
-
-    Same rule as :func:`rig.control.reference_impl.gimbal_intervals`, in the torque
-    u = kJ·γ̇_ref − f_u: |u| ≤ u_max; |γ̇·u| ≤ p_max; if c = h/J_Tg > 0, the end-of-tick power
-    c·u² + b·u within ±p_max (roots in their cancellation-free forms); then, in γ̇_ref,
-    |E_p·γ̇_ref − f_p| ≤ p_max if it intersects, else dropped.
-
-    Returns:
-        (lo, hi, u_lo, u_hi, dropped).
-    """
-    ulo = -u_max
-    uhi = u_max
-    if use_true:
-        if gd != 0.0:
-            U = p_max / abs(gd)
-            if U < u_max:
-                ulo = -U
-                uhi = U
-        if c > 0.0:
-            b = gd + c * (fu - kJ * gd)
-            sD = math.sqrt(b * b + 4.0 * c * p_max)
-            if b >= 0.0:
-                eh = 2.0 * p_max / (b + sD)
-                el = -(b + sD) / (2.0 * c)
-            else:
-                eh = (sD - b) / (2.0 * c)
-                el = -2.0 * p_max / (sD - b)
-            if el > ulo:
-                ulo = el
-            if eh < uhi:
-                uhi = eh
-            D2 = b * b - 4.0 * c * p_max
-            if D2 > 0.0:
-                if b > 0.0:
-                    e = -2.0 * p_max / (b + math.sqrt(D2))
-                    if e > ulo:
-                        ulo = e
-                else:
-                    e = 2.0 * p_max / (math.sqrt(D2) - b)
-                    if e < uhi:
-                        uhi = e
-    lo = (fu + ulo) / kJ
-    hi = (fu + uhi) / kJ
-    if not use_lin:
-        return lo, hi, ulo, uhi, False
-    if Ep != 0.0:
-        a = (fp - p_max) / Ep
-        bb = (fp + p_max) / Ep
-        if a > bb:
-            a, bb = bb, a
-    elif abs(fp) <= p_max:
-        return lo, hi, ulo, uhi, False
-    else:
-        return lo, hi, ulo, uhi, True
-    lo2 = a if a > lo else lo
-    hi2 = bb if bb < hi else hi
-    if lo2 <= hi2:
-        return lo2, hi2, ulo, uhi, False
-    return lo, hi, ulo, uhi, True
+_UNIQUE = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
 
 
-def _kkt1(g: float, x: float, lo: float, hi: float, tol: float) -> bool:
-    """KKT of one coordinate of a box QP: gradient g = ∂J/∂x_i at x."""
-    if x == hi:
-        return g <= tol
-    if x == lo:
-        return g >= -tol
-    return abs(g) <= tol
-
-
-def _box_qp2(
-    M11: float,
-    M12: float,
-    M22: float,
-    q1: float,
-    q2: float,
-    x1: float,
-    x2: float,
-    lo1: float,
-    hi1: float,
-    lo2: float,
-    hi2: float,
-    tol: float,
-) -> tuple[float, float, bool]:
-    """Minimise ½xᵀMx − qᵀx over the box [lo1, hi1] × [lo2, hi2] (M 2 × 2 positive definite).
-
-    (x1, x2) is the free optimum M⁻¹q. If it is infeasible the optimum lies on an edge; the edge
-    minimisers are 1-D clipped solves, and the best of the four is the optimum (it is the point
-    eq. (19) gives for the KKT active set). The KKT conditions are then checked on the gradient.
-
-    Returns:
-        (x1, x2, kkt_ok).
-    """
-    if not (lo1 <= x1 <= hi1 and lo2 <= x2 <= hi2):
-        xu1, xu2 = x1, x2
-        best = _INF
-        for fixed_first, b in ((True, lo1), (True, hi1), (False, lo2), (False, hi2)):
-            if fixed_first:
-                c1 = b
-                c2 = (q2 - M12 * b) / M22
-                c2 = lo2 if c2 < lo2 else (hi2 if c2 > hi2 else c2)
-            else:
-                c2 = b
-                c1 = (q1 - M12 * b) / M11
-                c1 = lo1 if c1 < lo1 else (hi1 if c1 > hi1 else c1)
-            e1 = c1 - xu1
-            e2 = c2 - xu2
-            cost = M11 * e1 * e1 + 2.0 * M12 * e1 * e2 + M22 * e2 * e2
-            if cost < best:
-                best, x1, x2 = cost, c1, c2
-    a1 = M11 * x1
-    b1 = M12 * x2
-    a2 = M12 * x1
-    b2 = M22 * x2
-    ok = _kkt1(a1 + b1 - q1, x1, lo1, hi1, tol * (abs(a1) + abs(b1) + abs(q1)) + 1e-300) and _kkt1(
-        a2 + b2 - q2, x2, lo2, hi2, tol * (abs(a2) + abs(b2) + abs(q2)) + 1e-300
-    )
-    return x1, x2, ok
-
-
-def _active(x: float, lo: float, hi: float) -> float:
-    return 1.0 if x == hi else (-1.0 if x == lo else 0.0)
-
-
-class AllocationLaw:
+class AllocationLaw(ABC):
     """Base of the allocation laws: one step from measured state and M_ref to commands.
 
     Construct with :func:`make_law`. The object preallocates its work and its default result
-    record; :meth:`step` performs no array allocation for N ≤ 2.
+    record; :meth:`step` performs no array allocation for N ≤ 2. The base owns the step; a law
+    overrides :meth:`_system1` and :meth:`_system2` (its change to H and g) and, if its moment
+    weight is not the static w_M·P, :meth:`_W_M`.
 
     Args:
         params: Parameters (``params.N`` must equal ``geometry.N``).
@@ -216,7 +100,6 @@ class AllocationLaw:
 
     #: Registry name of the law.
     name: ClassVar[str] = ""
-    _kind: ClassVar[int] = _SW
 
     def __init__(self, params: ControlParams, geometry: CmgGeometry) -> None:
         if geometry.N != params.N:
@@ -231,36 +114,41 @@ class AllocationLaw:
         gg = geometry.g_g().T
         gs0 = geometry.g_s0().T
         gt0 = geometry.g_t0().T
-        geo: list[float] = []
-        for i in range(self.N):
-            geo.extend(float(v) for v in (*gs0[i], *gt0[i], *gg[i]))
-        self._geo = tuple(geo)
-        self._phys = (
-            p.J_Ws,
-            p.J_Ts - p.J_Tt + p.J_Tg,
-            p.J_Ts - p.J_Tt - p.J_Tg,
-            p.J_Ts - p.J_Tt,
-            p.J_Tg,
-            p.k_gamma_dot,
-            p.J_Tg * p.k_gamma_dot,
-            p.w_u,
-            p.w_p,
+        #: Per gimbal: ĝ_s0, ĝ_t0, ĝ_g (9 floats), the kernel's ``axes``.
+        self._axes = tuple(
+            tuple(float(v) for v in (*gs0[i], *gt0[i], *gg[i])) for i in range(self.N)
         )
         P_m = geometry.tracked_projection()
         P_c = P_m if p.moment_cost == "tracked" else np.eye(3)
         self._P_c = P_c
         W = p.w_M * P_c
-        self._W = tuple(float(W[i, j]) for i, j in ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)))
-        self._Pm = tuple(
-            float(P_m[i, j]) for i, j in ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
-        )
-        self._meas = (
-            geometry.tracked_rank,
+        self._W = tuple(float(W[i, j]) for i, j in _UNIQUE)
+        self._Pm = tuple(float(P_m[i, j]) for i, j in _UNIQUE)
+        kJ = p.J_Tg * p.k_gamma_dot
+        #: The kernel's ``consts``.
+        self._kernel = (
+            p.J_Ws,
+            p.J_Ts - p.J_Tt + p.J_Tg,
+            p.J_Ts - p.J_Tt - p.J_Tg,
+            p.J_Ts - p.J_Tt,
+            p.J_Tg,
+            kJ,
             math.sqrt(self.N) * p.J_Ws,
             p.Omega_norm_min_rad_s,
-            p.k_O,
-            p.small_command_nm**2,
+            *self._Pm,
         )
+        # The step's constants in a few tuples (one load and unpack each, on the hot path).
+        # Then the ĝ_g of every gimbal; wu·kJ·kJ and wu·kJ are formed left to right, as always.
+        self._cost = (
+            p.k_gamma_dot,
+            p.J_Tg,
+            kJ,
+            p.w_u * kJ * kJ,
+            p.w_u * kJ,
+            p.w_p,
+            *(float(v) for i in range(self.N) for v in gg[i]),
+        )
+        self._meas = (geometry.tracked_rank, p.k_O, p.small_command_nm**2, *self._Pm)
         self._dsr = (
             p.k_sat_1,
             p.k_sat_2,
@@ -268,8 +156,8 @@ class AllocationLaw:
             p.k_uns_delta,
             p.k_uns_gamma_dot,
             p.k_uns_tau,
+            *(float(a) for a in p.alpha),
         )
-        self._alpha = tuple(float(a) for a in p.alpha)
         self._lim = (
             p.enforce_limits,
             p.u_max_nm,
@@ -279,8 +167,6 @@ class AllocationLaw:
             p.power_limit in ("both", "linearised"),
             p.kkt_tol,
         )
-        lam0, mu = (p.sr_lambda0, p.sr_mu) if self._kind == _SR else (p.sda_lambda0, p.sda_mu)
-        self._damp = (p.w_M * lam0, mu)
 
     def new_state(self) -> CmgState:
         """Return a state record for this law's N, at rest, rotors at the nominal Ω."""
@@ -329,11 +215,51 @@ class AllocationLaw:
             reference_step(self.name, self.params, self.geometry, state, M_ref, out)
         return out
 
-    # -- law-specific hooks (scalar) ------------------------------------------------------
+    # -- hooks ----------------------------------------------------------------------------
 
     def _W_M(self, t: float, delta_uns: float) -> tuple[tuple[float, ...], float]:
-        """Return the moment weight (6 unique entries of the symmetric 3 × 3) and ε₀."""
+        """Return the moment weight W_M of eq. (11) and ε₀ (0 here: the static w_M·P_c).
+
+        Args:
+            t: Time, s.
+            delta_uns: δ_uns of eq. (8).
+
+        Returns:
+            (the 6 unique entries W11, W12, W13, W22, W23, W33 of the symmetric 3 × 3, ε₀).
+        """
         return self._W, 0.0
+
+    @abstractmethod
+    def _system1(self, H11: float, G1: float, m: Terms1) -> System1:
+        """Return the law's system for N = 1: H = EᵀWE, g = EᵀWf (eq. 12-17) as it changes them.
+
+        Args:
+            H11: EᵀWE.
+            G1: EᵀWf.
+            m: The step's other terms, see :data:`Terms1`.
+
+        Returns:
+            (M11, q1, λ): x_free = q1/M11 minimises the law's cost (the base then applies the
+            limits of eq. 19); λ is the reported damping (0 if none).
+        """
+
+    @abstractmethod
+    def _system2(
+        self, H11: float, H12: float, H22: float, G1: float, G2: float, m: Terms2
+    ) -> System2:
+        """Return the law's system for N = 2, as :meth:`_system1` (H, M symmetric 2 × 2).
+
+        Args:
+            H11: EᵀWE, entry (1, 1); likewise ``H12``, ``H22``.
+            H12: EᵀWE, (1, 2).
+            H22: EᵀWE, (2, 2).
+            G1: EᵀWf, entry 1; likewise ``G2``.
+            G2: EᵀWf, entry 2.
+            m: The step's other terms, see :data:`Terms2`.
+
+        Returns:
+            (M11, M12, M22, q1, q2, λ): x_free = M⁻¹q.
+        """
 
     # -- N = 1 ----------------------------------------------------------------------------
 
@@ -341,51 +267,28 @@ class AllocationLaw:
         g1, gd1, O1, wx, wy, wz, ox, oy, oz = st.values.tolist()
         Mx, My, Mz = M_ref.tolist()
         t = st.t
-        if not math.isfinite(g1 + gd1 + O1 + wx + wy + wz + ox + oy + oz + Mx + My + Mz + t):
+        if not isfinite(g1 + gd1 + O1 + wx + wy + wz + ox + oy + oz + Mx + My + Mz + t):
             raise ControlInputError(f"law {self.name!r}: non-finite state or M_ref")
-        s1x, s1y, s1z, t1x, t1y, t1z, n1x, n1y, n1z = self._geo
-        JWs, C1, C2, C3, JTg, k, kJ, wu, wp = self._phys
+        (axes,) = self._axes
+        k, JTg, kJ, Du, wukJ, wp, n1x, n1y, n1z = self._cost
 
-        # Gimbal frame (Fig. 1), body-rate components, A column, f_u, d (eq. 2, 14).
-        c = math.cos(g1)
-        s = math.sin(g1)
-        gsx = c * s1x + s * t1x
-        gsy = c * s1y + s * t1y
-        gsz = c * s1z + s * t1z
-        gtx = c * t1x - s * s1x
-        gty = c * t1y - s * s1y
-        gtz = c * t1z - s * s1z
-        ws = gsx * wx + gsy * wy + gsz * wz
-        wt = gtx * wx + gty * wy + gtz * wz
-        wg = n1x * wx + n1y * wy + n1z * wz
-        JO = JWs * O1
-        ca = C1 * wt
-        cb = C2 * ws + JO
-        ax = gsx * ca + gtx * cb
-        ay = gsy * ca + gty * cb
-        az = gsz * ca + gtz * cb
-        fu = kJ * gd1 - JTg * (n1x * ox + n1y * oy + n1z * oz) + (C3 * ws + JO) * wt
-        dx = JO * (gtx * wg - n1x * wt)
-        dy = JO * (gty * wg - n1y * wt)
-        dz = JO * (gtz * wg - n1z * wt)
+        # Frame, A column, f_u, d, E_M column, E_p, f_p (Fig. 1, eq. 2, 13, 14, 17).
+        (
+            gsx, gsy, gsz, ax, ay, az, ex, ey, ez, fu, Ep, fp,
+            dx, dy, dz, JO, Pax, Pay, Paz, inv1,
+        ) = gimbal_terms(g1, gd1, O1, wx, wy, wz, ox, oy, oz, axes, self._kernel)  # fmt: skip
         tx = Mx - dx
         ty = My - dy
         tz = Mz - dz
 
         # Measures, eq. (4)-(8).
-        _, sqN_JWs, Omin, kO, gate2 = self._meas
-        P11, P12, P13, P22, P23, P33 = self._Pm
+        _, kO, gate2, P11, P12, P13, P22, P23, P33 = self._meas
         tmx = P11 * tx + P12 * ty + P13 * tz
         tmy = P12 * tx + P22 * ty + P23 * tz
         tmz = P13 * tx + P23 * ty + P33 * tz
         tau2 = tmx * tx + tmy * ty + tmz * tz
-        aO = abs(O1)
-        inv1 = 1.0 / (sqN_JWs * (aO if aO > Omin else Omin))
-        Pax = P11 * ax + P12 * ay + P13 * az
-        Pay = P12 * ax + P22 * ay + P23 * az
-        Paz = P13 * ax + P23 * ay + P33 * az
         G11 = (ax * Pax + ay * Pay + az * Paz) * inv1 * inv1
-        dSR = math.sqrt(G11)
+        dSR = sqrt(G11)
         dSDA = G11
         gated = tau2 < gate2
         if gated:
@@ -397,7 +300,7 @@ class AllocationLaw:
             if dO > 1.0:
                 dO = 1.0
             # p: h·Pτ ≥ 0 within P_TIE_RTOL·‖h‖·‖Pτ‖ (measures.P_TIE_RTOL, same rule).
-            tol = _P_TIE_RTOL * math.sqrt(tau2)
+            tol = _P_TIE_RTOL * sqrt(tau2)
             pb = 1.0 if JO * (gsx * tmx + gsy * tmy + gsz * tmz) >= -tol * abs(JO) else 0.0
         if pb:
             dsat = dO
@@ -405,55 +308,36 @@ class AllocationLaw:
         else:
             dsat = 1.0
             duns = dO
-        ksat1, ksat2, floor, kud, kug, kut = self._dsr
+        ksat1, ksat2, floor, kud, kug, kut, al1 = self._dsr
         wsi = dsat**ksat2 / ksat1
         if wsi < floor:
             wsi = floor
-        wuns = math.exp(-(kud * duns + kug * gd1 * gd1))
-        gu1 = self._alpha[0] * kut * math.sqrt(tau2)
+        wuns = exp(-(kud * duns + kug * gd1 * gd1))
+        gu1 = al1 * kut * sqrt(tau2)
 
-        # Cost, eq. (11)-(17): H = EᵀWE, g = EᵀWf.
+        # Cost, eq. (11)-(17): H = EᵀWE, g = EᵀWf; then the law's system.
         (W11, W12, W13, W22, W23, W33), eps0 = self._W_M(t, duns)
-        ex = ax + kJ * n1x
-        ey = ay + kJ * n1y
-        ez = az + kJ * n1z
         fMx = tx + kJ * n1x * gd1
         fMy = ty + kJ * n1y * gd1
         fMz = tz + kJ * n1z * gd1
         Wex = W11 * ex + W12 * ey + W13 * ez
         Wey = W12 * ex + W22 * ey + W23 * ez
         Wez = W13 * ex + W23 * ey + W33 * ez
-        Ep = 2.0 * kJ * gd1 - fu
-        fp = kJ * gd1 * gd1
-        H11 = ex * Wex + ey * Wey + ez * Wez + wu * kJ * kJ + wp * Ep * Ep
-        G1 = Wex * fMx + Wey * fMy + Wez * fMz + wu * kJ * fu + wp * Ep * fp
-
-        kind = self._kind
-        lam = 0.0
-        if kind == _DSR:
-            M11 = wsi * (H11 + wuns) + 1.0
-            q1 = wsi * (G1 + wuns * gu1)
-        elif kind == _SR or kind == _SDA:
-            lam0, mu = self._damp
-            scale = lam0 / (inv1 * inv1)
-            lam = scale * math.exp(-mu * (dSR * dSR if kind == _SR else dSDA))
-            M11 = H11 + lam
-            q1 = G1
-        else:
-            M11 = H11
-            q1 = G1
+        H11 = ex * Wex + ey * Wey + ez * Wez + Du + wp * Ep * Ep
+        G1 = Wex * fMx + Wey * fMy + Wez * fMz + wukJ * fu + wp * Ep * fp
+        M11, q1, lam = self._system1(H11, G1, (wsi, wuns, gu1, inv1, dSR, dSDA))
         xu1 = q1 / M11
 
-        enforce, u_max, p_max, c_h, use_true, use_lin, tol = self._lim
+        enforce, u_max, p_max, c_h, use_true, use_lin, _ = self._lim
         if enforce:
-            lo1, hi1, ul1, uh1, dropped = _interval(
+            lo1, hi1, ul1, uh1, dropped = gimbal_interval(
                 gd1, fu, Ep, fp, kJ, u_max, p_max, c_h, use_true, use_lin
             )
             x1 = lo1 if xu1 < lo1 else (hi1 if xu1 > hi1 else xu1)
-            act1 = _active(x1, lo1, hi1) if x1 != xu1 else 0.0
+            act1 = 0.0 if x1 == xu1 else (1.0 if x1 == hi1 else (-1.0 if x1 == lo1 else 0.0))
         else:
-            lo1, hi1, dropped = -_INF, _INF, False
-            ul1, uh1 = -_INF, _INF
+            lo1, hi1, dropped = -inf, inf, False
+            ul1, uh1 = -inf, inf
             x1 = xu1
             act1 = 0.0
 
@@ -462,44 +346,17 @@ class AllocationLaw:
         gdd1 = k * (x1 - gd1)
         u1 = kJ * x1 - fu
         u1 = ul1 if u1 < ul1 else (uh1 if u1 > uh1 else u1)
+        # The fields of records._FIELDS, in order.
         out._pack(
-            x1,
-            gdd1,
-            u1,
-            gd1 * u1,
+            x1, gdd1, u1, gd1 * u1,
             ax * x1 + JTg * n1x * gdd1 + dx,
             ay * x1 + JTg * n1y * gdd1 + dy,
             az * x1 + JTg * n1z * gdd1 + dz,
-            tx,
-            ty,
-            tz,
-            dx,
-            dy,
-            dz,
-            JO * gsx,
-            JO * gsy,
-            JO * gsz,
-            dSR,
-            dSDA,
-            dO,
-            dsat,
-            duns,
-            pb,
-            wsi,
-            wuns,
-            eps0,
-            lam,
-            1.0 if gated else 0.0,
-            1.0 if act1 != 0.0 else 0.0,
-            1.0,
-            1.0 if dropped else 0.0,
-            gu1,
-            xu1,
-            lo1,
-            hi1,
-            act1,
-            Ep * x1 - fp,
-        )
+            tx, ty, tz, dx, dy, dz, JO * gsx, JO * gsy, JO * gsz,
+            dSR, dSDA, dO, dsat, duns, pb, wsi, wuns, eps0, lam,
+            1.0 if gated else 0.0, 1.0 if act1 != 0.0 else 0.0, 1.0, 1.0 if dropped else 0.0,
+            gu1, xu1, lo1, hi1, act1, Ep * x1 - fp,
+        )  # fmt: skip
 
     # -- N = 2 ----------------------------------------------------------------------------
 
@@ -507,82 +364,42 @@ class AllocationLaw:
         g1, g2, gd1, gd2, O1, O2, wx, wy, wz, ox, oy, oz = st.values.tolist()
         Mx, My, Mz = M_ref.tolist()
         t = st.t
-        if not math.isfinite(
+        if not isfinite(
             g1 + g2 + gd1 + gd2 + O1 + O2 + wx + wy + wz + ox + oy + oz + Mx + My + Mz + t
         ):
             raise ControlInputError(f"law {self.name!r}: non-finite state or M_ref")
+        axes1, axes2 = self._axes
+        k, JTg, kJ, Du, wukJ, wp, n1x, n1y, n1z, n2x, n2y, n2z = self._cost
+        kc = self._kernel
+
+        # Each gimbal: frame, A column, f_u, d, E_M column, E_p, f_p (Fig. 1, eq. 2, 13-17).
         (
-            s1x, s1y, s1z, t1x, t1y, t1z, n1x, n1y, n1z,
-            s2x, s2y, s2z, t2x, t2y, t2z, n2x, n2y, n2z,
-        ) = self._geo  # fmt: skip
-        JWs, C1, C2, C3, JTg, k, kJ, wu, wp = self._phys
-
-        # Gimbal 1: frame, rate components, A column, f_u, d (eq. 2, 14).
-        c = math.cos(g1)
-        s = math.sin(g1)
-        gs1x = c * s1x + s * t1x
-        gs1y = c * s1y + s * t1y
-        gs1z = c * s1z + s * t1z
-        gt1x = c * t1x - s * s1x
-        gt1y = c * t1y - s * s1y
-        gt1z = c * t1z - s * s1z
-        ws = gs1x * wx + gs1y * wy + gs1z * wz
-        wt = gt1x * wx + gt1y * wy + gt1z * wz
-        wg = n1x * wx + n1y * wy + n1z * wz
-        JO1 = JWs * O1
-        ca = C1 * wt
-        cb = C2 * ws + JO1
-        a1x = gs1x * ca + gt1x * cb
-        a1y = gs1y * ca + gt1y * cb
-        a1z = gs1z * ca + gt1z * cb
-        fu1 = kJ * gd1 - JTg * (n1x * ox + n1y * oy + n1z * oz) + (C3 * ws + JO1) * wt
-        dx = JO1 * (gt1x * wg - n1x * wt)
-        dy = JO1 * (gt1y * wg - n1y * wt)
-        dz = JO1 * (gt1z * wg - n1z * wt)
-
-        # Gimbal 2.
-        c = math.cos(g2)
-        s = math.sin(g2)
-        gs2x = c * s2x + s * t2x
-        gs2y = c * s2y + s * t2y
-        gs2z = c * s2z + s * t2z
-        gt2x = c * t2x - s * s2x
-        gt2y = c * t2y - s * s2y
-        gt2z = c * t2z - s * s2z
-        ws = gs2x * wx + gs2y * wy + gs2z * wz
-        wt = gt2x * wx + gt2y * wy + gt2z * wz
-        wg = n2x * wx + n2y * wy + n2z * wz
-        JO2 = JWs * O2
-        ca = C1 * wt
-        cb = C2 * ws + JO2
-        a2x = gs2x * ca + gt2x * cb
-        a2y = gs2y * ca + gt2y * cb
-        a2z = gs2z * ca + gt2z * cb
-        fu2 = kJ * gd2 - JTg * (n2x * ox + n2y * oy + n2z * oz) + (C3 * ws + JO2) * wt
-        dx += JO2 * (gt2x * wg - n2x * wt)
-        dy += JO2 * (gt2y * wg - n2y * wt)
-        dz += JO2 * (gt2z * wg - n2z * wt)
+            gs1x, gs1y, gs1z, a1x, a1y, a1z, e1x, e1y, e1z, fu1, Ep1, fp1,
+            d1x, d1y, d1z, JO1, Pa1x, Pa1y, Pa1z, inv1,
+        ) = gimbal_terms(g1, gd1, O1, wx, wy, wz, ox, oy, oz, axes1, kc)  # fmt: skip
+        (
+            gs2x, gs2y, gs2z, a2x, a2y, a2z, e2x, e2y, e2z, fu2, Ep2, fp2,
+            d2x, d2y, d2z, JO2, Pa2x, Pa2y, Pa2z, inv2,
+        ) = gimbal_terms(g2, gd2, O2, wx, wy, wz, ox, oy, oz, axes2, kc)  # fmt: skip
+        dx = d1x + d2x
+        dy = d1y + d2y
+        dz = d1z + d2z
         tx = Mx - dx
         ty = My - dy
         tz = Mz - dz
 
         # Measures, eq. (4)-(8).
-        m_rank, sqN_JWs, Omin, kO, gate2 = self._meas
-        P11, P12, P13, P22, P23, P33 = self._Pm
+        m_rank, kO, gate2, P11, P12, P13, P22, P23, P33 = self._meas
         tmx = P11 * tx + P12 * ty + P13 * tz
         tmy = P12 * tx + P22 * ty + P23 * tz
         tmz = P13 * tx + P23 * ty + P33 * tz
         tau2 = tmx * tx + tmy * ty + tmz * tz
-        aO = abs(O1)
-        inv1 = 1.0 / (sqN_JWs * (aO if aO > Omin else Omin))
-        aO = abs(O2)
-        inv2 = 1.0 / (sqN_JWs * (aO if aO > Omin else Omin))
-        p1x = (P11 * a1x + P12 * a1y + P13 * a1z) * inv1
-        p1y = (P12 * a1x + P22 * a1y + P23 * a1z) * inv1
-        p1z = (P13 * a1x + P23 * a1y + P33 * a1z) * inv1
-        p2x = (P11 * a2x + P12 * a2y + P13 * a2z) * inv2
-        p2y = (P12 * a2x + P22 * a2y + P23 * a2z) * inv2
-        p2z = (P13 * a2x + P23 * a2y + P33 * a2z) * inv2
+        p1x = Pa1x * inv1
+        p1y = Pa1y * inv1
+        p1z = Pa1z * inv1
+        p2x = Pa2x * inv2
+        p2y = Pa2y * inv2
+        p2z = Pa2z * inv2
         G11 = p1x * p1x + p1y * p1y + p1z * p1z
         G12 = p1x * p2x + p1y * p2y + p1z * p2z
         G22 = p2x * p2x + p2y * p2y + p2z * p2z
@@ -592,15 +409,13 @@ class AllocationLaw:
         cz = p1x * p2y - p1y * p2x
         det = cx * cx + cy * cy + cz * cz
         hd = 0.5 * (G11 - G22)
-        lmax = 0.5 * (G11 + G22) + math.sqrt(hd * hd + G12 * G12)
+        lmax = 0.5 * (G11 + G22) + sqrt(hd * hd + G12 * G12)
         if m_rank >= 2:
-            dSR = math.sqrt(det)
+            dSR = sqrt(det)
             dSDA = det / lmax if lmax > 0.0 else 0.0
-            lsel = dSDA
         else:
-            dSR = math.sqrt(lmax)
+            dSR = sqrt(lmax)
             dSDA = lmax
-            lsel = lmax
         gated = tau2 < gate2
         if gated:
             dO = 0.0
@@ -612,7 +427,7 @@ class AllocationLaw:
             if dO > 1.0:
                 dO = 1.0
             # p: h_i·Pτ ≥ 0 within P_TIE_RTOL·‖h_i‖·‖Pτ‖ (measures.P_TIE_RTOL, same rule).
-            tol = _P_TIE_RTOL * math.sqrt(tau2)
+            tol = _P_TIE_RTOL * sqrt(tau2)
             pb = (
                 1.0
                 if JO1 * (gs1x * tmx + gs1y * tmy + gs1z * tmz) >= -tol * abs(JO1)
@@ -625,24 +440,17 @@ class AllocationLaw:
         else:
             dsat = 1.0
             duns = dO
-        ksat1, ksat2, floor, kud, kug, kut = self._dsr
+        ksat1, ksat2, floor, kud, kug, kut, al1, al2 = self._dsr
         wsi = dsat**ksat2 / ksat1
         if wsi < floor:
             wsi = floor
-        wuns = math.exp(-(kud * duns + kug * (gd1 * gd1 + gd2 * gd2)))
-        tn = kut * math.sqrt(tau2)
-        al1, al2 = self._alpha
+        wuns = exp(-(kud * duns + kug * (gd1 * gd1 + gd2 * gd2)))
+        tn = kut * sqrt(tau2)
         gu1 = al1 * tn
         gu2 = al2 * tn
 
-        # Cost, eq. (11)-(17): H = EᵀWE, g = EᵀWf.
+        # Cost, eq. (11)-(17): H = EᵀWE, g = EᵀWf; then the law's system.
         (W11, W12, W13, W22, W23, W33), eps0 = self._W_M(t, duns)
-        e1x = a1x + kJ * n1x
-        e1y = a1y + kJ * n1y
-        e1z = a1z + kJ * n1z
-        e2x = a2x + kJ * n2x
-        e2y = a2y + kJ * n2y
-        e2z = a2z + kJ * n2z
         fMx = tx + kJ * (n1x * gd1 + n2x * gd2)
         fMy = ty + kJ * (n1y * gd1 + n2y * gd2)
         fMz = tz + kJ * (n1z * gd1 + n2z * gd2)
@@ -652,83 +460,39 @@ class AllocationLaw:
         We2x = W11 * e2x + W12 * e2y + W13 * e2z
         We2y = W12 * e2x + W22 * e2y + W23 * e2z
         We2z = W13 * e2x + W23 * e2y + W33 * e2z
-        Ep1 = 2.0 * kJ * gd1 - fu1
-        Ep2 = 2.0 * kJ * gd2 - fu2
-        fp1 = kJ * gd1 * gd1
-        fp2 = kJ * gd2 * gd2
-        Du = wu * kJ * kJ
         H11 = e1x * We1x + e1y * We1y + e1z * We1z + Du + wp * Ep1 * Ep1
         H12 = e2x * We1x + e2y * We1y + e2z * We1z
         H22 = e2x * We2x + e2y * We2y + e2z * We2z + Du + wp * Ep2 * Ep2
-        G1 = We1x * fMx + We1y * fMy + We1z * fMz + wu * kJ * fu1 + wp * Ep1 * fp1
-        G2 = We2x * fMx + We2y * fMy + We2z * fMz + wu * kJ * fu2 + wp * Ep2 * fp2
-
-        kind = self._kind
-        lam = 0.0
-        if kind == _DSR:
-            b = 1.0 + wsi * wuns
-            M11 = wsi * H11 + b
-            M12 = wsi * H12
-            M22 = wsi * H22 + b
-            q1 = wsi * (G1 + wuns * gu1)
-            q2 = wsi * (G2 + wuns * gu2)
-        elif kind == _SR:
-            lam0, mu = self._damp
-            lam = (
-                lam0 * 0.5 * (1.0 / (inv1 * inv1) + 1.0 / (inv2 * inv2)) * math.exp(-mu * dSR * dSR)
-            )
-            M11 = H11 + lam
-            M12 = H12
-            M22 = H22 + lam
-            q1 = G1
-            q2 = G2
-        elif kind == _SDA:
-            lam0, mu = self._damp
-            lam = lam0 * 0.5 * (1.0 / (inv1 * inv1) + 1.0 / (inv2 * inv2)) * math.exp(-mu * dSDA)
-            # v·vᵀ for the Gram's eigenvector of the selected eigenvalue; both directions when
-            # the two eigenvalues tie (reference_impl.sda_damping_directions, same rule).
-            lmin = det / lmax if lmax > 0.0 else 0.0
-            if lmax - lmin <= _SDA_TIE_RTOL * lmax + _SDA_TIE_ATOL:
-                v11, v12, v22 = 1.0, 0.0, 1.0
-            else:
-                va, vb = G12, lsel - G11
-                vc, vd = lsel - G22, G12
-                if va * va + vb * vb < vc * vc + vd * vd:
-                    va, vb = vc, vd
-                nv = va * va + vb * vb
-                v11 = va * va / nv
-                v12 = va * vb / nv
-                v22 = vb * vb / nv
-            M11 = H11 + lam * v11
-            M12 = H12 + lam * v12
-            M22 = H22 + lam * v22
-            q1 = G1
-            q2 = G2
-        else:
-            M11 = H11
-            M12 = H12
-            M22 = H22
-            q1 = G1
-            q2 = G2
+        G1 = We1x * fMx + We1y * fMy + We1z * fMz + wukJ * fu1 + wp * Ep1 * fp1
+        G2 = We2x * fMx + We2y * fMy + We2z * fMz + wukJ * fu2 + wp * Ep2 * fp2
+        M11, M12, M22, q1, q2, lam = self._system2(
+            H11,
+            H12,
+            H22,
+            G1,
+            G2,
+            (wsi, wuns, gu1, gu2, inv1, inv2, dSR, dSDA, G11, G12, G22, det, lmax),
+        )
         dM = M11 * M22 - M12 * M12
         xu1 = (M22 * q1 - M12 * q2) / dM
         xu2 = (M11 * q2 - M12 * q1) / dM
 
         enforce, u_max, p_max, c_h, use_true, use_lin, tol = self._lim
         if enforce:
-            lo1, hi1, ul1, uh1, dr1 = _interval(
+            lo1, hi1, ul1, uh1, dr1 = gimbal_interval(
                 gd1, fu1, Ep1, fp1, kJ, u_max, p_max, c_h, use_true, use_lin
             )
-            lo2, hi2, ul2, uh2, dr2 = _interval(
+            lo2, hi2, ul2, uh2, dr2 = gimbal_interval(
                 gd2, fu2, Ep2, fp2, kJ, u_max, p_max, c_h, use_true, use_lin
             )
-            x1, x2, kkt = _box_qp2(M11, M12, M22, q1, q2, xu1, xu2, lo1, hi1, lo2, hi2, tol)
-            act1 = _active(x1, lo1, hi1) if x1 != xu1 else 0.0
-            act2 = _active(x2, lo2, hi2) if x2 != xu2 else 0.0
+            x1, x2, kkt = box_qp2(M11, M12, M22, q1, q2, xu1, xu2, lo1, hi1, lo2, hi2, tol)
+            # ``active``: the bound that holds x away from x_free, if any.
+            act1 = 0.0 if x1 == xu1 else (1.0 if x1 == hi1 else (-1.0 if x1 == lo1 else 0.0))
+            act2 = 0.0 if x2 == xu2 else (1.0 if x2 == hi2 else (-1.0 if x2 == lo2 else 0.0))
             dropped = dr1 or dr2
         else:
-            lo1 = lo2 = ul1 = ul2 = -_INF
-            hi1 = hi2 = uh1 = uh2 = _INF
+            lo1 = lo2 = ul1 = ul2 = -inf
+            hi1 = hi2 = uh1 = uh2 = inf
             x1, x2, kkt = xu1, xu2, True
             act1 = act2 = 0.0
             dropped = False
@@ -741,64 +505,40 @@ class AllocationLaw:
         u2 = kJ * x2 - fu2
         u1 = ul1 if u1 < ul1 else (uh1 if u1 > uh1 else u1)
         u2 = ul2 if u2 < ul2 else (uh2 if u2 > uh2 else u2)
+        # The fields of records._FIELDS, in order.
         out._pack(
-            x1,
-            x2,
-            gdd1,
-            gdd2,
-            u1,
-            u2,
-            gd1 * u1,
-            gd2 * u2,
+            x1, x2, gdd1, gdd2, u1, u2, gd1 * u1, gd2 * u2,
             a1x * x1 + a2x * x2 + JTg * (n1x * gdd1 + n2x * gdd2) + dx,
             a1y * x1 + a2y * x2 + JTg * (n1y * gdd1 + n2y * gdd2) + dy,
             a1z * x1 + a2z * x2 + JTg * (n1z * gdd1 + n2z * gdd2) + dz,
-            tx,
-            ty,
-            tz,
-            dx,
-            dy,
-            dz,
-            JO1 * gs1x + JO2 * gs2x,
-            JO1 * gs1y + JO2 * gs2y,
-            JO1 * gs1z + JO2 * gs2z,
-            dSR,
-            dSDA,
-            dO,
-            dsat,
-            duns,
-            pb,
-            wsi,
-            wuns,
-            eps0,
-            lam,
+            tx, ty, tz, dx, dy, dz,
+            JO1 * gs1x + JO2 * gs2x, JO1 * gs1y + JO2 * gs2y, JO1 * gs1z + JO2 * gs2z,
+            dSR, dSDA, dO, dsat, duns, pb, wsi, wuns, eps0, lam,
             1.0 if gated else 0.0,
             1.0 if (act1 != 0.0 or act2 != 0.0) else 0.0,
             1.0 if kkt else 0.0,
             1.0 if dropped else 0.0,
-            gu1,
-            gu2,
-            xu1,
-            xu2,
-            lo1,
-            lo2,
-            hi1,
-            hi2,
-            act1,
-            act2,
-            Ep1 * x1 - fp1,
-            Ep2 * x2 - fp2,
-        )
+            gu1, gu2, xu1, xu2, lo1, lo2, hi1, hi2, act1, act2, Ep1 * x1 - fp1, Ep2 * x2 - fp2,
+        )  # fmt: skip
 
 
 class SwLaw(AllocationLaw):
     """Static-weight law, eq. (9)-(19): the weighted pseudo-inverse of eq. (18) with limits."""
 
     name = "sw"
-    _kind = _SW
+
+    def _system1(self, H11: float, G1: float, m: Terms1) -> System1:
+        """Return H and g as they are, eq. (18)."""
+        return H11, G1, 0.0
+
+    def _system2(
+        self, H11: float, H12: float, H22: float, G1: float, G2: float, m: Terms2
+    ) -> System2:
+        """Return H and g as they are, eq. (18)."""
+        return H11, H12, H22, G1, G2, 0.0
 
 
-class SwWieLaw(AllocationLaw):
+class SwWieLaw(SwLaw):
     """SW with Wie's perturbed moment weight, eq. (20); needs N ≥ 2 (Sec. V.B).
 
     W_M(t) = w_M·S(ε)⁻¹, S with unit diagonal and off-diagonal ε_i = ε₀·sin(ω_ε·t + φ_i),
@@ -810,7 +550,6 @@ class SwWieLaw(AllocationLaw):
     """
 
     name = "sw-wie"
-    _kind = _WIE
 
     def __init__(self, params: ControlParams, geometry: CmgGeometry) -> None:
         if params.N < 2:
@@ -827,11 +566,11 @@ class SwWieLaw(AllocationLaw):
     def _W_M(self, t: float, delta_uns: float) -> tuple[tuple[float, ...], float]:
         """Return P·w_M·S(ε)⁻¹·P (6 unique entries) and ε₀, eq. (20), by the adjugate of S."""
         w_M, eps_max, k_d, w_eps, ph1, ph2, ph3 = self._wie
-        eps0 = eps_max * math.exp(-k_d * delta_uns)
+        eps0 = eps_max * exp(-k_d * delta_uns)
         wt = w_eps * t
-        e1 = eps0 * math.sin(wt + ph1)
-        e2 = eps0 * math.sin(wt + ph2)
-        e3 = eps0 * math.sin(wt + ph3)
+        e1 = eps0 * sin(wt + ph1)
+        e2 = eps0 * sin(wt + ph2)
+        e3 = eps0 * sin(wt + ph3)
         f = w_M / (1.0 + 2.0 * e1 * e2 * e3 - e1 * e1 - e2 * e2 - e3 * e3)
         S11 = (1.0 - e1 * e1) * f
         S22 = (1.0 - e2 * e2) * f
@@ -871,21 +610,100 @@ class DsrLaw(AllocationLaw):
     """
 
     name = "dsr"
-    _kind = _DSR
+
+    def _system1(self, H11: float, G1: float, m: Terms1) -> System1:
+        """Return w_sat^#·(H + w_uns) + 1 and w_sat^#·(g + w_uns·γ̇_uns), eq. (26)-(27)."""
+        wsi, wuns, gu1, _, _, _ = m
+        return wsi * (H11 + wuns) + 1.0, wsi * (G1 + wuns * gu1), 0.0
+
+    def _system2(
+        self, H11: float, H12: float, H22: float, G1: float, G2: float, m: Terms2
+    ) -> System2:
+        """Return w_sat^#·(H + w_uns·I) + I and w_sat^#·(g + w_uns·γ̇_uns), eq. (26)-(27)."""
+        wsi, wuns, gu1, gu2, _, _, _, _, _, _, _, _, _ = m
+        b = 1.0 + wsi * wuns
+        return (
+            wsi * H11 + b,
+            wsi * H12,
+            wsi * H22 + b,
+            wsi * (G1 + wuns * gu1),
+            wsi * (G2 + wuns * gu2),
+            0.0,
+        )
 
 
 class SrLaw(AllocationLaw):
-    """Baseline: Bedrossian's singularity-robust inverse, as damping λ·I on the SW cost."""
+    """Baseline: Bedrossian's singularity-robust inverse, as damping λ·I on the SW cost.
+
+    λ = w_M·λ₀·mean_i(ν_i⁻²)·exp(−μ·δ_SR²), ν_i the normalisation of eq. (4)-(6)
+    (``sr_lambda0``, ``sr_mu``).
+    """
 
     name = "sr"
-    _kind = _SR
+
+    def __init__(self, params: ControlParams, geometry: CmgGeometry) -> None:
+        super().__init__(params, geometry)
+        self._damp = (params.w_M * params.sr_lambda0, params.sr_mu)
+
+    def _system1(self, H11: float, G1: float, m: Terms1) -> System1:
+        """Return H + λ and g."""
+        lam0, mu = self._damp
+        _, _, _, inv1, dSR, _ = m
+        lam = lam0 / (inv1 * inv1) * exp(-mu * (dSR * dSR))
+        return H11 + lam, G1, lam
+
+    def _system2(
+        self, H11: float, H12: float, H22: float, G1: float, G2: float, m: Terms2
+    ) -> System2:
+        """Return H + λ·I and g."""
+        lam0, mu = self._damp
+        _, _, _, _, inv1, inv2, dSR, _, _, _, _, _, _ = m
+        lam = lam0 * 0.5 * (1.0 / (inv1 * inv1) + 1.0 / (inv2 * inv2)) * exp(-mu * dSR * dSR)
+        return H11 + lam, H12, H22 + lam, G1, G2, lam
 
 
 class SdaLaw(AllocationLaw):
-    """Baseline: Ford & Hall's singular direction avoidance, as damping λ·v·vᵀ on the SW cost."""
+    """Baseline: Ford & Hall's singular direction avoidance, as damping λ·v·vᵀ on the SW cost.
+
+    λ = w_M·λ₀·mean_i(ν_i⁻²)·exp(−μ·δ_SDA) (``sda_lambda0``, ``sda_mu``); v·vᵀ projects on the
+    Gram's eigenvector of δ_SDA, on both when the eigenvalues tie
+    (:func:`rig.control.reference_impl.sda_damping_directions`, same rule).
+    """
 
     name = "sda"
-    _kind = _SDA
+
+    def __init__(self, params: ControlParams, geometry: CmgGeometry) -> None:
+        super().__init__(params, geometry)
+        self._damp = (params.w_M * params.sda_lambda0, params.sda_mu)
+
+    def _system1(self, H11: float, G1: float, m: Terms1) -> System1:
+        """Return H + λ and g (for N = 1, v·vᵀ = 1)."""
+        lam0, mu = self._damp
+        _, _, _, inv1, _, dSDA = m
+        lam = lam0 / (inv1 * inv1) * exp(-mu * dSDA)
+        return H11 + lam, G1, lam
+
+    def _system2(
+        self, H11: float, H12: float, H22: float, G1: float, G2: float, m: Terms2
+    ) -> System2:
+        """Return H + λ·v·vᵀ and g."""
+        lam0, mu = self._damp
+        _, _, _, _, inv1, inv2, _, dSDA, G11, G12, G22, det, lmax = m
+        lam = lam0 * 0.5 * (1.0 / (inv1 * inv1) + 1.0 / (inv2 * inv2)) * exp(-mu * dSDA)
+        lmin = det / lmax if lmax > 0.0 else 0.0
+        if lmax - lmin <= _SDA_TIE_RTOL * lmax + _SDA_TIE_ATOL:
+            v11, v12, v22 = 1.0, 0.0, 1.0
+        else:
+            # The eigenvector of δ_SDA from the larger row of Gram − δ_SDA·I.
+            va, vb = G12, dSDA - G11
+            vc, vd = dSDA - G22, G12
+            if va * va + vb * vb < vc * vc + vd * vd:
+                va, vb = vc, vd
+            nv = va * va + vb * vb
+            v11 = va * va / nv
+            v12 = va * vb / nv
+            v22 = vb * vb / nv
+        return H11 + lam * v11, H12 + lam * v12, H22 + lam * v22, G1, G2, lam
 
 
 _REGISTRY: dict[str, type[AllocationLaw]] = {
