@@ -1,4 +1,4 @@
-"""Time one allocation step: the fast laws against the straightforward numpy formulation.
+"""Time one allocation step: the fast laws against the numpy formulation and, if asked, old code.
 
 For SW and DSR, N = 1 (the rig: Table I 'exp', ω = 0) and N = 2 (the backpack: Table I 'sim', a
 falling body with ω ≠ 0), limits on, this times ``law.step`` (``rig.control.laws``) and
@@ -6,30 +6,53 @@ falling body with ω ≠ 0), limits on, this times ``law.step`` (``rig.control.l
 writes them and eq. (19) over the 3^N active sets) on the same random states, checks that both
 give the same result, and prints both medians and their ratio.
 
-Run: ``python benchmarks/bench_allocation.py [--states 200] [--repeat 7]``. The figures depend on
-the machine and its load; nothing here is asserted by the tests.
+``--baseline PATH`` also times the step of another checkout of the project (PATH is its root, e.g.
+made with ``git worktree add /tmp/old <rev>``) side by side: a worker process runs this same script
+with ``PYTHONPATH=PATH`` and times the same states, in rounds interleaved with this process's
+(A B B A …, so that the host's load drifts equally on both). It prints the old median, the ratio
+new/old of the medians and the worst and best ratio of the per-round medians, and counts the
+states on which old and new results differ in any bit.
+
+Run: ``python benchmarks/bench_allocation.py [--states 200] [--repeat 5] [--baseline PATH]``. The
+figures depend on the machine and its load; nothing here is asserted by the tests.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import os
 import statistics
+import subprocess
+import sys
 import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 
+import rig
 from rig.control import (
     TABLE_I_EXP,
     TABLE_I_SIM,
     AllocationLaw,
     CmgState,
-    ControlParams,
     backpack_geometry,
     make_law,
     rig_geometry,
 )
-from rig.control.geometry import CmgGeometry
 from rig.control.reference_impl import reference_step
+
+#: (law, N, params, geometry, peak |M_ref| in N·m, body rate ω ≠ 0) of every case.
+CASES = [
+    ("sw", 1, TABLE_I_EXP, rig_geometry(), 10.0, False),
+    ("dsr", 1, TABLE_I_EXP, rig_geometry(), 10.0, False),
+    ("sw", 2, TABLE_I_SIM, backpack_geometry(), 100.0, True),
+    ("dsr", 2, TABLE_I_SIM, backpack_geometry(), 100.0, True),
+]
+#: Calls per state and timing sample.
+CALLS = 50
 
 
 def random_states(
@@ -53,29 +76,87 @@ def random_states(
     return out
 
 
-def time_per_call(fn, calls: int) -> float:
+def time_per_call(fn: Callable[[], object], calls: int) -> float:
     t0 = time.perf_counter_ns()
     for _ in range(calls):
         fn()
     return (time.perf_counter_ns() - t0) / calls / 1000.0
 
 
-def bench(
-    name: str,
-    params: ControlParams,
-    geometry: CmgGeometry,
-    peak_nm: float,
-    body_rate: bool,
-    n_states: int,
-    repeat: int,
-) -> tuple[float, float, float, float]:
-    law = make_law(name, params, geometry)
-    states = random_states(law, n_states, peak_nm, body_rate, seed=7)
+class Case:
+    """One law and N: its states, and a timing round of its step over them [µs per call]."""
+
+    def __init__(self, index: int, n_states: int) -> None:
+        name, _, params, geometry, peak, body_rate = CASES[index]
+        self.law = make_law(name, params, geometry)
+        self.states = random_states(self.law, n_states, peak, body_rate, seed=7)
+
+    def results(self) -> list[list[float]]:
+        return [self.law.step(st, M).values.tolist() for st, M in self.states]
+
+    def round(self) -> list[float]:
+        step = self.law.step
+        return [time_per_call(lambda st=st, M=M: step(st, M), CALLS) for st, M in self.states]
+
+
+class Baseline:
+    """This script in a worker process that imports ``rig`` from another checkout."""
+
+    def __init__(self, root: Path) -> None:
+        env = dict(os.environ)
+        env["PYTHONPATH"] = os.pathsep.join(
+            p for p in (str(root), os.environ.get("PYTHONPATH", "")) if p
+        )
+        self.proc = subprocess.Popen(
+            [sys.executable, __file__, "--worker", str(root)],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            env=env,
+            text=True,
+        )
+        self.rig_file = self.ask({"cmd": "hello"})
+
+    def ask(self, cmd: dict[str, object]) -> Any:
+        stdin, stdout = self.proc.stdin, self.proc.stdout
+        if stdin is None or stdout is None:
+            raise SystemExit("baseline worker has no pipes")
+        stdin.write(json.dumps(cmd) + "\n")
+        stdin.flush()
+        line = stdout.readline()
+        if not line:
+            raise SystemExit(f"baseline worker exited (code {self.proc.wait()})")
+        return json.loads(line)["ok"]
+
+    def close(self) -> None:
+        if self.proc.stdin is not None:
+            self.proc.stdin.close()
+        self.proc.wait()
+
+
+def worker(root: Path) -> None:
+    """Serve timing rounds of the baseline's step on stdin/stdout, one JSON line each."""
+    if not Path(rig.__file__).resolve().is_relative_to(root.resolve()):
+        raise SystemExit(f"baseline worker: imported rig from {rig.__file__}, not from {root}")
+    cases: dict[int, Case] = {}
+    for line in sys.stdin:
+        cmd = json.loads(line)
+        if cmd["cmd"] == "hello":
+            reply: Any = rig.__file__
+        else:
+            case = cases.setdefault(cmd["case"], Case(cmd["case"], cmd["states"]))
+            reply = case.results() if cmd["cmd"] == "results" else case.round()
+        print(json.dumps({"ok": reply}), flush=True)
+
+
+def bench(index: int, n_states: int, repeat: int, old: Baseline | None) -> dict[str, float]:
+    name, _, params, geometry, _, _ = CASES[index]
+    case = Case(index, n_states)
+    law = case.law
     ref_out = law.new_result()
     # Agreement on every state, every field.
     worst = 0.0
     clipped = 0
-    for st, M in states:
+    for st, M in case.states:
         fast = law.step(st, M).values.copy()
         reference_step(name, params, geometry, st, M, ref_out)
         finite = np.isfinite(ref_out.values)
@@ -84,46 +165,84 @@ def bench(
         )
         worst = max(worst, float(err.max()))
         clipped += law.result.clipped
-    fast_samples: list[float] = []
+    out = {"worst": worst, "clipped": clipped / n_states}
+    if old is not None:
+        old_values = old.ask({"cmd": "results", "case": index, "states": n_states})
+        new_values = case.results()
+        out["differ"] = sum(
+            np.array(a).tobytes() != np.array(b).tobytes()
+            for a, b in zip(new_values, old_values, strict=True)
+        )
+    new_rounds: list[list[float]] = []
+    old_rounds: list[list[float]] = []
     ref_samples: list[float] = []
-    for _ in range(repeat):
-        for st, M in states:
-            fast_samples.append(time_per_call(lambda st=st, M=M: law.step(st, M), 50))
-        for st, M in states[: max(1, n_states // 10)]:
+    for r in range(repeat):
+        # A B B A ...: either side goes first equally often.
+        sides = ("new", "old") if r % 2 == 0 else ("old", "new")
+        for side in sides:
+            if side == "new":
+                new_rounds.append(case.round())
+            elif old is not None:
+                old_rounds.append(old.ask({"cmd": "round", "case": index, "states": n_states}))
+        for st, M in case.states[: max(1, n_states // 10)]:
             ref_samples.append(
                 time_per_call(
                     lambda st=st, M=M: reference_step(name, params, geometry, st, M, ref_out), 2
                 )
             )
-    return (
-        statistics.median(fast_samples),
-        statistics.median(ref_samples),
-        worst,
-        clipped / n_states,
-    )
+    out["new"] = statistics.median(s for rnd in new_rounds for s in rnd)
+    out["ref"] = statistics.median(ref_samples)
+    if old_rounds:
+        out["old"] = statistics.median(s for rnd in old_rounds for s in rnd)
+        per_round = [
+            statistics.median(a) / statistics.median(b)
+            for a, b in zip(new_rounds, old_rounds, strict=True)
+        ]
+        out["ratio_lo"], out["ratio_hi"] = min(per_round), max(per_round)
+    return out
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--states", type=int, default=200, help="random states per case")
     ap.add_argument("--repeat", type=int, default=5, help="passes over the states")
+    ap.add_argument("--baseline", type=Path, metavar="PATH",
+                    help="root of another checkout whose step to time side by side")  # fmt: skip
+    ap.add_argument("--worker", type=Path, help=argparse.SUPPRESS)
     args = ap.parse_args()
-    cases = [
-        ("sw", 1, TABLE_I_EXP, rig_geometry(), 10.0, False),
-        ("dsr", 1, TABLE_I_EXP, rig_geometry(), 10.0, False),
-        ("sw", 2, TABLE_I_SIM, backpack_geometry(), 100.0, True),
-        ("dsr", 2, TABLE_I_SIM, backpack_geometry(), 100.0, True),
-    ]
-    print(f"{'law':<5} {'N':>2} {'fast µs':>9} {'reference µs':>13} {'ratio':>7} "
-          f"{'clipped':>8} {'max rel diff':>13}")  # fmt: skip
-    for name, n, params, geometry, peak, body_rate in cases:
-        fast, ref, worst, clipped = bench(
-            name, params, geometry, peak, body_rate, args.states, args.repeat
-        )
-        print(f"{name:<5} {n:>2} {fast:>9.2f} {ref:>13.1f} {ref / fast:>6.0f}x "
-              f"{clipped:>7.0%} {worst:>13.1e}")  # fmt: skip
-    print("(median per step over all states; limits on; 'clipped': share of states with an "
-          "active limit)")  # fmt: skip
+    if args.worker is not None:
+        worker(args.worker)
+        return
+    old = Baseline(args.baseline) if args.baseline is not None else None
+    print(f"new: {rig.__file__}")
+    if old is not None:
+        print(f"old: {old.rig_file}")
+        print(f"{'law':<5} {'N':>2} {'new µs':>8} {'old µs':>8} {'new/old':>8} "
+              f"{'per round':>13} {'differ':>6} {'reference µs':>13} {'ref/new':>8} "
+              f"{'clipped':>8} {'max rel diff':>13}")  # fmt: skip
+    else:
+        print(f"{'law':<5} {'N':>2} {'fast µs':>9} {'reference µs':>13} {'ratio':>7} "
+              f"{'clipped':>8} {'max rel diff':>13}")  # fmt: skip
+    try:
+        for index, (name, n, *_) in enumerate(CASES):
+            r = bench(index, args.states, args.repeat, old)
+            if old is not None:
+                print(f"{name:<5} {n:>2} {r['new']:>8.2f} {r['old']:>8.2f} "
+                      f"{r['new'] / r['old']:>8.3f} {r['ratio_lo']:>6.3f}-{r['ratio_hi']:<6.3f} "
+                      f"{r['differ']:>6.0f} {r['ref']:>13.1f} {r['ref'] / r['new']:>7.0f}x "
+                      f"{r['clipped']:>7.0%} {r['worst']:>13.1e}")  # fmt: skip
+            else:
+                print(f"{name:<5} {n:>2} {r['new']:>9.2f} {r['ref']:>13.1f} "
+                      f"{r['ref'] / r['new']:>6.0f}x {r['clipped']:>7.0%} "
+                      f"{r['worst']:>13.1e}")  # fmt: skip
+    finally:
+        if old is not None:
+            old.close()
+    print("(median per step over all states and rounds; limits on; 'clipped': share of states "
+          "with an active limit)")  # fmt: skip
+    if old is not None:
+        print("('per round': lowest and highest new/old of the per-round medians; 'differ': "
+              "states whose results differ from the old code's in any bit)")  # fmt: skip
 
 
 if __name__ == "__main__":
