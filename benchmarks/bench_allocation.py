@@ -10,8 +10,9 @@ give the same result, and prints both medians and their ratio.
 made with ``git worktree add /tmp/old <rev>``) side by side: a worker process runs this same script
 with ``PYTHONPATH=PATH`` and times the same states, in rounds interleaved with this process's
 (A B B A …, so that the host's load drifts equally on both). It prints the old median, the ratio
-new/old of the medians and the worst and best ratio of the per-round medians, and counts the
-states on which old and new results differ in any bit.
+new/old of the medians, the median, lowest and highest new/old of the per-round medians (that
+median is the figure to trust on a loaded machine), and counts the states on which old and new
+results differ in any bit.
 
 Run: ``python benchmarks/bench_allocation.py [--states 200] [--repeat 5] [--baseline PATH]``. The
 figures depend on the machine and its load; nothing here is asserted by the tests.
@@ -199,6 +200,7 @@ def bench(index: int, n_states: int, repeat: int, old: Baseline | None) -> dict[
             for a, b in zip(new_rounds, old_rounds, strict=True)
         ]
         out["ratio_lo"], out["ratio_hi"] = min(per_round), max(per_round)
+        out["ratio_med"] = statistics.median(per_round)
     return out
 
 
@@ -218,7 +220,8 @@ def main() -> None:
     if old is not None:
         print(f"old: {old.rig_file}")
         print(f"{'law':<5} {'N':>2} {'new µs':>8} {'old µs':>8} {'new/old':>8} "
-              f"{'per round':>13} {'differ':>6} {'reference µs':>13} {'ref/new':>8} "
+              f"{'per round: median [min-max]':>28} {'differ':>6} {'reference µs':>13} "
+              f"{'ref/new':>8} "
               f"{'clipped':>8} {'max rel diff':>13}")  # fmt: skip
     else:
         print(f"{'law':<5} {'N':>2} {'fast µs':>9} {'reference µs':>13} {'ratio':>7} "
@@ -228,7 +231,8 @@ def main() -> None:
             r = bench(index, args.states, args.repeat, old)
             if old is not None:
                 print(f"{name:<5} {n:>2} {r['new']:>8.2f} {r['old']:>8.2f} "
-                      f"{r['new'] / r['old']:>8.3f} {r['ratio_lo']:>6.3f}-{r['ratio_hi']:<6.3f} "
+                      f"{r['new'] / r['old']:>8.3f} {r['ratio_med']:>9.3f} "
+                      f"[{r['ratio_lo']:.3f}-{r['ratio_hi']:.3f}] "
                       f"{r['differ']:>6.0f} {r['ref']:>13.1f} {r['ref'] / r['new']:>7.0f}x "
                       f"{r['clipped']:>7.0%} {r['worst']:>13.1e}")  # fmt: skip
             else:
@@ -241,8 +245,9 @@ def main() -> None:
     print("(median per step over all states and rounds; limits on; 'clipped': share of states "
           "with an active limit)")  # fmt: skip
     if old is not None:
-        print("('per round': lowest and highest new/old of the per-round medians; 'differ': "
-              "states whose results differ from the old code's in any bit)")  # fmt: skip
+        print("('per round': new/old of each round's medians, robust to a burst of host load "
+              "in one round; 'differ': states whose results differ from the old code's in any "
+              "bit)")  # fmt: skip
 
 
 if __name__ == "__main__":
