@@ -59,7 +59,7 @@ def run(seconds: float, substeps: int | None, free: bool,
         rig = MockRig(params, seed=1, clock=None, serial_threads=False).start()
 
         clock.add_hook(rig.step_to)  # as the backend's lockstep hook
-    bus = rig.open_can_bus()  # python-can's virtual interface (rig.mock.odrive_sim.DriverBus)
+    bus = rig.open_can_bus()  # python-can's virtual interface (rig.mock.virtual_can.DriverBus)
     odrive = OdriveCan(bus, 0, time_fn=clock.now)
     vesc = VescUart(rig.open_port("vesc", baudrate=115200, timeout=0), pole_pairs=7,
                     time_fn=clock.now)

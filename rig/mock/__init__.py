@@ -2,6 +2,7 @@
 
 * :mod:`rig.mock.plant` — the plant ``(t, x, u, params)`` and its RK4 integrator.
 * :mod:`rig.mock.odrive_sim` — an ODrive on python-can's ``virtual`` bus (CAN Simple).
+* :mod:`rig.mock.virtual_can` — the simulator's and the drivers' ends of that bus.
 * :mod:`rig.mock.vesc_sim` — a VESC on a pty or a socket pair (VESC UART).
 * :mod:`rig.mock.amt21_sim` — AMT21 encoders on a pty or a socket pair (RS-485).
 * :mod:`rig.mock.serial_sim` — the serial links and the drivers' counting ports.

@@ -3,12 +3,12 @@
 Every frame is encoded and decoded with the codec of :mod:`drivers.odrive_can`, so the simulator
 and the driver agree by construction, and both are checked against ODrive's DBC in the tests.
 
-**Synchronous delivery.** :class:`SimBus` is a :class:`can.interfaces.virtual.VirtualBus` whose
-own receive queue, in the channel's list of queues, is replaced by an object whose ``put()`` calls
-the simulator's handler at once, on the sender's thread. A driver's ``send()`` therefore returns
-only after the simulator has handled the frame, and an RTR reply is already in the driver's
-receive queue: no thread, no race, deterministic in lockstep. Cyclic frames are emitted from
-:meth:`OdriveSim.after_advance` (called by the mock rig after the plant stepped to ``t``).
+**Synchronous delivery.** The simulator joins the channel through a
+:class:`~rig.mock.virtual_can.SimBus`, whose incoming frames run the simulator's handler at once,
+on the sender's thread: a driver's ``send()`` returns only after the simulator has handled the
+frame, and an RTR reply is already in the driver's receive queue (no thread, no race,
+deterministic in lockstep). Cyclic frames are emitted from :meth:`OdriveSim.after_advance`
+(called by the mock rig after the plant stepped to ``t``).
 
 What is modelled (firmware 0.6 layout by default, 0.5 selectable, any node id):
 
@@ -38,18 +38,13 @@ bus arbitration and wire time (the virtual bus has none).
 
 from __future__ import annotations
 
-import logging
 import math
-import queue
 import struct
 import threading
-import time
 from collections import deque
-from collections.abc import Callable
 from typing import Any, Literal
 
 import can
-from can.interfaces.virtual import VirtualBus, channels_lock
 from pydantic import BaseModel, ConfigDict, Field
 
 from drivers import odrive_can as oc
@@ -57,8 +52,7 @@ from drivers.errors import ProtocolError
 from rig.mock.faults import FaultEdge, FaultSpec
 from rig.mock.noise import NoiseStream
 from rig.mock.plant import GAMMA_M, GAMMA_M_DOT, TWO_PI, Plant
-
-Handler = Callable[[can.Message], None]
+from rig.mock.virtual_can import SimBus
 
 
 class _Model(BaseModel):
@@ -128,181 +122,6 @@ class OdriveSimParams(_Model):
     hw_version: tuple[int, int, int] = (5, 2, 0)
     fw_version: tuple[int, int, int, int] = (0, 6, 10, 0)
     rates: CyclicRates = CyclicRates()
-
-
-# ---------------------------------------------------------------------------------------------
-# The synchronous virtual bus
-
-
-def _swap_queue(bus: VirtualBus, new: queue.Queue[can.Message]) -> None:
-    """Put ``new`` in place of ``bus``'s receive queue, in the channel's list of queues too."""
-    with channels_lock:
-        for i, q in enumerate(bus.channel):
-            if q is bus.queue:
-                bus.channel[i] = new
-                break
-    bus.queue = new
-
-
-class _DirectQueue(queue.Queue[can.Message]):
-    """Stands in for a bus's receive queue: ``put()`` runs the handler immediately."""
-
-    def __init__(self, handler: Handler) -> None:
-        super().__init__()
-        self._handler = handler
-
-    def put(self, item: can.Message, block: bool = True, timeout: float | None = None) -> None:
-        """Hand the frame to the simulator, on the sender's thread."""
-        del block, timeout
-        self._handler(item)
-
-    def get(self, block: bool = True, timeout: float | None = None) -> can.Message:
-        """Never used: the simulator does not receive through a queue."""
-        raise queue.Empty
-
-
-class SimBus(VirtualBus):
-    """A virtual bus whose incoming frames go straight to ``handler`` (see the module doc).
-
-    Outgoing frames keep their timestamp (the simulator stamps them with rig time) and are
-    copied field by field rather than deep-copied (several times faster).
-
-    Args:
-        channel: The virtual channel (unique per rig).
-        handler: Called with every frame another bus on the channel sends.
-    """
-
-    def __init__(self, channel: str, handler: Handler) -> None:
-        super().__init__(channel=channel, receive_own_messages=False, preserve_timestamps=True)
-        _swap_queue(self, _DirectQueue(handler))
-
-    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
-        del timeout
-        return None, False
-
-    def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        """Deliver ``msg`` to every other bus on the channel.
-
-        The first receiver gets ``msg`` itself (the simulator never reuses a sent message),
-        every further receiver a copy.
-        """
-        self._check_if_open()
-        first = True
-        for q in list(self.channel):
-            if q is self.queue:
-                continue
-            if first:
-                copy = msg
-                first = False
-            else:
-                copy = can.Message(
-                    timestamp=msg.timestamp, arbitration_id=msg.arbitration_id,
-                    is_extended_id=msg.is_extended_id, is_remote_frame=msg.is_remote_frame,
-                    is_error_frame=msg.is_error_frame, dlc=msg.dlc, data=bytes(msg.data),
-                )
-            copy.channel = self.channel_id
-            copy.is_rx = True
-            q.put(copy, block=True, timeout=timeout)
-
-
-class _FrameQueue(queue.Queue[can.Message]):
-    """A receive queue whose ``put`` and ``get_nowait`` skip the condition variables' layers.
-
-    With no bound (the virtual bus's default) they take the queue's lock directly and notify a
-    waiting ``get`` only when there is one (checked under that lock, so no wake-up is lost);
-    about 0.8 against 2 µs for a put and a get here. A bounded queue behaves as
-    :class:`queue.Queue` does. Blocking ``get`` is :class:`queue.Queue`'s own.
-    """
-
-    def put(self, item: can.Message, block: bool = True, timeout: float | None = None) -> None:
-        """As :meth:`queue.Queue.put`."""
-        if self.maxsize > 0:
-            super().put(item, block, timeout)
-            return
-        with self.mutex:
-            self.queue.append(item)
-            self.unfinished_tasks += 1
-            if self.not_empty._waiters:  # type: ignore[attr-defined]
-                self.not_empty.notify()
-
-    def get_nowait(self) -> can.Message:
-        """As :meth:`queue.Queue.get_nowait`."""
-        if self.maxsize > 0:
-            return super().get_nowait()
-        with self.mutex:
-            if not self.queue:
-                raise queue.Empty
-            item: can.Message = self.queue.popleft()
-            return item
-
-
-_BUS_LOG = logging.getLogger("can.bus")  # where BusABC.recv logs each received frame
-
-
-class DriverBus(VirtualBus):
-    """The drivers' end of the mock's virtual channel: python-can's ``virtual`` bus, leaner.
-
-    It behaves as :class:`~can.interfaces.virtual.VirtualBus` (``can.Bus(interface="virtual")``)
-    does, frame for frame: every other bus on the channel gets its own copy of a sent frame,
-    stamped with the time of sending (or the frame's own, with ``preserve_timestamps``), and a
-    receive returns the frames in order, filtered as set. What costs less on the 500 Hz path:
-
-    * the copy is made field by field instead of with ``copy.deepcopy`` (2 against 6-10 µs a
-      frame here);
-    * a receive that must not wait (``timeout=0``, the drivers' poll), with no filters set,
-      takes the next frame straight from the queue (or returns None when it is empty) without
-      the generic receive loop;
-    * the receive queue's put and get skip the condition variables' layers (:class:`_FrameQueue`).
-
-    ``MockRig.open_can_bus()`` opens one.
-    """
-
-    def __init__(self, channel: str, **kwargs: Any) -> None:
-        super().__init__(channel=channel, **kwargs)
-        _swap_queue(self, _FrameQueue(self.queue.maxsize))
-
-    def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        """Deliver a copy of ``msg`` to every other bus on the channel (as VirtualBus does).
-
-        Raises:
-            can.CanOperationError: A receiver's queue was full (a bounded ``rx_queue_size``).
-        """
-        self._check_if_open()
-        timestamp = msg.timestamp if self.preserve_timestamps else time.time()
-        all_sent = True
-        for q in self.channel:
-            if q is self.queue and not self.receive_own_messages:
-                continue
-            copy = can.Message(
-                timestamp=timestamp, arbitration_id=msg.arbitration_id,
-                is_extended_id=msg.is_extended_id, is_remote_frame=msg.is_remote_frame,
-                is_error_frame=msg.is_error_frame, channel=self.channel_id, dlc=msg.dlc,
-                data=bytearray(msg.data), is_fd=msg.is_fd, is_rx=q is not self.queue,
-                bitrate_switch=msg.bitrate_switch,
-                error_state_indicator=msg.error_state_indicator,
-            )
-            try:
-                q.put(copy, block=True, timeout=timeout)
-            except queue.Full:
-                all_sent = False
-        if not all_sent:
-            raise can.CanOperationError("Could not send message to one or more recipients")
-
-    def recv(self, timeout: float | None = None) -> can.Message | None:
-        """As :meth:`can.BusABC.recv`; ``timeout=0`` without filters takes the short way."""
-        if timeout != 0 or self._filters is not None:
-            return super().recv(timeout)
-        self._check_if_open()
-        q = self.queue
-        if not q.queue:  # a frame being put right now is simply read at the next poll
-            return None
-        try:
-            msg = q.get_nowait()
-        except queue.Empty:  # taken by another reader meanwhile
-            return None
-        if _BUS_LOG.isEnabledFor(self.RECV_LOGGING_LEVEL):
-            _BUS_LOG.log(self.RECV_LOGGING_LEVEL, "Received: %s", msg)
-        return msg
 
 
 # ---------------------------------------------------------------------------------------------

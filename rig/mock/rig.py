@@ -47,10 +47,11 @@ from rig.errors import ConfigError, HardwareError
 from rig.mock.amt21_sim import Amt21Sim, Amt21SimParams
 from rig.mock.faults import FaultEdge, FaultSchedule, FaultSpec, parse_faults
 from rig.mock.noise import child_generators
-from rig.mock.odrive_sim import DriverBus, OdriveSim, OdriveSimParams
+from rig.mock.odrive_sim import OdriveSim, OdriveSimParams
 from rig.mock.plant import OMEGA, Plant, PlantParams, Truth
 from rig.mock.serial_sim import CountingSerial, PtySim
 from rig.mock.vesc_sim import VescSim, VescSimParams
+from rig.mock.virtual_can import DriverBus
 
 PortName = Literal["vesc", "encoder"]
 
@@ -288,7 +289,7 @@ class MockRig:
     def open_can_bus(self, **bus_kwargs: Any) -> DriverBus:
         """Open a bus for the drivers on the simulator's virtual CAN channel.
 
-        A :class:`~rig.mock.odrive_sim.DriverBus`: python-can's ``virtual`` interface, whose
+        A :class:`~rig.mock.virtual_can.DriverBus`: python-can's ``virtual`` interface, whose
         frames are copied more cheaply. ``can.Bus(interface="virtual", channel=rig.can_channel)``
         works as well.
 

@@ -22,8 +22,8 @@ import serial
 from can.interfaces.virtual import VirtualBus
 
 from rig.mock import MockRig, MockRigParams
-from rig.mock.odrive_sim import DriverBus
 from rig.mock.serial_sim import CountingSerial, SocketSerial
+from rig.mock.virtual_can import DriverBus
 
 FIELDS = ("arbitration_id", "is_extended_id", "is_remote_frame", "is_error_frame", "dlc",
           "data", "is_fd", "bitrate_switch", "error_state_indicator", "channel", "is_rx")
