@@ -1,12 +1,32 @@
 """The mock's two ends of python-can's ``virtual`` bus: the simulator's and the drivers'.
 
-* :class:`SimBus` (the ODrive simulator's end) is a :class:`can.interfaces.virtual.VirtualBus`
-  whose own receive queue, in the channel's list of queues, is replaced by an object whose
+Both are :class:`can.interfaces.virtual.VirtualBus` subclasses on the mock rig's channel, so a
+plain ``can.Bus(interface="virtual")`` on that channel (a test's, a traffic logger's) sees and
+reaches everything, as on a real bus.
+
+* :class:`SimBus` (the ODrive simulator's end) delivers synchronously: its receive queue's
   ``put()`` calls the simulator's handler at once, on the sender's thread. A driver's ``send()``
   therefore returns only after the simulator has handled the frame, and an RTR reply is already
   in the driver's receive queue: no thread, no race, deterministic in lockstep.
 * :class:`DriverBus` (``MockRig.open_can_bus()``) behaves as ``VirtualBus`` does, frame for
   frame, at a fraction of its cost on the 500 Hz path (see the class).
+
+**What this relies on in python-can.** The buses change what their *own* receive queue does;
+they touch neither python-can's module state (its dict of channels, its lock) nor any other
+bus's queue. That works because of how ``VirtualBus`` is built, which is not public API:
+
+1. ``VirtualBus.__init__`` makes ``self.queue``, a plain :class:`queue.Queue`, and appends that
+   same object to ``self.channel``, the channel's list of receive queues;
+2. ``VirtualBus.send`` calls ``put(msg, block=True, timeout=timeout)`` on every queue of
+   ``self.channel``, and ``VirtualBus._recv_internal`` calls
+   ``self.queue.get(block=True, timeout=timeout)``;
+3. ``_check_if_open()``, ``channel_id``, ``preserve_timestamps`` and ``receive_own_messages``
+   are as in python-can's own ``send``.
+
+This is so, unchanged, in every python-can from 4.1 to 4.6.1 (and in its development branch
+after 4.6.1). :func:`_adopt_queue` is the one place that uses (1); ``pyproject.toml`` pins
+python-can to the range the mock is tested against, and ``tests/mock/test_mock_transport.py``
+holds both buses to ``VirtualBus`` frame by frame.
 """
 
 from __future__ import annotations
@@ -14,31 +34,57 @@ from __future__ import annotations
 import logging
 import queue
 import time
-from collections.abc import Callable
-from typing import Any
+from collections.abc import Callable, Mapping
+from typing import Any, TypeVar, cast
 
 import can
-from can.interfaces.virtual import VirtualBus, channels_lock
+from can.interfaces.virtual import VirtualBus
 
 Handler = Callable[[can.Message], None]
 
+_Q = TypeVar("_Q", bound="queue.Queue[can.Message]")
 
-def _swap_queue(bus: VirtualBus, new: queue.Queue[can.Message]) -> None:
-    """Put ``new`` in place of ``bus``'s receive queue, in the channel's list of queues too."""
-    with channels_lock:
-        for i, q in enumerate(bus.channel):
-            if q is bus.queue:
-                bus.channel[i] = new
-                break
-    bus.queue = new
+
+def _adopt_queue(bus: VirtualBus, cls: type[_Q], state: Mapping[str, object]) -> _Q:
+    """Give ``bus``'s own receive queue the behaviour of ``cls`` (a :class:`queue.Queue` subclass).
+
+    The queue stays the same object, the one in the channel's list of queues (point 1 of the
+    module doc), so every sender's ``put()`` now runs ``cls.put``. Nothing else changes: the
+    list, python-can's lock and the other buses are not touched, and there is no moment at
+    which the channel lacks this bus's queue. ``state`` (the attributes ``cls`` adds) is in
+    place before the class changes, so a put from another thread never finds it missing.
+
+    Args:
+        bus: A bus that has just joined its channel.
+        cls: The queue class; it adds methods and the attributes named in ``state`` only.
+        state: Initial values of the attributes ``cls`` adds.
+
+    Returns:
+        The bus's queue, now of class ``cls``.
+
+    Raises:
+        TypeError: The bus's queue is not a plain :class:`queue.Queue` in its channel's list: a
+            python-can outside the range the mock is tested against.
+    """
+    q = bus.queue
+    if type(q) is not queue.Queue or not any(x is q for x in bus.channel):
+        raise TypeError(
+            f"virtual CAN channel {bus.channel_id!r}: python-can {can.__version__}'s VirtualBus "
+            f"no longer keeps a plain queue.Queue in its channel's list (got {type(q).__name__}); "
+            "rig.mock.virtual_can is tested against the python-can range pinned in pyproject.toml"
+        )
+    vars(q).update(state)
+    q.__class__ = cls
+    return cast(_Q, q)
 
 
 class _DirectQueue(queue.Queue[can.Message]):
-    """Stands in for a bus's receive queue: ``put()`` runs the handler immediately."""
+    """A receive queue whose ``put()`` runs the handler immediately (see :class:`SimBus`).
 
-    def __init__(self, handler: Handler) -> None:
-        super().__init__()
-        self._handler = handler
+    Never constructed: :func:`_adopt_queue` gives a bus's own queue this class.
+    """
+
+    _handler: Handler
 
     def put(self, item: can.Message, block: bool = True, timeout: float | None = None) -> None:
         """Hand the frame to the simulator, on the sender's thread."""
@@ -63,7 +109,7 @@ class SimBus(VirtualBus):
 
     def __init__(self, channel: str, handler: Handler) -> None:
         super().__init__(channel=channel, receive_own_messages=False, preserve_timestamps=True)
-        _swap_queue(self, _DirectQueue(handler))
+        _adopt_queue(self, _DirectQueue, {"_handler": handler})
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         del timeout
@@ -97,11 +143,21 @@ class SimBus(VirtualBus):
 class _FrameQueue(queue.Queue[can.Message]):
     """A receive queue whose ``put`` and ``get_nowait`` skip the condition variables' layers.
 
-    With no bound (the virtual bus's default) they take the queue's lock directly and notify a
-    waiting ``get`` only when there is one (checked under that lock, so no wake-up is lost);
-    about 0.8 against 2 µs for a put and a get here. A bounded queue behaves as
-    :class:`queue.Queue` does. Blocking ``get`` is :class:`queue.Queue`'s own.
+    With no bound (the virtual bus's default) they take the queue's lock directly, and ``put``
+    notifies a waiting ``get`` only when one is in progress (``get`` counts itself in and out
+    under that lock, so no wake-up is lost); about 0.8 against 2 µs for a put and a get here.
+    A bounded queue behaves as :class:`queue.Queue` does. Blocking ``get`` is
+    :class:`queue.Queue`'s own.
+
+    Never constructed: :func:`_adopt_queue` gives a bus's own queue this class.
     """
+
+    _getters: int  # get() calls in progress, changed under self.mutex
+
+    @property
+    def waiting(self) -> int:
+        """How many ``get()`` calls are in progress (blocked or about to block)."""
+        return self._getters
 
     def put(self, item: can.Message, block: bool = True, timeout: float | None = None) -> None:
         """As :meth:`queue.Queue.put`."""
@@ -111,8 +167,23 @@ class _FrameQueue(queue.Queue[can.Message]):
         with self.mutex:
             self.queue.append(item)
             self.unfinished_tasks += 1
-            if self.not_empty._waiters:  # type: ignore[attr-defined]
+            if self._getters:
                 self.not_empty.notify()
+
+    def get(self, block: bool = True, timeout: float | None = None) -> can.Message:
+        """As :meth:`queue.Queue.get` (counted in :attr:`waiting` meanwhile).
+
+        A getter counted in before it checks for an item (both under the lock) is either
+        notified by a later put or finds that put's item: an unbounded ``put`` may skip the
+        notification only when nobody is counted in.
+        """
+        with self.mutex:
+            self._getters += 1
+        try:
+            return super().get(block, timeout)
+        finally:
+            with self.mutex:
+                self._getters -= 1
 
     def get_nowait(self) -> can.Message:
         """As :meth:`queue.Queue.get_nowait`."""
@@ -148,7 +219,7 @@ class DriverBus(VirtualBus):
 
     def __init__(self, channel: str, **kwargs: Any) -> None:
         super().__init__(channel=channel, **kwargs)
-        _swap_queue(self, _FrameQueue(self.queue.maxsize))
+        _adopt_queue(self, _FrameQueue, {"_getters": 0})
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         """Deliver a copy of ``msg`` to every other bus on the channel (as VirtualBus does).
@@ -179,7 +250,7 @@ class DriverBus(VirtualBus):
 
     def recv(self, timeout: float | None = None) -> can.Message | None:
         """As :meth:`can.BusABC.recv`; ``timeout=0`` without filters takes the short way."""
-        if timeout != 0 or self._filters is not None:
+        if timeout != 0 or self.filters is not None:
             return super().recv(timeout)
         self._check_if_open()
         q = self.queue

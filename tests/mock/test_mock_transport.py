@@ -23,7 +23,7 @@ from can.interfaces.virtual import VirtualBus
 
 from rig.mock import MockRig, MockRigParams
 from rig.mock.serial_sim import CountingSerial, SocketSerial
-from rig.mock.virtual_can import DriverBus
+from rig.mock.virtual_can import DriverBus, SimBus, _adopt_queue, _FrameQueue
 
 FIELDS = ("arbitration_id", "is_extended_id", "is_remote_frame", "is_error_frame", "dlc",
           "data", "is_fd", "bitrate_switch", "error_state_indicator", "channel", "is_rx")
@@ -58,7 +58,8 @@ def _copy(msg: can.Message) -> can.Message:
                        error_state_indicator=msg.error_state_indicator)
 
 
-def _fields(msg: can.Message) -> tuple[object, ...]:
+def _fields(msg: can.Message | None) -> tuple[object, ...]:
+    assert msg is not None
     return tuple(getattr(msg, f) for f in FIELDS)
 
 
@@ -155,15 +156,72 @@ def test_driver_bus_filters_logs_and_wakes_a_waiting_receive(
     # A reader blocked in the queue's get is woken by a put from another thread (the queue's
     # own put skips the condition variable's layers, not the notification).
     got: list[can.Message] = []
-    reader = threading.Thread(target=lambda: got.append(ours.queue.get(timeout=30.0)))
+    q = ours.queue
+    assert isinstance(q, _FrameQueue)
+    reader = threading.Thread(target=lambda: got.append(q.get(timeout=30.0)))
     reader.start()
     deadline = time.monotonic() + 10.0
-    while not ours.queue.not_empty._waiters and time.monotonic() < deadline:  # type: ignore[attr-defined]
+    while not q.waiting and time.monotonic() < deadline:
         time.sleep(0.001)
+    time.sleep(0.02)  # counted in: now (almost surely) blocked in the condition's wait
     tx.send(can.Message(arbitration_id=0x44, is_extended_id=False))
     reader.join(timeout=10.0)
     assert not reader.is_alive(), "the put did not wake the waiting get"
     assert got[0].arbitration_id == 0x44
+
+
+def test_the_buses_keep_their_own_queue_in_the_channel(buses: list[can.BusABC]) -> None:
+    """The queue class changes in place: the channel's list holds the same objects as before."""
+    ch = _channel()
+    plain = VirtualBus(channel=ch)
+    ours = DriverBus(channel=ch)
+    sim = SimBus(ch, lambda msg: None)
+    buses += [plain, ours, sim]
+    assert [id(q) for q in ours.channel] == [id(plain.queue), id(ours.queue), id(sim.queue)]
+    assert ours.channel is plain.channel is sim.channel
+    # A queue that is no longer python-can's plain one (another python-can) is refused.
+    with pytest.raises(TypeError, match="pinned in pyproject.toml"):
+        _adopt_queue(ours, _FrameQueue, {"_getters": 0})
+    sim.shutdown()
+    ours.shutdown()
+    assert plain.channel == [plain.queue]
+
+
+def test_sim_bus_hears_at_once_and_sends_what_virtual_bus_sends(
+        buses: list[can.BusABC]) -> None:
+    """The simulator's end: every sender's frame reaches the handler before ``send`` returns
+    (as a VirtualBus receiver would get it), and what it sends arrives as from a VirtualBus
+    that preserves timestamps."""
+    ch = _channel()
+    heard: list[can.Message] = []
+    sim = SimBus(ch, heard.append)
+    reference = VirtualBus(channel=ch, preserve_timestamps=True)
+    rx = VirtualBus(channel=ch)
+    tx = DriverBus(channel=ch)
+    buses += [sim, reference, rx, tx]
+    classic = [f for f in FRAMES if not f.is_fd]  # the simulator sends classic frames only
+    for frame in classic:
+        for sender in (tx, rx):
+            before = len(heard)
+            sender.send(_copy(frame))
+            assert len(heard) == before + 1  # handled on the sender's thread, at once
+        assert _fields(heard[-2]) == _fields(reference.recv(0))  # from tx
+        reference.recv(0)  # from rx
+        rx.recv(0)  # tx's frame
+        tx.recv(0)  # rx's frame
+        theirs, ours = _copy(frame), _copy(frame)
+        theirs.timestamp = ours.timestamp = 7.25
+        reference.send(theirs)
+        sim.send(ours)
+        a, b = rx.recv(0), rx.recv(0)
+        assert a is not None and b is not None
+        assert _fields(b) == _fields(a) and b.timestamp == a.timestamp == 7.25
+        # tx hears both as well (its own copy, not the message rx got).
+        c, d = tx.recv(0), tx.recv(0)
+        assert c is not None and d is not None and _fields(d) == _fields(b) and d is not b
+        assert reference.recv(0) is ours  # the first receiver gets the message itself
+    assert len(heard) == 2 * len(classic) + len(classic)  # both senders' frames + reference's
+    assert sim.recv(0) is None and rx.recv(0) is None and tx.recv(0) is None
 
 
 @pytest.fixture(params=["pty", "socket"])
