@@ -33,8 +33,8 @@ from drivers.amt21 import Amt21Bus
 from drivers.odrive_can import AxisState, OdriveCan
 from drivers.vesc_uart import ValuesField, VescUart
 from rig.clock import LockstepClock
-from rig.mock import MockRig, MockRigParams
-from rig.mock.plant import InitialState, PendulumParams, PlantParams
+from rig.config.mock import InitialState, MockRigParams, PendulumParams, PlantParams
+from rig.mock import MockRig
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from machine import steal_s  # noqa: E402

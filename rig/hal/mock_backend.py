@@ -24,9 +24,10 @@ import numpy as np
 
 from rig.clock import Clock
 from rig.config import RigProfile, validate
+from rig.config.mock import MockRigParams
 from rig.hal.base import BackendInfo
 from rig.hal.rig_backend import DriverBackend, Transports
-from rig.mock.rig import MockRig, MockRigParams
+from rig.mock.rig import MockRig
 from rig.telemetry.traffic import TrafficLog
 
 

@@ -10,16 +10,27 @@
 * :mod:`rig.mock.rig` — :class:`MockRig`, which owns and advances all of them.
 
 The real drivers of :mod:`drivers` talk to the simulators; only the wire and the hardware are
-replaced.
+replaced. The parameter models (:class:`MockRigParams` and all it nests) are in
+:mod:`rig.config.mock`; they are re-exported here.
 """
 
-from rig.mock.amt21_sim import Amt21EncoderParams, Amt21SimParams
-from rig.mock.faults import FAULT_KINDS, FaultSchedule, FaultSpec, parse_fault, parse_faults
-from rig.mock.odrive_sim import CyclicRates, OdriveSimParams
-from rig.mock.plant import Plant, PlantParams, Truth
-from rig.mock.rig import MockRig, MockRigParams
+from rig.config.mock import (
+    FAULT_KINDS,
+    Amt21EncoderParams,
+    Amt21SimParams,
+    CyclicRates,
+    FaultSpec,
+    MockRigParams,
+    OdriveSimParams,
+    PlantParams,
+    VescSimParams,
+    parse_fault,
+    parse_faults,
+)
+from rig.mock.faults import FaultSchedule
+from rig.mock.plant import Plant, Truth
+from rig.mock.rig import MockRig
 from rig.mock.serial_sim import CountingSerial, SettleTimeoutError
-from rig.mock.vesc_sim import VescSimParams
 
 __all__ = [
     "FAULT_KINDS",

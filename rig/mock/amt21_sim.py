@@ -21,70 +21,15 @@ from __future__ import annotations
 
 import math
 import threading
-from typing import Any, Literal
-
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from typing import Any
 
 from drivers import amt21 as am
 from drivers.errors import ProtocolError
+from rig.config.mock import Amt21EncoderParams, Amt21SimParams
 from rig.mock.faults import FaultEdge, FaultSpec
 from rig.mock.noise import NoiseStream
 from rig.mock.plant import GAMMA, THETA, TWO_PI, Plant, State
 from rig.mock.serial_sim import PtySim
-
-
-class _Model(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True)
-
-
-class Amt21EncoderParams(_Model):
-    """One simulated encoder.
-
-    Attributes:
-        address: Node address (default 0x54, two low bits clear).
-        bits: Resolution, 12 or 14.
-        multi_turn: Answers the turns command.
-        measures: ``gimbal`` (γ, gimbal side) or ``pendulum`` (θ).
-        offset_rad: The reading at angle 0 (mounting offset).
-        direction: +1 or −1: sign of counts per angle.
-        noise_counts: Standard deviation of the reading's noise, in counts.
-    """
-
-    address: int = Field(am.DEFAULT_ADDRESS, ge=0, le=0xFC)
-    bits: Literal[12, 14] = 14
-    multi_turn: bool = False
-    measures: Literal["gimbal", "pendulum"] = "gimbal"
-    offset_rad: float = Field(0.0, ge=-TWO_PI, le=TWO_PI)
-    direction: Literal[-1, 1] = 1
-    noise_counts: float = Field(0.3, ge=0, le=1000)
-
-    @field_validator("address")
-    @classmethod
-    def _aligned(cls, v: int) -> int:
-        if v & 0x03:
-            raise ValueError(f"address 0x{v:02x} must have its two low bits clear")
-        return v
-
-
-class Amt21SimParams(_Model):
-    """The encoder bus.
-
-    Attributes:
-        encoders: The encoders on the bus (the gimbal encoder at 0x54 by default).
-        echo: The adapter echoes every request byte (tied RS-485 lines).
-        restart_s: Silence after set-zero or reset.
-    """
-
-    encoders: tuple[Amt21EncoderParams, ...] = (Amt21EncoderParams(),)
-    echo: bool = False
-    restart_s: float = Field(0.25, ge=0, le=10)
-
-    @model_validator(mode="after")
-    def _unique(self) -> Amt21SimParams:
-        seen = [e.address for e in self.encoders]
-        if len(set(seen)) != len(seen):
-            raise ValueError(f"encoder addresses must differ, got {[hex(a) for a in seen]}")
-        return self
 
 
 class _Encoder:

@@ -42,87 +42,17 @@ import math
 import struct
 import threading
 from collections import deque
-from typing import Any, Literal
+from typing import Any
 
 import can
-from pydantic import BaseModel, ConfigDict, Field
 
 from drivers import odrive_can as oc
 from drivers.errors import ProtocolError
+from rig.config.mock import OdriveSimParams
 from rig.mock.faults import FaultEdge, FaultSpec
 from rig.mock.noise import NoiseStream
 from rig.mock.plant import GAMMA_M, GAMMA_M_DOT, TWO_PI, Plant
 from rig.mock.virtual_can import SimBus
-
-
-class _Model(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True)
-
-
-class CyclicRates(_Model):
-    """Cyclic message periods, ``axis.config.can.*_msg_rate_ms``; 0 turns a message off.
-
-    Messages that the firmware line lacks (torques, temperature, error, powers in 0.5) are not
-    sent whatever their rate.
-    """
-
-    heartbeat_ms: int = Field(100, ge=0, le=60_000)
-    encoder_ms: int = Field(2, ge=0, le=60_000)
-    torques_ms: int = Field(2, ge=0, le=60_000)
-    iq_ms: int = Field(10, ge=0, le=60_000)
-    bus_voltage_ms: int = Field(10, ge=0, le=60_000)
-    temperature_ms: int = Field(100, ge=0, le=60_000)
-    error_ms: int = Field(100, ge=0, le=60_000)
-    powers_ms: int = Field(0, ge=0, le=60_000)
-
-
-class OdriveSimParams(_Model):
-    """The simulated ODrive's configuration (as saved on the device).
-
-    Attributes:
-        node_id: ``axis.config.can.node_id``.
-        firmware: CAN Simple layout, ``"0.6"`` or ``"0.5"``.
-        arm_delay_s: Time from Set_Axis_State(CLOSED_LOOP_CONTROL) to the axis being armed.
-        vel_gain: Velocity loop gain, N m / (rev/s), motor side.
-        vel_integrator_gain: Velocity loop integrator gain, N m / rev, motor side.
-        torque_limit_nm: ``motor.config.torque_lim``, motor side.
-        current_limit_a: ``motor.config.current_lim`` (also set by Set_Limits).
-        vel_limit_rev_s: ``controller.config.vel_limit`` (also set by Set_Limits).
-        enable_torque_mode_vel_limit: Torque mode reduces torque near ``vel_limit``.
-        watchdog_timeout_s: ``axis.config.watchdog_timeout``; 0 disables the watchdog.
-        pos_offset_rev: Motor position at γ_m = 0 [rev].
-        encoder_cpr: Motor encoder counts per turn for the position estimate (0: exact).
-        vel_noise_rev_s: Standard deviation of the velocity estimate's noise [rev/s].
-        iq_noise_a: Standard deviation of the measured Iq's noise [A].
-        undervoltage_trip_v: DC bus under-voltage trip level (0.6).
-        fet_temperature_c: Reported FET temperature.
-        motor_temperature_c: Reported motor temperature (NaN: no thermistor).
-        hw_version: (major, minor, variant) reported by Get_Version.
-        fw_version: (major, minor, revision, unreleased) reported by Get_Version.
-        rates: Cyclic message periods.
-    """
-
-    node_id: int = Field(0, ge=0, le=63)
-    firmware: Literal["0.5", "0.6"] = "0.6"
-    arm_delay_s: float = Field(0.01, ge=0, le=10)
-    vel_gain: float = Field(1.0, ge=0, le=1000)
-    vel_integrator_gain: float = Field(2.0, ge=0, le=1e5)
-    torque_limit_nm: float = Field(1.2, gt=0, le=100)
-    current_limit_a: float = Field(20.0, gt=0, le=500)
-    vel_limit_rev_s: float = Field(20.0, gt=0, le=1000)
-    enable_torque_mode_vel_limit: bool = True
-    watchdog_timeout_s: float = Field(0.1, ge=0, le=60)
-    pos_offset_rev: float = Field(0.0, ge=-1e6, le=1e6)
-    encoder_cpr: int = Field(16384, ge=0, le=1 << 24)
-    vel_noise_rev_s: float = Field(0.002, ge=0, le=10)
-    iq_noise_a: float = Field(0.02, ge=0, le=10)
-    undervoltage_trip_v: float = Field(10.0, ge=0, le=100)
-    fet_temperature_c: float = 35.0
-    motor_temperature_c: float = 30.0
-    hw_version: tuple[int, int, int] = (5, 2, 0)
-    fw_version: tuple[int, int, int, int] = (0, 6, 10, 0)
-    rates: CyclicRates = CyclicRates()
-
 
 # ---------------------------------------------------------------------------------------------
 # The device

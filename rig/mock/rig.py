@@ -40,70 +40,19 @@ import uuid
 from collections.abc import Iterable
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
-
 from rig.clock import Clock
+from rig.config.mock import FaultSpec, MockRigParams
 from rig.errors import ConfigError, HardwareError
-from rig.mock.amt21_sim import Amt21Sim, Amt21SimParams
-from rig.mock.faults import FaultEdge, FaultSchedule, FaultSpec, parse_faults
+from rig.mock.amt21_sim import Amt21Sim
+from rig.mock.faults import FaultEdge, FaultSchedule, parse_faults
 from rig.mock.noise import child_generators
-from rig.mock.odrive_sim import OdriveSim, OdriveSimParams
-from rig.mock.plant import OMEGA, Plant, PlantParams, Truth
+from rig.mock.odrive_sim import OdriveSim
+from rig.mock.plant import OMEGA, Plant, Truth
 from rig.mock.serial_sim import CountingSerial, PtySim
-from rig.mock.vesc_sim import VescSim, VescSimParams
+from rig.mock.vesc_sim import VescSim
 from rig.mock.virtual_can import DriverBus
 
 PortName = Literal["vesc", "encoder"]
-
-
-class MockRigParams(BaseModel):
-    """Everything about the mock rig (the ``[mock]`` table of a rig profile).
-
-    Attributes:
-        plant: The physics.
-        odrive: The simulated ODrive.
-        vesc: The simulated VESC.
-        encoders: The simulated AMT21 bus.
-        tick_s: The loop period (the ODrive simulator's ``can-delay`` counts in it, and
-            ``substeps`` when given).
-        max_step_s: The largest RK4 sub-step: each advance is split into as many equal steps
-            as it takes (4 per 2 ms tick at 500 Hz, 1 per tick at 2 kHz). The drives'
-            controllers run once per sub-step. 0.5 ms keeps the gimbal angle within 0.011
-            encoder counts (14 bits) of 62.5 µs steps over 3 s with both drives' loops running,
-            and every logged gimbal angle of the pi and pi/2 experiments within two counts of a
-            32-sub-step run.
-        substeps: Instead of ``max_step_s``: this many sub-steps per ``tick_s`` (the largest
-            step is then ``tick_s / substeps``).
-        realtime_rate_hz: Rate of the background advance thread with a real-time clock.
-        settle_timeout_s: Default wall-clock limit of :meth:`MockRig.settle`.
-        serial_link: How the serial simulators are connected to the drivers' ports: ``pty``
-            (a raw pty pair each), ``socket`` (an ``AF_UNIX`` socket pair each: the same bytes
-            without the kernel's tty worker, see :mod:`rig.mock.serial_sim`), or ``auto``:
-            ``pty``, except in the mock backend's real-time runs, which use ``socket``.
-        faults: Injected faults (CLI strings or tables, see :mod:`rig.mock.faults`).
-    """
-
-    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True)
-
-    plant: PlantParams = PlantParams()
-    odrive: OdriveSimParams = OdriveSimParams()
-    vesc: VescSimParams = VescSimParams()
-    encoders: Amt21SimParams = Amt21SimParams()
-    tick_s: float = Field(0.002, gt=0, le=1.0)
-    max_step_s: float = Field(0.0005, gt=0, le=0.1)
-    substeps: int | None = Field(None, ge=1, le=1000)
-    realtime_rate_hz: float = Field(2000.0, gt=0, le=20_000)
-    settle_timeout_s: float = Field(1.0, gt=0, le=60)
-    serial_link: Literal["auto", "pty", "socket"] = "auto"
-    faults: tuple[FaultSpec, ...] = ()
-
-    @model_validator(mode="before")
-    @classmethod
-    def _fault_strings(cls, data: Any) -> Any:
-        if isinstance(data, dict) and "faults" in data:
-            data = dict(data)
-            data["faults"] = tuple(parse_faults(data["faults"]))
-        return data
 
 
 class MockRig:

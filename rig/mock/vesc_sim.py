@@ -33,65 +33,15 @@ import math
 import threading
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
-
 from drivers import vesc_uart as vu
 from drivers.errors import ProtocolError
+from rig.config.mock import VescSimParams
 from rig.mock.faults import FaultEdge, FaultSpec
 from rig.mock.noise import NoiseStream
 from rig.mock.plant import OMEGA, PHI, TWO_PI, Plant
 from rig.mock.serial_sim import PtySim
 
 VescMode = Literal["released", "rpm", "current", "brake", "duty"]
-
-
-class VescSimParams(BaseModel):
-    """The simulated VESC's configuration (motor and app configuration).
-
-    Attributes:
-        controller_id: The ESC's CAN id, reported in GET_VALUES.
-        current_max_a: ``l_current_max``: largest motor current.
-        current_min_a: ``l_current_min``: largest braking (negative) motor current.
-        in_current_max_a: ``l_in_current_max``: largest input (battery) current.
-        erpm_max: ``l_max_erpm``: SET_RPM targets are clamped to ±this.
-        speed_kp: ``s_pid_kp``. The defaults (0.02, 0.01, 0) are tuned for the rig's flywheel
-            (J_Ws = 0.02 kg m², 50 A, Kt = 0.035 N m/A: no overshoot from a step); the VESC Tool
-            defaults (0.004, 0.004, 0.0001) overshoot by about 25 % on it.
-        speed_ki: ``s_pid_ki``.
-        speed_kd: ``s_pid_kd``.
-        speed_min_erpm: ``s_pid_min_erpm``: below this target the motor is released.
-        speed_ramp_erpm_s: ``s_pid_ramp_erpms_s``: the speed set point ramps towards the
-            SET_RPM target at this rate (0: steps).
-        timeout_ms: ``app_conf.timeout_msec``; 0 disables the timeout.
-        timeout_brake_current_a: ``app_conf.timeout_brake_current``.
-        temp_fet_c: Reported MOSFET temperature.
-        temp_motor_c: Reported motor temperature.
-        erpm_noise: Standard deviation of the reported ERPM's noise.
-        current_noise_a: Standard deviation of the reported motor current's noise.
-        fw_version: (major, minor) reported by FW_VERSION.
-        hw_name: Hardware name reported by FW_VERSION.
-    """
-
-    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True)
-
-    controller_id: int = Field(0, ge=0, le=255)
-    current_max_a: float = Field(50.0, gt=0, le=500)
-    current_min_a: float = Field(-50.0, ge=-500, lt=0)
-    in_current_max_a: float = Field(30.0, gt=0, le=500)
-    erpm_max: float = Field(100_000.0, gt=0, le=1e6)
-    speed_kp: float = Field(0.02, ge=0, le=10)
-    speed_ki: float = Field(0.01, ge=0, le=10)
-    speed_kd: float = Field(0.0, ge=0, le=10)
-    speed_min_erpm: float = Field(900.0, ge=0, le=1e5)
-    speed_ramp_erpm_s: float = Field(25_000.0, ge=0, le=1e7)
-    timeout_ms: int = Field(1000, ge=0, le=600_000)
-    timeout_brake_current_a: float = Field(0.0, ge=0, le=500)
-    temp_fet_c: float = 32.0
-    temp_motor_c: float = 28.0
-    erpm_noise: float = Field(5.0, ge=0, le=1e4)
-    current_noise_a: float = Field(0.05, ge=0, le=100)
-    fw_version: tuple[int, int] = (6, 2)
-    hw_name: str = Field("60", min_length=1, max_length=32)
 
 
 class VescSim(PtySim):

@@ -9,9 +9,15 @@ import pytest
 from _mock_support import step
 
 from drivers import amt21 as am
+from rig.config.mock import (
+    Amt21EncoderParams,
+    Amt21SimParams,
+    GimbalDriveParams,
+    InitialState,
+    PendulumParams,
+    PlantParams,
+)
 from rig.mock import CountingSerial, MockRig, MockRigParams
-from rig.mock.amt21_sim import Amt21EncoderParams, Amt21SimParams
-from rig.mock.plant import GimbalDriveParams, InitialState, PendulumParams, PlantParams
 
 
 def _rig(make_rig: Any, encoders: tuple[Amt21EncoderParams, ...] = (),

@@ -15,9 +15,9 @@ from drivers import amt21 as am
 from drivers import odrive_can as oc
 from drivers import vesc_uart as vu
 from drivers.errors import DeviceTimeoutError, LinkLostError, ProtocolError
+from rig.config.mock import InitialState, PlantParams
 from rig.errors import ConfigError
 from rig.mock import FAULT_KINDS, FaultSchedule, FaultSpec, MockRig, MockRigParams, parse_fault
-from rig.mock.plant import InitialState, PlantParams
 
 # -- grammar ---------------------------------------------------------------------------------
 

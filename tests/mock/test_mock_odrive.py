@@ -14,9 +14,8 @@ import pytest
 from _mock_support import step
 
 from drivers import odrive_can as oc
+from rig.config.mock import CyclicRates, InitialState, OdriveSimParams, PlantParams
 from rig.mock import MockRig, MockRigParams
-from rig.mock.odrive_sim import CyclicRates, OdriveSimParams
-from rig.mock.plant import InitialState, PlantParams
 
 ARMED = oc.AxisState.CLOSED_LOOP_CONTROL
 

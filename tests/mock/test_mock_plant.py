@@ -8,20 +8,22 @@ import numpy as np
 import pytest
 from pydantic import ValidationError
 
-from rig.mock.plant import (
-    GAMMA_DOT,
-    OMEGA,
-    ZERO_INPUT,
+from rig.config.mock import (
     CmgParams,
     GimbalDriveParams,
     InitialState,
     PendulumParams,
-    Plant,
-    PlantConstants,
-    PlantInput,
     PlantParams,
     RotorParams,
     SupplyParams,
+)
+from rig.mock.plant import (
+    GAMMA_DOT,
+    OMEGA,
+    ZERO_INPUT,
+    Plant,
+    PlantConstants,
+    PlantInput,
     _rk4_free_rigid,
     _rk4_held_rigid,
     dynamics,

@@ -16,9 +16,9 @@ from drivers import odrive_can as oc
 from drivers import vesc_uart as vu
 from drivers.errors import DeviceTimeoutError, ProtocolError
 from rig.clock import LockstepClock, RealtimeClock
+from rig.config.mock import InitialState, PlantParams
 from rig.errors import HardwareError
 from rig.mock import MockRig, MockRigParams, SettleTimeoutError
-from rig.mock.plant import InitialState, PlantParams
 
 
 def test_start_and_close_are_idempotent(make_rig: Any) -> None:

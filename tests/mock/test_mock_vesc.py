@@ -10,9 +10,8 @@ import pytest
 from _mock_support import step
 
 from drivers import vesc_uart as vu
+from rig.config.mock import InitialState, PlantParams, VescSimParams
 from rig.mock import CountingSerial, MockRig, MockRigParams
-from rig.mock.plant import InitialState, PlantParams
-from rig.mock.vesc_sim import VescSimParams
 
 GET_VALUES = bytes.fromhex("02 01 04 40 84 03")
 ALIVE = bytes.fromhex("02 01 1e f3 ff 03")

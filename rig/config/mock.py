@@ -1,0 +1,593 @@
+"""The mock backend's parameters: the ``[mock]`` table of a rig profile, as typed models.
+
+:class:`MockRigParams` and every model it nests: the plant (Table I inertias, the gimbal drive,
+the rotor, the pendulum, the supply, the initial state), the simulated ODrive, VESC and AMT21
+encoders, and the injected faults (:class:`FaultSpec`, with the parser of their command-line
+form). They are data only: the simulators that use them are in :mod:`rig.mock`, which this
+module does not import, so a rig profile can be validated without loading the mock.
+
+Every model forbids unknown keys; the defaults represent the paper's rig.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from collections.abc import Iterable
+from typing import Any, Literal, Self, get_args
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+from drivers.amt21 import DEFAULT_ADDRESS
+from rig.errors import ConfigError
+
+_TWO_PI = 2.0 * math.pi
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True)
+
+
+# ---------------------------------------------------------------------------------------------
+# The plant (rig.mock.plant)
+
+
+class CmgParams(_Model):
+    """Table I, 'exp' column: the CMG's inertias (names as in the paper and ``rig.config``).
+
+    Attributes:
+        J_Ws: Rotor (flywheel) inertia about its spin axis, kg m².
+        J_Ts: Gimbal frame + rotor inertia about ĝ_s, kg m².
+        J_Tt: Gimbal frame + rotor inertia about ĝ_t, kg m².
+        J_Tg: Gimbal frame + rotor inertia about ĝ_g, kg m² (without the gimbal motor's rotor).
+    """
+
+    J_Ws: float = Field(2.00e-2, gt=0, le=10)
+    J_Ts: float = Field(4.00e-2, gt=0, le=10)
+    J_Tt: float = Field(2.24e-2, gt=0, le=10)
+    J_Tg: float = Field(3.97e-2, gt=0, le=10)
+
+    @model_validator(mode="after")
+    def _combined(self) -> Self:
+        if self.J_Ts < self.J_Ws:
+            raise ValueError(
+                f"J_Ts = {self.J_Ts} must be at least J_Ws = {self.J_Ws} "
+                "(J_Ts is the gimbal frame plus the rotor about the spin axis)"
+            )
+        return self
+
+
+class GimbalDriveParams(_Model):
+    """The gimbal motor, its gear and the gimbal bearing friction.
+
+    Attributes:
+        gear_ratio: Motor turns per gimbal turn; gimbal torque = gear_ratio × motor torque.
+        motor_inertia_kg_m2: Gimbal motor rotor inertia about its own axis (reflected to the
+            gimbal as gear_ratio² × this). Needed (> 0) when ``backlash_rad`` > 0.
+        motor_kt_nm_a: Motor torque constant (equivalent DC motor: back-EMF = Kt·ω).
+        motor_resistance_ohm: Motor winding resistance (copper loss, voltage headroom).
+        viscous_nm_s_rad: Viscous friction of gimbal bearing + gear, gimbal side.
+        coulomb_nm: Coulomb friction of gimbal bearing + gear, gimbal side.
+        friction_velocity_scale_rad_s: Velocity scale of the tanh that smooths sign(γ̇).
+        backlash_rad: Total play of the gear, gimbal side (0 = rigid gear).
+        gear_stiffness_nm_rad: Gear stiffness outside the dead band, gimbal side.
+        gear_damping_nm_s_rad: Gear contact damping (acts only while the teeth touch).
+    """
+
+    gear_ratio: float = Field(10.0, gt=0, le=200)
+    motor_inertia_kg_m2: float = Field(2.0e-5, ge=0, le=1e-2)
+    motor_kt_nm_a: float = Field(0.08, gt=0, le=10)
+    motor_resistance_ohm: float = Field(0.05, gt=0, le=100)
+    viscous_nm_s_rad: float = Field(0.01, ge=0, le=100)
+    coulomb_nm: float = Field(0.05, ge=0, le=100)
+    friction_velocity_scale_rad_s: float = Field(0.005, gt=0, le=10)
+    backlash_rad: float = Field(0.0, ge=0, le=0.2)
+    gear_stiffness_nm_rad: float = Field(2000.0, gt=0, le=1e6)
+    gear_damping_nm_s_rad: float = Field(1.0, ge=0, le=1e4)
+
+    @model_validator(mode="after")
+    def _backlash_needs_inertia(self) -> Self:
+        if self.backlash_rad > 0 and self.motor_inertia_kg_m2 <= 0:
+            raise ValueError("backlash_rad > 0 needs motor_inertia_kg_m2 > 0 (the motor side "
+                             "moves on its own inside the dead band)")
+        return self
+
+
+class RotorParams(_Model):
+    """The rotor motor (driven by the VESC) and the rotor bearing friction.
+
+    Attributes:
+        pole_pairs: Rotor motor pole pairs (ERPM = mechanical rpm × pole_pairs).
+        kt_nm_a: Rotor motor torque constant (equivalent DC motor).
+        resistance_ohm: Rotor motor winding resistance.
+        viscous_nm_s_rad: Rotor viscous friction (bearings, air drag linearised).
+        coulomb_nm: Rotor Coulomb friction.
+        friction_velocity_scale_rad_s: Velocity scale of the tanh that smooths sign(Ω).
+    """
+
+    pole_pairs: int = Field(7, ge=1, le=50)
+    kt_nm_a: float = Field(0.035, gt=0, le=10)
+    resistance_ohm: float = Field(0.04, gt=0, le=100)
+    viscous_nm_s_rad: float = Field(5.0e-5, ge=0, le=10)
+    coulomb_nm: float = Field(0.005, ge=0, le=10)
+    friction_velocity_scale_rad_s: float = Field(0.5, gt=0, le=100)
+
+
+class PendulumParams(_Model):
+    """The one-degree-of-freedom pendulum that carries the CMG (pivot axis +x).
+
+    Attributes:
+        held: True: the pendulum is clamped at ``theta0_rad`` (the paper's experiment).
+            False: it swings freely under gravity and the CMG's reaction.
+        theta0_rad: Initial (or clamped) angle, 0 = upright.
+        mass_kg: Total moving mass (pendulum + CMG), for gravity.
+        com_m: Pivot to centre of mass; gravity torque m g l sin θ tips it over.
+        inertia_kg_m2: Inertia about the pivot axis of everything except the gimbal frame and
+            rotor's own rotational inertia (which the plant adds through J_T(γ)).
+        viscous_nm_s_rad: Pivot viscous friction.
+        gravity_m_s2: Gravitational acceleration.
+    """
+
+    held: bool = True
+    theta0_rad: float = Field(0.0, ge=-math.pi, le=math.pi)
+    mass_kg: float = Field(6.0, ge=0, le=1000)
+    com_m: float = Field(0.3, ge=-5, le=5)
+    inertia_kg_m2: float = Field(0.8, ge=0, le=1000)
+    viscous_nm_s_rad: float = Field(0.0, ge=0, le=1000)
+    gravity_m_s2: float = Field(9.81, ge=0, le=100)
+
+
+class SupplyParams(_Model):
+    """The bench power supply shared by the ODrive and the VESC.
+
+    A voltage source with series resistance and a current limit (constant-current mode). The
+    paper blames poor gimbal rate tracking on power-supply dynamics; a weak supply (low
+    ``current_limit_a``, high ``resistance_ohm``) reproduces the sag and the torque limiting.
+
+    Attributes:
+        enabled: False: an ideal source at ``voltage_v`` (still with back-EMF headroom).
+        voltage_v: Open-circuit voltage.
+        resistance_ohm: Series resistance (wires, connectors, source).
+        current_limit_a: Current limit; above it both drives are scaled back together.
+        max_duty: Largest modulation the drives reach: |R·i + Kt·ω| ≤ max_duty × V_bus.
+    """
+
+    enabled: bool = True
+    voltage_v: float = Field(24.0, gt=0, le=100)
+    resistance_ohm: float = Field(0.02, ge=0, le=100)
+    current_limit_a: float = Field(20.0, gt=0, le=1000)
+    max_duty: float = Field(0.95, gt=0, le=1.0)
+
+
+class InitialState(_Model):
+    """Where the plant starts (the pendulum angle is ``PendulumParams.theta0_rad``).
+
+    Attributes:
+        gamma_rad: Gimbal angle γ(0).
+        gamma_dot_rad_s: Gimbal rate.
+        omega_rad_s: Rotor speed Ω (0: the rotor must be spun up through the VESC).
+        theta_dot_rad_s: Pendulum rate (ignored when held).
+    """
+
+    gamma_rad: float = Field(0.0, ge=-100, le=100)
+    gamma_dot_rad_s: float = Field(0.0, ge=-100, le=100)
+    omega_rad_s: float = Field(0.0, ge=-3000, le=3000)
+    theta_dot_rad_s: float = Field(0.0, ge=-100, le=100)
+
+
+class PlantParams(_Model):
+    """All parameters of the plant; defaults represent the paper's rig (Table I 'exp').
+
+    Attributes:
+        cmg: Inertias (Table I).
+        gimbal: Gimbal motor, gear, friction, backlash.
+        rotor: Rotor motor and friction.
+        pendulum: The pendulum (held by default).
+        supply: The power supply.
+        initial: Initial state.
+    """
+
+    cmg: CmgParams = CmgParams()
+    gimbal: GimbalDriveParams = GimbalDriveParams()
+    rotor: RotorParams = RotorParams()
+    pendulum: PendulumParams = PendulumParams()
+    supply: SupplyParams = SupplyParams()
+    initial: InitialState = InitialState()
+
+
+# ---------------------------------------------------------------------------------------------
+# The simulated ODrive (rig.mock.odrive_sim)
+
+
+class CyclicRates(_Model):
+    """Cyclic message periods, ``axis.config.can.*_msg_rate_ms``; 0 turns a message off.
+
+    Messages that the firmware line lacks (torques, temperature, error, powers in 0.5) are not
+    sent whatever their rate.
+    """
+
+    heartbeat_ms: int = Field(100, ge=0, le=60_000)
+    encoder_ms: int = Field(2, ge=0, le=60_000)
+    torques_ms: int = Field(2, ge=0, le=60_000)
+    iq_ms: int = Field(10, ge=0, le=60_000)
+    bus_voltage_ms: int = Field(10, ge=0, le=60_000)
+    temperature_ms: int = Field(100, ge=0, le=60_000)
+    error_ms: int = Field(100, ge=0, le=60_000)
+    powers_ms: int = Field(0, ge=0, le=60_000)
+
+
+class OdriveSimParams(_Model):
+    """The simulated ODrive's configuration (as saved on the device).
+
+    Attributes:
+        node_id: ``axis.config.can.node_id``.
+        firmware: CAN Simple layout, ``"0.6"`` or ``"0.5"``.
+        arm_delay_s: Time from Set_Axis_State(CLOSED_LOOP_CONTROL) to the axis being armed.
+        vel_gain: Velocity loop gain, N m / (rev/s), motor side.
+        vel_integrator_gain: Velocity loop integrator gain, N m / rev, motor side.
+        torque_limit_nm: ``motor.config.torque_lim``, motor side.
+        current_limit_a: ``motor.config.current_lim`` (also set by Set_Limits).
+        vel_limit_rev_s: ``controller.config.vel_limit`` (also set by Set_Limits).
+        enable_torque_mode_vel_limit: Torque mode reduces torque near ``vel_limit``.
+        watchdog_timeout_s: ``axis.config.watchdog_timeout``; 0 disables the watchdog.
+        pos_offset_rev: Motor position at γ_m = 0 [rev].
+        encoder_cpr: Motor encoder counts per turn for the position estimate (0: exact).
+        vel_noise_rev_s: Standard deviation of the velocity estimate's noise [rev/s].
+        iq_noise_a: Standard deviation of the measured Iq's noise [A].
+        undervoltage_trip_v: DC bus under-voltage trip level (0.6).
+        fet_temperature_c: Reported FET temperature.
+        motor_temperature_c: Reported motor temperature (NaN: no thermistor).
+        hw_version: (major, minor, variant) reported by Get_Version.
+        fw_version: (major, minor, revision, unreleased) reported by Get_Version.
+        rates: Cyclic message periods.
+    """
+
+    node_id: int = Field(0, ge=0, le=63)
+    firmware: Literal["0.5", "0.6"] = "0.6"
+    arm_delay_s: float = Field(0.01, ge=0, le=10)
+    vel_gain: float = Field(1.0, ge=0, le=1000)
+    vel_integrator_gain: float = Field(2.0, ge=0, le=1e5)
+    torque_limit_nm: float = Field(1.2, gt=0, le=100)
+    current_limit_a: float = Field(20.0, gt=0, le=500)
+    vel_limit_rev_s: float = Field(20.0, gt=0, le=1000)
+    enable_torque_mode_vel_limit: bool = True
+    watchdog_timeout_s: float = Field(0.1, ge=0, le=60)
+    pos_offset_rev: float = Field(0.0, ge=-1e6, le=1e6)
+    encoder_cpr: int = Field(16384, ge=0, le=1 << 24)
+    vel_noise_rev_s: float = Field(0.002, ge=0, le=10)
+    iq_noise_a: float = Field(0.02, ge=0, le=10)
+    undervoltage_trip_v: float = Field(10.0, ge=0, le=100)
+    fet_temperature_c: float = 35.0
+    motor_temperature_c: float = 30.0
+    hw_version: tuple[int, int, int] = (5, 2, 0)
+    fw_version: tuple[int, int, int, int] = (0, 6, 10, 0)
+    rates: CyclicRates = CyclicRates()
+
+
+# ---------------------------------------------------------------------------------------------
+# The simulated VESC (rig.mock.vesc_sim)
+
+
+class VescSimParams(BaseModel):
+    """The simulated VESC's configuration (motor and app configuration).
+
+    Attributes:
+        controller_id: The ESC's CAN id, reported in GET_VALUES.
+        current_max_a: ``l_current_max``: largest motor current.
+        current_min_a: ``l_current_min``: largest braking (negative) motor current.
+        in_current_max_a: ``l_in_current_max``: largest input (battery) current.
+        erpm_max: ``l_max_erpm``: SET_RPM targets are clamped to ±this.
+        speed_kp: ``s_pid_kp``. The defaults (0.02, 0.01, 0) are tuned for the rig's flywheel
+            (J_Ws = 0.02 kg m², 50 A, Kt = 0.035 N m/A: no overshoot from a step); the VESC Tool
+            defaults (0.004, 0.004, 0.0001) overshoot by about 25 % on it.
+        speed_ki: ``s_pid_ki``.
+        speed_kd: ``s_pid_kd``.
+        speed_min_erpm: ``s_pid_min_erpm``: below this target the motor is released.
+        speed_ramp_erpm_s: ``s_pid_ramp_erpms_s``: the speed set point ramps towards the
+            SET_RPM target at this rate (0: steps).
+        timeout_ms: ``app_conf.timeout_msec``; 0 disables the timeout.
+        timeout_brake_current_a: ``app_conf.timeout_brake_current``.
+        temp_fet_c: Reported MOSFET temperature.
+        temp_motor_c: Reported motor temperature.
+        erpm_noise: Standard deviation of the reported ERPM's noise.
+        current_noise_a: Standard deviation of the reported motor current's noise.
+        fw_version: (major, minor) reported by FW_VERSION.
+        hw_name: Hardware name reported by FW_VERSION.
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True)
+
+    controller_id: int = Field(0, ge=0, le=255)
+    current_max_a: float = Field(50.0, gt=0, le=500)
+    current_min_a: float = Field(-50.0, ge=-500, lt=0)
+    in_current_max_a: float = Field(30.0, gt=0, le=500)
+    erpm_max: float = Field(100_000.0, gt=0, le=1e6)
+    speed_kp: float = Field(0.02, ge=0, le=10)
+    speed_ki: float = Field(0.01, ge=0, le=10)
+    speed_kd: float = Field(0.0, ge=0, le=10)
+    speed_min_erpm: float = Field(900.0, ge=0, le=1e5)
+    speed_ramp_erpm_s: float = Field(25_000.0, ge=0, le=1e7)
+    timeout_ms: int = Field(1000, ge=0, le=600_000)
+    timeout_brake_current_a: float = Field(0.0, ge=0, le=500)
+    temp_fet_c: float = 32.0
+    temp_motor_c: float = 28.0
+    erpm_noise: float = Field(5.0, ge=0, le=1e4)
+    current_noise_a: float = Field(0.05, ge=0, le=100)
+    fw_version: tuple[int, int] = (6, 2)
+    hw_name: str = Field("60", min_length=1, max_length=32)
+
+
+# ---------------------------------------------------------------------------------------------
+# The simulated AMT21 encoders (rig.mock.amt21_sim)
+
+
+class Amt21EncoderParams(_Model):
+    """One simulated encoder.
+
+    Attributes:
+        address: Node address (default 0x54, two low bits clear).
+        bits: Resolution, 12 or 14.
+        multi_turn: Answers the turns command.
+        measures: ``gimbal`` (γ, gimbal side) or ``pendulum`` (θ).
+        offset_rad: The reading at angle 0 (mounting offset).
+        direction: +1 or −1: sign of counts per angle.
+        noise_counts: Standard deviation of the reading's noise, in counts.
+    """
+
+    address: int = Field(DEFAULT_ADDRESS, ge=0, le=0xFC)
+    bits: Literal[12, 14] = 14
+    multi_turn: bool = False
+    measures: Literal["gimbal", "pendulum"] = "gimbal"
+    offset_rad: float = Field(0.0, ge=-_TWO_PI, le=_TWO_PI)
+    direction: Literal[-1, 1] = 1
+    noise_counts: float = Field(0.3, ge=0, le=1000)
+
+    @field_validator("address")
+    @classmethod
+    def _aligned(cls, v: int) -> int:
+        if v & 0x03:
+            raise ValueError(f"address 0x{v:02x} must have its two low bits clear")
+        return v
+
+
+class Amt21SimParams(_Model):
+    """The encoder bus.
+
+    Attributes:
+        encoders: The encoders on the bus (the gimbal encoder at 0x54 by default).
+        echo: The adapter echoes every request byte (tied RS-485 lines).
+        restart_s: Silence after set-zero or reset.
+    """
+
+    encoders: tuple[Amt21EncoderParams, ...] = (Amt21EncoderParams(),)
+    echo: bool = False
+    restart_s: float = Field(0.25, ge=0, le=10)
+
+    @model_validator(mode="after")
+    def _unique(self) -> Amt21SimParams:
+        seen = [e.address for e in self.encoders]
+        if len(set(seen)) != len(seen):
+            raise ValueError(f"encoder addresses must differ, got {[hex(a) for a in seen]}")
+        return self
+
+
+# ---------------------------------------------------------------------------------------------
+# Injected faults (grammar and kinds: rig.mock.faults)
+
+
+FaultKind = Literal[
+    "can-drop",
+    "can-delay",
+    "odrive-error",
+    "odrive-disarm",
+    "encoder-checkbit",
+    "encoder-missing",
+    "vesc-fault",
+    "serial-disconnect",
+    "rotor-stall",
+]
+
+#: Every valid fault kind, in the documented order.
+FAULT_KINDS: tuple[str, ...] = get_args(FaultKind)
+
+#: Kinds that last for a duration (the others are one-shot events).
+WINDOWED_KINDS = frozenset({"can-drop", "can-delay", "encoder-missing", "vesc-fault",
+                            "rotor-stall"})
+
+_SERIAL_TARGETS = ("vesc", "encoder")
+
+_NUM = r"[0-9]+(?:\.[0-9]*)?(?:[eE][-+]?[0-9]+)?"
+_SPEC_RE = re.compile(
+    rf"^(?P<kind>[A-Za-z][A-Za-z0-9_-]*)@(?P<at>{_NUM})(?:\+(?P<dur>{_NUM}))?"
+    rf"(?:\*(?P<count>[0-9]+))?(?::(?P<value>[^\s]+))?$"
+)
+
+
+def _valid_kinds() -> str:
+    return ", ".join(FAULT_KINDS)
+
+
+class FaultSpec(BaseModel):
+    """One injected fault.
+
+    Attributes:
+        kind: What goes wrong (:data:`FAULT_KINDS`; see :mod:`rig.mock.faults`).
+        at_s: When it starts, mock-rig time, s.
+        duration_s: How long it lasts (windowed kinds; None = until the rig closes).
+        count: How many events (``encoder-checkbit``).
+        value: Kind-specific: error code, fault code, delay in ticks, address or port name.
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    kind: str
+    at_s: float = Field(ge=0, allow_inf_nan=False)
+    duration_s: float | None = Field(None, gt=0, allow_inf_nan=False)
+    count: int | None = Field(None, ge=1)
+    value: int | float | str | None = None
+
+    @model_validator(mode="after")
+    def _check_kind(self) -> Self:
+        if self.kind not in FAULT_KINDS:
+            raise ValueError(f"unknown fault kind {self.kind!r}; valid kinds: {_valid_kinds()}")
+        k = self.kind
+        if self.duration_s is not None and k not in WINDOWED_KINDS:
+            raise ValueError(f"fault {k!r} takes no duration (it is a one-shot event)")
+        if self.count is not None and k != "encoder-checkbit":
+            raise ValueError(f"fault {k!r} takes no count (only encoder-checkbit does)")
+        v = self.value
+        if k == "serial-disconnect":
+            if v not in _SERIAL_TARGETS:
+                raise ValueError(f"serial-disconnect needs the port as value: one of "
+                                 f"{', '.join(_SERIAL_TARGETS)} (got {v!r})")
+        elif k in ("odrive-error", "vesc-fault", "can-delay", "encoder-checkbit",
+                   "encoder-missing"):
+            if v is not None and (isinstance(v, str) or isinstance(v, bool) or v != int(v)):
+                raise ValueError(f"fault {k!r} needs an integer value, got {v!r}")
+            if v is not None and int(v) < 0:
+                raise ValueError(f"fault {k!r} needs a non-negative value, got {v!r}")
+            if k == "vesc-fault" and v is not None and not 1 <= int(v) <= 255:
+                raise ValueError(f"vesc-fault code must be 1..255 (mc_fault_code), got {v!r}")
+            if k == "odrive-error" and v is not None and not 1 <= int(v) <= 0xFFFFFFFF:
+                raise ValueError(f"odrive-error code must be a non-zero u32, got {v!r}")
+            if k == "can-delay" and v is not None and not 1 <= int(v) <= 10_000:
+                raise ValueError(f"can-delay needs 1..10000 ticks, got {v!r}")
+        elif v is not None:
+            raise ValueError(f"fault {k!r} takes no value, got {v!r}")
+        return self
+
+    @property
+    def end_s(self) -> float:
+        """When a windowed fault ends (``inf`` if it lasts until the rig closes)."""
+        return math.inf if self.duration_s is None else self.at_s + self.duration_s
+
+    def int_value(self, default: int) -> int:
+        """The value as an integer, or ``default`` if none was given."""
+        return default if self.value is None else int(self.value)
+
+    def to_cli(self) -> str:
+        """The command-line form of this spec (parses back to an equal spec)."""
+        out = f"{self.kind}@{self.at_s!r}"
+        if self.duration_s is not None:
+            out += f"+{self.duration_s!r}"
+        if self.count is not None:
+            out += f"*{self.count}"
+        if self.value is not None:
+            v = self.value
+            out += f":{v!r}" if isinstance(v, float) else f":{v}"
+        return out
+
+
+def _parse_value(text: str) -> int | float | str:
+    if re.fullmatch(r"0[xX][0-9a-fA-F]+", text):
+        return int(text, 16)
+    if re.fullmatch(r"[0-9]+", text):
+        return int(text)
+    try:
+        f = float(text)
+    except ValueError:
+        return text
+    return f if math.isfinite(f) else text
+
+
+def parse_fault(text: str) -> FaultSpec:
+    """Parse one command-line fault string (grammar in :mod:`rig.mock.faults`).
+
+    Raises:
+        ConfigError: Bad syntax, an unknown kind (the message lists the valid ones), or a
+            duration/count/value the kind does not take.
+    """
+    m = _SPEC_RE.fullmatch(text.strip())
+    if m is None:
+        raise ConfigError(
+            f"fault {text!r}: expected KIND@AT_S[+DURATION_S][*COUNT][:VALUE], e.g. "
+            f"'encoder-missing@2.0+0.5' or 'odrive-error@1.5:0x1000000'; kinds: {_valid_kinds()}"
+        )
+    kind = m["kind"]
+    if kind not in FAULT_KINDS:
+        raise ConfigError(f"fault {text!r}: unknown kind {kind!r}; valid kinds: {_valid_kinds()}")
+    try:
+        return FaultSpec(
+            kind=kind,
+            at_s=float(m["at"]),
+            duration_s=float(m["dur"]) if m["dur"] is not None else None,
+            count=int(m["count"]) if m["count"] is not None else None,
+            value=_parse_value(m["value"]) if m["value"] is not None else None,
+        )
+    except ValueError as err:  # pydantic's ValidationError is a ValueError
+        msgs = "; ".join(e["msg"] for e in getattr(err, "errors", lambda: [])()) or str(err)
+        raise ConfigError(f"fault {text!r}: {msgs}") from err
+
+
+def parse_faults(items: Iterable[str | FaultSpec | dict[str, object]]) -> list[FaultSpec]:
+    """Turn a mix of CLI strings, dicts (profile tables) and specs into specs.
+
+    Raises:
+        ConfigError: Any item is invalid.
+    """
+    out: list[FaultSpec] = []
+    for item in items:
+        if isinstance(item, FaultSpec):
+            out.append(item)
+        elif isinstance(item, str):
+            out.append(parse_fault(item))
+        else:
+            try:
+                out.append(FaultSpec.model_validate(item))
+            except ValueError as err:
+                raise ConfigError(f"fault {item!r}: {err}") from err
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# The mock rig (rig.mock.rig)
+
+
+class MockRigParams(BaseModel):
+    """Everything about the mock rig (the ``[mock]`` table of a rig profile).
+
+    Attributes:
+        plant: The physics.
+        odrive: The simulated ODrive.
+        vesc: The simulated VESC.
+        encoders: The simulated AMT21 bus.
+        tick_s: The loop period (the ODrive simulator's ``can-delay`` counts in it, and
+            ``substeps`` when given).
+        max_step_s: The largest RK4 sub-step: each advance is split into as many equal steps
+            as it takes (4 per 2 ms tick at 500 Hz, 1 per tick at 2 kHz). The drives'
+            controllers run once per sub-step. 0.5 ms keeps the gimbal angle within 0.011
+            encoder counts (14 bits) of 62.5 µs steps over 3 s with both drives' loops running,
+            and every logged gimbal angle of the pi and pi/2 experiments within two counts of a
+            32-sub-step run.
+        substeps: Instead of ``max_step_s``: this many sub-steps per ``tick_s`` (the largest
+            step is then ``tick_s / substeps``).
+        realtime_rate_hz: Rate of the background advance thread with a real-time clock.
+        settle_timeout_s: Default wall-clock limit of :meth:`MockRig.settle`.
+        serial_link: How the serial simulators are connected to the drivers' ports: ``pty``
+            (a raw pty pair each), ``socket`` (an ``AF_UNIX`` socket pair each: the same bytes
+            without the kernel's tty worker, see :mod:`rig.mock.serial_sim`), or ``auto``:
+            ``pty``, except in the mock backend's real-time runs, which use ``socket``.
+        faults: Injected faults (CLI strings or tables, see :mod:`rig.mock.faults`).
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True)
+
+    plant: PlantParams = PlantParams()
+    odrive: OdriveSimParams = OdriveSimParams()
+    vesc: VescSimParams = VescSimParams()
+    encoders: Amt21SimParams = Amt21SimParams()
+    tick_s: float = Field(0.002, gt=0, le=1.0)
+    max_step_s: float = Field(0.0005, gt=0, le=0.1)
+    substeps: int | None = Field(None, ge=1, le=1000)
+    realtime_rate_hz: float = Field(2000.0, gt=0, le=20_000)
+    settle_timeout_s: float = Field(1.0, gt=0, le=60)
+    serial_link: Literal["auto", "pty", "socket"] = "auto"
+    faults: tuple[FaultSpec, ...] = ()
+
+    @model_validator(mode="before")
+    @classmethod
+    def _fault_strings(cls, data: Any) -> Any:
+        if isinstance(data, dict) and "faults" in data:
+            data = dict(data)
+            data["faults"] = tuple(parse_faults(data["faults"]))
+        return data
