@@ -11,9 +11,10 @@ reaches everything, as on a real bus.
 * :class:`DriverBus` (``MockRig.open_can_bus()``) behaves as ``VirtualBus`` does, frame for
   frame, at a fraction of its cost on the 500 Hz path (see the class).
 
-**What this relies on in python-can.** The buses change what their *own* receive queue does;
-they touch neither python-can's module state (its dict of channels, its lock) nor any other
-bus's queue. That works because of how ``VirtualBus`` is built, which is not public API:
+**What this relies on in python-can.** Each bus puts a queue of its own class in place of its
+*own* receive queue, in the channel's list; it touches neither python-can's module state (its
+dict of channels, its lock) nor any other bus's queue. That works because of how ``VirtualBus``
+is built, which is not public API:
 
 1. ``VirtualBus.__init__`` makes ``self.queue``, a plain :class:`queue.Queue`, and appends that
    same object to ``self.channel``, the channel's list of receive queues;
@@ -24,7 +25,7 @@ bus's queue. That works because of how ``VirtualBus`` is built, which is not pub
    are as in python-can's own ``send``.
 
 This is so, unchanged, in every python-can from 4.1 to 4.6.1 (and in its development branch
-after 4.6.1). :func:`_adopt_queue` is the one place that uses (1); ``pyproject.toml`` pins
+after 4.6.1). :func:`_replace_queue` is the one place that uses (1); ``pyproject.toml`` pins
 python-can to the range the mock is tested against, and ``tests/mock/test_mock_transport.py``
 holds both buses to ``VirtualBus`` frame by frame.
 """
@@ -34,57 +35,54 @@ from __future__ import annotations
 import logging
 import queue
 import time
-from collections.abc import Callable, Mapping
-from typing import Any, TypeVar, cast
+from collections.abc import Callable
+from typing import Any
 
 import can
 from can.interfaces.virtual import VirtualBus
 
 Handler = Callable[[can.Message], None]
 
-_Q = TypeVar("_Q", bound="queue.Queue[can.Message]")
+def _replace_queue(bus: VirtualBus, new: queue.Queue[can.Message]) -> None:
+    """Put ``new`` in place of ``bus``'s own receive queue, in the channel's list of queues too.
 
-
-def _adopt_queue(bus: VirtualBus, cls: type[_Q], state: Mapping[str, object]) -> _Q:
-    """Give ``bus``'s own receive queue the behaviour of ``cls`` (a :class:`queue.Queue` subclass).
-
-    The queue stays the same object, the one in the channel's list of queues (point 1 of the
-    module doc), so every sender's ``put()`` now runs ``cls.put``. Nothing else changes: the
-    list, python-can's lock and the other buses are not touched, and there is no moment at
-    which the channel lacks this bus's queue. ``state`` (the attributes ``cls`` adds) is in
-    place before the class changes, so a put from another thread never finds it missing.
+    The one place where the mock depends on how python-can's virtual bus is built (point 1 of
+    the module doc). It needs no lock: ``new`` is appended, then the old queue removed, each
+    one atomic list operation that no other bus's joining or leaving can split (nothing here
+    depends on an index). The list is never without this bus (so a last other bus leaving
+    meanwhile cannot drop the channel), and a frame sent between the two steps reaches ``new``
+    (its copy in the old queue is dropped with it). A frame sent while the bus is still being
+    built may miss it, as it may miss any bus that is not built yet. The queue is a properly
+    built instance of its class: its attribute look-ups stay as fast as a plain queue's
+    (changing an existing queue's class in place costs about half a microsecond a put here).
 
     Args:
         bus: A bus that has just joined its channel.
-        cls: The queue class; it adds methods and the attributes named in ``state`` only.
-        state: Initial values of the attributes ``cls`` adds.
-
-    Returns:
-        The bus's queue, now of class ``cls``.
+        new: Its new receive queue.
 
     Raises:
         TypeError: The bus's queue is not a plain :class:`queue.Queue` in its channel's list: a
             python-can outside the range the mock is tested against.
     """
-    q = bus.queue
-    if type(q) is not queue.Queue or not any(x is q for x in bus.channel):
+    old = bus.queue
+    if type(old) is not queue.Queue or not any(q is old for q in bus.channel):
         raise TypeError(
             f"virtual CAN channel {bus.channel_id!r}: python-can {can.__version__}'s VirtualBus "
-            f"no longer keeps a plain queue.Queue in its channel's list (got {type(q).__name__}); "
+            f"no longer keeps a plain queue.Queue in its channel's list "
+            f"(got {type(old).__name__}); "
             "rig.mock.virtual_can is tested against the python-can range pinned in pyproject.toml"
         )
-    vars(q).update(state)
-    q.__class__ = cls
-    return cast(_Q, q)
+    bus.channel.append(new)
+    bus.queue = new
+    bus.channel.remove(old)  # by identity: a queue equals only itself
 
 
 class _DirectQueue(queue.Queue[can.Message]):
-    """A receive queue whose ``put()`` runs the handler immediately (see :class:`SimBus`).
+    """A receive queue whose ``put()`` runs the handler immediately (see :class:`SimBus`)."""
 
-    Never constructed: :func:`_adopt_queue` gives a bus's own queue this class.
-    """
-
-    _handler: Handler
+    def __init__(self, handler: Handler) -> None:
+        super().__init__()
+        self._handler = handler
 
     def put(self, item: can.Message, block: bool = True, timeout: float | None = None) -> None:
         """Hand the frame to the simulator, on the sender's thread."""
@@ -109,7 +107,7 @@ class SimBus(VirtualBus):
 
     def __init__(self, channel: str, handler: Handler) -> None:
         super().__init__(channel=channel, receive_own_messages=False, preserve_timestamps=True)
-        _adopt_queue(self, _DirectQueue, {"_handler": handler})
+        _replace_queue(self, _DirectQueue(handler))
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         del timeout
@@ -149,10 +147,13 @@ class _FrameQueue(queue.Queue[can.Message]):
     A bounded queue behaves as :class:`queue.Queue` does. Blocking ``get`` is
     :class:`queue.Queue`'s own.
 
-    Never constructed: :func:`_adopt_queue` gives a bus's own queue this class.
+    Args:
+        maxsize: As :class:`queue.Queue`'s (0: no bound).
     """
 
-    _getters: int  # get() calls in progress, changed under self.mutex
+    def __init__(self, maxsize: int = 0) -> None:
+        super().__init__(maxsize)
+        self._getters = 0  # get() calls in progress, changed under self.mutex
 
     @property
     def waiting(self) -> int:
@@ -219,7 +220,7 @@ class DriverBus(VirtualBus):
 
     def __init__(self, channel: str, **kwargs: Any) -> None:
         super().__init__(channel=channel, **kwargs)
-        _adopt_queue(self, _FrameQueue, {"_getters": 0})
+        _replace_queue(self, _FrameQueue(self.queue.maxsize))
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         """Deliver a copy of ``msg`` to every other bus on the channel (as VirtualBus does).

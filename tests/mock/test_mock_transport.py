@@ -9,6 +9,7 @@ and pyserial's ``Serial`` do. The serial port is tested on both links: the slave
 from __future__ import annotations
 
 import os
+import queue
 import socket
 import threading
 import time
@@ -23,7 +24,7 @@ from can.interfaces.virtual import VirtualBus
 
 from rig.mock import MockRig, MockRigParams
 from rig.mock.serial_sim import CountingSerial, SocketSerial
-from rig.mock.virtual_can import DriverBus, SimBus, _adopt_queue, _FrameQueue
+from rig.mock.virtual_can import DriverBus, SimBus, _FrameQueue, _replace_queue
 
 FIELDS = ("arbitration_id", "is_extended_id", "is_remote_frame", "is_error_frame", "dlc",
           "data", "is_fd", "bitrate_switch", "error_state_indicator", "channel", "is_rx")
@@ -170,18 +171,18 @@ def test_driver_bus_filters_logs_and_wakes_a_waiting_receive(
     assert got[0].arbitration_id == 0x44
 
 
-def test_the_buses_keep_their_own_queue_in_the_channel(buses: list[can.BusABC]) -> None:
-    """The queue class changes in place: the channel's list holds the same objects as before."""
+def test_the_buses_replace_only_their_own_queue_in_the_channel(buses: list[can.BusABC]) -> None:
     ch = _channel()
     plain = VirtualBus(channel=ch)
     ours = DriverBus(channel=ch)
     sim = SimBus(ch, lambda msg: None)
     buses += [plain, ours, sim]
-    assert [id(q) for q in ours.channel] == [id(plain.queue), id(ours.queue), id(sim.queue)]
     assert ours.channel is plain.channel is sim.channel
+    assert [id(q) for q in ours.channel] == [id(plain.queue), id(ours.queue), id(sim.queue)]
+    assert type(ours.queue) is _FrameQueue and type(plain.queue) is queue.Queue
     # A queue that is no longer python-can's plain one (another python-can) is refused.
     with pytest.raises(TypeError, match="pinned in pyproject.toml"):
-        _adopt_queue(ours, _FrameQueue, {"_getters": 0})
+        _replace_queue(ours, _FrameQueue())
     sim.shutdown()
     ours.shutdown()
     assert plain.channel == [plain.queue]
