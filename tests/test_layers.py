@@ -7,7 +7,8 @@ including the lazy ones inside functions (they count: they run on a real rig too
 * ``rig.control`` imports none of ``rig.hal``, ``rig.mock``, ``rig.telemetry``,
   ``rig.experiments`` (numpy in, numpy out);
 * ``rig.telemetry`` imports neither ``rig.hal`` nor ``rig.experiments``;
-* ``rig.config`` imports only ``rig.errors`` and itself (profiles are plain data);
+* ``rig.config`` imports only ``rig.errors``, itself and the drivers' constants (profiles are
+  plain data);
 * ``rig.hal`` does not import ``rig.experiments``;
 * ``rig.mock`` is imported only by ``rig.hal.mock_backend`` (and by itself); tests and
   benchmarks aside.
@@ -75,7 +76,7 @@ FORBIDDEN: list[tuple[str, tuple[str, ...]]] = [
     ("rig.control", ("rig.hal", "rig.mock", "rig.telemetry", "rig.experiments")),
     ("rig.telemetry", ("rig.hal", "rig.experiments")),
     ("rig.config", ("rig.hal", "rig.mock", "rig.telemetry", "rig.experiments", "rig.control",
-                    "rig.sim", "rig.loop", "rig.clock", "rig.cli", "drivers")),
+                    "rig.sim", "rig.loop", "rig.clock", "rig.cli")),
     ("rig.hal", ("rig.experiments",)),
 ]
 

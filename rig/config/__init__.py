@@ -23,8 +23,8 @@ from typing import Annotated, Any, Literal, TypeVar
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from rig.config.mock import MockRigParams
 from rig.errors import ConfigError
-from rig.mock.rig import MockRigParams
 
 #: Folder of the profiles that ship with the project.
 PROFILES_DIR = Path(__file__).resolve().parent.parent.parent / "profiles"

@@ -24,10 +24,11 @@ from typing import Any, Literal
 
 from rig.clock import Clock
 from rig.config import MockConfig, RigProfile, validate
+from rig.config.mock import MockRigParams
 from rig.errors import ConfigError
 from rig.hal.base import BackendInfo, Measurements
 from rig.hal.rig_backend import DriverBackend, Transports
-from rig.mock.rig import MockRig, MockRigParams
+from rig.mock.rig import MockRig
 from rig.telemetry.traffic import TrafficLog
 
 

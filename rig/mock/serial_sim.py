@@ -132,7 +132,7 @@ class CountingSerial(serial.Serial):  # type: ignore[misc]
         self.read_count += len(data)
         return data
 
-    def write(self, data: bytes) -> int | None:
+    def write(self, data: bytes | bytearray | memoryview) -> int | None:
         """Write as :meth:`serial.Serial.write`, counting the bytes.
 
         With ``write_timeout = 0`` (what the drivers set: ``drivers.base.never_wait_in_write``)

@@ -8,21 +8,23 @@ import numpy as np
 import pytest
 from pydantic import ValidationError
 
-from rig.mock.plant import (
-    GAMMA_DOT,
-    OMEGA,
-    ZERO_INPUT,
+from rig.config.mock import (
     CmgParams,
     GimbalDriveParams,
     InitialState,
     PendulumParams,
+    PlantParams,
+    RotorParams,
+    SupplyParams,
+)
+from rig.mock.plant import (
+    GAMMA_DOT,
+    OMEGA,
+    ZERO_INPUT,
     Plant,
     PlantConstants,
     PlantInput,
-    PlantParams,
-    RotorParams,
     State,
-    SupplyParams,
     _rk4_free_rigid,
     _rk4_held_rigid,
     dynamics,

@@ -9,9 +9,8 @@ from typing import Any
 import pytest
 
 from drivers import vesc_uart as vu
+from rig.config.mock import InitialState, PlantParams, VescSimParams
 from rig.mock import CountingSerial, MockRig, MockRigParams
-from rig.mock.plant import InitialState, PlantParams
-from rig.mock.vesc_sim import VescSimParams
 
 from ._mock_support import step
 
