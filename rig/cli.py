@@ -14,7 +14,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any
 
-import click
 import typer
 
 from rig.errors import ConfigError, RigError
@@ -37,12 +36,9 @@ class _Settings:
     debug: bool = False
 
 
-def _settings() -> _Settings:
-    """This invocation's settings (defaults outside a command, e.g. in tests)."""
-    ctx = click.get_current_context(silent=True)
-    root = ctx.find_root() if ctx is not None else None
-    if root is None:
-        return _Settings()
+def _settings(ctx: typer.Context) -> _Settings:
+    """This invocation's settings, kept in the root context's ``obj``."""
+    root = ctx.find_root()
     if not isinstance(root.obj, _Settings):
         root.obj = _Settings()
     return root.obj
@@ -50,14 +46,15 @@ def _settings() -> _Settings:
 
 @app.callback()
 def _main(
+    ctx: typer.Context,
     debug: Annotated[bool, typer.Option("--debug", help="Show tracebacks.")] = False,
 ) -> None:
-    _settings().debug = debug
+    _settings(ctx).debug = debug
 
 
-def _guarded(fn: Callable[[], Any]) -> Any:
+def _guarded(ctx: typer.Context, fn: Callable[[], Any]) -> Any:
     """Run ``fn``; turn errors into one line and an exit code."""
-    debug = _settings().debug
+    debug = _settings(ctx).debug
     try:
         return fn()
     except RigError as err:
@@ -80,6 +77,7 @@ def _guarded(fn: Callable[[], Any]) -> Any:
 
 @run_app.command("experiment")
 def run_experiment(
+    ctx: typer.Context,
     name: Annotated[str, typer.Argument(help="Experiment profile: pi, pi-half, or a .toml path.")],
     controller: Annotated[str | None, typer.Option(
         help="sw, dsr, sr, sda, or all (default: the profile's list).")] = None,
@@ -104,7 +102,7 @@ def run_experiment(
 ) -> None:
     """Run an experiment: preflight, spin-up, the moment profile with each law, safe stop."""
     if debug:
-        _settings().debug = True
+        _settings(ctx).debug = True
 
     def go() -> None:
         from rig.experiments.runner import RunRequest, run_request
@@ -118,11 +116,11 @@ def run_experiment(
         if any(r.outcome != "completed" for r in results):
             raise typer.Exit(3)
 
-    _guarded(go)
+    _guarded(ctx, go)
 
 
 @app.command("list")
-def list_cmd() -> None:
+def list_cmd(ctx: typer.Context) -> None:
     """List experiments, controllers and rig profiles."""
 
     def go() -> None:
@@ -148,11 +146,12 @@ def list_cmd() -> None:
             except ConfigError as err:
                 typer.echo(f"  {n:<10} (invalid: {err})")
 
-    _guarded(go)
+    _guarded(ctx, go)
 
 
 @app.command("check")
 def check_cmd(
+    ctx: typer.Context,
     rig: Annotated[str, typer.Option(help="Rig profile name or path.")] = "mock",
     backend: Annotated[str | None, typer.Option(help="mock or hardware.")] = None,
 ) -> None:
@@ -169,11 +168,12 @@ def check_cmd(
         if not all(r.ok for r in rows):
             raise RigError("preflight failed")
 
-    _guarded(go)
+    _guarded(ctx, go)
 
 
 @app.command("logs")
 def logs_cmd(
+    ctx: typer.Context,
     out: Annotated[Path, typer.Option(help="Folder of the run folders.")] = Path("logs"),
     last: Annotated[int, typer.Option("-n", help="How many recent runs.")] = 20,
 ) -> None:
@@ -189,11 +189,12 @@ def logs_cmd(
         for line in rows:
             typer.echo(line)
 
-    _guarded(go)
+    _guarded(ctx, go)
 
 
 @app.command("view")
 def view_cmd(
+    ctx: typer.Context,
     runs: Annotated[list[Path], typer.Argument(help="Run folders (or recording.rrd files).")],
     serve: Annotated[bool, typer.Option(
         help="Serve the web viewer instead of opening a window (no display needed).")] = False,
@@ -222,11 +223,12 @@ def view_cmd(
         else:
             open_runs(runs)
 
-    _guarded(go)
+    _guarded(ctx, go)
 
 
 @app.command("report")
 def report_cmd(
+    ctx: typer.Context,
     runs: Annotated[list[Path], typer.Argument(help="Run folders to compare.")],
     out: Annotated[Path | None, typer.Option(
         help="Where to write (default: the run folder).")] = None,
@@ -239,7 +241,7 @@ def report_cmd(
         for p in write_report(runs, out):
             typer.echo(f"wrote {p}")
 
-    _guarded(go)
+    _guarded(ctx, go)
 
 
 def main() -> None:

@@ -47,6 +47,10 @@ class CmgSection(_Model):
         J_Ts: Gimbal + rotor inertia about ĝ_s, kg m².
         J_Tt: Gimbal + rotor inertia about ĝ_t, kg m².
         J_Tg: Gimbal + rotor inertia about ĝ_g, kg m².
+        rotor_coulomb_nm: The rotor's dry friction (bearings), N m: with the viscous term it
+            says how long a rotor the ESC no longer brakes coasts (reported when a run ends
+            with it spinning); the mock's rotor has this friction.
+        rotor_viscous_nm_s_rad: The rotor's viscous friction (bearings, air), N m s/rad.
     """
 
     Omega_rad_s: float = Field(419.0, gt=0, le=2000)
@@ -54,6 +58,8 @@ class CmgSection(_Model):
     J_Ts: float = Field(4.00e-2, gt=0, le=10)
     J_Tt: float = Field(2.24e-2, gt=0, le=10)
     J_Tg: float = Field(3.97e-2, gt=0, le=10)
+    rotor_coulomb_nm: float = Field(0.005, ge=0, le=10)
+    rotor_viscous_nm_s_rad: float = Field(5.0e-5, ge=0, le=10)
 
 
 class LimitsSection(_Model):
@@ -142,6 +148,14 @@ class EscSection(_Model):
         spin_down: ``brake`` (brake current) or ``ramp`` (speed ramp to zero) at the end.
         brake_current_a: Brake current for the ``brake`` spin-down.
         stale_after_s: An ESC sample older than this is a fault.
+        tracking_error_max_rad_s: Whenever the rotor has a speed command (spin-up, steady,
+            profile, arrest, a ramped spin-down), Ω more than this below the command ...
+        tracking_time_s: ... for this long stops the run (a stalled or failing rotor is found
+            in the phase where it happens, not when the profile starts).
+        brake_check_s: While the rotor is braked, Ω must fall by at least
+            ``brake_decel_min_rad_s2 × brake_check_s`` in every window of this length ...
+        brake_decel_min_rad_s2: ... or the brake has no effect (a faulted ESC): the run says so
+            and reports the rotor coasting.
     """
 
     port: str = Field("mock", min_length=1)
@@ -154,6 +168,10 @@ class EscSection(_Model):
     spin_down: Literal["brake", "ramp"] = "brake"
     brake_current_a: float = Field(10.0, ge=0, le=200)
     stale_after_s: float = Field(0.25, gt=0, le=5.0)
+    tracking_error_max_rad_s: float = Field(40.0, gt=0, le=2000)
+    tracking_time_s: float = Field(1.0, gt=0, le=60)
+    brake_check_s: float = Field(2.0, gt=0, le=60)
+    brake_decel_min_rad_s2: float = Field(5.0, ge=0, le=1000)
 
 
 class EncoderSection(_Model):
@@ -256,6 +274,8 @@ class SequenceSection(_Model):
             rotor coasting).
         rotor_stopped_fraction: The rotor counts as stopped below this fraction of Ω ...
         rotor_stopped_min_rad_s: ... or below this speed, whichever is higher.
+        law_nonfinite_ticks_max: PROFILE: the guard replaces a law's non-finite setpoint by
+            zero; more than this many such ticks in a row stop the run (a broken law or gain).
     """
 
     arm_timeout_s: float = Field(2.0, gt=0, le=60)
@@ -268,6 +288,7 @@ class SequenceSection(_Model):
     safe_stop_timeout_s: float = Field(60.0, gt=0, le=3600)
     rotor_stopped_fraction: float = Field(0.02, ge=0, le=0.5)
     rotor_stopped_min_rad_s: float = Field(10.0, ge=0, le=200)
+    law_nonfinite_ticks_max: int = Field(3, ge=0, le=1000)
 
 
 class HardwareConfig(_Model):

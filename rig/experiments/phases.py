@@ -46,6 +46,10 @@ class RunContext:
         hold: The angle the gimbal is held at between phases, rad.
         law_ran: True when the law stepped this tick (its columns go in the row).
         estimate: The estimate of this tick, or None when the estimator did not run.
+        notes: What the run has to say besides its phases, ``(t, text)``, in order (read by the
+            console thread; also in the manifest): a rotor left to coast, a brake without
+            effect, a failure during the safe stop.
+        nonfinite_ticks: Consecutive PROFILE ticks in which the law's setpoints were not finite.
     """
 
     rig: RigProfile
@@ -67,12 +71,18 @@ class RunContext:
     hold: float = math.nan
     law_ran: bool = False
     estimate: Estimate | None = None
+    notes: list[tuple[float, str]] = field(default_factory=list)
+    nonfinite_ticks: int = 0
 
     def enter(self, phase: Phase, t: float) -> None:
         """Begin ``phase`` at ``t``."""
         self.phase = phase
         self.phase_t0 = t
         self.progress.append((phase, t))
+
+    def note(self, t: float, text: str) -> None:
+        """Say something about the run at ``t`` (console, events, manifest)."""
+        self.notes.append((t, text))
 
     def set_gimbal(self, u: float, vel: float) -> None:
         """Gimbal setpoints through the guard."""
@@ -212,6 +222,16 @@ class Profile(PhaseHandler):
         ctx.law_ran = True
         if law.limit_active:
             ctx.limit_ticks += 1
+        if math.isfinite(law.u_cmd) and math.isfinite(law.gamma_dot_ref):
+            ctx.nonfinite_ticks = 0
+        else:
+            # The guard sends zero instead; a law that keeps doing it is broken (a bad gain).
+            ctx.nonfinite_ticks += 1
+            limit = ctx.rig.sequence.law_nonfinite_ticks_max
+            if ctx.nonfinite_ticks > limit:
+                raise Fail(f"law {law.name}: setpoints not finite for {ctx.nonfinite_ticks} "
+                           f"ticks in a row (u = {law.u_cmd}, γ̇_ref = {law.gamma_dot_ref}; "
+                           f"limit {limit}): check its gains")
         ctx.set_gimbal(law.u_cmd, law.gamma_dot_ref)
         ctx.cmd.rotor_mode = "speed"
         ctx.cmd.rotor_speed_rad_s = ctx.rig.cmg.Omega_rad_s
@@ -275,6 +295,7 @@ class SafeStop(PhaseHandler):
     def __init__(self) -> None:
         self._esc_gone = False
         self._drive_idled = False
+        self.brake_failed = False
 
     def begin(self, ctx: RunContext) -> None:
         """The tick of the fault: zero the gimbal, start the rotor's spin-down."""
@@ -293,8 +314,10 @@ class SafeStop(PhaseHandler):
             # The zero setpoint went out last tick; idle the axis now (the gimbal coasts).
             self._drive_idled = True
             cmd.drive_enabled = False
-        if not m.esc_link_ok:
+        if not m.esc_link_ok and not self._esc_gone:
             self._esc_gone = True
+            ctx.note(t, f"ESC link lost: the rotor is left to coast (last reading "
+                        f"{m.Omega:.0f} rad/s)")
         if self._esc_gone:
             cmd.rotor_mode = "coast"
         else:

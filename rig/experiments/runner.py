@@ -12,10 +12,11 @@ from __future__ import annotations
 
 import contextlib
 import datetime as dt
+import math
 import signal
 import threading
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from types import FrameType
 from typing import Any, Literal
@@ -26,6 +27,7 @@ from rig.errors import HardwareError, RigError
 from rig.experiments.law_adapter import LawAdapter
 from rig.experiments.metrics import run_metrics
 from rig.experiments.request import CheckOptions, RunOptions, RunRequest
+from rig.experiments.rotor import coast_time_s, describe_duration
 from rig.experiments.session import Fail, Phase, Session
 from rig.experiments.states import PHASE_TEXT, phase_names
 from rig.hal import make_backend
@@ -110,19 +112,29 @@ class _Progress(threading.Thread):
         self.label = label
         self.stop_event = threading.Event()
         self._shown = 0
+        self._notes_shown = 0
 
     def flush(self) -> None:
+        # Phase changes and notes, in the order of their times (a phase first at equal times).
+        items: list[tuple[float, int, str, str]] = []
         prog = self.session.progress
         while self._shown < len(prog):
             phase, t = prog[self._shown]
             self._shown += 1
-            self.echo(f"  [{self.label}] t={t:7.3f} s  {PHASE_TEXT[phase]}")
+            text = PHASE_TEXT[phase]
+            fault = self.session.fault
+            event = (f"{text}: {fault.reason}" if phase == Phase.SAFE_STOP and fault is not None
+                     else text)
+            items.append((t, 0, text, event))
+        notes = self.session.notes
+        while self._notes_shown < len(notes):
+            t, text = notes[self._notes_shown]
+            self._notes_shown += 1
+            items.append((t, 1, f"note: {text}", text))
+        for t, _, line, event in sorted(items, key=lambda i: (i[0], i[1])):
+            self.echo(f"  [{self.label}] t={t:7.3f} s  {line}")
             if self.event is not None:
-                text = PHASE_TEXT[phase]
-                fault = self.session.fault
-                if phase == Phase.SAFE_STOP and fault is not None:
-                    text = f"{text}: {fault.reason}"
-                self.event(t, text)
+                self.event(t, event)
 
     def run(self) -> None:
         while not self.stop_event.wait(0.1):
@@ -145,6 +157,22 @@ class _Teardown:
     completed: bool = False
     stats: WriterStats | None = None
     telemetry_error: str | None = None
+    errors: list[str] = field(default_factory=list)
+
+    def quietly(self, what: str, fn: Callable[[], object]) -> Callable[[], None]:
+        """``fn`` as a teardown step that records its failure instead of raising it.
+
+        A full disk must not turn the end of a run into a traceback: the other steps still run
+        and the manifest says what failed.
+        """
+
+        def step() -> None:
+            try:
+                fn()
+            except Exception as err:  # noqa: BLE001 - recorded in the manifest's warnings
+                self.errors.append(f"{what} failed: {type(err).__name__}: {err}")
+
+        return step
 
 
 def run_one(req: RunRequest, controller: str, echo: Echo,
@@ -214,18 +242,19 @@ def run_one(req: RunRequest, controller: str, echo: Echo,
             session.stop_request = stop.reason
 
     with contextlib.ExitStack() as stack:
-        stack.callback(traffic.close)
+        stack.callback(end.quietly("closing the traffic logs", traffic.close))
         writer.start()
-        stack.callback(close_writer)
-        stack.callback(finish_progress)
+        stack.callback(end.quietly("closing the telemetry", close_writer))
+        stack.callback(end.quietly("stopping the console thread", finish_progress))
         try:
             backend = make_backend(rig, clock, traffic)
             manifest["backend_details"] = dict(backend.info.details)
             echo(f"run {run_dir}  [{controller}] backend: {backend.info.kind} "
                  f"({backend.info.description}); clock: {manifest['clock']}")
-            stack.callback(backend.close)
-            stack.callback(backend.disarm)
-            stack.callback(lambda: None if end.completed else backend.emergency_stop())
+            stack.callback(end.quietly("closing the backend", backend.close))
+            stack.callback(end.quietly("disarming the drive", backend.disarm))
+            stack.callback(end.quietly("the emergency stop", lambda: None if end.completed
+                                       else backend.emergency_stop()))
             backend.open()
             _preflight(backend.preflight(), manifest)
             backend.configure()
@@ -264,21 +293,64 @@ def run_one(req: RunRequest, controller: str, echo: Echo,
             "live": None if stats.live is None else vars(stats.live),
         },
         phases=[{"phase": p.name, "t": t} for p, t in (session.progress if session else [])],
+        notes=[{"t": t, "text": text} for t, text in (session.notes if session else [])],
         clock_t0_s=loop.t0 if loop.stats.n else None,
-        warnings=_warnings(session, rig) + ([end.telemetry_error] if end.telemetry_error
-                                            else []),
+        rotor_at_end=rotor_at_end(session, rig),
     )
+    manifest["warnings"] = (_warnings(session, rig)
+                            + ([end.telemetry_error] if end.telemetry_error else [])
+                            + end.errors + _rotor_warning(manifest["rotor_at_end"]))
     try:
         write_manifest(run_dir, manifest)
     except OSError as err:  # e.g. the disk is full: say so, the stop itself has happened
         echo(f"  [{controller}] could not write {run_dir / 'manifest.json'}: {err.strerror}")
     for w in manifest["warnings"]:
         echo(f"  [{controller}] warning: {w}")
+    spinning = ("; ROTOR STILL SPINNING" if manifest["rotor_at_end"]["state"] == "coasting"
+                else "")
     if outcome == "completed":
-        echo(f"  [{controller}] completed; logs in {run_dir}")
+        echo(f"  [{controller}] completed{spinning}; logs in {run_dir}")
     else:
-        echo(f"  [{controller}] ABORTED: {reason}; logs kept in {run_dir}")
+        echo(f"  [{controller}] ABORTED: {reason}{spinning}; logs kept in {run_dir}")
     return RunResult(controller, run_dir, outcome, reason, metrics)
+
+
+def rotor_at_end(session: Session | None, rig: RigProfile) -> dict[str, Any]:
+    """The rotor when the run ended: ``stopped``, ``coasting`` or ``unknown``, with its speed.
+
+    From the last measurement: below the rotor's stopped speed it is ``stopped``; above it
+    ``coasting`` (nobody brakes it any more; ``coast_time_s`` estimates how long it spins, from
+    J_Ws and the rotor's friction in the rig profile); with no reading at all ``unknown``.
+    ``age_s`` is how old that reading was at the end (a lost ESC link leaves it old).
+    """
+    out: dict[str, Any] = {"state": "unknown", "speed_rad_s": None, "age_s": None,
+                           "coast_time_s": None}
+    if session is None:
+        return out
+    m = session.ctx.meas
+    if not math.isfinite(m.Omega):
+        return out
+    out["speed_rad_s"] = m.Omega
+    out["age_s"] = m.age_esc_s if math.isfinite(m.age_esc_s) else None
+    if m.Omega < session.ctx.rotor_stopped_rad_s():
+        out["state"] = "stopped"
+    else:
+        out["state"] = "coasting"
+        out["coast_time_s"] = coast_time_s(rig.cmg, m.Omega)
+    return out
+
+
+def _rotor_warning(rotor: dict[str, Any]) -> list[str]:
+    if rotor["state"] != "coasting":
+        return []
+    age = rotor["age_s"]
+    seen = f" (last reading {age:.1f} s before the end)" if age is not None and age > 0.5 else ""
+    left = rotor["coast_time_s"]
+    how_long = (f"it coasts to rest in about {describe_duration(left)}" if left is not None
+                else "the rig profile gives no rotor friction to say how long it coasts")
+    return [f"the rotor was still spinning at {rotor['speed_rad_s']:.0f} rad/s when the run "
+            f"ended{seen}: {how_long} (from J_Ws and the rotor's friction in the rig profile); "
+            "keep clear until it has stopped"]
 
 
 def _manifest(req: RunRequest, controller: str, law: LawAdapter,

@@ -3,14 +3,17 @@
 All phases run in the same fixed-rate loop, so every tick of every phase is logged and checked
 (the phases and what each does: :mod:`rig.experiments.phases`). Each tick: read the backend,
 check the background threads and the operator's stop request, run the safety checks
-(:func:`rig.experiments.safety.check`), run the phase's handler, write the command, fill and
-push the telemetry row (:func:`rig.experiments.row.fill_row`).
+(:func:`rig.experiments.safety.check`), run the phase's handler, watch the rotor against its
+command (:class:`rig.experiments.rotor.RotorWatch`), write the command, fill and push the
+telemetry row (:func:`rig.experiments.row.fill_row`).
 
 Any fault — a stale or failed sample, a device fault, a limit, an overrun storm, a thread's
 exception, the operator's Ctrl-C or SIGTERM — switches to ``SAFE_STOP``: gimbal torque zero on
 the same tick, the drive idled on the next (through the same command path,
 ``Command.drive_enabled``), the rotor braked (or left to coast when the ESC link is gone) until it
-has spun down, then ``DONE``. The reason and the tick are recorded. Nothing here does file I/O.
+has spun down, then ``DONE``. The reason and the tick are recorded. The first fault is latched:
+the safe stop runs to its end (or its own time limit, ``sequence.safe_stop_timeout_s``)
+whatever else fails meanwhile, and what does is noted once. Nothing here does file I/O.
 """
 
 from __future__ import annotations
@@ -25,6 +28,7 @@ from rig.experiments.estimator import RigEstimator
 from rig.experiments.guard import Guard
 from rig.experiments.law_adapter import LawAdapter
 from rig.experiments.phases import RunContext, SafeStop, make_handlers
+from rig.experiments.rotor import RotorWatch
 from rig.experiments.row import COMPUTE, FloatArray, fill_row
 from rig.experiments.safety import SafetyLimits, check
 from rig.experiments.states import Fail, Fault, FaultDetectedError, Phase
@@ -72,6 +76,9 @@ class Session:
         #: Set by the runner (operator's Ctrl-C / SIGTERM); checked every tick after arming.
         self.stop_request: str | None = None
         self._prev_gamma = math.nan
+        self._rotor = RotorWatch(rig.esc)
+        self._late_failure_noted = False
+        self._brake_noted = False
 
     # ------------------------------------------------------------------ what the run reports
 
@@ -84,6 +91,11 @@ class Session:
     def progress(self) -> list[tuple[Phase, float]]:
         """Every phase change, ``(phase, t)``."""
         return self.ctx.progress
+
+    @property
+    def notes(self) -> list[tuple[float, str]]:
+        """What the run said besides its phases, ``(t, text)``."""
+        return self.ctx.notes
 
     @property
     def profile_ticks(self) -> int:
@@ -120,15 +132,19 @@ class Session:
         phase = ctx.phase  # the phase whose logic runs this tick is the one logged
         ctx.law_ran = False
         ctx.estimate = None
+        cmd = ctx.cmd
         try:
             backend.read(m)
-            self._checks()
             if phase != Phase.SAFE_STOP:
+                self._checks()
                 self._check(m, phase)
                 self._handlers[phase].step(ctx, t)
+                reason = self._rotor.step(t, cmd.rotor_mode, m.Omega, cmd.rotor_speed_rad_s)
+                if reason is not None:
+                    raise Fail(reason)
             else:
-                self._handlers[Phase.SAFE_STOP].step(ctx, t)
-            backend.write(ctx.cmd)
+                self._safe_stop_tick(t)
+            backend.write(cmd)
             backend.service()
         except FaultDetectedError as err:
             if ctx.phase != Phase.SAFE_STOP:
@@ -143,6 +159,26 @@ class Session:
         row[COMPUTE] = self._now() - t_start
         self._push(row)
         return ctx.phase != Phase.DONE
+
+    def _safe_stop_tick(self, t: float) -> None:
+        """One tick of the safe stop: it runs to its end whatever else keeps failing.
+
+        The fault that started it is latched; a later failure (the disk, a thread) is said once
+        and changes nothing, and so is a brake that has no effect.
+        """
+        ctx = self.ctx
+        try:
+            self._checks()
+        except FaultDetectedError as err:
+            if not self._late_failure_noted:
+                self._late_failure_noted = True
+                ctx.note(t, f"during the safe stop: {err} (the stop goes on)")
+        self._handlers[Phase.SAFE_STOP].step(ctx, t)
+        m, cmd = ctx.meas, ctx.cmd
+        reason = self._rotor.step(t, cmd.rotor_mode, m.Omega, cmd.rotor_speed_rad_s)
+        if reason is not None and not self._brake_noted:
+            self._brake_noted = True
+            ctx.note(t, f"{reason}; the rotor may be left coasting")
 
     def _check(self, m: Measurements, phase: Phase) -> None:
         reason = check(m, self.limits, phase, prev_gamma=self._prev_gamma,

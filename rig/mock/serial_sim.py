@@ -13,7 +13,7 @@ The difference is in the kernel: a pty hands every write to the kernel's tty wor
 woken (usually on another CPU) to move the bytes to the other end, while a socket delivers them
 within the writer's system call. On a virtual machine that worker's hops cost the real-time loop:
 at 2 kHz, 3,200 inter-processor interrupts a second to a vCPU that wakes from halt up to a
-millisecond late, and replies that miss their tick (docs/architecture.md).
+millisecond late, and replies that miss their tick (docs/performance-notes.md).
 
 **Settling (lockstep determinism).** Bytes through a pty arrive asynchronously (the kernel
 pushes them through a work queue) and the simulator answers on its own thread. Each simulator

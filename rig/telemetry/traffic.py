@@ -107,6 +107,7 @@ class TrafficLog:
         self._stop = threading.Event()
         self._period = flush_period_s
         self.error: BaseException | None = None
+        self._error_raised = False
         self.can_path = Path(run_dir) / CAN_NAME
         self.serial_path = Path(run_dir) / SERIAL_NAME
         self._files: TrafficFiles | None = None
@@ -163,8 +164,13 @@ class TrafficLog:
             self.error = err
 
     def check(self) -> None:
-        """Re-raise a writer-thread failure in the caller."""
-        if self.error is not None:
+        """Raise a writer-thread failure in the caller, once (later calls return).
+
+        A run that has seen the failure goes on with its safe stop; raising it again every tick
+        would keep the stop from running (the stored error stays in :attr:`error`).
+        """
+        if self.error is not None and not self._error_raised:
+            self._error_raised = True
             raise self.error
 
     def close(self) -> None:

@@ -44,11 +44,9 @@ def _wrap(x: np.ndarray) -> np.ndarray:
 
 
 @pytest.fixture(scope="module")
-def runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, RunResult]:
-    out = tmp_path_factory.mktemp("logs")
-    results = _run(out, "pi") + _run(out, "pi-half")
-    keys = ["pi/sw", "pi/dsr", "pi-half/sw", "pi-half/dsr"]
-    return dict(zip(keys, results, strict=True))
+def runs(reference_runs: dict[str, RunResult]) -> dict[str, RunResult]:
+    """The π and π/2 runs of SW and DSR (shared with the same-values test: tests/app/conftest)."""
+    return {k: reference_runs[k] for k in ("pi/sw", "pi/dsr", "pi-half/sw", "pi-half/dsr")}
 
 
 def test_every_run_completed(runs: dict[str, RunResult]) -> None:

@@ -10,11 +10,11 @@ a run writes, and say so in its commit.
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
 
+from rig.experiments.runner import RunResult
 from rig.telemetry import schema
 from tests.app.golden.record import (
     CASES,
@@ -23,8 +23,8 @@ from tests.app.golden.record import (
     STRIDE,
     UNSTABLE,
     case_key,
+    columns_of,
     digest,
-    run_case,
 )
 
 _INDEX = json.loads(INDEX.read_text(encoding="utf-8"))
@@ -37,11 +37,11 @@ def test_reference_covers_every_column() -> None:
 
 @pytest.mark.parametrize(("experiment", "controller", "faults"), CASES,
                          ids=[case_key(*c) for c in CASES])
-def test_same_values(tmp_path: Path, experiment: str, controller: str,
+def test_same_values(reference_runs: dict[str, RunResult], experiment: str, controller: str,
                      faults: tuple[str, ...]) -> None:
     key = case_key(experiment, controller, faults)
     ref = _INDEX[key]
-    cols = run_case(tmp_path, experiment, controller, faults)
+    cols = columns_of(reference_runs[key].run_dir)
     assert list(cols) == [n for n in schema.NAMES if n not in UNSTABLE]
     assert next(iter(cols.values())).size == ref["rows"], key
     stored = np.load(REFERENCE)

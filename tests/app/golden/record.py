@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import pyarrow.parquet as pq
 
-from rig.experiments.runner import RunRequest, run_request
+from rig.experiments.runner import RunRequest, RunResult, run_request
 
 HERE = Path(__file__).resolve().parent
 REFERENCE = HERE / "same_values.npz"
@@ -49,18 +49,29 @@ def case_key(experiment: str, controller: str, faults: tuple[str, ...]) -> str:
     return f"{experiment}/{controller}" + "".join(f"+{f}" for f in faults)
 
 
-def run_case(out: Path, experiment: str, controller: str,
-             faults: tuple[str, ...]) -> dict[str, np.ndarray]:
-    """One lockstep run on the mock with seed 0; its telemetry as float64 columns."""
+def run_case_result(out: Path, experiment: str, controller: str,
+                    faults: tuple[str, ...]) -> RunResult:
+    """One lockstep run on the mock with seed 0."""
     req = RunRequest.from_cli(
         experiment=experiment, controller=controller, rig="mock", backend=None, lockstep=True,
         duration=None, seed=0, out=out, view=False, serve=False, bind="127.0.0.1",
         faults=list(faults),
     )
     (result,) = run_request(req, echo=lambda s: None)
-    table = pq.read_table(result.run_dir / "telemetry.parquet")
+    return result
+
+
+def columns_of(run_dir: Path) -> dict[str, np.ndarray]:
+    """A run's telemetry as float64 columns (the wall-clock ones left out)."""
+    table = pq.read_table(run_dir / "telemetry.parquet")
     return {name: np.asarray(table.column(name).to_numpy(zero_copy_only=False), dtype=np.float64)
             for name in table.column_names if name not in UNSTABLE}
+
+
+def run_case(out: Path, experiment: str, controller: str,
+             faults: tuple[str, ...]) -> dict[str, np.ndarray]:
+    """One lockstep run on the mock with seed 0; its telemetry as float64 columns."""
+    return columns_of(run_case_result(out, experiment, controller, faults).run_dir)
 
 
 def digest(col: np.ndarray) -> str:
