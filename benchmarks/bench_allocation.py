@@ -1,7 +1,7 @@
 """Time one allocation step: the fast laws against the numpy formulation and, if asked, old code.
 
 For SW and DSR, N = 1 (the rig: Table I 'exp', ω = 0) and N = 2 (the backpack: Table I 'sim', a
-falling body with ω ≠ 0), limits on, this times ``law.step`` (``rig.control.laws``) and
+falling body with ω ≠ 0), limits on, this times ``law.step`` (``rig.control.allocation``) and
 ``reference_step`` (``rig.control.reference_impl``: np.linalg.inv of the stacked E, W as the paper
 writes them and eq. (19) over the 3^N active sets) on the same random states, checks that both
 give the same result, and prints both medians and their ratio.

@@ -18,18 +18,11 @@ Typical use in a 500 Hz loop::
     res = law.step(state, M_ref)       # res.gamma_dot_ref (velocity mode), res.u (torque mode)
 """
 
+from rig.control.allocation import AllocationLaw
+from rig.control.baselines import SdaLaw, SrLaw
 from rig.control.errors import ControlInputError
 from rig.control.geometry import CmgGeometry, backpack_geometry, rig_geometry
-from rig.control.laws import (
-    LAW_NAMES,
-    AllocationLaw,
-    DsrLaw,
-    SdaLaw,
-    SrLaw,
-    SwLaw,
-    SwWieLaw,
-    make_law,
-)
+from rig.control.laws import LAW_NAMES, DsrLaw, SwLaw, SwWieLaw, make_law
 from rig.control.measures import SingularityMeasures, singularity_measures
 from rig.control.model import CmgArray, GimbalFrames
 from rig.control.params import (

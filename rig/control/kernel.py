@@ -1,6 +1,6 @@
 """Scalar kernels of the fast allocation step: one gimbal's terms, its limits, the 2 × 2 box QP.
 
-The laws of :mod:`rig.control.laws` assemble their step for N = 1 and N = 2 from these functions,
+The step of :mod:`rig.control.allocation` is assembled for N = 1 and N = 2 from these functions,
 so every gimbal goes through the same arithmetic. They take and return Python floats (no numpy:
 its per-call overhead of about 1 µs would dominate this algebra) and keep the floating-point
 operation order the laws have always had, so the results are the same to the bit.

@@ -1,7 +1,7 @@
 """CMG array model, eq. (1)-(3): gimbal frames, A, B, d, net moment, gimbal torque, power, momentum.
 
-Plain numpy for any N and any geometry; clear rather than fast (the allocation laws in
-:mod:`rig.control.laws` have their own allocation-free arithmetic for N ≤ 2, checked against
+Plain numpy for any N and any geometry; clear rather than fast (the allocation step in
+:mod:`rig.control.allocation` has its own allocation-free arithmetic for N ≤ 2, checked against
 this model by the tests). Shapes: per-CMG vectors are (N,), body-frame vectors (3,), the gimbal
 frame vectors are columns of (3, N) arrays.
 

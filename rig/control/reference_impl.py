@@ -1,6 +1,6 @@
 """Straightforward numpy formulation of the allocation laws, written as the paper writes them.
 
-This is the yardstick for the fast laws in :mod:`rig.control.laws`: the stacked E, f, W of
+This is the yardstick for the fast step of :mod:`rig.control.allocation`: the stacked E, f, W of
 eq. (12)-(17), ``np.linalg.inv`` of EᵀWE (eq. 18) or of Λ's matrix (eq. 27), and eq. (19) over all
 3^N active sets with the KKT conditions checked. It is slow (hundreds of µs per step) but obvious,
 and it handles any N, so the laws also use it for N ≥ 3. The tests assert that the fast laws and
