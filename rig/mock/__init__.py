@@ -1,6 +1,7 @@
 """The mock backend: a physics plant of the CMG on a pendulum and byte-exact device simulators.
 
-* :mod:`rig.mock.plant` — the plant ``(t, x, u, params)`` and its RK4 integrator.
+* :mod:`rig.mock.dynamics` — the plant's equations ``(t, x, u, params) -> ẋ`` and electrics.
+* :mod:`rig.mock.plant` — :class:`Plant`, their RK4 integrator, and its :class:`Truth`.
 * :mod:`rig.mock.odrive_sim` — an ODrive on python-can's ``virtual`` bus (CAN Simple).
 * :mod:`rig.mock.virtual_can` — the simulator's and the drivers' ends of that bus.
 * :mod:`rig.mock.vesc_sim` — a VESC on a pty or a socket pair (VESC UART).

@@ -26,9 +26,10 @@ from typing import Any
 from drivers import amt21 as am
 from drivers.errors import ProtocolError
 from rig.config.mock import Amt21EncoderParams, Amt21SimParams
+from rig.mock.dynamics import GAMMA, THETA, TWO_PI, State
 from rig.mock.faults import FaultEdge, FaultSpec
 from rig.mock.noise import NoiseStream
-from rig.mock.plant import GAMMA, THETA, TWO_PI, Plant, State
+from rig.mock.plant import Plant
 from rig.mock.serial_sim import PtySim
 
 

@@ -49,9 +49,10 @@ import can
 from drivers import odrive_can as oc
 from drivers.errors import ProtocolError
 from rig.config.mock import OdriveSimParams
+from rig.mock.dynamics import GAMMA_M, GAMMA_M_DOT, TWO_PI
 from rig.mock.faults import FaultEdge, FaultSpec
 from rig.mock.noise import NoiseStream
-from rig.mock.plant import GAMMA_M, GAMMA_M_DOT, TWO_PI, Plant
+from rig.mock.plant import Plant
 from rig.mock.virtual_can import SimBus
 
 # ---------------------------------------------------------------------------------------------

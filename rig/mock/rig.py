@@ -44,10 +44,11 @@ from rig.clock import Clock
 from rig.config.mock import FaultSpec, MockRigParams
 from rig.errors import ConfigError, HardwareError
 from rig.mock.amt21_sim import Amt21Sim
+from rig.mock.dynamics import OMEGA
 from rig.mock.faults import FaultEdge, FaultSchedule, parse_faults
 from rig.mock.noise import child_generators
 from rig.mock.odrive_sim import OdriveSim
-from rig.mock.plant import OMEGA, Plant, Truth
+from rig.mock.plant import Plant, Truth
 from rig.mock.serial_sim import CountingSerial, PtySim
 from rig.mock.vesc_sim import VescSim
 from rig.mock.virtual_can import DriverBus

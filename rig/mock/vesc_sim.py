@@ -36,9 +36,10 @@ from typing import Any, Literal
 from drivers import vesc_uart as vu
 from drivers.errors import ProtocolError
 from rig.config.mock import VescSimParams
+from rig.mock.dynamics import OMEGA, PHI, TWO_PI
 from rig.mock.faults import FaultEdge, FaultSpec
 from rig.mock.noise import NoiseStream
-from rig.mock.plant import OMEGA, PHI, TWO_PI, Plant
+from rig.mock.plant import Plant
 from rig.mock.serial_sim import PtySim
 
 VescMode = Literal["released", "rpm", "current", "brake", "duty"]

@@ -17,23 +17,20 @@ from rig.config.mock import (
     RotorParams,
     SupplyParams,
 )
-from rig.mock.plant import (
+from rig.mock.dynamics import (
     GAMMA_DOT,
     OMEGA,
     ZERO_INPUT,
-    Plant,
     PlantConstants,
     PlantInput,
     State,
-    _rk4_free_rigid,
-    _rk4_held_rigid,
     dynamics,
     electrical,
     energy,
     initial_state,
     pivot_momentum,
-    rk4_step,
 )
+from rig.mock.plant import Plant, _rk4_free_rigid, _rk4_held_rigid, rk4_step
 
 H = 0.002 / 8
 
