@@ -108,6 +108,7 @@ class Truth:
                 out[name] = float(v)
         return out
 
+
 def rk4_step(x: State, u: PlantInput, h: float, k: PlantConstants, t: float = 0.0) -> State:
     """One classical Runge-Kutta step of :func:`~rig.mock.dynamics.dynamics` with ``u`` held."""
     k1 = dynamics(t, x, u, k)
