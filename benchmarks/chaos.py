@@ -35,7 +35,7 @@ import sys
 import tempfile
 import time
 from collections import Counter
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -139,38 +139,73 @@ def _umount(where: Path) -> None:
     shutil.rmtree(where, ignore_errors=True)
 
 
-def run_case(case: Case, out: Path, duration_s: float, limit_s: float,
-             wall_limit_s: float) -> Outcome:
-    """Run one case in its own process and check the rules."""
+def run_in_process(controller: str, faults: list[str], duration_s: float,
+                   logs: Path) -> tuple[int, str]:
+    """One run in this (worker) process, as the CLI would do it; (exit code, console output)."""
+    from typer.testing import CliRunner
+
+    from rig.cli import app
+
+    args = ["run", "experiment", "pi", "--controller", controller, "--duration",
+            f"{duration_s:g}", "--out", str(logs)]
+    for f in faults:
+        args += ["--fault", f]
+    done = CliRunner().invoke(app, args)
+    return done.exit_code, done.output + ("Traceback" if done.exc_info and not isinstance(
+        done.exception, SystemExit) else "")
+
+
+def run_case(case: Case, out: Path, duration_s: float, limit_s: float, wall_limit_s: float,
+             pool: ProcessPoolExecutor) -> Outcome:
+    """Run one case and check the rules.
+
+    A signalled run is a ``rig`` process of its own, signalled a random time after its run
+    folder appeared; the others run in a worker process of ``pool`` (no interpreter start-up).
+    """
     result = Outcome(case)
     disk = _mount(case.disk_bytes) if case.disk_bytes is not None else None
     logs = (disk if disk is not None else out) / f"run-{case.index:04d}"
-    cmd = [sys.executable, "-c", "from rig.cli import main; main()", "run", "experiment", "pi",
-           "--controller", case.controller, "--duration", f"{duration_s:g}", "--out", str(logs)]
-    for f in case.faults:
-        cmd += ["--fault", f]
     try:
-        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                                cwd=ROOT)
-        if case.signal_after_s is not None:
-            try:
-                proc.wait(timeout=case.signal_after_s)
-            except subprocess.TimeoutExpired:
-                proc.send_signal(case.signum)
-        try:
-            output, _ = proc.communicate(timeout=wall_limit_s)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            output, _ = proc.communicate()
-            result.broken.append(f"did not end within {wall_limit_s:g} s of wall time")
+        if case.signal_after_s is None:
+            code, output = pool.submit(run_in_process, case.controller, case.faults, duration_s,
+                                       logs).result(timeout=wall_limit_s)
+        else:
+            code, output = _signalled(case, logs, duration_s, wall_limit_s, result)
         if "Traceback" in output:
             result.broken.append("printed a traceback")
-        _check_folder(result, logs, limit_s, proc.returncode, output,
-                      disk_full=disk is not None)
+        _check_folder(result, logs, limit_s, code, output, disk_full=disk is not None)
     finally:
         if disk is not None:
             _umount(disk)
     return result
+
+
+def _signalled(case: Case, logs: Path, duration_s: float, wall_limit_s: float,
+               result: Outcome) -> tuple[int, str]:
+    cmd = [sys.executable, "-c", "from rig.cli import main; main()", "run", "experiment", "pi",
+           "--controller", case.controller, "--duration", f"{duration_s:g}", "--out", str(logs)]
+    for f in case.faults:
+        cmd += ["--fault", f]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            cwd=ROOT)
+    t_end = time.monotonic() + wall_limit_s
+    # The signal goes to a run that has begun (its manifest exists), not to an interpreter
+    # still importing (that one just exits with "interrupted", before any run folder).
+    while proc.poll() is None and time.monotonic() < t_end:
+        if any(logs.glob("*/manifest.json")):
+            break
+        time.sleep(0.02)
+    try:
+        proc.wait(timeout=case.signal_after_s)
+    except subprocess.TimeoutExpired:
+        proc.send_signal(case.signum)
+    try:
+        output, _ = proc.communicate(timeout=max(1.0, t_end - time.monotonic()))
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        output, _ = proc.communicate()
+        result.broken.append(f"did not end within {wall_limit_s:g} s of wall time")
+    return proc.returncode, output
 
 
 def _check_folder(result: Outcome, logs: Path, limit_s: float, code: int | None, output: str,
@@ -194,7 +229,7 @@ def _check_folder(result: Outcome, logs: Path, limit_s: float, code: int | None,
     if result.outcome not in ("completed", "aborted"):
         result.broken.append(f"manifest outcome {result.outcome!r}")
         return
-    if (code == 0) != (result.outcome == "completed"):
+    if (code == 0) != (result.outcome == "completed") or code not in (0, 3):
         result.broken.append(f"exit code {code} for outcome {result.outcome}")
     if result.outcome == "aborted" and not manifest.get("reason"):
         result.broken.append("aborted without a reason")
@@ -260,8 +295,10 @@ def main(argv: list[str] | None = None) -> int:
     out = args.out or Path(tempfile.mkdtemp(prefix="chaos-"))
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.monotonic()
-    with ThreadPoolExecutor(max_workers=args.jobs) as pool:
-        results = list(pool.map(lambda c: run_case(c, out, args.duration, limit, 600.0), cases))
+    with ProcessPoolExecutor(max_workers=args.jobs) as workers, \
+            ThreadPoolExecutor(max_workers=args.jobs) as pool:
+        results = list(pool.map(
+            lambda c: run_case(c, out, args.duration, limit, 600.0, workers), cases))
     wall = time.monotonic() - t0
     outcomes = Counter(r.outcome for r in results)
     broken = [r for r in results if r.broken]
