@@ -9,7 +9,9 @@ already on the chosen backend, with the mock's seed and faults from the command 
 
 from __future__ import annotations
 
+import ipaddress
 import math
+import socket
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal, Self
@@ -31,6 +33,66 @@ BackendKind = Literal["hardware", "mock"]
 
 class _OptionError(ValueError):
     """An option's value is not allowed (the message is the whole line after "command line: ")."""
+
+
+#: What ``--bind`` takes, for its error line.
+BIND_ALLOWED = ("allowed: a loopback address (127.0.0.1, ::1, localhost), 0.0.0.0 or :: (every "
+                "interface), or an IP address of one of this machine's interfaces")
+
+
+def bind_address(value: str) -> str:
+    """The IP address ``--bind value`` names (``localhost`` is 127.0.0.1).
+
+    rerun's ``--bind`` takes an IP address only, and binding to an address this machine does
+    not have fails once the run has begun; both are checked here, before any run. An address
+    other than loopback or a wildcard must be one the OS lets us bind to (a socket on port 0).
+
+    Raises:
+        ValueError: One line naming the value and what is allowed (an ``_OptionError``).
+    """
+    text = value.strip()
+    if not text:
+        raise _OptionError(f"--bind = {value!r}: give an address, e.g. 127.0.0.1")
+    if text.lower() in ("localhost", "localhost."):
+        return "127.0.0.1"  # what `localhost` means to a user; rerun would refuse the name
+    try:
+        addr = ipaddress.ip_address(text)
+    except ValueError:
+        raise _OptionError(f"--bind = {value!r}: not an IP address; {BIND_ALLOWED}") from None
+    if addr.is_loopback or addr.is_unspecified:
+        return str(addr)
+    if addr.is_multicast:
+        raise _OptionError(f"--bind = {value!r}: a multicast address; {BIND_ALLOWED}")
+    family = socket.AF_INET6 if addr.version == 6 else socket.AF_INET
+    try:
+        with socket.socket(family, socket.SOCK_STREAM) as s:
+            s.bind((str(addr), 0))
+    except OSError as err:
+        raise _OptionError(f"--bind = {value!r}: not an address of this machine "
+                           f"({err.strerror}); {BIND_ALLOWED}") from None
+    return str(addr)
+
+
+def bind_warning(bind: str) -> str | None:
+    """What to tell the user about a viewer listening on ``bind``; None on loopback.
+
+    Args:
+        bind: An address :func:`bind_address` accepted.
+    """
+    text = bind.strip()
+    if text.lower() in ("localhost", "localhost."):
+        return None
+    try:
+        addr: ipaddress.IPv4Address | ipaddress.IPv6Address | None = ipaddress.ip_address(text)
+    except ValueError:
+        addr = None
+    if addr is not None and addr.is_loopback:
+        return None
+    where = ("every network interface: anyone who can reach this machine"
+             if addr is not None and addr.is_unspecified
+             else "not loopback: anyone who can reach that address")
+    return (f"the live viewer listens on {bind} ({where} can watch the run and read its data, "
+            "with no password); the default --bind 127.0.0.1 keeps it on this machine")
 
 
 class _BackendOptions(BaseModel):
@@ -99,7 +161,7 @@ class RunOptions(_BackendOptions):
         out: Parent folder of the run folders.
         view: The native live viewer.
         serve: The served web viewer.
-        bind: The address the served viewer listens on.
+        bind: The address the live viewer listens on (see :func:`bind_address`).
         faults: Faults to inject on the mock (``kind@t[:value]``).
     """
 
@@ -126,8 +188,7 @@ class RunOptions(_BackendOptions):
             raise _OptionError(f"--seed = {self.seed}: allowed: 0 <= seed < 2**32")
         if self.view and self.serve:
             raise _OptionError("--view and --serve: choose one")
-        if not self.bind.strip():
-            raise _OptionError("--bind = '': give an address, e.g. 127.0.0.1")
+        bind_address(self.bind)
         return self
 
     def controllers(self, exp: ExperimentProfile) -> list[str]:
@@ -156,7 +217,7 @@ class RunRequest:
         out: Parent folder of the run folders.
         view: Native live viewer.
         serve: Served web viewer.
-        bind: Its address.
+        bind: Its address, an IP address (``localhost`` already 127.0.0.1).
         faults: The command line's faults (also in ``rig.backend.faults``).
     """
 
@@ -210,7 +271,8 @@ class RunRequest:
             experiment=exp, experiment_path=exp_path, rig=rig_prof, rig_path=rig_path,
             controllers=controllers, backend=kind, lockstep=lockstep,
             duration_s=opts.duration if opts.duration is not None else exp.duration_s,
-            seed=seed, out=opts.out, view=opts.view, serve=opts.serve, bind=opts.bind,
+            seed=seed, out=opts.out, view=opts.view, serve=opts.serve,
+            bind=bind_address(opts.bind),
             faults=opts.faults,
         )
 

@@ -26,7 +26,7 @@ from rig.config import ExperimentProfile, RigProfile
 from rig.errors import HardwareError, RigError
 from rig.experiments.law_adapter import LawAdapter
 from rig.experiments.metrics import run_metrics
-from rig.experiments.request import CheckOptions, RunOptions, RunRequest
+from rig.experiments.request import CheckOptions, RunOptions, RunRequest, bind_warning
 from rig.experiments.rotor import coast_time_s, describe_duration
 from rig.experiments.session import Fail, Phase, Session
 from rig.experiments.states import PHASE_TEXT, phase_names
@@ -297,7 +297,7 @@ def run_one(req: RunRequest, controller: str, echo: Echo,
         clock_t0_s=loop.t0 if loop.stats.n else None,
         rotor_at_end=rotor_at_end(session, rig),
     )
-    manifest["warnings"] = (_warnings(session, rig)
+    manifest["warnings"] = (manifest["warnings"] + _warnings(session, rig)
                             + ([end.telemetry_error] if end.telemetry_error else [])
                             + end.errors + _rotor_warning(manifest["rotor_at_end"]))
     try:
@@ -381,7 +381,14 @@ def _manifest(req: RunRequest, controller: str, law: LawAdapter,
         "control_params": law.params_dump(),
         "columns": list(NAMES),
         "metrics": {},
+        "warnings": _live_warnings(req),
     }
+
+
+def _live_warnings(req: RunRequest) -> list[str]:
+    """A live viewer that listens beyond loopback (``--bind``) is said in the manifest."""
+    warning = bind_warning(req.bind) if req.view or req.serve else None
+    return [] if warning is None else [warning]
 
 
 def _preflight(rows: list[CheckResult], manifest: dict[str, Any]) -> None:
@@ -425,10 +432,14 @@ def _live_sink(req: RunRequest, echo: Echo) -> Any:
         return None
     from rig.telemetry.rerun_live import LiveSink
 
+    warning = bind_warning(req.bind)
+    if warning is not None:
+        echo(f"warning: {warning}")
     try:
         if req.serve:
             sink = LiveSink.serve_web(bind=req.bind)
-            echo(f"live web viewer: {sink.web_url} (listening on {req.bind} only)")
+            only = "" if warning is not None else " only"
+            echo(f"live web viewer: {sink.web_url} (listening on {req.bind}{only})")
         else:
             sink = LiveSink.spawn_viewer(bind=req.bind)
             echo("live viewer: native rerun viewer started")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import socket
 from pathlib import Path
 
 import pytest
@@ -20,6 +21,7 @@ from rig.config import (
     validate,
 )
 from rig.errors import ConfigError
+from rig.experiments.request import RunOptions, RunRequest, bind_address, bind_warning
 
 
 @pytest.mark.parametrize("path", sorted(PROFILES_DIR.glob("*.toml")), ids=lambda p: p.name)
@@ -127,6 +129,102 @@ def test_cli_bad_arguments(args: list[str], expected: str) -> None:
     assert result.exit_code == 2, result.output
     assert expected in result.output
     assert "Traceback" not in result.output
+
+
+# --bind: a bad address is one line and exit 2 before any run; a non-loopback one is a warning.
+# 203.0.113.0/24 (TEST-NET-3) is never an address of this machine; binding to it sends nothing.
+@pytest.mark.parametrize(
+    ("value", "expected"),
+    [
+        ("nonsense", "not an IP address"),
+        ("example.com", "not an IP address"),
+        ("256.1.1.1", "not an IP address"),
+        ("203.0.113.7", "not an address of this machine"),
+        ("224.0.0.1", "a multicast address"),
+        ("", "give an address"),
+    ],
+)
+def test_cli_bad_bind_is_one_line_and_exit_2_before_any_run(
+    value: str, expected: str, tmp_path: Path
+) -> None:
+    out = tmp_path / "out"
+    result = CliRunner().invoke(
+        app, ["run", "experiment", "pi", "--bind", value, "--serve", "--duration", "0.1",
+              "--out", str(out)],
+    )  # fmt: skip
+    assert result.exit_code == 2, result.output
+    lines = result.output.strip().splitlines()
+    assert len(lines) == 1, result.output
+    assert f"--bind = {value!r}: {expected}" in lines[0]
+    assert "Traceback" not in result.output
+    if expected != "give an address":
+        assert "allowed: a loopback address (127.0.0.1, ::1, localhost), 0.0.0.0 or ::" in lines[0]
+    assert not out.exists()  # refused before the first run folder
+
+
+@pytest.mark.parametrize(
+    ("value", "address"),
+    [("127.0.0.1", "127.0.0.1"), ("localhost", "127.0.0.1"), ("LocalHost", "127.0.0.1"),
+     (" 127.0.0.1 ", "127.0.0.1"), ("127.0.0.2", "127.0.0.2"), ("::1", "::1"),
+     ("0.0.0.0", "0.0.0.0"), ("::", "::")],
+)  # fmt: skip
+def test_bind_accepts_loopback_localhost_and_the_wildcards(value: str, address: str) -> None:
+    assert bind_address(value) == address
+    assert RunOptions.parse(experiment="pi", bind=value).bind == value
+    req = RunRequest.from_cli(experiment="pi", serve=True, bind=value)
+    assert req.bind == address  # rerun is given the IP address, never the name
+
+
+def test_bind_accepts_an_address_of_this_machine(monkeypatch: pytest.MonkeyPatch) -> None:
+    """An address the OS lets us bind to is this machine's (the test machine may have none)."""
+    bound: list[object] = []
+
+    class _Socket:
+        def __init__(self, family: int, kind: int) -> None:
+            self.family = family
+
+        def __enter__(self) -> _Socket:
+            return self
+
+        def __exit__(self, *exc: object) -> None:
+            return None
+
+        def bind(self, address: tuple[str, int]) -> None:
+            bound.append((self.family, address))
+
+    monkeypatch.setattr(socket, "socket", _Socket)
+    assert bind_address("192.0.2.2") == "192.0.2.2"
+    assert bind_address("fd00::2") == "fd00::2"
+    assert bound == [(socket.AF_INET, ("192.0.2.2", 0)), (socket.AF_INET6, ("fd00::2", 0))]
+
+
+@pytest.mark.parametrize("address", ["127.0.0.1", "127.0.0.2", "::1", "localhost"])
+def test_no_warning_on_loopback(address: str) -> None:
+    assert bind_warning(address) is None
+
+
+@pytest.mark.parametrize(
+    ("address", "where"),
+    [("0.0.0.0", "every network interface"), ("::", "every network interface"),
+     ("192.0.2.2", "not loopback")],
+)  # fmt: skip
+def test_warning_beyond_loopback(address: str, where: str) -> None:
+    text = bind_warning(address)
+    assert text is not None
+    assert text.startswith(f"the live viewer listens on {address} ({where}")
+    assert "can watch the run" in text and "--bind 127.0.0.1" in text
+
+
+def test_the_manifest_warns_of_a_viewer_beyond_loopback() -> None:
+    from rig.experiments.runner import _live_warnings
+
+    served = RunRequest.from_cli(experiment="pi", serve=True, bind="0.0.0.0")
+    assert _live_warnings(served) == [bind_warning("0.0.0.0")]
+    viewed = RunRequest.from_cli(experiment="pi", view=True, bind="::")
+    assert _live_warnings(viewed) == [bind_warning("::")]
+    unused = RunRequest.from_cli(experiment="pi", bind="0.0.0.0")  # no viewer: nothing listens
+    assert _live_warnings(unused) == []
+    assert _live_warnings(RunRequest.from_cli(experiment="pi", serve=True)) == []
 
 
 # Property test: random corruptions of a valid rig profile never escape as a traceback.
