@@ -12,6 +12,8 @@ from __future__ import annotations
 import contextlib
 import math
 import queue
+import shutil
+import tempfile
 import threading
 import time
 import urllib.parse
@@ -126,6 +128,7 @@ class LiveSink:
         own_process: Stop ``process`` on :meth:`close` (served viewer: yes; native viewer: no,
             the window stays open for the user).
         options: Queue length, timeouts and rates (:class:`LiveOptions`).
+        scratch: A private folder of ours (the server's log) to remove on :meth:`close`.
     """
 
     def __init__(
@@ -136,8 +139,10 @@ class LiveSink:
         web_url: str | None = None,
         own_process: bool = True,
         options: LiveOptions | None = None,
+        scratch: Path | None = None,
     ) -> None:
         self.url = url
+        self._scratch = scratch
         self.web_url = web_url
         self.process = process
         self._own_process = own_process
@@ -171,28 +176,38 @@ class LiveSink:
 
         ``rr.serve_grpc``/``rr.serve_web_viewer`` of rerun-sdk 0.41 listen on every interface
         and take no address; the CLI does, so the server is the ``rerun`` binary as a child
-        process. Ports default to free ones.
+        process. Ports default to free ones. Its output goes to ``log_path``, else to a private
+        temporary folder that :meth:`close` removes (its gist is in any error message).
 
         Raises:
             ViewerUnavailableError: The server did not start or listen.
         """
         grpc_port = grpc_port or free_port(bind)
         web_port = web_port or free_port(bind)
-        proc = RerunProcess(
-            [
-                "--serve-web",
-                "--bind", bind,
-                "--port", str(grpc_port),
-                "--web-viewer-port", str(web_port),
-                "--server-memory-limit", server_memory_limit,
-            ],
-            log_path=log_path,
-        )  # fmt: skip
-        host = connect_host(bind)
-        proc.wait_listening(host, [grpc_port, web_port], timeout_s=timeout_s)
+        scratch = None if log_path is not None else _private_folder()
+        proc: RerunProcess | None = None
+        try:
+            proc = RerunProcess(
+                [
+                    "--serve-web",
+                    "--bind", bind,
+                    "--port", str(grpc_port),
+                    "--web-viewer-port", str(web_port),
+                    "--server-memory-limit", server_memory_limit,
+                ],
+                log_path=log_path or _log_in(scratch),
+            )  # fmt: skip
+            host = connect_host(bind)
+            proc.wait_listening(host, [grpc_port, web_port], timeout_s=timeout_s)
+        except BaseException:
+            if proc is not None:
+                proc.stop()  # e.g. Ctrl-C while waiting: leave no server behind
+            _remove(scratch)
+            raise
         url = f"rerun+http://{url_host(host)}:{grpc_port}/proxy"
         web_url = f"http://{url_host(host)}:{web_port}/?url={urllib.parse.quote(url, safe='')}"
-        return cls(url, process=proc, web_url=web_url, own_process=True, options=options)
+        return cls(url, process=proc, web_url=web_url, own_process=True, options=options,
+                   scratch=scratch)  # fmt: skip
 
     @classmethod
     def spawn_viewer(
@@ -206,7 +221,9 @@ class LiveSink:
     ) -> LiveSink:
         """Open the native viewer (its gRPC server on ``bind``) and connect to it.
 
-        The viewer is detached: it stays open after the run for the user to explore.
+        The viewer is detached: it stays open after the run for the user to explore. Its output
+        is kept only until it listens (for the error message): the log's private folder is
+        removed then, and the viewer writes on to the unlinked file.
 
         Raises:
             ViewerUnavailableError: No display, or the viewer did not start.
@@ -217,13 +234,17 @@ class LiveSink:
                 f"cannot open the native viewer: {problem}; use --serve (web viewer) instead"
             )
         port = port or free_port(bind)
-        proc = RerunProcess(
-            ["--bind", bind, "--port", str(port), "--memory-limit", memory_limit,
-             "--expect-data-soon"],
-            detach=True,
-        )  # fmt: skip
-        host = connect_host(bind)
-        proc.wait_listening(host, [port], timeout_s=timeout_s)
+        scratch = _private_folder()
+        try:
+            proc = RerunProcess(
+                ["--bind", bind, "--port", str(port), "--memory-limit", memory_limit,
+                 "--expect-data-soon"],
+                detach=True, log_path=_log_in(scratch),
+            )  # fmt: skip
+            host = connect_host(bind)
+            proc.wait_listening(host, [port], timeout_s=timeout_s)
+        finally:
+            _remove(scratch)
         url = f"rerun+http://{url_host(host)}:{port}/proxy"
         return cls(url, process=proc, own_process=False, options=options)
 
@@ -410,13 +431,29 @@ class LiveSink:
         return f"rerun viewer at {self.url}"
 
     def close(self) -> None:
-        """End the current run, then stop the server we own (idempotent)."""
+        """End the current run, stop the server we own, remove its log (idempotent)."""
         self.end_run()
         if self.process is not None and self._own_process:
             self.process.stop()
+        _remove(self._scratch)
+        self._scratch = None
 
     def __enter__(self) -> LiveSink:
         return self
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def _private_folder() -> Path:
+    """A new temporary folder only we can enter (mode 0700), for a ``rerun`` process's log."""
+    return Path(tempfile.mkdtemp(prefix="cmg-rig-rerun-"))
+
+
+def _log_in(folder: Path | None) -> Path | None:
+    return None if folder is None else folder / "rerun.log"
+
+
+def _remove(folder: Path | None) -> None:
+    if folder is not None:
+        shutil.rmtree(folder, ignore_errors=True)

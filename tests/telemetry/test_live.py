@@ -1,12 +1,20 @@
 from __future__ import annotations
 
 import io
+import json
+import stat
+import tempfile
 import time
+from pathlib import Path
+from typing import Any
 
 import matplotlib.image as mpimg
 import numpy as np
 import pytest
+from typer.testing import CliRunner
 
+from rig.cli import app
+from rig.experiments.request import bind_warning
 from rig.telemetry._process import free_port
 from rig.telemetry.rerun_live import LiveOptions, LiveSink
 from rig.telemetry.ring import TelemetryRing
@@ -105,6 +113,65 @@ def test_bind_to_all_interfaces_is_possible_when_asked():
     finally:
         live.close()
     assert live.process is not None and not live.process.alive()
+
+
+def _private_tmp(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
+    """Point the temporary folder (``$TMPDIR``, ``tempfile.gettempdir()``) at a fresh folder."""
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    monkeypatch.setenv("TMPDIR", str(tmp))
+    monkeypatch.setattr(tempfile, "tempdir", None)  # gettempdir() caches; read $TMPDIR again
+    assert tempfile.gettempdir() == str(tmp)
+    return tmp
+
+
+def test_the_servers_log_is_private_and_removed_on_close(tmp_path, monkeypatch):
+    tmp = _private_tmp(tmp_path, monkeypatch)
+    live = LiveSink.serve_web(bind="127.0.0.1")
+    try:
+        assert live.process is not None
+        log = live.process.log_path
+        assert log.parent.parent == tmp and log.name == "rerun.log"
+        assert stat.S_IMODE(log.parent.stat().st_mode) == 0o700
+        _run_with_live(tmp_path / "run", live, n=200)
+        assert log.is_file()
+    finally:
+        live.close()
+    assert list(tmp.iterdir()) == []
+    live.close()  # idempotent
+
+
+def test_a_served_run_leaves_no_rerun_log_and_warns_beyond_loopback(tmp_path, monkeypatch):
+    """`rig run experiment pi --serve --bind 0.0.0.0`: the warning on the console and in the
+    manifest, and nothing left in the temporary folder. The server itself listens on loopback
+    (the test must not serve on every interface): only its address is replaced. A real-time run
+    on a loaded test machine may abort on overruns (exit 3), which is not the point here."""
+    tmp = _private_tmp(tmp_path, monkeypatch)
+    binds: list[str] = []
+    real_serve_web = LiveSink.serve_web
+
+    def serve_on_loopback(**kwargs: Any) -> LiveSink:
+        binds.append(kwargs.pop("bind"))
+        return real_serve_web(bind="127.0.0.1", **kwargs)
+
+    monkeypatch.setattr(LiveSink, "serve_web", serve_on_loopback)
+    out = tmp_path / "out"
+    result = CliRunner().invoke(app, [
+        "run", "experiment", "pi", "--serve", "--bind", "0.0.0.0", "--controller", "sw",
+        "--duration", "0.1", "--out", str(out)])  # fmt: skip
+    assert result.exit_code in (0, 3), result.output
+    assert binds == ["0.0.0.0"]
+    warning = bind_warning("0.0.0.0")
+    assert warning is not None
+    lines = result.output.splitlines()
+    assert f"warning: {warning}" in lines
+    assert not any(ln.startswith("live web viewer:") and "only" in ln for ln in lines)
+    (run_dir,) = out.iterdir()
+    manifest = json.loads((run_dir / "manifest.json").read_text())
+    assert manifest["outcome"] in ("completed", "aborted")
+    assert manifest["warnings"][0] == warning
+    assert not (run_dir / "rerun.log").exists()
+    assert list(tmp.rglob("*")) == []  # no rerun-*.log, no folder of ours
 
 
 @pytest.mark.skipif(CHROMIUM is None, reason="needs Debian's chromium (/usr/bin/chromium)")
