@@ -4,7 +4,9 @@ One run: its ``recording.rrd`` opens in the native viewer with the run's bluepri
 the viewer also gets a *comparison recording* built from the runs' tables, where every run's
 channels sit under ``/runs/<label>/...`` and each plot of the paper's Fig. 6/7 overlays the runs
 on one time axis (rerun shows one recording per view, so this is how SW and DSR meet on one
-plot); the individual recordings (with their 3D scene) are loaded beside it.
+plot); the individual recordings (with their 3D scene) are loaded beside it. The comparison
+recording and the ``rerun`` process's log go to a private temporary folder (``tempfile.mkdtemp``,
+mode 0700), never to a shared path another user could plant a link at.
 
 Without a display, :func:`open_runs` raises :class:`ViewerUnavailableError` at once; use
 :func:`serve_runs` (the web viewer, loopback by default) instead.
@@ -12,7 +14,8 @@ Without a display, :func:`open_runs` raises :class:`ViewerUnavailableError` at o
 
 from __future__ import annotations
 
-import hashlib
+import os
+import shutil
 import tempfile
 import urllib.parse
 from collections import defaultdict
@@ -56,12 +59,15 @@ class ViewerHandle:
         files: The recordings it was given.
         url: The web viewer's URL (served viewer), else None.
         comparison: The comparison recording, when several runs were opened.
+        scratch: Our private temporary folder (the comparison, the log), removed by
+            :meth:`stop`.
     """
 
     process: RerunProcess
     files: list[Path] = field(default_factory=list)
     url: str | None = None
     comparison: Path | None = None
+    scratch: Path | None = None
 
     @property
     def pid(self) -> int:
@@ -73,8 +79,10 @@ class ViewerHandle:
         return self.process.proc.wait()
 
     def stop(self) -> None:
-        """Stop the process (idempotent)."""
+        """Stop the process and remove our temporary folder (idempotent)."""
         self.process.stop()
+        _remove(self.scratch)
+        self.scratch = None
 
 
 def recording_path(path: Path) -> Path:
@@ -98,7 +106,9 @@ def write_comparison_rrd(run_dirs: Sequence[Path], path: Path) -> Path:
     """Write one recording with every run's channels overlaid on one time axis.
 
     Entities ``/runs/<label>/<group>/<column>``; one view per group, holding every run. A run's
-    series share its colour (SW blue, DSR red, ...), references in a lighter shade.
+    series share its colour (SW blue, DSR red, ...), references in a lighter shade. The file is
+    written beside ``path`` and renamed onto it, so a link at ``path`` is replaced, never
+    followed.
 
     Raises:
         RunFolderError: A run folder cannot be read.
@@ -130,6 +140,21 @@ def write_comparison_rrd(run_dirs: Sequence[Path], path: Path) -> Path:
         else rrb.Vertical(*(left or right))
     )
     path.parent.mkdir(parents=True, exist_ok=True)
+    scratch = Path(tempfile.mkdtemp(prefix=".compare-", dir=path.parent))
+    try:
+        _log_comparison(rec, root, entities, scratch / "compare.rrd")
+        os.replace(scratch / "compare.rrd", path)  # a rename replaces a link, never follows it
+    finally:
+        _remove(scratch)
+    return path
+
+
+def _log_comparison(
+    rec: rr.RecordingStream,
+    root: rrb.Container,
+    entities: list[tuple[str, str, Run, tuple[int, int, int]]],
+    path: Path,
+) -> None:
     rec.set_sinks(
         rr.FileSink(path),
         default_blueprint=rrb.Blueprint(root, rrb.TimePanel(timeline=TIMELINE)),
@@ -154,21 +179,28 @@ def write_comparison_rrd(run_dirs: Sequence[Path], path: Path) -> Path:
         )
     rec.flush()
     rec.disconnect()
-    return path
 
 
-def _comparison_file(rrds: Sequence[Path]) -> Path:
-    key = hashlib.sha1("\n".join(str(p.resolve()) for p in rrds).encode()).hexdigest()[:12]
-    return Path(tempfile.gettempdir()) / "cmg-rig-compare" / f"compare-{key}.rrd"
+def _private_folder() -> Path:
+    """A new temporary folder only we can enter (mode 0700): nobody can plant a link in it."""
+    return Path(tempfile.mkdtemp(prefix="cmg-rig-view-"))
 
 
-def _files_for(paths: Sequence[Path], compare: bool) -> tuple[list[Path], Path | None]:
+def _remove(folder: Path | None) -> None:
+    if folder is not None:
+        shutil.rmtree(folder, ignore_errors=True)
+
+
+def _files_for(
+    paths: Sequence[Path], compare: bool, scratch: Path
+) -> tuple[list[Path], Path | None]:
+    """The recordings to open, the comparison (written into ``scratch``) first."""
     if not paths:
         raise RunFolderError("no run given")
     rrds = [recording_path(Path(p)) for p in paths]
     comparison = None
     if compare and len(rrds) > 1:
-        comparison = write_comparison_rrd([r.parent for r in rrds], _comparison_file(rrds))
+        comparison = write_comparison_rrd([r.parent for r in rrds], scratch / "compare.rrd")
         return [comparison, *rrds], comparison
     return rrds, comparison
 
@@ -181,6 +213,10 @@ def open_runs(
     startup_check_s: float = 1.5,
 ) -> ViewerHandle:
     """Open runs (folders or ``.rrd`` files) in one native viewer (detached from this process).
+
+    The viewer reads the comparison recording after this returns, so its private temporary
+    folder stays (the handle's ``scratch``; :meth:`ViewerHandle.stop` removes it); the
+    viewer's log is removed once the viewer has started (it writes on to the unlinked file).
 
     Args:
         paths: Run folders or ``recording.rrd`` files.
@@ -198,12 +234,23 @@ def open_runs(
             f"cannot open the rerun viewer: {problem}. Use `rig view --serve RUN...` (web "
             "viewer) or copy the recording.rrd files to a machine with a display"
         )
-    files, comparison = _files_for(paths, compare)
-    proc = RerunProcess(
-        ["--bind", bind, "--port", "auto", *(str(f) for f in files)], detach=True
-    )
-    proc.wait_alive(startup_check_s)
-    return ViewerHandle(process=proc, files=files, comparison=comparison)
+    scratch = _private_folder()
+    log = scratch / "rerun.log"
+    try:
+        files, comparison = _files_for(paths, compare, scratch)
+        proc = RerunProcess(
+            ["--bind", bind, "--port", "auto", *(str(f) for f in files)],
+            detach=True, log_path=log,
+        )  # fmt: skip
+        proc.wait_alive(startup_check_s)
+    except BaseException:
+        _remove(scratch)
+        raise
+    log.unlink(missing_ok=True)
+    if comparison is None:
+        _remove(scratch)
+    return ViewerHandle(process=proc, files=files, comparison=comparison,
+                        scratch=None if comparison is None else scratch)  # fmt: skip
 
 
 def serve_runs(
@@ -218,21 +265,32 @@ def serve_runs(
     """Serve runs to a browser: ``rerun --serve-web --bind BIND`` with the recordings.
 
     Works without a display. The handle's ``url`` opens the web viewer; :meth:`ViewerHandle.stop`
-    ends the server.
+    ends the server and removes the private temporary folder of the comparison and the log.
 
     Raises:
         RunFolderError: A run has no recording.
         ViewerUnavailableError: The server did not start.
     """
-    files, comparison = _files_for(paths, compare)
-    grpc_port = grpc_port or free_port(bind)
-    web_port = web_port or free_port(bind)
-    proc = RerunProcess(
-        ["--serve-web", "--bind", bind, "--port", str(grpc_port),
-         "--web-viewer-port", str(web_port), *(str(f) for f in files)]
-    )  # fmt: skip
-    host = connect_host(bind)
-    proc.wait_listening(host, [grpc_port, web_port], timeout_s=timeout_s)
+    scratch = _private_folder()
+    proc: RerunProcess | None = None
+    try:
+        files, comparison = _files_for(paths, compare, scratch)
+        grpc_port = grpc_port or free_port(bind)
+        web_port = web_port or free_port(bind)
+        proc = RerunProcess(
+            ["--serve-web", "--bind", bind, "--port", str(grpc_port),
+             "--web-viewer-port", str(web_port), *(str(f) for f in files)],
+            log_path=scratch / "rerun.log",
+        )  # fmt: skip
+        host = connect_host(bind)
+        proc.wait_listening(host, [grpc_port, web_port], timeout_s=timeout_s)
+    except BaseException:
+        if proc is not None:
+            proc.stop()
+        _remove(scratch)
+        raise
     grpc = f"rerun+http://{url_host(host)}:{grpc_port}/proxy"
     url = f"http://{url_host(host)}:{web_port}/?url={urllib.parse.quote(grpc, safe='')}"
-    return ViewerHandle(process=proc, files=files, url=url, comparison=comparison)
+    return ViewerHandle(
+        process=proc, files=files, url=url, comparison=comparison, scratch=scratch
+    )

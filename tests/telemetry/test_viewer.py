@@ -1,6 +1,11 @@
 from __future__ import annotations
 
+import hashlib
+import os
+import stat
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -21,11 +26,13 @@ def test_no_display_is_a_clear_error_at_once(runs_pi, monkeypatch):
     assert time.monotonic() - t0 < 1.0
 
 
-def test_a_viewer_that_cannot_start_is_an_error_not_a_hang(runs_pi, monkeypatch):
+def test_a_viewer_that_cannot_start_is_an_error_not_a_hang(runs_pi, monkeypatch, tmp_path):
+    tmp = _private_tmp(tmp_path, monkeypatch)
     monkeypatch.setenv("DISPLAY", ":987")  # no X server there
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
     with pytest.raises(ViewerUnavailableError, match="exited"):
-        open_runs([runs_pi[0]], startup_check_s=20.0)  # returns as soon as rerun exits
+        open_runs(list(runs_pi), startup_check_s=20.0)  # returns as soon as rerun exits
+    assert list(tmp.iterdir()) == []  # neither the comparison nor the viewer's log is left
 
 
 def test_missing_recording(tmp_path):
@@ -55,3 +62,55 @@ def test_serve_runs_on_loopback_with_the_comparison(runs_pi):
     finally:
         handle.stop()
     assert not handle.process.alive()
+
+
+def _private_tmp(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
+    """Point the temporary folder (``$TMPDIR``, ``tempfile.gettempdir()``) at a fresh folder."""
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    monkeypatch.setenv("TMPDIR", str(tmp))
+    monkeypatch.setattr(tempfile, "tempdir", None)  # gettempdir() caches; read $TMPDIR again
+    assert tempfile.gettempdir() == str(tmp)
+    return tmp
+
+
+def test_a_link_planted_at_the_old_shared_path_is_not_followed(runs_pi, tmp_path, monkeypatch):
+    """The comparison went to ``$TMPDIR/cmg-rig-compare/compare-<hash>.rrd`` (a name anyone can
+    compute), through any link planted there; now it goes into a private folder of ours."""
+    tmp = _private_tmp(tmp_path, monkeypatch)
+    rrds = [recording_path(p) for p in runs_pi]
+    key = hashlib.sha1("\n".join(str(p.resolve()) for p in rrds).encode()).hexdigest()[:12]
+    (tmp / "cmg-rig-compare").mkdir()
+    planted = tmp / "cmg-rig-compare" / f"compare-{key}.rrd"
+    victim = tmp_path / "victim.txt"
+    victim.write_text("precious")
+    planted.symlink_to(victim)
+    handle = serve_runs(list(runs_pi), bind="127.0.0.1")
+    try:
+        comparison = handle.comparison
+        assert comparison is not None and handle.scratch is not None
+        assert comparison.parent == handle.scratch and handle.scratch.parent == tmp
+        assert stat.S_IMODE(handle.scratch.stat().st_mode) == 0o700
+        assert comparison.is_file() and not comparison.is_symlink()
+        assert comparison.stat().st_size > 100_000
+        assert "/runs/DSR/moment/M_est" in rrd_columns(comparison)
+        assert handle.process.log_path.parent == handle.scratch  # no rerun-*.log beside it
+        assert sorted(p.name for p in tmp.iterdir()) == sorted(
+            ["cmg-rig-compare", handle.scratch.name])
+    finally:
+        handle.stop()
+    assert victim.read_text() == "precious" and planted.is_symlink()
+    assert sorted(p.name for p in tmp.iterdir()) == ["cmg-rig-compare"]  # ours removed
+    assert list(tmp.glob("**/rerun-*.log")) == []
+
+
+def test_writing_the_comparison_onto_a_link_replaces_the_link(runs_pi, tmp_path):
+    victim = tmp_path / "victim.txt"
+    victim.write_text("precious")
+    dest = tmp_path / "cmp.rrd"
+    dest.symlink_to(victim)
+    write_comparison_rrd(list(runs_pi), dest)
+    assert victim.read_text() == "precious"
+    assert dest.is_file() and not dest.is_symlink()
+    assert "/runs/SW/moment/M_est" in rrd_columns(dest)
+    assert not [p for p in os.listdir(tmp_path) if p.startswith(".compare-")]
