@@ -6,6 +6,7 @@ reply), send a zero torque; every 10 ticks (50 Hz) send a selective VESC poll, s
 the reply. Prints simulated seconds per wall second and the per-tick cost of each part.
 
     python benchmarks/bench_mock.py [--seconds 10] [--substeps 4] [--free] [--repeat 3] [--profile]
+    python benchmarks/bench_mock.py --baseline PATH [--repeat 6] [--seconds 10]
 
 Two modes, side by side: ``threads`` (each serial simulator answers on its own reader thread, the
 encoder read is a blocking round trip) and ``pump`` (what the mock backend of ``rig run`` uses: no
@@ -14,6 +15,17 @@ encoder reply is collected one tick after its request). Wall-clock figures depen
 machine's load; compare runs on a quiet machine. The best run is the least disturbed estimate of
 what the code costs (as ``timeit`` reports its minimum); the median shows what a busy machine
 gives.
+
+``--baseline PATH`` times another checkout of the project (PATH is its root, e.g. made with
+``git worktree add /tmp/old <rev>``) in the same run: a worker process runs this script with
+``PYTHONPATH=PATH`` (it checks that its ``rig`` and ``drivers`` came from PATH) and does the same
+runs as this process, in turn with it (per mode, A B B A …, after one short warm-up run per side
+and mode), so that the host's load weighs on both alike. For each mode and figure it prints the
+new and the old median over the runs, new/old of the medians, and the median, lowest and highest
+new/old of the pairs of runs done next to each other (the figure to trust on a loaded machine).
+It also prints Ω at the end of every run: the same value on both sides says both simulated the
+same thing. The import of the models falls back to their places before they moved to
+``rig.config.mock``, so that revisions from before the move can be measured.
 """
 
 from __future__ import annotations
@@ -28,15 +40,29 @@ import statistics
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
+import rig as rig_package
 from drivers.amt21 import Amt21Bus
 from drivers.odrive_can import AxisState, OdriveCan
 from drivers.vesc_uart import ValuesField, VescUart
 from rig.clock import LockstepClock
-from rig.config.mock import InitialState, MockRigParams, PendulumParams, PlantParams
 from rig.mock import MockRig
 
+try:
+    from rig.config.mock import InitialState, MockRigParams, PendulumParams, PlantParams
+except ImportError:
+    # Only for ``--baseline`` against a revision before the models moved to rig.config.mock
+    # (there rig.config is a module and the models live in rig.mock and rig.mock.plant).
+    from rig.mock import MockRigParams
+    from rig.mock.plant import (  # type: ignore[no-redef, attr-defined]
+        InitialState,
+        PendulumParams,
+        PlantParams,
+    )
+
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from baseline import Baseline, order, ratios, serve  # noqa: E402
 from machine import steal_s  # noqa: E402
 
 MASK = ValuesField.RPM | ValuesField.CURRENT_MOTOR | ValuesField.V_IN | ValuesField.FAULT
@@ -151,6 +177,67 @@ def run(seconds: float, substeps: int | None, free: bool,
         rig.close()
 
 
+#: Figures of a run compared with the old code's (all per tick but the real time factor).
+COMPARED = ("realtime_factor", "cpu_us_per_tick", "tick_us_mean", "tick_us_p50", "tick_us_p99",
+            "advance_us", "  plant_us", "  devices_us", "  settle_us", "can_us", "encoder_us",
+            "vesc_us")
+MODES = (("threads", True), ("pump", False))
+
+
+def worker_request(cmd: dict[str, Any]) -> dict[str, float]:
+    """The worker's answer to one ``run`` request: the figures of one run of this tree."""
+    return run(cmd["seconds"], cmd["substeps"], cmd["free"], cmd["threads"])
+
+
+def side_by_side(args: argparse.Namespace, root: Path) -> None:
+    """Run new and old in turn (A B B A per mode), then print both medians and the ratios."""
+    old = Baseline(__file__, root)
+    new_runs: dict[str, list[dict[str, float]]] = {label: [] for label, _ in MODES}
+    old_runs: dict[str, list[dict[str, float]]] = {label: [] for label, _ in MODES}
+    try:
+        print(f"new: {rig_package.__file__}")
+        print(f"old: {old.rig_file}")
+        for _, threads in MODES:  # warm-up, not counted
+            run(1.0, args.substeps, args.free, threads)
+            old.ask({"cmd": "run", "seconds": 1.0, "substeps": args.substeps, "free": args.free,
+                     "threads": threads})
+        for _, sides in order(max(1, args.repeat)):
+            for label, threads in MODES:
+                for side in sides:
+                    if side == "new":
+                        new_runs[label].append(run(args.seconds, args.substeps, args.free,
+                                                   threads))
+                    else:
+                        old_runs[label].append(old.ask({
+                            "cmd": "run", "seconds": args.seconds, "substeps": args.substeps,
+                            "free": args.free, "threads": threads}))
+    finally:
+        old.close()
+    mode = "free pendulum" if args.free else "held pendulum"
+    substeps = args.substeps or math.ceil(0.002 / MockRigParams().max_step_s - 1e-9)
+    print(f"mock rig, lockstep, 500 Hz, {substeps} RK4 sub-steps/tick, {mode}, "
+          f"{args.seconds:g} s simulated per run, {len(new_runs['pump'])} runs per side and mode "
+          f"({os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f} at the end)")
+    for label, _ in MODES:
+        news, olds = new_runs[label], old_runs[label]
+        print(f"  {label:<22}{'new':>10}{'old':>10}{'new/old':>9}"
+              f"{'per round: median [min-max]':>30}")
+        for key in COMPARED:
+            a = [x[key] for x in news]
+            b = [x[key] for x in olds]
+            name = "real time factor (x)" if key == "realtime_factor" else key + " (us)"
+            ma, mb = statistics.median(a), statistics.median(b)
+            print(f"  {name:<22}{ma:>10.1f}{mb:>10.1f}{ma / mb:>9.3f}{ratios(a, b):>30}")
+        print("    host steal per run (ms, both vCPUs): new "
+              + ", ".join(f"{x['steal_ms']:.0f}" for x in news) + "; old "
+              + ", ".join(f"{x['steal_ms']:.0f}" for x in olds))
+        ends = {round(x["Omega_end"], 6) for x in news + olds}
+        print("    Omega at the end (rad/s), every run of both: "
+              + ", ".join(f"{v:.6f}" for v in sorted(ends)))
+    print("(medians over the runs; 'per round': new/old of the runs next to each other. Times "
+          "per tick: new/old > 1 is slower; real time factor: new/old < 1 is slower)")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=10.0, help="simulated seconds")
@@ -160,12 +247,21 @@ def main() -> None:
     ap.add_argument("--free", action="store_true", help="free pendulum (general RK4 path)")
     ap.add_argument("--repeat", type=int, default=3, help="runs; the median run is shown")
     ap.add_argument("--profile", action="store_true", help="cProfile the run")
+    ap.add_argument("--baseline", type=Path, metavar="PATH",
+                    help="root of another checkout whose mock to time side by side")
+    ap.add_argument("--worker", type=Path, help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.worker is not None:
+        serve(args.worker, worker_request)
+        return
+    if args.baseline is not None:
+        side_by_side(args, args.baseline)
+        return
     if args.profile:
         prof = cProfile.Profile()
         prof.enable()
     results = {}
-    for label, threads in (("threads", True), ("pump", False)):
+    for label, threads in MODES:
         runs = [run(args.seconds, args.substeps, args.free, threads)
                 for _ in range(max(1, args.repeat))]
         runs.sort(key=lambda x: x["realtime_factor"])
