@@ -14,9 +14,11 @@ Why not the column ``tick_compute_s``: the session fills it from the run's clock
 lockstep is virtual and stands still during a tick, so it is 0 on every row (its largest value is
 printed to show it). With a real-time clock it is this same time.
 
-Per phase it prints the median and p99 of the tick time, and the whole run's wall time
-(``run_request`` from the request to the written run folder: backend set-up, the ticks, the mock's
-advance, the telemetry writer's process, the files).
+Per phase it prints the median and p99 of the tick time, in wall time and in the loop thread's
+CPU time (``time.thread_time``: time spent waiting for a core is not in it, so on a loaded
+machine it is the steadier figure), and the whole run's wall and CPU time (``run_request`` from
+the request to the written run folder: backend set-up, the ticks, the mock's advance, the files;
+the CPU time is this process's, not the telemetry writer process's).
 
 ``--baseline PATH`` does the same runs with another checkout of the project (PATH is its root) in
 a worker process with ``PYTHONPATH=PATH`` (it checks that its ``rig`` and ``drivers`` came from
@@ -52,8 +54,9 @@ from rig.experiments.session import Phase, Session
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from baseline import Baseline, order, ratios, serve  # noqa: E402
 
-#: Filled by the timed ``Session.tick``: (phase before the tick, seconds) of every call.
-_TICKS: list[tuple[int, float]] = []
+#: Filled by the timed ``Session.tick``: (phase before the tick, wall s, thread CPU s) of every
+#: call.
+_TICKS: list[tuple[int, float, float]] = []
 
 
 def _instrument() -> None:
@@ -61,14 +64,16 @@ def _instrument() -> None:
     tick: Callable[..., bool] = Session.tick
     if getattr(tick, "_timed", False):
         return
-    pc = time.perf_counter
+    pc, cpu = time.perf_counter, time.thread_time
 
     @functools.wraps(tick)
     def timed(self: Session, k: int, t_deadline: float, t_start: float) -> bool:
         phase = int(self.phase)
+        c0 = cpu()
         w0 = pc()
         keep_going = tick(self, k, t_deadline, t_start)
-        _TICKS.append((phase, pc() - w0))
+        w1 = pc()
+        _TICKS.append((phase, w1 - w0, cpu() - c0))
         return keep_going
 
     timed._timed = True  # type: ignore[attr-defined]
@@ -84,22 +89,26 @@ def one_run() -> dict[str, Any]:
             experiment="pi", controller="dsr", rig="mock", backend=None, lockstep=True,
             duration=None, seed=0, out=Path(out), view=False, serve=False, bind="127.0.0.1",
             faults=[])  # fmt: skip
+        c0 = time.process_time()
         w0 = time.perf_counter()
         results = run_request(req, echo=lambda s: None)
         wall = time.perf_counter() - w0
+        cpu = time.process_time() - c0
         table = pq.read_table(results[0].run_dir / "telemetry.parquet",
                               columns=["phase", "tick_compute_s"])  # fmt: skip
         logged = [int(p) for p in table.column("phase").to_pylist()]
         compute = np.asarray(table.column("tick_compute_s").to_numpy(), dtype=np.float64)
-    timed = [p for p, _ in _TICKS]
+    timed = [p for p, _, _ in _TICKS]
     if timed != logged:
         raise SystemExit(f"bench_session: {len(timed)} timed ticks, {len(logged)} rows, or "
                          "their phases differ")  # fmt: skip
     return {
         "outcome": results[0].outcome,
         "wall_s": wall,
+        "cpu_s": cpu,
         "phase": logged,
-        "tick_s": [s for _, s in _TICKS],
+        "tick_s": [s for _, s, _ in _TICKS],
+        "tick_cpu_s": [c for _, _, c in _TICKS],
         "compute_max_s": float(np.nanmax(compute)) if compute.size else float("nan"),
     }
 
@@ -109,16 +118,50 @@ def worker_request(cmd: dict[str, Any]) -> dict[str, Any]:
     return one_run()
 
 
-def by_phase(r: dict[str, Any]) -> dict[int, list[float]]:
-    """Tick times of one run by phase."""
+def by_phase(r: dict[str, Any], key: str) -> dict[int, list[float]]:
+    """Tick times ``key`` (``tick_s`` or ``tick_cpu_s``) of one run, by phase."""
     out: dict[int, list[float]] = {}
-    for p, s in zip(r["phase"], r["tick_s"], strict=True):
+    for p, s in zip(r["phase"], r[key], strict=True):
         out.setdefault(p, []).append(s)
     return out
 
 
 def p99(xs: list[float]) -> float:
     return float(np.percentile(xs, 99))
+
+
+def print_table(title: str, key: str, new: list[dict[str, Any]],
+                olds: list[dict[str, Any]]) -> None:
+    """Per phase (and all ticks): p50 and p99 over every run's ticks; with old runs the ratios."""
+    new_ph = [by_phase(r, key) for r in new]
+    old_ph = [by_phase(r, key) for r in olds]
+
+    def pick(d: dict[int, list[float]], p: int | None) -> list[float]:
+        return d.get(p, []) if p is not None else [x for xs in d.values() for x in xs]
+
+    def pool(per_run: list[dict[int, list[float]]], p: int | None) -> list[float]:
+        return [x for d in per_run for x in pick(d, p)]
+
+    if olds:
+        print(f"  {title:<18}{'ticks':>6}{'new p50':>9}{'old p50':>9}{'new/old':>8}"
+              f"{'per round: median [min-max]':>29}{'new p99':>9}{'old p99':>9}"
+              f"{'new/old':>8}")  # fmt: skip
+    else:
+        print(f"  {title:<18}{'ticks':>6}{'p50':>9}{'p99':>9}")
+    rows = [(Phase(p).name, p) for p in sorted(new_ph[0])] + [("all", None)]
+    for name, p in rows:
+        a = pool(new_ph, p)
+        count = len(a) // len(new)
+        ma, qa = statistics.median(a), p99(a)
+        if not olds:
+            print(f"  {name:<18}{count:>6}{ma * 1e6:>9.1f}{qa * 1e6:>9.1f}")
+            continue
+        b = pool(old_ph, p)
+        mb, qb = statistics.median(b), p99(b)
+        ra = [statistics.median(pick(d, p)) for d in new_ph]
+        rb = [statistics.median(pick(d, p)) for d in old_ph]
+        print(f"  {name:<18}{count:>6}{ma * 1e6:>9.1f}{mb * 1e6:>9.1f}{ma / mb:>8.3f}"
+              f"{ratios(ra, rb):>29}{qa * 1e6:>9.1f}{qb * 1e6:>9.1f}{qa / qb:>8.3f}")  # fmt: skip
 
 
 def main() -> None:
@@ -153,58 +196,30 @@ def main() -> None:
     print(f"experiment pi, controller dsr, mock rig, lockstep, seed 0: {len(new)} run(s){per} "
           f"({new[0]['outcome']}, {len(new[0]['phase'])} ticks; {os.cpu_count()} CPUs, load "
           f"average {os.getloadavg()[0]:.1f} at the end)")  # fmt: skip
-    new_ph = [by_phase(r) for r in new]
-    old_ph = [by_phase(r) for r in olds]
-    phases = sorted(new_ph[0])
     if old is not None:
         same = all(r["phase"] == new[0]["phase"] for r in new + olds)
         print(f"  same phases on every tick of every run, new and old: {'yes' if same else 'NO'}")
-        print(f"  {'Session.tick (us)':<18}{'ticks':>6}{'new p50':>9}{'old p50':>9}"
-              f"{'new/old':>8}{'per round: median [min-max]':>29}"
-              f"{'new p99':>9}{'old p99':>9}{'new/old':>8}")  # fmt: skip
-    else:
-        print(f"  {'Session.tick (us)':<18}{'ticks':>6}{'p50':>9}{'p99':>9}")
-    pooled: dict[str, dict[int, list[float]]] = {"new": {}, "old": {}}
-    for side, per_run in (("new", new_ph), ("old", old_ph)):
-        for d in per_run:
-            for ph, xs in d.items():
-                pooled[side].setdefault(ph, []).extend(xs)
-    rows: list[tuple[str, int | None]] = [(Phase(p).name, p) for p in phases] + [("all", None)]
-    for name, p in rows:
-        def get(side: str, d: dict[int, list[float]], p: int | None = p) -> list[float]:
-            return d.get(p, []) if p is not None else [x for xs in d.values() for x in xs]
-
-        a = get("new", pooled["new"])
-        count = len(a) // len(new)
-        if old is None:
-            print(f"  {name:<18}{count:>6}{statistics.median(a) * 1e6:>9.1f}"
-                  f"{p99(a) * 1e6:>9.1f}")  # fmt: skip
+    print_table("tick wall (us)", "tick_s", new, olds)
+    print_table("tick CPU (us)", "tick_cpu_s", new, olds)
+    totals = (("whole run wall (s)", "wall_s"), ("whole run CPU (s)", "cpu_s"),
+              ("sum of tick walls (s)", "tick_s"), ("sum of tick CPU (s)", "tick_cpu_s"))
+    for label, key in totals:
+        xa = [float(np.sum(r[key])) for r in new]
+        xb = [float(np.sum(r[key])) for r in olds]
+        ma = statistics.median(xa)
+        if not olds:
+            print(f"  {label:<24}{ma:>9.3f}   runs: " + ", ".join(f"{x:.3f}" for x in xa))
             continue
-        b = get("old", pooled["old"])
-        ra = [statistics.median(get("new", d)) for d in new_ph]
-        rb = [statistics.median(get("old", d)) for d in old_ph]
-        ma, mb = statistics.median(a), statistics.median(b)
-        qa, qb = p99(a), p99(b)
-        print(f"  {name:<18}{count:>6}{ma * 1e6:>9.1f}{mb * 1e6:>9.1f}{ma / mb:>8.3f}"
-              f"{ratios(ra, rb):>29}{qa * 1e6:>9.1f}{qb * 1e6:>9.1f}{qa / qb:>8.3f}")  # fmt: skip
-    wa = [r["wall_s"] for r in new]
-    ta = [sum(r["tick_s"]) for r in new]
-    if old is None:
-        print(f"  whole run wall time (s): median {statistics.median(wa):.3f} "
-              f"(runs: {', '.join(f'{x:.3f}' for x in wa)}); ticks alone "
-              f"{statistics.median(ta):.3f}")  # fmt: skip
-    else:
-        wb = [r["wall_s"] for r in olds]
-        tb = [sum(r["tick_s"]) for r in olds]
-        for label, xa, xb in (("whole run wall (s)", wa, wb), ("sum of ticks (s)", ta, tb)):
-            ma, mb = statistics.median(xa), statistics.median(xb)
-            print(f"  {label:<24}{ma:>9.3f}{mb:>9.3f}{ma / mb:>8.3f}{ratios(xa, xb):>29}")
-        print("    runs, new: " + ", ".join(f"{x:.3f}" for x in wa)
-              + "; old: " + ", ".join(f"{x:.3f}" for x in wb))
+        mb = statistics.median(xb)
+        print(f"  {label:<24}{ma:>9.3f}{mb:>9.3f}{ma / mb:>8.3f}{ratios(xa, xb):>29}")
+        print("    runs, new: " + ", ".join(f"{x:.3f}" for x in xa)
+              + "; old: " + ", ".join(f"{x:.3f}" for x in xb))
     print(f"  largest tick_compute_s in the logs: "
           f"{max(r['compute_max_s'] for r in new + olds):g} s (lockstep: the virtual clock)")
     print("(p50/p99 over the ticks of all runs; 'per round': new/old of the medians of the runs "
-          "next to each other; new/old > 1 is slower)")
+          "next to each other; new/old > 1 is slower. CPU: the loop thread's time.thread_time, "
+          "which time spent waiting for a core does not count: the figure to trust on a loaded "
+          "machine; whole run CPU: this process's, not the telemetry writer's)")
 
 
 if __name__ == "__main__":
