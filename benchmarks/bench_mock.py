@@ -89,8 +89,10 @@ def run(seconds: float, substeps: int | None, free: bool,
     odrive = OdriveCan(bus, 0, time_fn=clock.now)
     vesc = VescUart(rig.open_port("vesc", baudrate=115200, timeout=0), pole_pairs=7,
                     time_fn=clock.now)
+    # A generous reply timeout: on a loaded machine the simulator's thread (threads mode) can
+    # wait for a core longer than 0.2 s; the timeout only bounds a wait, it costs nothing.
     enc = Amt21Bus(rig.open_port("encoder", baudrate=2_000_000), time_fn=clock.now,
-                   timeout_s=0.2)
+                   timeout_s=2.0)
     try:
         odrive.set_input_torque(0.0)
         odrive.set_axis_state(AxisState.CLOSED_LOOP_CONTROL)
