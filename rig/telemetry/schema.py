@@ -76,7 +76,8 @@ COLUMNS: tuple[Column, ...] = (
     _c("bus_v", "V", "the drive's DC bus voltage"),
     _c("iq_a", "A", "the drive's measured motor current Iq"),
     _c("tick_late_s", "s", "how late the tick started after its deadline (0 in lockstep)"),
-    _c("tick_compute_s", "s", "wall-clock time the tick took, read to push"),
+    _c("tick_compute_s", "s", "time the tick took, read to push, on the run clock (0 in "
+       "lockstep, where that clock is virtual)"),
     _c("age_encoder_s", "s", "age of the encoder's γ at the read"),
     _c("age_drive_s", "s", "age of the drive's rate estimate at the read"),
     _c("age_esc_s", "s", "age of the ESC's Ω at the read"),

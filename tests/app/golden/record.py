@@ -7,7 +7,7 @@ code before the architecture change (issue 16), so that change provably kept eve
 
 Stored per run: a SHA-256 of each column's float64 bytes (exact: NaN patterns included) and
 every 25th row of each column (to show *where* a column went wrong when the hash differs).
-``tick_compute_s`` is wall-clock time and is left out.
+``tick_compute_s`` (a timing column) is left out.
 """
 
 from __future__ import annotations
@@ -39,7 +39,7 @@ CASES: tuple[tuple[str, str, tuple[str, ...]], ...] = (
     ("pi-half", "sda", ()),
     ("pi", "dsr", ("encoder-missing@16",)),
 )
-#: Wall-clock columns: never the same twice.
+#: Timing columns: the run clock in lockstep (0), wall time in real time; not compared.
 UNSTABLE = ("tick_compute_s",)
 STRIDE = 25
 
