@@ -9,20 +9,35 @@ Two kinds of profile:
 * an **experiment profile** (``pi.toml``, ``pi-half.toml``): the start angle, the moment profile,
   the duration and the controllers with their gains.
 
-Every model forbids unknown keys. A bad value becomes one :class:`~rig.errors.ConfigError` line
-that names the file, the key, the value and what is allowed.
+Every model forbids unknown keys, refuses a boolean where a number is meant and a non-finite
+float (:class:`~rig.config.fields.ProfileModel`), and bounds every number, counts and gains
+included. A bad value becomes one :class:`~rig.errors.ConfigError` line that names the file, the
+key, the value and what is allowed, before anything runs: the mock's parameters as the backend
+will use them (:meth:`RigProfile.mock_rig_params`) when the rig profile is loaded, and a file
+too large or nested too deeply (:data:`MAX_PROFILE_BYTES`, :data:`MAX_PROFILE_DEPTH`,
+:data:`MAX_PROFILE_VALUES`) before it is validated.
+
+An empty rig profile is the shipped mock: every default of :class:`RigProfile` is the value of
+``profiles/rig-mock.toml`` (a test holds them equal), so a profile needs to say only where it
+differs. Requiring every key was the alternative; it would make a three-line profile that changes
+one limit impossible and gains nothing over a file that says what it changes.
 """
 
 from __future__ import annotations
 
+import copy
+import difflib
 import math
 import re
 import tomllib
+import types
+import typing
 from pathlib import Path
-from typing import Annotated, Any, Literal, TypeVar
+from typing import Annotated, Any, Literal, TypeVar, Union, get_args, get_origin
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, Field, ValidationError, model_validator
 
+from rig.config.fields import FieldError, ProfileModel
 from rig.config.mock import MockRigParams
 from rig.errors import ConfigError
 
@@ -34,8 +49,8 @@ NonNegFloat = Annotated[float, Field(ge=0, allow_inf_nan=False)]
 Finite = Annotated[float, Field(allow_inf_nan=False)]
 
 
-class _Model(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True)
+class _Model(ProfileModel):
+    """Base of this module's models (:class:`~rig.config.fields.ProfileModel`)."""
 
 
 class CmgSection(_Model):
@@ -54,6 +69,14 @@ class CmgSection(_Model):
     J_Ts: float = Field(4.00e-2, gt=0, le=10)
     J_Tt: float = Field(2.24e-2, gt=0, le=10)
     J_Tg: float = Field(3.97e-2, gt=0, le=10)
+
+    @model_validator(mode="after")
+    def _combined(self) -> CmgSection:
+        # The same check as the mock's plant (rig.config.mock.CmgParams), for hardware too.
+        if self.J_Ts < self.J_Ws:
+            raise _field_error("J_Ts", self.J_Ts, f"must be at least J_Ws = {self.J_Ws} (J_Ts "
+                               "is the gimbal frame plus the rotor about the spin axis)")
+        return self
 
 
 class LimitsSection(_Model):
@@ -114,8 +137,8 @@ class DriveSection(_Model):
         heartbeat_lost_s: No heartbeat for this long is a fault.
     """
 
-    interface: str = Field("virtual", min_length=1)
-    channel: str = Field("cmg-rig", min_length=1)
+    interface: str = Field("virtual", min_length=1, max_length=64)
+    channel: str = Field("cmg-rig", min_length=1, max_length=256)
     bitrate: int = Field(1_000_000, ge=10_000, le=1_000_000)
     node_id: int = Field(0, ge=0, le=63)
     firmware: Literal["0.5", "0.6"] = "0.6"
@@ -144,15 +167,15 @@ class EscSection(_Model):
         stale_after_s: An ESC sample older than this is a fault.
     """
 
-    port: str = Field("mock", min_length=1)
+    port: str = Field("mock", min_length=1, max_length=256)
     baudrate: int = Field(115200, ge=9600, le=3_000_000)
     pole_pairs: int = Field(7, ge=1, le=50)
     poll_rate_hz: float = Field(50.0, gt=0, le=500)
-    spin_up_rate_rad_s2: float = Field(100.0, gt=0, le=5000)
+    spin_up_rate_rad_s2: float = Field(50.0, gt=0, le=5000)
     steady_tolerance: float = Field(0.01, gt=0, le=0.2)
     steady_time_s: float = Field(0.3, ge=0, le=30)
     spin_down: Literal["brake", "ramp"] = "brake"
-    brake_current_a: float = Field(10.0, ge=0, le=200)
+    brake_current_a: float = Field(30.0, ge=0, le=200)
     stale_after_s: float = Field(0.25, gt=0, le=5.0)
 
 
@@ -175,7 +198,7 @@ class EncoderSection(_Model):
         max_jump_rad: A change between two readings larger than physically possible.
     """
 
-    port: str = Field("mock", min_length=1)
+    port: str = Field("mock", min_length=1, max_length=256)
     baudrate: int = Field(2_000_000, ge=9600, le=2_000_000)
     gimbal_address: int = Field(0x54, ge=0, le=0xFC)
     pendulum_address: int | None = Field(None, ge=0, le=0xFC)
@@ -183,8 +206,8 @@ class EncoderSection(_Model):
     echo: bool = False
     angle_offset_rad: float = Field(0.0, ge=-2 * math.pi, le=2 * math.pi)
     direction: Literal[-1, 1] = 1
-    timeout_s: float = Field(0.001, gt=0, le=0.1)
-    checkbit_errors_max: int = Field(3, ge=1, le=100)
+    timeout_s: float = Field(0.0002, gt=0, le=0.1)
+    checkbit_errors_max: int = Field(10, ge=1, le=100)
     max_jump_rad: float = Field(0.2, gt=0, le=math.pi)
 
     @model_validator(mode="after")
@@ -204,9 +227,15 @@ class LoopSection(_Model):
 
     Attributes:
         rate_hz: Loop rate; the period must be a whole number of microseconds.
-        overruns_max: Overruns (ticks later than one period) tolerated before a safe stop.
-        realtime_priority: SCHED_FIFO priority to ask for (0 = do not ask).
-        cpu: CPU to pin the control thread to (None = do not pin).
+        overruns_max: Overruns (ticks later than one period) tolerated before a safe stop, up
+            to 10 000 000: more ticks than the longest run has (600 s of profile plus the
+            phases' time limits at 10 kHz), so the largest value already means "never"; a
+            larger one is a typo, not a setting.
+        realtime_priority: SCHED_FIFO priority to ask for (0 = do not ask; the default, as in
+            ``rig-mock.toml``, whose simulators a real-time thread starves; ``rig.toml`` asks
+            for 50).
+        cpu: CPU to pin the control thread to (None = do not pin; up to 1023, Linux's
+            ``CPU_SETSIZE``).
         spin_s: The last part of each wait is a busy-wait of this length (real time only):
             waking from ``time.sleep`` is 50-250 µs late, and a core that slept the whole period
             runs the next tick slower (cold caches, clock scaling). Up to the whole period: the
@@ -217,10 +246,10 @@ class LoopSection(_Model):
     """
 
     rate_hz: float = Field(500.0, ge=10, le=10_000)
-    overruns_max: int = Field(25, ge=0)
-    spin_s: float = Field(3e-4, ge=0, le=0.1)
-    realtime_priority: int = Field(50, ge=0, le=99)
-    cpu: int | None = Field(None, ge=0)
+    overruns_max: int = Field(25, ge=0, le=10_000_000)
+    spin_s: float = Field(0.002, ge=0, le=0.1)
+    realtime_priority: int = Field(0, ge=0, le=99)
+    cpu: int | None = Field(None, ge=0, le=1023)
 
     @model_validator(mode="after")
     def _period(self) -> LoopSection:
@@ -280,13 +309,34 @@ class HardwareConfig(_Model):
     kind: Literal["hardware"] = "hardware"
 
 
+#: Where the profile's mock differs from the simulators' own defaults (``MockRigParams()``, the
+#: paper's rig): the gimbal friction of ``rig-mock.toml``. A geared gimbal drive has friction of a
+#: few per cent of its rated torque; with 0.15 N m SW at rest on the anti-saturation singularity
+#: stays there under sensor noise, as the paper's SW run did (Fig. 6).
+MOCK_PROFILE_DEFAULTS: dict[str, Any] = {
+    "plant": {"gimbal": {"coulomb_nm": 0.15, "viscous_nm_s_rad": 0.02}},
+}
+
+
+def _merge(base: dict[str, Any], extra: dict[str, Any]) -> dict[str, Any]:
+    """``base`` with ``extra`` on top, tables merged key by key (``extra`` wins)."""
+    out = copy.deepcopy(base)
+    for k, v in extra.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = _merge(out[k], v)
+        else:
+            out[k] = v
+    return out
+
+
 class MockConfig(MockRigParams):
     """``[backend] kind = "mock"``: the device simulators and the physics of the mock.
 
     The fields of :class:`~rig.config.mock.MockRigParams` (plant, ODrive, VESC, encoders,
-    serial links, faults …) plus the seed. What the rest of the rig profile already says (Table
-    I inertias, gear ratio, node id, firmware, pole pairs, encoder addresses, the loop period) is
-    filled in from it when the backend is built; a value given here wins.
+    serial links, faults …) plus the seed, with :data:`MOCK_PROFILE_DEFAULTS` where the shipped
+    mock differs from the simulators' defaults. What the rest of the rig profile already says
+    (Table I inertias, gear ratio, node id, firmware, pole pairs, encoder addresses, the loop
+    period) is filled in from it (:meth:`RigProfile.mock_rig_params`); a value given here wins.
 
     Attributes:
         kind: The discriminator.
@@ -295,6 +345,15 @@ class MockConfig(MockRigParams):
 
     kind: Literal["mock"] = "mock"
     seed: int = Field(0, ge=0, lt=2**32)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _profile_defaults(cls, data: Any) -> Any:
+        if isinstance(data, dict):
+            plant = data.get("plant", {})
+            if isinstance(plant, dict) and isinstance(plant.get("gimbal", {}), dict):
+                return _merge(MOCK_PROFILE_DEFAULTS, data)
+        return data
 
 
 BackendConfig = Annotated[HardwareConfig | MockConfig, Field(discriminator="kind")]
@@ -306,7 +365,8 @@ class RigProfile(_Model):
     """A rig profile: everything about the hardware (or the mock of it).
 
     Attributes:
-        name: A short name shown in logs.
+        name: A short name shown in logs (:func:`load_rig`: the file's name without ``rig-``
+            when the profile does not say).
         backend: ``mock`` (device simulators and a plant) or ``hardware`` (real buses).
         cmg: Table I physical parameters.
         limits: Hard limits.
@@ -318,7 +378,7 @@ class RigProfile(_Model):
         backend: Which backend, and its settings (``kind`` = ``hardware`` or ``mock``).
     """
 
-    name: str = Field("rig", min_length=1, max_length=64)
+    name: str = Field("mock", min_length=1, max_length=64)
     backend: BackendConfig = MockConfig()
     cmg: CmgSection = CmgSection()
     limits: LimitsSection = LimitsSection()
@@ -348,12 +408,19 @@ class RigProfile(_Model):
         """``hardware`` or ``mock``."""
         return self.backend.kind
 
-    def with_backend(self, kind: Literal["hardware", "mock"]) -> RigProfile:
-        """This profile on another backend (``--backend``): that backend's defaults."""
+    def with_backend(self, kind: Literal["hardware", "mock"],
+                     source: str = "command line: --backend mock") -> RigProfile:
+        """This profile on another backend (``--backend``): that backend's defaults.
+
+        Raises:
+            ConfigError: The profile's other sections make no valid mock (names ``source``).
+        """
         if kind == self.backend.kind:
             return self
-        return self.model_copy(update={"backend": MockConfig() if kind == "mock"
-                                       else HardwareConfig()})
+        new = self.model_copy(update={"backend": MockConfig() if kind == "mock"
+                                      else HardwareConfig()})
+        new.mock_rig_params(source)
+        return new
 
     def with_mock_run(self, seed: int | None, faults: list[str]) -> RigProfile:
         """This (mock) profile with the command line's seed and extra faults.
@@ -369,7 +436,64 @@ class RigProfile(_Model):
             data["seed"] = seed
         if faults:
             data["faults"] = [*b.faults, *faults]
-        return self.model_copy(update={"backend": validate(MockConfig, data, "command line")})
+        new = self.model_copy(update={"backend": validate(MockConfig, data, "command line")})
+        new.mock_rig_params("command line")
+        return new
+
+    def mock_rig_params(self, source: str = "rig profile") -> MockRigParams:
+        """The mock rig's parameters: the ``[backend]`` table tied to the rest of the profile.
+
+        What the profile's sections say (Table I inertias, gear ratio, the drive's torque limit,
+        node id, firmware, watchdog, pole pairs, encoder addresses, resolution, echo and offset,
+        the loop period) is filled in, so that the two cannot disagree, unless the table says
+        otherwise. Checked when the profile is validated, so a bad merge is a load error.
+
+        Args:
+            source: The file (or "command line") named by an error.
+
+        Raises:
+            ConfigError: The backend is not the mock, or the merged parameters are invalid
+                (one line naming ``backend.<key>``).
+        """
+        try:
+            return self._merged_mock()
+        except FieldError as err:
+            raise ConfigError(f"{source}: key {err.field} = {err.value!r}: {err.allowed}") from err
+
+    def _merged_mock(self) -> MockRigParams:
+        p, b = self, self.backend
+        if not isinstance(b, MockConfig):
+            raise FieldError("backend.kind", b.kind, "the mock's parameters need kind = "
+                             '"mock"')
+        derived: dict[str, Any] = {
+            "tick_s": 1.0 / p.loop.rate_hz,
+            "plant": {
+                "cmg": {"J_Ws": p.cmg.J_Ws, "J_Ts": p.cmg.J_Ts, "J_Tt": p.cmg.J_Tt,
+                        "J_Tg": p.cmg.J_Tg},
+                "gimbal": {"gear_ratio": p.drive.gear_ratio},
+                "rotor": {"pole_pairs": p.esc.pole_pairs},
+            },
+            "odrive": {"node_id": p.drive.node_id, "firmware": p.drive.firmware,
+                       "torque_limit_nm": p.drive.motor_torque_max_nm,
+                       "watchdog_timeout_s": p.drive.watchdog_timeout_s},
+            "encoders": {
+                "echo": p.encoder.echo,
+                "encoders": [{"address": p.encoder.gimbal_address, "bits": p.encoder.bits,
+                              "measures": "gimbal",
+                              "offset_rad": -p.encoder.direction * p.encoder.angle_offset_rad,
+                              "direction": p.encoder.direction}]
+                + ([{"address": p.encoder.pendulum_address, "bits": p.encoder.bits,
+                     "measures": "pendulum"}] if p.encoder.pendulum_address is not None
+                   else []),
+            },
+        }
+        # The [backend] table wins where it says something (e.g. a different initial state).
+        data = _merge(derived, b.model_dump(exclude_unset=True, exclude={"kind", "seed"}))
+        try:
+            return MockRigParams.model_validate(data)
+        except ValidationError as err:
+            key, value, allowed = _first_error(err, MockRigParams)
+            raise FieldError(f"backend.{key}", value, allowed) from None
 
     @model_validator(mode="after")
     def _cross(self) -> RigProfile:
@@ -394,6 +518,8 @@ class RigProfile(_Model):
         if self.drive.stale_after_s < 1.0 / self.loop.rate_hz:
             raise _field_error("drive.stale_after_s", self.drive.stale_after_s,
                                f"must be at least one loop period ({1.0 / self.loop.rate_hz:g} s)")
+        if isinstance(self.backend, MockConfig):
+            self._merged_mock()  # the backend's parameters, checked now, not at the run
         return self
 
 
@@ -425,6 +551,18 @@ class MomentProfile(_Model):
         return self
 
 
+_SAFE_NAME = r"[A-Za-z0-9_.-]+"
+
+
+def safe_name(name: str, default: str = "experiment") -> str:
+    """``name`` as a valid experiment name: other characters become ``-`` (64 at most).
+
+    The same rule as the run folders' names (``rig.telemetry.run_folder.sanitize``).
+    """
+    s = re.sub(r"[^A-Za-z0-9_.-]+", "-", name).strip(".-")
+    return s[:64] or default
+
+
 #: Names of the allocation laws the experiments can run (see rig.control).
 CONTROLLERS = ("sw", "dsr", "sr", "sda")
 
@@ -433,24 +571,32 @@ class ExperimentProfile(_Model):
     """An experiment: where the gimbal starts, what moment is asked for, and with which laws.
 
     Attributes:
-        name: Experiment name used in run folder names.
-        description: One line shown by ``rig list``.
+        name: Experiment name used in run folder names (:func:`load_experiment`: the file's
+            name, with anything but letters, digits, ``-``, ``_`` and ``.`` made ``-``, when the
+            profile does not say).
+        description: One line shown by ``rig list`` (up to 200 characters).
         start_angle_rad: γ(0), measured from the saturation singularity of a positive command.
         duration_s: Length of the moment profile.
         moment: The moment profile.
-        controllers: The laws to run, in order, when ``--controller`` is not given.
+        controllers: The laws to run, in order, when ``--controller`` is not given (1 to 16:
+            each is a run of its own).
         gains: Per law, overrides of the control parameters (Table I gains and the open
-            choices of docs/control.md), e.g. ``[gains.dsr] k_uns_tau = 5.0``.
+            choices of docs/control.md), e.g. ``[gains.dsr] k_uns_tau = 5.0``. Only the law
+            names are checked here (``rig.config`` does not import the control core); the
+            values of every law's table, run or not, are checked against
+            :class:`~rig.control.params.ControlParams` when the experiment is loaded for a run
+            (``rig.experiments.law_adapter.check_gains``), before any run folder exists.
         move_rate_rad_s: Gimbal rate when moving slowly to the start angle.
         settle_time_s: Hold time at the start angle before the profile.
     """
 
     name: str = Field(min_length=1, max_length=64)
-    description: str = ""
+    description: str = Field("", max_length=200)
     start_angle_rad: float = Field(ge=-2 * math.pi, le=2 * math.pi)
     duration_s: float = Field(3.0, gt=0, le=600)
     moment: MomentProfile = MomentProfile()
-    controllers: list[str] = Field(default_factory=lambda: ["sw", "dsr"], min_length=1)
+    controllers: list[str] = Field(default_factory=lambda: ["sw", "dsr"], min_length=1,
+                                   max_length=16)
     gains: dict[str, dict[str, Any]] = Field(default_factory=dict)
     move_rate_rad_s: float = Field(1.0, gt=0, le=5)
     settle_time_s: float = Field(0.3, ge=0, le=10)
@@ -463,8 +609,9 @@ class ExperimentProfile(_Model):
         for c in self.gains:
             if c not in CONTROLLERS:
                 raise _field_error("gains", c, f"allowed: {', '.join(CONTROLLERS)}")
-        if not re.fullmatch(r"[A-Za-z0-9_.-]+", self.name):
-            raise _field_error("name", self.name, "letters, digits, '-', '_' and '.' only")
+        if not re.fullmatch(_SAFE_NAME, self.name):
+            raise _field_error("name", self.name, "letters, digits, '-', '_' and '.' only "
+                               f"(it names the run folders), e.g. {safe_name(self.name)!r}")
         return self
 
 
@@ -474,71 +621,160 @@ class ExperimentProfile(_Model):
 M = TypeVar("M", bound=BaseModel)
 
 
-class _FieldError(ValueError):
-    """A validator's error that names its own field (pydantic reports the model as the loc)."""
-
-    def __init__(self, field: str, value: Any, allowed: str) -> None:
-        self.field = field
-        self.value = value
-        self.allowed = allowed
-        super().__init__(f"{field} = {value!r}: {allowed}")
+_FieldError = FieldError
 
 
-def _field_error(field: str, value: Any, allowed: str) -> _FieldError:
-    return _FieldError(field, value, allowed)
+def _field_error(field: str, value: Any, allowed: str) -> FieldError:
+    return FieldError(field, value, allowed)
 
 
-def format_validation_error(source: str, err: ValidationError, model: type[BaseModel]) -> str:
+def _short(value: Any, limit: int = 120) -> str:
+    """``repr(value)``, cut to ``limit`` characters (an error line stays one readable line)."""
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 5] + " …" + text[-3:]
+
+
+def _first_error(err: ValidationError, model: type[BaseModel]) -> tuple[str, Any, str]:
+    """(key, value, what is allowed) of the first error.
+
+    For an unknown or missing key the value is a marker and "allowed" the whole explanation.
+    """
+    e = err.errors(include_url=False)[0]
+    raw = [str(p) for p in e.get("loc", ())]
+    loc = _drop_tags(model, raw)
+    inner = (e.get("ctx") or {}).get("error")
+    if isinstance(inner, FieldError):
+        return ".".join([*loc, inner.field]), inner.value, inner.allowed
+    key = ".".join(loc) or "(top level)"
+    kind = e.get("type", "")
+    if kind == "missing":
+        return key, _MISSING, "is missing (required)"
+    if kind == "extra_forbidden":
+        allowed = _allowed_keys(model, raw[:-1])
+        hint = f" (allowed: {', '.join(allowed)})" if allowed else ""
+        close = difflib.get_close_matches(raw[-1], allowed, n=1) if raw else []
+        if close:
+            hint += f"; did you mean {close[0]}?"
+        return key, _UNKNOWN, hint
+    msg = str(e.get("msg", "invalid")).removeprefix("Value error, ")
+    return key, e.get("input"), msg
+
+
+_MISSING = object()
+_UNKNOWN = object()
+
+
+def format_validation_error(source: str, err: ValidationError, model: type[BaseModel],
+                            prefix: str = "") -> str:
     """Turn the first error of a pydantic ``ValidationError`` into one line.
 
     Args:
         source: The file (or "command line") the data came from.
         err: The validation error.
         model: The model that was validated, used to list the allowed keys of a section.
+        prefix: Where the model's data sits in the file (``"gains.dsr."``), put before the key.
 
     Returns:
-        ``"<source>: key <a.b.c> = <value>: <what is allowed>"``.
+        ``"<source>: key <a.b.c> = <value>: <what is allowed>"``, ``"<source>: unknown key
+        <a.b.c> (allowed: …)"`` or ``"<source>: key <a.b.c> is missing (required)"``.
     """
-    e = err.errors(include_url=False)[0]
-    loc = [str(p) for p in e.get("loc", ())]
-    ctx = e.get("ctx") or {}
-    inner = ctx.get("error")
-    if isinstance(inner, _FieldError):
-        key = ".".join([*loc, inner.field]) if loc else inner.field
-        return f"{source}: key {key} = {inner.value!r}: {inner.allowed}"
-    key = ".".join(loc) or "(top level)"
-    kind = e.get("type", "")
-    value = e.get("input")
-    if kind == "missing":
-        return f"{source}: key {key} is missing (required)"
-    if kind == "extra_forbidden":
-        allowed = _allowed_keys(model, loc[:-1])
-        hint = f" (allowed: {', '.join(allowed)})" if allowed else ""
-        return f"{source}: unknown key {key}{hint}"
-    msg = e.get("msg", "invalid")
-    return f"{source}: key {key} = {value!r}: {msg}"
+    key, value, allowed = _first_error(err, model)
+    key = prefix + key
+    if value is _MISSING:
+        return f"{source}: key {key} {allowed}"
+    if value is _UNKNOWN:
+        return f"{source}: unknown key {key}{allowed}"
+    return f"{source}: key {key} = {_short(value)}: {allowed}"
+
+
+def _members(annotation: Any) -> list[Any]:
+    """The types an annotation may hold: Annotated, unions, tuples and lists unwrapped."""
+    origin = get_origin(annotation)
+    if origin is typing.Annotated:
+        return _members(get_args(annotation)[0])
+    if origin in (Union, types.UnionType, tuple, list):
+        return [m for a in get_args(annotation) if a is not Ellipsis for m in _members(a)]
+    return [annotation]
+
+
+def _step(current: Any, part: str) -> tuple[Any, bool]:
+    """The model or annotation at ``part`` below ``current``.
+
+    Returns:
+        (it or None, whether ``part`` was a union's tag or an index rather than a key).
+    """
+    fields = getattr(current, "model_fields", None)
+    if fields and part in fields:
+        return fields[part].annotation, False
+    models = [m for m in _members(current) if getattr(m, "model_fields", None)]
+    if part.isdigit() and models:
+        return current, True  # an index into a tuple or list of models
+    for m in models:  # a discriminated union: pydantic puts the tag in the location
+        kind = m.model_fields.get("kind")
+        if kind is not None and kind.default == part:
+            return m, True
+    return None, False
+
+
+def _resolve(current: Any) -> Any:
+    models = [m for m in _members(current) if getattr(m, "model_fields", None)]
+    return models[0] if len(models) == 1 else current
+
+
+def _drop_tags(model: type[BaseModel], loc: list[str]) -> list[str]:
+    """The location without the union tags pydantic inserts.
+
+    ``backend.mock.seed`` → ``backend.seed``.
+    """
+    out: list[str] = []
+    current: Any = model
+    for part in loc:
+        nxt, is_tag = _step(current, part) if current is not None else (None, False)
+        if not (is_tag and not part.isdigit()):
+            out.append(part)
+        current = _resolve(nxt) if nxt is not None else None
+    return out
 
 
 def _allowed_keys(model: type[BaseModel], loc: list[str]) -> list[str]:
     current: Any = model
     for part in loc:
-        fields = getattr(current, "model_fields", None)
-        if not fields or part not in fields:
+        nxt, _ = _step(current, part)
+        if nxt is None:
             return []
-        current = fields[part].annotation
-    fields = getattr(current, "model_fields", None)
+        current = _resolve(nxt)
+    fields = getattr(_resolve(current), "model_fields", None)
     return sorted(fields) if fields else []
+
+
+#: Largest profile file: the shipped ones are under 8 kB; a profile with a thousand faults is
+#: about 60 kB. (A 50 MB file took 73 s to load and wrote an 88 MB manifest.)
+MAX_PROFILE_BYTES = 1 << 20
+#: Deepest nesting of tables and arrays: the shipped profiles nest 4 deep
+#: (``backend.encoders.encoders[0]``); deeper input made the parser or pydantic recurse until
+#: Python's recursion limit.
+MAX_PROFILE_DEPTH = 16
+#: Most keys and array items in one profile (the shipped ones have about 120).
+MAX_PROFILE_VALUES = 20_000
 
 
 def read_toml(path: Path) -> dict[str, Any]:
     """Read a TOML file, turning every problem into a :class:`ConfigError`.
 
+    The file may be at most :data:`MAX_PROFILE_BYTES` long, nest tables and arrays at most
+    :data:`MAX_PROFILE_DEPTH` deep and hold at most :data:`MAX_PROFILE_VALUES` keys and items.
+
     Raises:
-        ConfigError: The file is missing, unreadable or not valid TOML.
+        ConfigError: The file is missing, unreadable, too large, nested too deeply, or not
+            valid TOML.
     """
     try:
         with path.open("rb") as f:
-            return tomllib.load(f)
+            raw = f.read(MAX_PROFILE_BYTES + 1)
+        if len(raw) > MAX_PROFILE_BYTES:
+            raise ConfigError(f"{path}: file size > {MAX_PROFILE_BYTES} bytes: allowed: up to "
+                              f"{MAX_PROFILE_BYTES} bytes (1 MiB) for a profile")
+        data = tomllib.loads(raw.decode("utf-8"))
     except FileNotFoundError as err:
         raise ConfigError(f"{path}: no such profile") from err
     except OSError as err:
@@ -547,10 +783,47 @@ def read_toml(path: Path) -> dict[str, Any]:
         raise ConfigError(f"{path}: not valid TOML ({err})") from err
     except UnicodeDecodeError as err:
         raise ConfigError(f"{path}: not valid UTF-8 text") from err
+    except RecursionError as err:  # arrays or inline tables hundreds deep: the parser recursed
+        raise ConfigError(f"{path}: arrays or inline tables nested hundreds of levels deep: "
+                          f"allowed: up to {MAX_PROFILE_DEPTH} levels") from err
+    _check_shape(path, data)
+    return data
 
 
-def validate(model: type[M], data: Any, source: str) -> M:
+def _check_shape(path: Path, data: dict[str, Any]) -> None:
+    """Refuse data nested deeper than :data:`MAX_PROFILE_DEPTH` or with too many values.
+
+    Iterative (an explicit stack), so the check itself cannot recurse too deeply.
+    """
+    count = 0
+    stack: list[tuple[Any, tuple[str, ...]]] = [(data, ())]
+    while stack:
+        node, where = stack.pop()
+        items = (node.items() if isinstance(node, dict)
+                 else ((str(i), v) for i, v in enumerate(node)))
+        for k, v in items:
+            count += 1
+            if count > MAX_PROFILE_VALUES:
+                raise ConfigError(f"{path}: more than {MAX_PROFILE_VALUES} keys and array items: "
+                                  f"allowed: up to {MAX_PROFILE_VALUES} in a profile")
+            if isinstance(v, dict | list):
+                key = (*where, str(k))
+                if len(key) > MAX_PROFILE_DEPTH:
+                    shown = ".".join(key[:4]) + ".…"
+                    raise ConfigError(f"{path}: key {shown} nests more than {MAX_PROFILE_DEPTH} "
+                                      f"tables or arrays deep: allowed: up to "
+                                      f"{MAX_PROFILE_DEPTH} levels")
+                stack.append((v, key))
+
+
+def validate(model: type[M], data: Any, source: str, prefix: str = "") -> M:
     """Validate ``data`` against ``model``; errors become one-line :class:`ConfigError`.
+
+    Args:
+        model: The model.
+        data: Its input.
+        source: The file (or "command line") named by an error.
+        prefix: Where ``data`` sits in the file (``"gains.dsr."``), put before an error's key.
 
     Raises:
         ConfigError: The data does not fit the model.
@@ -558,9 +831,10 @@ def validate(model: type[M], data: Any, source: str) -> M:
     try:
         return model.model_validate(data)
     except ValidationError as err:
-        raise ConfigError(format_validation_error(source, err, model)) from err
-    except _FieldError as err:  # raised outside pydantic's wrapping (should not happen)
-        raise ConfigError(f"{source}: key {err.field} = {err.value!r}: {err.allowed}") from err
+        raise ConfigError(format_validation_error(source, err, model, prefix)) from err
+    except FieldError as err:  # raised outside pydantic's wrapping (should not happen)
+        raise ConfigError(f"{source}: key {prefix}{err.field} = {_short(err.value)}: "
+                          f"{err.allowed}") from err
 
 
 def resolve_profile(name_or_path: str, prefix: str = "") -> Path:
@@ -596,14 +870,29 @@ def list_profiles(kind: Literal["rig", "experiment"]) -> list[str]:
 
 
 def load_rig(name_or_path: str) -> tuple[RigProfile, Path]:
-    """Load and validate a rig profile."""
+    """Load and validate a rig profile, the mock's merged parameters included.
+
+    The name defaults to the file's (``rig-lab.toml`` → ``lab``).
+
+    Raises:
+        ConfigError: One line naming the file, the key, the value and what is allowed.
+    """
     path = resolve_profile(name_or_path, prefix="rig-")
-    return validate(RigProfile, read_toml(path), str(path)), path
+    data = read_toml(path)
+    data.setdefault("name", path.stem.removeprefix("rig-")[:64] or "rig")
+    return validate(RigProfile, data, str(path)), path
 
 
 def load_experiment(name_or_path: str) -> tuple[ExperimentProfile, Path]:
-    """Load and validate an experiment profile."""
+    """Load and validate an experiment profile (the gains' values: see ``check_gains``).
+
+    The name defaults to the file's, made safe for a folder name (``with space.toml`` →
+    ``with-space``); a ``name`` the file gives must be safe already.
+
+    Raises:
+        ConfigError: One line naming the file, the key, the value and what is allowed.
+    """
     path = resolve_profile(name_or_path)
     data = read_toml(path)
-    data.setdefault("name", path.stem)
+    data.setdefault("name", safe_name(path.stem))
     return validate(ExperimentProfile, data, str(path)), path

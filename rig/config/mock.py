@@ -6,7 +6,8 @@ encoders, and the injected faults (:class:`FaultSpec`, with the parser of their 
 form). They are data only: the simulators that use them are in :mod:`rig.mock`, which this
 module does not import, so a rig profile can be validated without loading the mock.
 
-Every model forbids unknown keys; the defaults represent the paper's rig.
+Every model forbids unknown keys, refuses booleans where a number is meant and non-finite floats
+(:class:`~rig.config.fields.ProfileModel`); the defaults represent the paper's rig.
 """
 
 from __future__ import annotations
@@ -14,18 +15,24 @@ from __future__ import annotations
 import math
 import re
 from collections.abc import Iterable
-from typing import Any, Literal, Self, get_args
+from typing import Annotated, Any, Literal, Self, get_args
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import Field, ValidationError, field_validator, model_validator
 
 from drivers.amt21 import DEFAULT_ADDRESS
+from rig.config.fields import FieldError, ProfileModel
 from rig.errors import ConfigError
 
 _TWO_PI = 2.0 * math.pi
 
+#: A byte of a version number (ODrive Get_Version, VESC FW_VERSION send u8).
+_U8 = Annotated[int, Field(ge=0, le=255)]
 
-class _Model(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True)
+#: Most faults one profile or command line may inject.
+MAX_FAULTS = 1000
+
+class _Model(ProfileModel):
+    """Base of this module's models (:class:`~rig.config.fields.ProfileModel`)."""
 
 
 # ---------------------------------------------------------------------------------------------
@@ -50,10 +57,8 @@ class CmgParams(_Model):
     @model_validator(mode="after")
     def _combined(self) -> Self:
         if self.J_Ts < self.J_Ws:
-            raise ValueError(
-                f"J_Ts = {self.J_Ts} must be at least J_Ws = {self.J_Ws} "
-                "(J_Ts is the gimbal frame plus the rotor about the spin axis)"
-            )
+            raise FieldError("J_Ts", self.J_Ts, f"must be at least J_Ws = {self.J_Ws} (J_Ts is "
+                             "the gimbal frame plus the rotor about the spin axis)")
         return self
 
 
@@ -88,8 +93,9 @@ class GimbalDriveParams(_Model):
     @model_validator(mode="after")
     def _backlash_needs_inertia(self) -> Self:
         if self.backlash_rad > 0 and self.motor_inertia_kg_m2 <= 0:
-            raise ValueError("backlash_rad > 0 needs motor_inertia_kg_m2 > 0 (the motor side "
-                             "moves on its own inside the dead band)")
+            raise FieldError("motor_inertia_kg_m2", self.motor_inertia_kg_m2,
+                             "must be above 0 when backlash_rad > 0 (the motor side moves on "
+                             "its own inside the dead band)")
         return self
 
 
@@ -235,10 +241,11 @@ class OdriveSimParams(_Model):
         vel_noise_rev_s: Standard deviation of the velocity estimate's noise [rev/s].
         iq_noise_a: Standard deviation of the measured Iq's noise [A].
         undervoltage_trip_v: DC bus under-voltage trip level (0.6).
-        fet_temperature_c: Reported FET temperature.
-        motor_temperature_c: Reported motor temperature (NaN: no thermistor).
-        hw_version: (major, minor, variant) reported by Get_Version.
-        fw_version: (major, minor, revision, unreleased) reported by Get_Version.
+        fet_temperature_c: Reported FET temperature (-50 to 200 °C).
+        motor_temperature_c: Reported motor temperature (-50 to 200 °C, or NaN: no thermistor;
+            the only float of the profiles that may be non-finite).
+        hw_version: (major, minor, variant) reported by Get_Version, bytes (0-255).
+        fw_version: (major, minor, revision, unreleased) reported by Get_Version, bytes.
         rates: Cyclic message periods.
     """
 
@@ -257,10 +264,17 @@ class OdriveSimParams(_Model):
     vel_noise_rev_s: float = Field(0.002, ge=0, le=10)
     iq_noise_a: float = Field(0.02, ge=0, le=10)
     undervoltage_trip_v: float = Field(10.0, ge=0, le=100)
-    fet_temperature_c: float = 35.0
-    motor_temperature_c: float = 30.0
-    hw_version: tuple[int, int, int] = (5, 2, 0)
-    fw_version: tuple[int, int, int, int] = (0, 6, 10, 0)
+    fet_temperature_c: float = Field(35.0, ge=-50, le=200)
+    motor_temperature_c: float = Field(30.0, allow_inf_nan=True)
+    hw_version: tuple[_U8, _U8, _U8] = (5, 2, 0)
+    fw_version: tuple[_U8, _U8, _U8, _U8] = (0, 6, 10, 0)
+
+    @field_validator("motor_temperature_c")
+    @classmethod
+    def _temperature(cls, v: float) -> float:
+        if not math.isnan(v) and not -50 <= v <= 200:
+            raise ValueError("allowed: -50 to 200 °C, or nan (no thermistor)")
+        return v
     rates: CyclicRates = CyclicRates()
 
 
@@ -268,7 +282,7 @@ class OdriveSimParams(_Model):
 # The simulated VESC (rig.mock.vesc_sim)
 
 
-class VescSimParams(BaseModel):
+class VescSimParams(_Model):
     """The simulated VESC's configuration (motor and app configuration).
 
     Attributes:
@@ -287,15 +301,13 @@ class VescSimParams(BaseModel):
             SET_RPM target at this rate (0: steps).
         timeout_ms: ``app_conf.timeout_msec``; 0 disables the timeout.
         timeout_brake_current_a: ``app_conf.timeout_brake_current``.
-        temp_fet_c: Reported MOSFET temperature.
-        temp_motor_c: Reported motor temperature.
+        temp_fet_c: Reported MOSFET temperature (-50 to 200 °C).
+        temp_motor_c: Reported motor temperature (-50 to 200 °C).
         erpm_noise: Standard deviation of the reported ERPM's noise.
         current_noise_a: Standard deviation of the reported motor current's noise.
-        fw_version: (major, minor) reported by FW_VERSION.
+        fw_version: (major, minor) reported by FW_VERSION, bytes (0-255).
         hw_name: Hardware name reported by FW_VERSION.
     """
-
-    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True)
 
     controller_id: int = Field(0, ge=0, le=255)
     current_max_a: float = Field(50.0, gt=0, le=500)
@@ -309,11 +321,11 @@ class VescSimParams(BaseModel):
     speed_ramp_erpm_s: float = Field(25_000.0, ge=0, le=1e7)
     timeout_ms: int = Field(1000, ge=0, le=600_000)
     timeout_brake_current_a: float = Field(0.0, ge=0, le=500)
-    temp_fet_c: float = 32.0
-    temp_motor_c: float = 28.0
+    temp_fet_c: float = Field(32.0, ge=-50, le=200)
+    temp_motor_c: float = Field(28.0, ge=-50, le=200)
     erpm_noise: float = Field(5.0, ge=0, le=1e4)
     current_noise_a: float = Field(0.05, ge=0, le=100)
-    fw_version: tuple[int, int] = (6, 2)
+    fw_version: tuple[_U8, _U8] = (6, 2)
     hw_name: str = Field("60", min_length=1, max_length=32)
 
 
@@ -346,7 +358,7 @@ class Amt21EncoderParams(_Model):
     @classmethod
     def _aligned(cls, v: int) -> int:
         if v & 0x03:
-            raise ValueError(f"address 0x{v:02x} must have its two low bits clear")
+            raise ValueError(f"0x{v:02x} must have its two low bits clear (a multiple of 4)")
         return v
 
 
@@ -367,7 +379,7 @@ class Amt21SimParams(_Model):
     def _unique(self) -> Amt21SimParams:
         seen = [e.address for e in self.encoders]
         if len(set(seen)) != len(seen):
-            raise ValueError(f"encoder addresses must differ, got {[hex(a) for a in seen]}")
+            raise FieldError("encoders", [hex(a) for a in seen], "the addresses must differ")
         return self
 
 
@@ -407,23 +419,24 @@ def _valid_kinds() -> str:
     return ", ".join(FAULT_KINDS)
 
 
-class FaultSpec(BaseModel):
+class FaultSpec(_Model):
     """One injected fault.
 
     Attributes:
         kind: What goes wrong (:data:`FAULT_KINDS`; see :mod:`rig.mock.faults`).
-        at_s: When it starts, mock-rig time, s.
-        duration_s: How long it lasts (windowed kinds; None = until the rig closes).
-        count: How many events (``encoder-checkbit``).
-        value: Kind-specific: error code, fault code, delay in ticks, address or port name.
+        at_s: When it starts, mock-rig time, s (up to a day: no run is longer).
+        duration_s: How long it lasts (windowed kinds; None = until the rig closes; up to a
+            day).
+        count: How many events (``encoder-checkbit``; up to a million, more ticks than a
+            600 s profile has at 1 kHz).
+        value: Kind-specific: error code, fault code, delay in ticks, address or port name
+            (not a boolean).
     """
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-    kind: str
-    at_s: float = Field(ge=0, allow_inf_nan=False)
-    duration_s: float | None = Field(None, gt=0, allow_inf_nan=False)
-    count: int | None = Field(None, ge=1)
+    kind: str = Field(max_length=64)
+    at_s: float = Field(ge=0, le=86_400)
+    duration_s: float | None = Field(None, gt=0, le=86_400)
+    count: int | None = Field(None, ge=1, le=1_000_000)
     value: int | float | str | None = None
 
     @model_validator(mode="after")
@@ -514,9 +527,16 @@ def parse_fault(text: str) -> FaultSpec:
             count=int(m["count"]) if m["count"] is not None else None,
             value=_parse_value(m["value"]) if m["value"] is not None else None,
         )
-    except ValueError as err:  # pydantic's ValidationError is a ValueError
-        msgs = "; ".join(e["msg"] for e in getattr(err, "errors", lambda: [])()) or str(err)
-        raise ConfigError(f"fault {text!r}: {msgs}") from err
+    except ValidationError as err:
+        raise ConfigError(f"fault {text!r}: {_one_line(err)}") from err
+
+
+def _one_line(err: ValidationError) -> str:
+    """The first error of a fault's validation as one line (no pydantic URL, no input dict)."""
+    e = err.errors(include_url=False)[0]
+    msg = str(e.get("msg", "invalid")).removeprefix("Value error, ")
+    loc = ".".join(str(p) for p in e.get("loc", ()))
+    return f"{loc} = {e.get('input')!r}: {msg}" if loc else msg
 
 
 def parse_faults(items: Iterable[str | FaultSpec | dict[str, object]]) -> list[FaultSpec]:
@@ -534,8 +554,8 @@ def parse_faults(items: Iterable[str | FaultSpec | dict[str, object]]) -> list[F
         else:
             try:
                 out.append(FaultSpec.model_validate(item))
-            except ValueError as err:
-                raise ConfigError(f"fault {item!r}: {err}") from err
+            except ValidationError as err:
+                raise ConfigError(f"fault {item!r}: {_one_line(err)}") from err
     return out
 
 
@@ -543,7 +563,7 @@ def parse_faults(items: Iterable[str | FaultSpec | dict[str, object]]) -> list[F
 # The mock rig (rig.mock.rig)
 
 
-class MockRigParams(BaseModel):
+class MockRigParams(_Model):
     """Everything about the mock rig (the ``[mock]`` table of a rig profile).
 
     Attributes:
@@ -567,10 +587,9 @@ class MockRigParams(BaseModel):
             (a raw pty pair each), ``socket`` (an ``AF_UNIX`` socket pair each: the same bytes
             without the kernel's tty worker, see :mod:`rig.mock.serial_sim`), or ``auto``:
             ``pty``, except in the mock backend's real-time runs, which use ``socket``.
-        faults: Injected faults (CLI strings or tables, see :mod:`rig.mock.faults`).
+        faults: Injected faults (CLI strings or tables, see :mod:`rig.mock.faults`), at most
+            :data:`MAX_FAULTS`.
     """
-
-    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True)
 
     plant: PlantParams = PlantParams()
     odrive: OdriveSimParams = OdriveSimParams()
@@ -582,12 +601,32 @@ class MockRigParams(BaseModel):
     realtime_rate_hz: float = Field(2000.0, gt=0, le=20_000)
     settle_timeout_s: float = Field(1.0, gt=0, le=60)
     serial_link: Literal["auto", "pty", "socket"] = "auto"
-    faults: tuple[FaultSpec, ...] = ()
+    faults: tuple[FaultSpec, ...] = Field((), max_length=MAX_FAULTS)
 
     @model_validator(mode="before")
     @classmethod
     def _fault_strings(cls, data: Any) -> Any:
-        if isinstance(data, dict) and "faults" in data:
-            data = dict(data)
-            data["faults"] = tuple(parse_faults(data["faults"]))
+        if isinstance(data, dict) and isinstance(data.get("faults"), list | tuple):
+            items = data["faults"]
+            if len(items) > MAX_FAULTS:
+                raise FieldError("faults", f"[{len(items)} faults]",
+                                 f"allowed: at most {MAX_FAULTS}")
+            specs: list[FaultSpec] = []
+            for i, item in enumerate(items):
+                if isinstance(item, dict):  # a table: name its key
+                    try:
+                        specs.append(FaultSpec.model_validate(item))
+                    except ValidationError as err:
+                        e = err.errors(include_url=False)[0]
+                        loc = ".".join(str(p) for p in e.get("loc", ()))
+                        msg = str(e.get("msg", "invalid")).removeprefix("Value error, ")
+                        raise (FieldError(f"faults.{i}.{loc}", e.get("input"), msg) if loc
+                               else FieldError(f"faults.{i}", item, msg)) from None
+                    continue
+                try:
+                    specs.extend(parse_faults([item]))
+                except ConfigError as err:
+                    reason = str(err).removeprefix(f"fault {item!r}: ")
+                    raise FieldError(f"faults.{i}", item, reason) from err
+            data = {**data, "faults": tuple(specs)}
         return data

@@ -19,64 +19,29 @@ This is the only module of ``rig`` outside ``rig/mock`` that imports :mod:`rig.m
 
 from __future__ import annotations
 
-import copy
-from typing import Any, Literal
+from typing import Literal
 
 from rig.clock import Clock
-from rig.config import MockConfig, RigProfile, validate
+from rig.config import MockConfig, RigProfile
 from rig.config.mock import MockRigParams
-from rig.errors import ConfigError
 from rig.hal.base import BackendInfo, Measurements
 from rig.hal.rig_backend import DriverBackend, Transports
 from rig.mock.rig import MockRig
 from rig.telemetry.traffic import TrafficLog
 
 
-def _merge(base: dict[str, Any], extra: dict[str, Any]) -> dict[str, Any]:
-    out = copy.deepcopy(base)
-    for k, v in extra.items():
-        if isinstance(v, dict) and isinstance(out.get(k), dict):
-            out[k] = _merge(out[k], v)
-        else:
-            out[k] = v
-    return out
-
-
 def mock_params(profile: RigProfile) -> MockRigParams:
     """The mock rig's parameters: the profile's ``[backend]`` table, tied to the rest of it.
+
+    :meth:`RigProfile.mock_rig_params <rig.config.RigProfile.mock_rig_params>` does the work;
+    it already ran when the profile was validated, so a profile loaded from a file cannot fail
+    here.
 
     Raises:
         ConfigError: The profile's backend is not the mock, or the merged table is invalid
             (names ``backend.<key>``).
     """
-    p = profile
-    if not isinstance(p.backend, MockConfig):
-        raise ConfigError(f"rig profile {p.name!r}: backend kind = {p.backend.kind!r}, "
-                          "not the mock")
-    derived: dict[str, Any] = {
-        "tick_s": 1.0 / p.loop.rate_hz,
-        "plant": {
-            "cmg": {"J_Ws": p.cmg.J_Ws, "J_Ts": p.cmg.J_Ts, "J_Tt": p.cmg.J_Tt,
-                    "J_Tg": p.cmg.J_Tg},
-            "gimbal": {"gear_ratio": p.drive.gear_ratio},
-            "rotor": {"pole_pairs": p.esc.pole_pairs},
-        },
-        "odrive": {"node_id": p.drive.node_id, "firmware": p.drive.firmware,
-                   "torque_limit_nm": p.drive.motor_torque_max_nm,
-                   "watchdog_timeout_s": p.drive.watchdog_timeout_s},
-        "encoders": {
-            "echo": p.encoder.echo,
-            "encoders": [{"address": p.encoder.gimbal_address, "bits": p.encoder.bits,
-                          "measures": "gimbal",
-                          "offset_rad": -p.encoder.direction * p.encoder.angle_offset_rad,
-                          "direction": p.encoder.direction}]
-            + ([{"address": p.encoder.pendulum_address, "bits": p.encoder.bits,
-                 "measures": "pendulum"}] if p.encoder.pendulum_address is not None else []),
-        },
-    }
-    # The user's [backend] table wins where it says something (e.g. a different initial state).
-    data = _merge(derived, p.backend.model_dump(exclude_unset=True, exclude={"kind", "seed"}))
-    return validate(MockRigParams, data, "rig profile: backend")
+    return profile.mock_rig_params(f"rig profile {profile.name!r}")
 
 
 class MockBackend(DriverBackend):
