@@ -9,15 +9,24 @@ simulation, N = 2). :class:`HumanParams` and :data:`TABLE_I_SIM_HUMAN` carry the
 column (the human model); the control core does not use them.
 
 Units follow Table I; the cost of eq. (11) mixes N·m and W, so the weights' units are nominal.
+
+Every number must be finite and none may be a boolean (``w_M = inf`` or ``k_uns_tau = true`` in a
+profile is an error, not a law that returns NaN or a gain of 1). Every gain and weight has an
+upper bound, 1e6 unless its description says otherwise: at least three orders of magnitude above
+Table I's values (10-500), below where the laws' arithmetic loses meaning (the cost of eq. (11)
+squares w·(N·J_Ws·Ω)², about 70 for the rig, so 1e6² · 70² stays far from overflow), so that the
+bound catches a slip of the exponent (``k_uns_delta = 1e308``) without constraining a study.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from typing import Literal
+from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from rig.errors import FieldError
 
 __all__ = [
     "ControlParams",
@@ -28,6 +37,12 @@ __all__ = [
     "WIE_EPS0_PD_BOUND",
     "k_uns_tau_from_delta_gamma",
 ]
+
+#: Upper bound of the gains and weights (see the module's docstring).
+GAIN_MAX = 1e6
+
+#: Fields that are booleans; every other field is a number, a tuple of numbers or a string.
+_BOOL_FIELDS = frozenset({"enforce_limits"})
 
 #: Largest ε₀ for which Wie's matrix in eq. (20) is positive definite at every phase:
 #: 2 / (1 + √3) ≈ 0.732 (its off-diagonal part has smallest eigenvalue −(1 + √3)/2 over a cycle).
@@ -40,49 +55,86 @@ class ControlParams(BaseModel):
     The array is ``N`` identical single-gimbal CMGs. Field names keep the paper's symbols.
     """
 
-    model_config = ConfigDict(frozen=True, extra="forbid")
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
     # --- the CMG (Table I) ---------------------------------------------------------------
-    N: int = Field(ge=1, description="Number of CMGs in the array (Table I: N).")
+    N: int = Field(
+        ge=1,
+        le=8,
+        description="Number of CMGs in the array (Table I: N), at most 8: the exact constrained "
+        "solve of eq. (19) in the reference implementation tries 3^N active sets (6561 at 8).",
+    )
     Omega_rad_s: float = Field(
         gt=0.0,
-        description="Nominal rotor speed Ω in rad/s (Table I). The laws use the measured Ω of "
-        "each step; this is the set-point for the rotor ESC and for simulations.",
+        le=1e4,
+        description="Nominal rotor speed Ω in rad/s (Table I), at most 1e4 (95 000 rpm). The laws "
+        "use the measured Ω of each step; this is the set-point for the rotor ESC and for "
+        "simulations.",
     )
-    J_Ws: float = Field(gt=0.0, description="Flywheel inertia about ĝ_s, kg·m² (J_W,s).")
-    J_Ts: float = Field(gt=0.0, description="Gimbal + flywheel inertia about ĝ_s, kg·m² (J_T,s).")
-    J_Tt: float = Field(gt=0.0, description="Gimbal + flywheel inertia about ĝ_t, kg·m² (J_T,t).")
-    J_Tg: float = Field(gt=0.0, description="Gimbal + flywheel inertia about ĝ_g, kg·m² (J_T,g).")
-    u_max_nm: float = Field(gt=0.0, description="Gimbal motor torque limit u_max, N·m.")
-    p_max_w: float = Field(gt=0.0, description="Gimbal motor power limit p_max, W.")
+    J_Ws: float = Field(
+        gt=0.0,
+        le=10.0,
+        description="Flywheel inertia about ĝ_s, kg·m² (J_W,s). At most 10.",
+    )
+    J_Ts: float = Field(
+        gt=0.0,
+        le=10.0,
+        description="Gimbal + flywheel inertia about ĝ_s, kg·m² (J_T,s). At most 10.",
+    )
+    J_Tt: float = Field(
+        gt=0.0,
+        le=10.0,
+        description="Gimbal + flywheel inertia about ĝ_t, kg·m² (J_T,t). At most 10.",
+    )
+    J_Tg: float = Field(
+        gt=0.0,
+        le=10.0,
+        description="Gimbal + flywheel inertia about ĝ_g, kg·m² (J_T,g). At most 10.",
+    )
+    u_max_nm: float = Field(gt=0.0, le=1e3, description="Gimbal motor torque limit u_max, N·m "
+                            "(at most 1000).")
+    p_max_w: float = Field(gt=0.0, le=1e5, description="Gimbal motor power limit p_max, W "
+                           "(at most 1e5).")
 
     # --- nominal controller (eq. 9-19) -----------------------------------------------------
     k_gamma_dot: float = Field(
-        gt=0.0, description="Rate-tracking gain k_γ̇ of eq. (9), 1/s (Table I: k_γ)."
+        gt=0.0,
+        le=1e5,
+        description="Rate-tracking gain k_γ̇ of eq. (9), 1/s (Table I: k_γ), at most 1e5: a "
+        "time constant of 10 µs, far below the shortest loop period (100 µs at 10 kHz).",
     )
-    w_M: float = Field(ge=0.0, description="Moment-tracking weight w_M of eq. (11), 1/(N·m).")
+    w_M: float = Field(ge=0.0, le=GAIN_MAX,
+                       description="Moment-tracking weight w_M of eq. (11), 1/(N·m).")
     w_u: float = Field(
         gt=0.0,
+        le=GAIN_MAX,
         description="Torque weight w_u of eq. (11), 1/(N·m). Must be > 0: it keeps EᵀWE positive "
         "definite at every singularity (eq. 18 needs the inverse).",
     )
-    w_p: float = Field(ge=0.0, description="Power weight w_p of eq. (11), 1/W.")
+    w_p: float = Field(ge=0.0, le=GAIN_MAX, description="Power weight w_p of eq. (11), 1/W.")
 
     # --- DSR (eq. 21-27) -------------------------------------------------------------------
-    k_sat_1: float = Field(gt=0.0, description="k_sat,1 of eq. (21) (Table I: s/rad).")
-    k_sat_2: float = Field(gt=0.0, description="Exponent k_sat,2 of eq. (21).")
+    k_sat_1: float = Field(gt=0.0, le=GAIN_MAX,
+                           description="k_sat,1 of eq. (21) (Table I: s/rad).")
+    k_sat_2: float = Field(gt=0.0, le=100.0, description="Exponent k_sat,2 of eq. (21), at most "
+                           "100 (δ_sat ≤ 1, so δ_sat^100 is already below the floor "
+                           "w_sat_inv_floor for any δ_sat < 0.76).")
     alpha: tuple[float, ...] = Field(
         description="Escape directions α_i ∈ {-1, 0, 1} of eq. (22)-(23), one per CMG: the sign "
         "of the gimbal rate γ̇_uns,i (gimbal direction, independent of the sign of Ω_i)."
     )
     k_uns_tau: float = Field(
         ge=0.0,
+        le=1e4,
         description="k_uns,τ of eq. (23) in rad/(N·m·s) (Table I prints s/rad, which cannot be "
-        "right: γ̇_uns = α·k_uns,τ·‖τ_ref‖; PAPER-NOTES 7). See k_uns_tau_from_delta_gamma().",
+        "right: γ̇_uns = α·k_uns,τ·‖τ_ref‖; PAPER-NOTES 7). See k_uns_tau_from_delta_gamma(). "
+        "At most 1e4: with 10 N·m that asks for 1e5 rad/s.",
     )
-    k_uns_delta: float = Field(ge=0.0, description="k_uns,δ of eq. (24).")
+    k_uns_delta: float = Field(ge=0.0, le=1e8, description="k_uns,δ of eq. (24) (Table I: 1e4), "
+                               "at most 1e8: exp(−1e8·δ) is 0 for any δ above 1e-5 already.")
     k_uns_gamma_dot: float = Field(
         ge=0.0,
+        le=GAIN_MAX,
         description="k_uns,γ̇ of eq. (24) in (s/rad)²; eq. (24) prints it as k_uns,γ (the same "
         "parameter, PAPER-NOTES 8).",
     )
@@ -91,12 +143,15 @@ class ControlParams(BaseModel):
     k_O: float = Field(
         default=1e-9,
         gt=0.0,
+        le=1.0,
         description="Regularisation k_O of eq. (6), N²·m². Only guards τ_ref = 0 (PAPER-NOTES 3); "
-        "the small-command behaviour is set by small_command_nm, so k_O is kept negligible.",
+        "the small-command behaviour is set by small_command_nm, so k_O is kept "
+        "negligible (at most 1).",
     )
     small_command_nm: float = Field(
         default=1e-2,
         ge=0.0,
+        le=1e3,
         description="Small-command gate, N·m (PAPER-NOTES 3). When ‖P·τ_ref‖ < this, the measures "
         "are evaluated as for zero command (p = 1, δ_O = 0, so δ_sat = 0 and δ_uns = 1): DSR holds "
         "(brings the gimbals to rest within the limits) instead of reacting to noise. 0 disables "
@@ -105,6 +160,7 @@ class ControlParams(BaseModel):
     w_sat_inv_floor: float = Field(
         default=1e-12,
         gt=0.0,
+        le=1.0,
         description="Floor of w_sat^# = k_sat,1⁻¹·δ_sat^k_sat,2 (PAPER-NOTES 4), so w_sat stays "
         "finite in eq. (21) and Λ of eq. (27) and eq. (19) stay non-singular. The fast solver uses "
         "the scaled form w_sat^#·H̄ (well conditioned even at 0); the floor keeps both the same.",
@@ -112,6 +168,7 @@ class ControlParams(BaseModel):
     Omega_norm_min_rad_s: float = Field(
         default=1.0,
         gt=0.0,
+        le=1e4,
         description="Lower bound on |Ω_i| in the normalisation √N·J_Ws·|Ω_i| of the measures "
         "(PAPER-NOTES 2), rad/s: a stopped rotor then reads as 'no authority' (δ → 0) instead of "
         "dividing by zero.",
@@ -129,6 +186,7 @@ class ControlParams(BaseModel):
     power_horizon_s: float = Field(
         default=0.002,
         ge=0.0,
+        le=1.0,
         description="Horizon h of the true-power bound, s (PAPER-NOTES 9): besides the power at "
         "the measured rate, bound the power (γ̇ + k_γ̇·h·(γ̇_ref − γ̇))·u at the end of a tick of "
         "length h, as eq. (9) predicts the rate there (the power is linear in time over a tick "
@@ -154,11 +212,13 @@ class ControlParams(BaseModel):
         "(PAPER-NOTES 5; the paper's ε₀ = exp(−1e4·δ_uns) reaches 1, where it is not).",
     )
     wie_k_delta: float = Field(
-        default=1e4, ge=0.0, description="Decay of ε₀ with δ_uns (Sec. V.A: ε₀ = e^(−1e4·δ_uns))."
+        default=1e4, ge=0.0, le=1e8,
+        description="Decay of ε₀ with δ_uns (Sec. V.A: ε₀ = e^(−1e4·δ_uns)), at most 1e8.",
     )
     wie_omega_eps_rad_s: float = Field(
         default=2.0 * math.pi * 100.0,
         ge=0.0,
+        le=GAIN_MAX,
         description="Modulation frequency ω_ε of eq. (20) in rad/s; Sec. V.A's 'ω_c = 100 Hz' read "
         "as 2π·100 rad/s (PAPER-NOTES 5).",
     )
@@ -171,22 +231,26 @@ class ControlParams(BaseModel):
     sr_lambda0: float = Field(
         default=0.01,
         ge=0.0,
+        le=GAIN_MAX,
         description="SR damping λ = λ₀·exp(−μ·δ_SR²) (Bedrossian: λ₀ exp(−μ det(AAᵀ))), relative "
         "to w_M·N·(J_Ws·Ω)², added as λ·I to EᵀWE.",
     )
-    sr_mu: float = Field(default=10.0, ge=0.0, description="SR damping decay μ.")
+    sr_mu: float = Field(default=10.0, ge=0.0, le=GAIN_MAX, description="SR damping decay μ.")
     sda_lambda0: float = Field(
         default=0.01,
         ge=0.0,
+        le=GAIN_MAX,
         description="SDA damping λ = λ₀·exp(−μ·δ_SDA), relative to w_M·N·(J_Ws·Ω)², added only "
         "along the weakest right singular vector v of the normalised A (λ·v·vᵀ; Ford & Hall).",
     )
-    sda_mu: float = Field(default=10.0, ge=0.0, description="SDA damping decay μ.")
+    sda_mu: float = Field(default=10.0, ge=0.0, le=GAIN_MAX,
+                          description="SDA damping decay μ.")
 
     # --- numerics --------------------------------------------------------------------------
     kkt_tol: float = Field(
         default=1e-9,
         gt=0.0,
+        le=1e-2,
         description="Relative tolerance of the KKT check of the constrained solution (eq. 19).",
     )
 
@@ -204,13 +268,27 @@ class ControlParams(BaseModel):
         """
         return ControlParams.model_validate({**self.model_dump(), **changes})
 
+    @model_validator(mode="before")
+    @classmethod
+    def _no_bools(cls, data: Any) -> Any:
+        # pydantic reads true as 1 or 1.0 where a number is meant; a profile's `w_M = true` is a
+        # slip, not a weight of 1.
+        if isinstance(data, dict):
+            for key, v in data.items():
+                items = v if isinstance(v, list | tuple) else (v,)
+                if key not in _BOOL_FIELDS and any(isinstance(x, bool) for x in items):
+                    raise FieldError(key, v, "a number is needed, not a boolean (true/false)")
+        return data
+
     @model_validator(mode="after")
     def _check_alpha(self) -> ControlParams:
         if len(self.alpha) != self.N:
-            raise ValueError(f"alpha has {len(self.alpha)} entries, expected N = {self.N}")
+            raise FieldError("alpha", list(self.alpha),
+                             f"alpha has {len(self.alpha)} entries, expected N = {self.N}")
         for a in self.alpha:
             if a not in (-1.0, 0.0, 1.0):
-                raise ValueError(f"alpha entries must be -1, 0 or 1, got {a}")
+                raise FieldError("alpha", list(self.alpha),
+                                 f"alpha entries must be -1, 0 or 1, got {a}")
         return self
 
 
