@@ -126,18 +126,18 @@ def list_cmd() -> None:
     """List experiments, controllers and rig profiles."""
 
     def go() -> None:
-        from rig.config import CONTROLLERS, list_profiles, load_experiment, load_rig
+        from rig.config import CONTROLLERS, RigProfile, list_profiles, load_experiment, load_rig
+        from rig.experiments.law_adapter import check_gains, describe_controllers
 
         typer.echo("experiments:")
         for n in list_profiles("experiment"):
             try:
-                exp, _ = load_experiment(n)
+                exp, exp_path = load_experiment(n)
+                check_gains(exp, RigProfile(), str(exp_path))  # on the shipped mock's physics
                 typer.echo(f"  {n:<10} {exp.description}")
             except ConfigError as err:
                 typer.echo(f"  {n:<10} (invalid: {err})")
         typer.echo("controllers:")
-        from rig.experiments.law_adapter import describe_controllers
-
         for c in CONTROLLERS:
             typer.echo(f"  {c:<10} {describe_controllers()[c]}")
         typer.echo("rig profiles:")

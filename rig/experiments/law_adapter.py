@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from rig.config import ExperimentProfile, RigProfile, validate
+from rig.config import CONTROLLERS, ExperimentProfile, RigProfile, validate
 from rig.control.geometry import rig_geometry
 from rig.control.laws import make_law
 from rig.control.params import TABLE_I_EXP, ControlParams
@@ -42,7 +42,8 @@ def control_params(name: str, rig: RigProfile, exp: ExperimentProfile,
     """Table I 'exp' with the rig's physics and limits and the experiment's gains for ``name``.
 
     Raises:
-        ConfigError: A gain override is unknown or out of range (names ``gains.<law>.<key>``).
+        ConfigError: A gain override is unknown, a boolean, not finite or out of range (one
+            line naming ``<source>: key gains.<law>.<key>``).
     """
     base = TABLE_I_EXP.model_dump()
     base.update(
@@ -53,10 +54,32 @@ def control_params(name: str, rig: RigProfile, exp: ExperimentProfile,
     overrides = exp.gains.get(name, {})
     for key in overrides:
         if key in _RIG_OWNED:
-            raise ConfigError(f"{source}: gains.{name}: key {key} belongs to the rig profile "
-                              f"([cmg] or [limits]), not to an experiment's gains")
+            raise ConfigError(f"{source}: key gains.{name}.{key} = {overrides[key]!r}: belongs "
+                              "to the rig profile ([cmg] or [limits]), not to an experiment's "
+                              "gains")
     base.update(overrides)
-    return validate(ControlParams, base, f"{source}: gains.{name}")
+    return validate(ControlParams, base, source, prefix=f"gains.{name}.")
+
+
+def check_gains(exp: ExperimentProfile, rig: RigProfile, source: str,
+                controllers: list[str] | None = None) -> None:
+    """Validate the ``[gains.<law>]`` table of every law the profile names, run or not.
+
+    A typo in ``[gains.sw]`` is an error even with ``--controller dsr``: the profile is wrong
+    either way, and the next run with ``sw`` would stop on it.
+
+    Args:
+        exp: The experiment profile.
+        rig: The rig profile (its physics and limits are the base of the parameters).
+        source: The experiment profile's file, named by an error.
+        controllers: Laws to check besides those with a gains table (the ones to run).
+
+    Raises:
+        ConfigError: The first bad gain, as one line.
+    """
+    for name in CONTROLLERS:
+        if name in exp.gains or name in (controllers or ()):
+            control_params(name, rig, exp, source)
 
 
 class LawAdapter:

@@ -77,9 +77,11 @@ class _BackendOptions(BaseModel):
         Raises:
             ConfigError: The profile is missing or invalid.
         """
-        prof, _ = load_rig(self.rig)
-        return prof if self.backend is None else prof.with_backend(
-            "mock" if self.backend == "mock" else "hardware")
+        prof, path = load_rig(self.rig)
+        if self.backend is None:
+            return prof
+        kind: BackendKind = "mock" if self.backend == "mock" else "hardware"
+        return prof.with_backend(kind, f"{path} with --backend {kind}")
 
 
 class CheckOptions(_BackendOptions):
@@ -199,10 +201,9 @@ class RunRequest:
                 raise ConfigError(f"command line: --fault = {text!r}: {err}") from err
         rig_prof = rig_prof.with_mock_run(opts.seed, list(opts.faults))
         controllers = opts.controllers(exp)
-        from rig.experiments.law_adapter import control_params
+        from rig.experiments.law_adapter import check_gains
 
-        for c in controllers:
-            control_params(c, rig_prof, exp, str(exp_path))
+        check_gains(exp, rig_prof, str(exp_path), controllers)
         lockstep = kind == "mock" and (opts.lockstep if opts.lockstep is not None
                                        else not (opts.view or opts.serve))
         seed = getattr(rig_prof.backend, "seed", 0) if opts.seed is None else opts.seed
