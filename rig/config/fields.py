@@ -27,12 +27,12 @@ import typing
 from typing import Any, Literal, Union, get_args, get_origin
 
 import annotated_types
-from pydantic import BaseModel, ConfigDict, model_validator
+from pydantic import BaseModel, ConfigDict, ValidationError, model_validator
 from pydantic.fields import FieldInfo
 
 from rig.errors import FieldError
 
-__all__ = ["FieldError", "ProfileModel", "allowed_range", "check_numbers"]
+__all__ = ["FieldError", "ProfileModel", "allowed_range", "check_numbers", "first_error"]
 
 
 def _kinds(annotation: Any) -> set[type]:
@@ -111,6 +111,21 @@ def check_numbers(cls: type[BaseModel], data: Any) -> Any:
                 and abs(v) >= 2.0**63):
             raise FieldError(name, v, allowed_range(cls.model_fields[name]))
     return data
+
+
+def first_error(err: ValidationError) -> tuple[str, Any, str]:
+    """(dotted key, value, message) of a validation error's first error, for one line.
+
+    A :class:`~rig.errors.FieldError` raised by a validator adds its own key to the location;
+    pydantic's "Value error, " prefix is dropped.
+    """
+    e = err.errors(include_url=False)[0]
+    loc = [str(p) for p in e.get("loc", ())]
+    inner = (e.get("ctx") or {}).get("error")
+    if isinstance(inner, FieldError):
+        return ".".join([*loc, inner.field]), inner.value, inner.allowed
+    return ".".join(loc), e.get("input"), str(e.get("msg", "invalid")).removeprefix(
+        "Value error, ")
 
 
 class ProfileModel(BaseModel):

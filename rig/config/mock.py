@@ -20,7 +20,7 @@ from typing import Annotated, Any, Literal, Self, get_args
 from pydantic import Field, ValidationError, field_validator, model_validator
 
 from drivers.amt21 import DEFAULT_ADDRESS
-from rig.config.fields import FieldError, ProfileModel
+from rig.config.fields import FieldError, ProfileModel, first_error
 from rig.errors import ConfigError
 
 _TWO_PI = 2.0 * math.pi
@@ -533,10 +533,8 @@ def parse_fault(text: str) -> FaultSpec:
 
 def _one_line(err: ValidationError) -> str:
     """The first error of a fault's validation as one line (no pydantic URL, no input dict)."""
-    e = err.errors(include_url=False)[0]
-    msg = str(e.get("msg", "invalid")).removeprefix("Value error, ")
-    loc = ".".join(str(p) for p in e.get("loc", ()))
-    return f"{loc} = {e.get('input')!r}: {msg}" if loc else msg
+    loc, value, msg = first_error(err)
+    return f"{loc} = {value!r}: {msg}" if loc else msg
 
 
 def parse_faults(items: Iterable[str | FaultSpec | dict[str, object]]) -> list[FaultSpec]:
@@ -617,10 +615,8 @@ class MockRigParams(_Model):
                     try:
                         specs.append(FaultSpec.model_validate(item))
                     except ValidationError as err:
-                        e = err.errors(include_url=False)[0]
-                        loc = ".".join(str(p) for p in e.get("loc", ()))
-                        msg = str(e.get("msg", "invalid")).removeprefix("Value error, ")
-                        raise (FieldError(f"faults.{i}.{loc}", e.get("input"), msg) if loc
+                        loc, value, msg = first_error(err)
+                        raise (FieldError(f"faults.{i}.{loc}", value, msg) if loc
                                else FieldError(f"faults.{i}", item, msg)) from None
                     continue
                 try:
