@@ -245,10 +245,15 @@ class LoopSection(_Model):
 
     Attributes:
         rate_hz: Loop rate; the period must be a whole number of microseconds.
-        overruns_max: Overruns (ticks later than one period) tolerated before a safe stop, up
-            to 10 000 000: more ticks than the longest run has (600 s of profile plus the
-            phases' time limits at 10 kHz), so the largest value already means "never"; a
-            larger one is a typo, not a setting.
+        stall_max_s: A tick that starts this late stops the run: the drive went without a
+            setpoint for that long (one period more, in fact). Well inside the drive's
+            watchdog (``drive.watchdog_timeout_s``, 0.1 s), which would otherwise idle the axis
+            mid-run; a stall is what a watchdog is for, scattered late ticks are not.
+        overrun_share_max: More overruns (ticks that start more than one period late) than
+            this share of the ticks in any window of ``overrun_window_s`` stops the run: the
+            loop no longer keeps its rate. Fewer are counted, shown and reported, not fatal:
+            a late tick on a busy lab PC sends its setpoint late, the drive holds the last one.
+        overrun_window_s: The sliding window of ``overrun_share_max``.
         realtime_priority: SCHED_FIFO priority to ask for (0 = do not ask; the default, as in
             ``rig-mock.toml``, whose simulators a real-time thread starves; ``rig.toml`` asks
             for 50).
@@ -264,10 +269,22 @@ class LoopSection(_Model):
     """
 
     rate_hz: float = Field(500.0, ge=10, le=10_000)
-    overruns_max: int = Field(25, ge=0, le=10_000_000)
+    stall_max_s: float = Field(0.02, gt=0, le=1.0)
+    overrun_share_max: float = Field(0.1, gt=0, le=1.0)
+    overrun_window_s: float = Field(1.0, gt=0, le=60.0)
     spin_s: float = Field(0.002, ge=0, le=0.1)
     realtime_priority: int = Field(0, ge=0, le=99)
     cpu: int | None = Field(None, ge=0, le=1023)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _old_overrun_limit(cls, data: Any) -> Any:
+        if isinstance(data, dict) and "overruns_max" in data:
+            raise _field_error("overruns_max", data["overruns_max"],
+                               "replaced by stall_max_s (one long stall), overrun_share_max and "
+                               "overrun_window_s (too many late ticks in a window): see "
+                               "docs/safety.md")
+        return data
 
     @model_validator(mode="after")
     def _period(self) -> LoopSection:
@@ -537,6 +554,14 @@ class RigProfile(_Model):
                 f"must lie inside the rotor speed window ({self.limits.rotor_speed_min_rad_s:g}, "
                 f"{self.limits.rotor_speed_max_rad_s:g}) rad/s",
             )
+        if self.loop.stall_max_s >= self.drive.watchdog_timeout_s:
+            raise _field_error("loop.stall_max_s", self.loop.stall_max_s,
+                               f"must be below drive.watchdog_timeout_s = "
+                               f"{self.drive.watchdog_timeout_s:g} s (a stall stops the run "
+                               "before the drive's watchdog idles the axis)")
+        if self.loop.stall_max_s < 1.0 / self.loop.rate_hz:
+            raise _field_error("loop.stall_max_s", self.loop.stall_max_s,
+                               f"must be at least one loop period ({1.0 / self.loop.rate_hz:g} s)")
         if self.drive.stale_after_s < 1.0 / self.loop.rate_hz:
             raise _field_error("drive.stale_after_s", self.drive.stale_after_s,
                                f"must be at least one loop period ({1.0 / self.loop.rate_hz:g} s)")

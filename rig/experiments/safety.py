@@ -12,6 +12,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
+
 from rig.config import RigProfile
 from rig.experiments.states import Phase
 from rig.hal.base import Measurements
@@ -35,7 +37,11 @@ class SafetyLimits:
         rotor_speed_min_rad_s: Lowest rotor speed while the profile runs.
         rotor_speed_max_rad_s: Overspeed.
         gimbal_rate_max_rad_s: The commanded rate limit (the trip is 1.25 × this).
-        overruns_max: Loop overruns tolerated.
+        stall_max_s: Lateness of one tick that stops the run.
+        window_ticks: Ticks in the overrun window.
+        window_overruns_max: Overruns tolerated in any window of ``window_ticks``.
+        overrun_share_max: The share behind ``window_overruns_max`` (for the message).
+        overrun_window_s: The window, s (for the message).
     """
 
     encoder_errors_max: int
@@ -48,7 +54,11 @@ class SafetyLimits:
     rotor_speed_min_rad_s: float
     rotor_speed_max_rad_s: float
     gimbal_rate_max_rad_s: float
-    overruns_max: int
+    stall_max_s: float
+    window_ticks: int
+    window_overruns_max: int
+    overrun_share_max: float
+    overrun_window_s: float
 
     @classmethod
     def from_profile(cls, rig: RigProfile) -> SafetyLimits:
@@ -64,12 +74,50 @@ class SafetyLimits:
             rotor_speed_min_rad_s=rig.limits.rotor_speed_min_rad_s,
             rotor_speed_max_rad_s=rig.limits.rotor_speed_max_rad_s,
             gimbal_rate_max_rad_s=rig.limits.gimbal_rate_max_rad_s,
-            overruns_max=rig.loop.overruns_max,
+            stall_max_s=rig.loop.stall_max_s,
+            window_ticks=max(1, round(rig.loop.overrun_window_s * rig.loop.rate_hz)),
+            window_overruns_max=math.floor(rig.loop.overrun_share_max * max(
+                1, round(rig.loop.overrun_window_s * rig.loop.rate_hz))),
+            overrun_share_max=rig.loop.overrun_share_max,
+            overrun_window_s=rig.loop.overrun_window_s,
         )
 
 
+class OverrunWindow:
+    """Overruns in a sliding window of ticks, in O(1) a tick and without allocation.
+
+    Args:
+        ticks: The window's length in ticks.
+        period_s: The loop period (a tick later than this is an overrun, as the loop counts).
+    """
+
+    def __init__(self, ticks: int, period_s: float) -> None:
+        self._after = np.zeros(ticks, dtype=np.int64)  # overruns up to tick j, at j % ticks
+        self._period_s = period_s
+
+    def update(self, k: int, before: int, late_s: float) -> int:
+        """Overruns in ticks k - ticks + 1 … k (this one included).
+
+        Args:
+            k: This tick's number.
+            before: The loop's overruns before this tick.
+            late_s: This tick's lateness.
+        """
+        after = before + (1 if late_s > self._period_s else 0)
+        i = k % self._after.shape[0]
+        window = after - int(self._after[i])
+        self._after[i] = after
+        return window
+
+
+#: What to try when the loop cannot keep its rate (in both loop messages).
+LOOP_HINT = ("try --lockstep (virtual time: no deadline to miss), a quieter machine, or the rig "
+             "profile's [loop] stall_max_s / overrun_share_max (docs/safety.md)")
+
+
 def check(m: Measurements, limits: SafetyLimits, phase: Phase, *,
-          prev_gamma: float = math.nan, overruns: int = 0) -> str | None:
+          prev_gamma: float = math.nan, late_s: float = 0.0,
+          window_overruns: int = 0) -> str | None:
     """Why the run must stop now, or None.
 
     While ``ARM`` runs only the links and the encoder are checked (the drive's state and the
@@ -80,7 +128,8 @@ def check(m: Measurements, limits: SafetyLimits, phase: Phase, *,
         limits: The limits.
         phase: The phase whose logic runs this tick.
         prev_gamma: The last good encoder reading (NaN: none yet), for the jump check.
-        overruns: The loop's overruns so far.
+        late_s: How late this tick started (a stall beyond ``stall_max_s`` stops the run).
+        window_overruns: Overruns in the last ``window_ticks`` ticks, this one included.
     """
     lim = limits
     if not m.drive_link_ok:
@@ -125,6 +174,11 @@ def check(m: Measurements, limits: SafetyLimits, phase: Phase, *,
     if abs(m.gamma_dot) > GIMBAL_RATE_TRIP_FACTOR * lim.gimbal_rate_max_rad_s:
         return (f"gimbal rate {m.gamma_dot:.2f} rad/s beyond {GIMBAL_RATE_TRIP_FACTOR:g} × "
                 f"{lim.gimbal_rate_max_rad_s:g} rad/s")
-    if overruns > lim.overruns_max:
-        return f"loop: {overruns} overruns (limit {lim.overruns_max})"
+    if late_s > lim.stall_max_s:
+        return (f"loop: a stall of {late_s * 1e3:.1f} ms (limit loop.stall_max_s = "
+                f"{lim.stall_max_s * 1e3:g} ms); {LOOP_HINT}")
+    if window_overruns > lim.window_overruns_max:
+        return (f"loop: {window_overruns} overruns in the last {lim.overrun_window_s:g} s "
+                f"({window_overruns / lim.window_ticks:.0%} of the ticks; limit "
+                f"loop.overrun_share_max = {lim.overrun_share_max:.0%}); {LOOP_HINT}")
     return None

@@ -30,7 +30,7 @@ from rig.experiments.law_adapter import LawAdapter
 from rig.experiments.phases import RunContext, SafeStop, make_handlers
 from rig.experiments.rotor import RotorWatch
 from rig.experiments.row import COMPUTE, FloatArray, fill_row
-from rig.experiments.safety import SafetyLimits, check
+from rig.experiments.safety import OverrunWindow, SafetyLimits, check
 from rig.experiments.states import Fail, Fault, FaultDetectedError, Phase
 from rig.hal.base import Backend, Command, Measurements
 from rig.loop import LoopStats
@@ -77,6 +77,7 @@ class Session:
         self.stop_request: str | None = None
         self._prev_gamma = math.nan
         self._rotor = RotorWatch(rig.esc)
+        self._overruns = OverrunWindow(self.limits.window_ticks, dt)
         self._late_failure_noted = False
         self._brake_noted = False
 
@@ -137,7 +138,7 @@ class Session:
             backend.read(m)
             if phase != Phase.SAFE_STOP:
                 self._checks()
-                self._check(m, phase)
+                self._check(m, phase, k, t_start - t_deadline)
                 self._handlers[phase].step(ctx, t)
                 reason = self._rotor.step(t, cmd.rotor_mode, m.Omega, cmd.rotor_speed_rad_s)
                 if reason is not None:
@@ -180,9 +181,10 @@ class Session:
             self._brake_noted = True
             ctx.note(t, f"{reason}; the rotor may be left coasting")
 
-    def _check(self, m: Measurements, phase: Phase) -> None:
-        reason = check(m, self.limits, phase, prev_gamma=self._prev_gamma,
-                       overruns=self._stats.overruns)
+    def _check(self, m: Measurements, phase: Phase, k: int, late_s: float) -> None:
+        window = self._overruns.update(k, self._stats.overruns, late_s)
+        reason = check(m, self.limits, phase, prev_gamma=self._prev_gamma, late_s=late_s,
+                       window_overruns=window)
         if reason is None and m.encoder_ok:
             self._prev_gamma = m.gamma
         if reason is None and phase != Phase.ARM and self.stop_request is not None:

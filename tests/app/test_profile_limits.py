@@ -160,7 +160,7 @@ _RIG_KEYS = _numeric_keys(RigProfile)
 
 
 def test_the_numeric_keys_are_found() -> None:
-    assert {"cmg.J_Ws", "loop.overruns_max", "encoder.bits", "drive.node_id"} <= set(_RIG_KEYS)
+    assert {"cmg.J_Ws", "loop.stall_max_s", "encoder.bits", "drive.node_id"} <= set(_RIG_KEYS)
 
 
 @settings(max_examples=60, derandomize=True, deadline=None)
@@ -347,11 +347,14 @@ def test_any_deep_nesting_is_one_line_property(tmp_path_factory: pytest.TempPath
 @pytest.mark.parametrize(
     ("text", "expected"),
     [
-        ("[loop]\noverruns_max = 1e23\n",
-         "key loop.overruns_max = 1e+23: allowed: from 0 up to 1e+07"),
-        ("[loop]\noverruns_max = 100000000000000000000000\n",
-         "key loop.overruns_max = 100000000000000000000000: Input should be less than or "
-         "equal to 10000000"),
+        ("[encoder]\ncheckbit_errors_max = 1e23\n",
+         "key encoder.checkbit_errors_max = 1e+23: allowed: from 1 up to 100"),
+        ("[encoder]\ncheckbit_errors_max = 100000000000000000000000\n",
+         "key encoder.checkbit_errors_max = 100000000000000000000000: Input should be less than "
+         "or equal to 100"),
+        ("[loop]\noverruns_max = 25\n",
+         "key loop.overruns_max = 25: replaced by stall_max_s (one long stall), "
+         "overrun_share_max and overrun_window_s"),
         ("[loop]\ncpu = 100000\n", "key loop.cpu = 100000"),
         ("[backend]\nkind = 'mock'\nfaults = [{kind = 'encoder-checkbit', at_s = 1, "
          "count = 100000000000}]\n", "key backend.faults.0.count = 100000000000"),
@@ -364,10 +367,11 @@ def test_counts_are_bounded(tmp_path: Path, text: str, expected: str) -> None:
     assert len(line) < 300  # a long value is cut
 
 
-def test_overruns_max_25_0_is_still_25(tmp_path: Path) -> None:
-    path = _write(tmp_path, "[loop]\noverruns_max = 25.0\n", "rig-c.toml")
+def test_a_whole_float_is_an_integer(tmp_path: Path) -> None:
+    path = _write(tmp_path, "[encoder]\ncheckbit_errors_max = 25.0\n", "rig-c.toml")
     prof, _ = load_rig(str(path))
-    assert prof.loop.overruns_max == 25 and isinstance(prof.loop.overruns_max, int)
+    count = prof.encoder.checkbit_errors_max
+    assert count == 25 and isinstance(count, int)
 
 
 @pytest.mark.parametrize(

@@ -27,7 +27,7 @@ import pytest
 from rig.config import load_rig
 from rig.experiments.guard import Guard
 from rig.experiments.runner import RunRequest, RunResult, run_one
-from rig.experiments.safety import SafetyLimits, check
+from rig.experiments.safety import OverrunWindow, SafetyLimits, check
 from rig.experiments.session import Phase, Session
 from rig.hal.base import Command, Measurements
 from rig.telemetry.schema import COL
@@ -283,11 +283,52 @@ def test_stall_only_in_the_profile() -> None:
     assert "below the window" in (check(slow, _limits(), Phase.PROFILE) or "")
 
 
-def test_overruns_beyond_threshold() -> None:
+def test_a_stall_beyond_the_limit_stops() -> None:
     lim = _limits()
-    assert check(_healthy(), lim, Phase.PROFILE, overruns=lim.overruns_max) is None
-    got = check(_healthy(), lim, Phase.PROFILE, overruns=lim.overruns_max + 1)
-    assert got == f"loop: {lim.overruns_max + 1} overruns (limit {lim.overruns_max})"
+    assert lim.stall_max_s == 0.02
+    assert check(_healthy(), lim, Phase.PROFILE, late_s=0.019) is None
+    got = check(_healthy(), lim, Phase.PROFILE, late_s=0.0215)
+    assert got is not None and got.startswith("loop: a stall of 21.5 ms (limit loop.stall_max_s "
+                                              "= 20 ms); try --lockstep")
+
+
+def test_too_many_overruns_in_a_window_stop() -> None:
+    lim = _limits()
+    assert (lim.window_ticks, lim.window_overruns_max) == (500, 50)
+    assert check(_healthy(), lim, Phase.PROFILE, window_overruns=50) is None
+    got = check(_healthy(), lim, Phase.PROFILE, window_overruns=51)
+    assert got is not None and got.startswith(
+        "loop: 51 overruns in the last 1 s (10% of the ticks; limit loop.overrun_share_max = "
+        "10%); try --lockstep")
+
+
+def test_the_overrun_window_slides() -> None:
+    w = OverrunWindow(ticks=5, period_s=0.002)
+    overruns = 0
+    counts = []
+    for k, late in enumerate([0.003, 0.0, 0.003, 0.003, 0.0, 0.0, 0.0, 0.0, 0.003, 0.0]):
+        counts.append(w.update(k, overruns, late))
+        overruns += 1 if late > 0.002 else 0
+    # Each count: the overruns among this tick and the 4 before it.
+    assert counts == [1, 1, 2, 3, 3, 2, 2, 1, 1, 1]
+
+
+def test_scattered_overruns_do_not_stop_a_run(tmp_path: Path,
+                                              monkeypatch: pytest.MonkeyPatch) -> None:
+    """One late tick in twenty is counted, not fatal; the run completes (issue 19's policy)."""
+    original = Session.tick
+
+    def tick(self: Any, k: int, t_deadline: float, t_start: float) -> bool:
+        if k % 20 == 0 and k > 2000:
+            # 1.5 periods late: an overrun, counted as the loop would count it.
+            keep_going = bool(original(self, k, t_deadline, t_deadline + 0.003))
+            self._stats.overruns += 1
+            return keep_going
+        return bool(original(self, k, t_deadline, t_start))
+
+    monkeypatch.setattr(Session, "tick", tick)
+    r = run_one(_request(tmp_path, []), "dsr", echo=lambda s: None)
+    assert r.outcome == "completed", r.reason
 
 
 def test_guard_never_sends_beyond_limits() -> None:
