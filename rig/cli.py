@@ -175,9 +175,10 @@ def check_cmd(
 @app.command("logs")
 def logs_cmd(
     out: Annotated[Path, typer.Option(help="Folder of the run folders.")] = Path("logs"),
-    last: Annotated[int, typer.Option("-n", help="How many recent runs.")] = 20,
+    last: Annotated[int, typer.Option(
+        "-n", help="List at most N runs, the most recent (N >= 1).")] = 20,
 ) -> None:
-    """Recent runs with their outcome and headline metrics."""
+    """Recent runs with their outcome and headline metrics; damaged runs say why."""
 
     def go() -> None:
         from rig.telemetry.run_folder import list_runs
@@ -236,7 +237,7 @@ def report_cmd(
     def go() -> None:
         from rig.telemetry.report import write_report
 
-        for p in write_report(runs, out):
+        for p in write_report(runs, out, echo=lambda line: typer.echo(line, err=True)):
             typer.echo(f"wrote {p}")
 
     _guarded(go)

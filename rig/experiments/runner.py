@@ -39,7 +39,8 @@ from rig.telemetry.run_folder import (
     make_run_dir,
     package_versions,
     utc_stamp,
-    write_manifest,
+    write_final_manifest,
+    write_start_manifest,
 )
 from rig.telemetry.schema import NAMES
 from rig.telemetry.traffic import TrafficLog
@@ -165,7 +166,7 @@ def run_one(req: RunRequest, controller: str, echo: Echo,
     stop = stop or _StopFlag()
     law = LawAdapter(controller, rig, exp)
     manifest = _manifest(req, controller, law, started)
-    write_manifest(run_dir, manifest)
+    write_start_manifest(run_dir, manifest)  # ConfigError (full disk ...): nothing started yet
     rate = rig.loop.rate_hz
     ring = TelemetryRing(NAMES, int((req.duration_s + 180.0) * rate))
     # Lockstep: a thread writes the traffic logs. Real time: the writer's child process does
@@ -268,10 +269,10 @@ def run_one(req: RunRequest, controller: str, echo: Echo,
         warnings=_warnings(session, rig) + ([end.telemetry_error] if end.telemetry_error
                                             else []),
     )
-    try:
-        write_manifest(run_dir, manifest)
-    except OSError as err:  # e.g. the disk is full: say so, the stop itself has happened
-        echo(f"  [{controller}] could not write {run_dir / 'manifest.json'}: {err.strerror}")
+    # The full manifest, else (a full disk) a minimal one with the outcome; never raises.
+    final = write_final_manifest(run_dir, manifest)
+    if (final_note := final.message()) is not None:
+        echo(f"  [{controller}] {final_note}")
     for w in manifest["warnings"]:
         echo(f"  [{controller}] warning: {w}")
     if outcome == "completed":

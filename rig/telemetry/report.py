@@ -8,13 +8,14 @@ singularity measures (δ_O solid, δ_sat dashed, δ_uns dotted). Each run has on
 DSR red, others from a spare palette). 7 × 9 in at 150 dpi.
 
 And ``report.md``: a Markdown table of the runs' headline metrics, straight from their manifests.
+A run that cannot be read is left out with one line; the others are still reported.
 """
 
 from __future__ import annotations
 
 import math
 import os
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, Literal, cast
 
@@ -29,8 +30,8 @@ from matplotlib.ticker import FuncFormatter, MultipleLocator
 
 from rig.telemetry.channels import per_cmg
 from rig.telemetry.errors import RunFolderError
-from rig.telemetry.files import REPORT_NAME
-from rig.telemetry.run_folder import METRIC_KEYS, Run, load_run
+from rig.telemetry.files import MANIFEST_NAME, REPORT_NAME
+from rig.telemetry.run_folder import METRIC_KEYS, Run, load_run, manifest_problems
 from rig.telemetry.style import DPI, FIGURE_RC, hex_color, run_colors, run_labels
 
 FIGSIZE_IN = (7.0, 9.0)
@@ -221,6 +222,14 @@ def _fmt(v: object) -> str:
     return str(v).replace("|", "\\|").replace("\n", " ")
 
 
+def _str_or_none(v: object) -> str | None:
+    return v if isinstance(v, str) else None  # a value of the wrong type: left out
+
+
+def _int_or_none(v: object) -> int | None:
+    return v if isinstance(v, int) and not isinstance(v, bool) else None
+
+
 def metrics_table(runs: Sequence[Run]) -> str:
     """Markdown: one column per run, one row per headline metric (values from the manifests)."""
     keys = list(METRIC_KEYS)
@@ -237,9 +246,9 @@ def metrics_table(runs: Sequence[Run]) -> str:
     row("controller", "", [r.controller for r in runs])
     row("start angle", "rad", [r.start_angle_rad for r in runs])
     row("outcome", "", [r.outcome for r in runs])
-    row("reason", "", [r.manifest.get("reason") for r in runs])
-    row("backend", "", [r.manifest.get("backend") for r in runs])
-    row("seed", "", [r.manifest.get("seed") for r in runs])
+    row("reason", "", [_str_or_none(r.manifest.get("reason")) for r in runs])
+    row("backend", "", [_str_or_none(r.manifest.get("backend")) for r in runs])
+    row("seed", "", [_int_or_none(r.manifest.get("seed")) for r in runs])
     for k in keys:
         unit, meaning = METRIC_INFO.get(k, ("", ""))
         name = f"`{k}`" + (f" ({meaning})" if meaning else "")
@@ -251,26 +260,76 @@ def metrics_table(runs: Sequence[Run]) -> str:
 
 
 def _default_out(run_dirs: Sequence[Path]) -> Path:
-    if len(run_dirs) == 1:
-        return Path(run_dirs[0])
-    return Path(os.path.commonpath([str(Path(p).resolve()) for p in run_dirs])) / "report"
+    dirs = [Path(p).parent if Path(p).is_file() else Path(p) for p in run_dirs]
+    if len(dirs) == 1:
+        return dirs[0]
+    return Path(os.path.commonpath([str(p.resolve()) for p in dirs])) / "report"
 
 
-def write_report(run_dirs: Sequence[Path], out_dir: Path | None = None) -> list[Path]:
+def load_runs(run_dirs: Sequence[Path],
+              echo: Callable[[str], None] | None = None) -> tuple[list[Run], list[str]]:
+    """The runs of ``run_dirs`` that can be reported, and one note per run left out or damaged.
+
+    A run whose telemetry cannot be read (or holds a column that is not numbers) is left out; a
+    run whose manifest is unreadable is kept without it (``manifest_error``), and one whose
+    manifest has values of the wrong type is kept with those values left out. Each case is one
+    note, also passed to ``echo``.
+
+    Raises:
+        RunFolderError: Not one run could be read (the reasons in the message).
+    """
+    if not run_dirs:
+        raise RunFolderError("no run folder given")
+    runs: list[Run] = []
+    notes: list[str] = []
+    skipped: list[str] = []
+
+    def note(text: str) -> None:
+        notes.append(text)
+        if echo is not None:
+            echo(text)
+
+    for p in run_dirs:
+        try:
+            run = load_run(Path(p), strict_manifest=False)
+        except RunFolderError as err:
+            skipped.append(str(err))
+            note(f"left out {p}: {err}")
+            continue
+        if run.manifest_error is not None:
+            note(f"{run.manifest_error}; {p} reported without its manifest")
+        else:
+            problems = manifest_problems(run.manifest)
+            if problems:
+                note(f"{p}: {MANIFEST_NAME}: {'; '.join(problems)}; those values are left out")
+        runs.append(run)
+    if not runs:
+        if len(skipped) == 1:
+            raise RunFolderError(skipped[0])
+        raise RunFolderError(f"none of the {len(skipped)} run folders can be reported: "
+                             + "; ".join(skipped))
+    return runs, notes
+
+
+def write_report(run_dirs: Sequence[Path], out_dir: Path | None = None, *,
+                 echo: Callable[[str], None] | None = None) -> list[Path]:
     """Write the figures (one PNG per start angle) and ``report.md``; return their paths.
+
+    Runs that cannot be read are left out, with one line each (to ``echo``, and in
+    ``report.md``); see :func:`load_runs`.
 
     Args:
         run_dirs: Run folders (read with :func:`rig.telemetry.run_folder.load_run`).
         out_dir: Where to write; default: the run folder for one run, else ``report/`` in the
             runs' common parent folder.
+        echo: Called with each note about a run left out or damaged.
 
     Raises:
-        RunFolderError: No run given, or a run folder cannot be read.
+        RunFolderError: No run given, no run can be read, or the report folder cannot be
+            written.
     """
-    if not run_dirs:
-        raise RunFolderError("no run folder given")
-    runs = [load_run(Path(p)) for p in run_dirs]
-    out = Path(out_dir) if out_dir is not None else _default_out([r.path for r in runs])
+    runs, notes = load_runs(run_dirs, echo)
+    out = Path(out_dir) if out_dir is not None else _default_out(run_dirs)
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as err:
@@ -291,14 +350,24 @@ def write_report(run_dirs: Sequence[Path], out_dir: Path | None = None) -> list[
             f" ({', '.join(experiments)})"
         )
         path = out / f"report_start_{angle_label(angle, ascii_only=True)}.png"
-        with mpl.rc_context(cast(Any, FIGURE_RC)):
-            figure_for(group, title).savefig(path, dpi=DPI)
+        try:
+            with mpl.rc_context(cast(Any, FIGURE_RC)):
+                figure_for(group, title).savefig(path, dpi=DPI)
+        except OSError as err:
+            raise RunFolderError(f"{path}: cannot write ({err.strerror or err})") from err
         written.append(path)
 
     md = out / REPORT_NAME
     parts = ["# Run report", ""]
     parts += [f"![{p.stem}]({p.name})" for p in written]
     parts += ["", "## Headline metrics", "", metrics_table(runs)]
-    md.write_text("\n".join(parts), encoding="utf-8")
+    if notes:
+        parts += ["## Runs left out or damaged", ""]
+        parts += [f"- {_fmt(n)}" for n in notes]
+        parts += [""]
+    try:
+        md.write_text("\n".join(parts), encoding="utf-8")
+    except OSError as err:
+        raise RunFolderError(f"{md}: cannot write ({err.strerror or err})") from err
     written.append(md)
     return written

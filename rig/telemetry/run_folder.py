@@ -11,17 +11,20 @@ the stream, up to its last complete batch.
 
 from __future__ import annotations
 
+import contextlib
 import datetime as dt
+import errno
 import importlib.metadata
 import json
 import math
 import os
 import re
 import subprocess
+import tempfile
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, TypeGuard
 
 import numpy as np
 import pyarrow as pa
@@ -101,56 +104,377 @@ def git_revision() -> str | None:
 
 
 def _json_safe(x: Any) -> Any:
+    if isinstance(x, np.generic):  # numpy scalars (np.float32, np.int64, np.bool_) as Python's
+        x = x.item()
     if isinstance(x, float) and not math.isfinite(x):
         return None
     if isinstance(x, dict):
         return {str(k): _json_safe(v) for k, v in x.items()}
     if isinstance(x, list | tuple):
         return [_json_safe(v) for v in x]
-    return x
+    if isinstance(x, np.ndarray):
+        return _json_safe(x.tolist())
+    if x is None or isinstance(x, str | int | float | bool):
+        return x
+    return str(x)  # a Path, an enum ...: its text rather than a manifest that cannot be written
+
+
+def _manifest_text(manifest: Mapping[str, Any]) -> str:
+    return json.dumps(_json_safe(dict(manifest)), indent=2, sort_keys=False) + "\n"
+
+
+def _fsync_dir(path: Path) -> None:
+    """Make a rename in ``path`` durable (best effort: not every file system can)."""
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` through ``<path>.tmp``, fsync, rename; no tmp left on failure."""
+    tmp = path.with_name(path.name + ".tmp")
+    try:
+        with tmp.open("w", encoding="utf-8") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        tmp.replace(path)
+    except BaseException:
+        # A 0-byte or partial tmp helps nobody, and on a full disk it holds the space that the
+        # next, smaller attempt needs.
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise
+    _fsync_dir(path.parent)
 
 
 def write_manifest(run_dir: Path, manifest: dict[str, Any]) -> Path:
-    """Write ``manifest.json`` atomically (write a temporary file, then rename)."""
-    path = run_dir / "manifest.json"
-    tmp = run_dir / "manifest.json.tmp"
-    with tmp.open("w", encoding="utf-8") as f:
-        json.dump(_json_safe(manifest), f, indent=2, sort_keys=False)
-        f.write("\n")
-        f.flush()
-        os.fsync(f.fileno())
-    tmp.replace(path)
+    """Write ``manifest.json`` atomically (a temporary file, fsync, rename, fsync the folder).
+
+    Either the new manifest is on the disk or the previous one is still there, whole; the
+    temporary file is removed when the write fails.
+
+    Raises:
+        OSError: The file could not be written (e.g. ``ENOSPC``: the disk is full).
+    """
+    path = run_dir / MANIFEST_NAME
+    _write_atomic(path, _manifest_text(manifest))
     return path
 
 
+def write_start_manifest(run_dir: Path, manifest: dict[str, Any]) -> Path:
+    """Write the first manifest (``outcome = running``) of a new run folder, before the run.
+
+    A failure here is the ``--out`` folder's (full, read-only, over quota) and nothing has been
+    started yet, so it is a :class:`~rig.errors.ConfigError`, like the other ``--out`` problems
+    of :func:`make_run_dir`: the operator fixes it by freeing space or choosing another
+    ``--out``. The run folder, still empty, is removed.
+
+    Raises:
+        ConfigError: The manifest could not be written.
+    """
+    try:
+        return write_manifest(run_dir, manifest)
+    except OSError as err:
+        with contextlib.suppress(OSError):
+            run_dir.rmdir()  # only if empty: never removes anything but the folder just made
+        raise ConfigError(
+            f"--out {run_dir.parent}: cannot write {run_dir / MANIFEST_NAME} "
+            f"({err.strerror or err}); no run was started: free some space there or choose "
+            "another --out"
+        ) from err
+
+
+#: Keys a minimal final manifest keeps (small scalars: they fit where the full one did not).
+MINIMAL_KEYS = (
+    "experiment", "controller", "start_angle_rad", "duration_s", "backend", "clock", "seed",
+    "started_utc", "outcome", "reason", "fault_tick", "ended_utc", "rotor_at_end", "warnings",
+)  # fmt: skip
+
+
+@dataclass(frozen=True)
+class FinalManifest:
+    """What :func:`write_final_manifest` managed to write.
+
+    Attributes:
+        written: ``"full"``; ``"minimal"`` (outcome, reason, fault tick, end time, the run's
+            identity); or ``"none"`` (the manifest on the disk is still the ``running`` one).
+        path: ``manifest.json`` of the run folder.
+        error: Why the full manifest could not be written (None when it was).
+        saved_to: Where the full manifest was saved instead, if anywhere.
+    """
+
+    written: Literal["full", "minimal", "none"]
+    path: Path
+    error: str | None = None
+    saved_to: Path | None = None
+
+    def message(self) -> str | None:
+        """One line for the console, or None when the full manifest was written."""
+        if self.written == "full":
+            return None
+        where = (f"; the full one is in {self.saved_to}" if self.saved_to is not None
+                 else "; the metrics and the rest are only in this output")
+        if self.written == "minimal":
+            return (f"could not write the full {self.path} ({self.error}); wrote a minimal one "
+                    f"(outcome, reason, fault tick, end time){where}")
+        return (f"could not write {self.path} ({self.error}): it still says 'running'; the "
+                f"outcome is only in this output{where}")
+
+
+def _minimal_manifest(manifest: Mapping[str, Any], error: str) -> dict[str, Any]:
+    out = {k: manifest[k] for k in MINIMAL_KEYS if k in manifest}
+    out["minimal_manifest"] = f"the full manifest could not be written ({error})"
+    return out
+
+
+def _overwrite_in_place(path: Path, text: str) -> None:
+    """Write ``text`` over ``path``'s own blocks (no new block needed when it is no longer).
+
+    Not atomic: the last resort on a disk with no block left, where even a small temporary file
+    cannot be written. A crash in it may leave a damaged manifest (``rig logs`` shows it so).
+    """
+    data = text.encode("utf-8")
+    fd = os.open(path, os.O_WRONLY)
+    try:
+        if os.fstat(fd).st_size < len(data):
+            raise OSError(errno.ENOSPC, "the old manifest is smaller than the minimal one")
+        os.pwrite(fd, data, 0)
+        os.ftruncate(fd, len(data))
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def _save_elsewhere(run_dir: Path, text: str) -> Path | None:
+    """The full manifest in the temporary folder (another file system, often), or None."""
+    try:
+        tmpdir = Path(tempfile.gettempdir())
+        if tmpdir.stat().st_dev == run_dir.stat().st_dev:
+            return None  # the same full disk
+        path = tmpdir / f"{run_dir.name}.manifest.json"
+        _write_atomic(path, text)
+    except OSError:
+        return None
+    return path
+
+
+def write_final_manifest(run_dir: Path, manifest: dict[str, Any]) -> FinalManifest:
+    """Write the manifest at the end of a run, so that its final state reaches the disk.
+
+    First the full manifest (atomically, as :func:`write_manifest`). If that fails (a full disk,
+    a quota), a minimal one (:data:`MINIMAL_KEYS` and ``minimal_manifest``: why), first
+    atomically, then, when not even a small temporary file fits, written over the ``running``
+    manifest's own blocks. The full manifest is then also saved in the temporary folder, when
+    that is on another file system. Never raises :class:`OSError`: the caller says what happened
+    (:meth:`FinalManifest.message`).
+    """
+    path = run_dir / MANIFEST_NAME
+    text = _manifest_text(manifest)
+    try:
+        _write_atomic(path, text)
+        return FinalManifest("full", path)
+    except OSError as err:
+        error = str(err.strerror or err)
+    saved_to = _save_elsewhere(run_dir, text)
+    small = _manifest_text(_minimal_manifest(manifest, error))
+    try:
+        _write_atomic(path, small)
+        return FinalManifest("minimal", path, error, saved_to)
+    except OSError:
+        pass
+    try:
+        _overwrite_in_place(path, small)
+        return FinalManifest("minimal", path, error, saved_to)
+    except OSError:
+        return FinalManifest("none", path, error, saved_to)
+
+
+# ---------------------------------------------------------------------------------- rig logs
+
+#: Names whose presence makes a folder a run folder (listed, if need be as damaged).
+RUN_MARKERS = (MANIFEST_NAME, MANIFEST_NAME + ".tmp", ARROWS_NAME, PARQUET_NAME, RRD_NAME)
+
+
+def _is_number(v: object) -> TypeGuard[int | float]:
+    """A JSON number (not true/false)."""
+    return isinstance(v, int | float) and not isinstance(v, bool)
+
+
+def _short(v: object) -> str:
+    text = json.dumps(v) if isinstance(v, str | list | dict | bool) or v is None else repr(v)
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
+_STR_KEYS = ("experiment", "controller", "outcome", "reason", "backend", "clock", "started_utc",
+             "ended_utc")  # fmt: skip
+_NUMBER_KEYS = ("start_angle_rad", "duration_s")
+_INT_KEYS = ("seed", "fault_tick")
+ROTOR_STATES = ("stopped", "coasting", "unknown")
+
+
+def manifest_problems(manifest: Mapping[str, Any]) -> list[str]:
+    """What is wrong in a manifest that is a JSON object: values of the wrong type.
+
+    Only the keys that ``rig logs`` and ``rig report`` read are checked; a missing key is no
+    problem (older manifests, minimal ones). Each problem names the key and the value, e.g.
+    ``metrics.rms_error_nm is "abc", not a number``.
+    """
+    out: list[str] = []
+    for key in _STR_KEYS:
+        v = manifest.get(key)
+        if v is not None and not isinstance(v, str):
+            out.append(f"{key} is {_short(v)}, not a string")
+    for key in _NUMBER_KEYS:
+        v = manifest.get(key)
+        if v is not None and not _is_number(v):
+            out.append(f"{key} is {_short(v)}, not a number")
+    for key in _INT_KEYS:
+        v = manifest.get(key)
+        if v is not None and not (isinstance(v, int) and not isinstance(v, bool)):
+            out.append(f"{key} is {_short(v)}, not an integer")
+    metrics = manifest.get("metrics")
+    if isinstance(metrics, Mapping):
+        for k, v in metrics.items():
+            if k == "metrics_error":
+                continue
+            if v is not None and not _is_number(v):
+                out.append(f"metrics.{k} is {_short(v)}, not a number")
+    elif metrics is not None:
+        out.append(f"metrics is {_short(metrics)}, not an object")
+    warnings = manifest.get("warnings")
+    if warnings is not None and not (isinstance(warnings, list)
+                                     and all(isinstance(w, str) for w in warnings)):
+        out.append(f"warnings is {_short(warnings)}, not a list of strings")
+    rotor = manifest.get("rotor_at_end")
+    if isinstance(rotor, Mapping):
+        state = rotor.get("state")
+        if state not in ROTOR_STATES:
+            out.append(f"rotor_at_end.state is {_short(state)}, not one of "
+                       f"{', '.join(ROTOR_STATES)}")
+        for k in ("speed_rad_s", "coast_time_s"):
+            v = rotor.get(k)
+            if v is not None and not _is_number(v):
+                out.append(f"rotor_at_end.{k} is {_short(v)}, not a number")
+    elif rotor is not None:
+        out.append(f"rotor_at_end is {_short(rotor)}, not an object")
+    return out
+
+
+def _rotor_text(manifest: Mapping[str, Any]) -> str | None:
+    """``ROTOR COASTING ~348 rad/s`` when the run ended with the rotor not known to be stopped."""
+    rotor = manifest.get("rotor_at_end")
+    if not isinstance(rotor, Mapping):
+        return None
+    state = rotor.get("state")
+    if state == "stopped":
+        return None
+    text = f"ROTOR {state.upper()}" if isinstance(state, str) else "ROTOR STATE UNKNOWN"
+    speed, coast = rotor.get("speed_rad_s"), rotor.get("coast_time_s")
+    if _is_number(speed) and math.isfinite(speed):
+        text += f" ~{speed:.0f} rad/s"
+    if _is_number(coast) and math.isfinite(coast):
+        text += f" (coast ~{coast:.0f} s)"
+    return text
+
+
+def _no_manifest_reason(run_dir: Path) -> str:
+    if (run_dir / (MANIFEST_NAME + ".tmp")).exists():
+        return (f"no {MANIFEST_NAME}, only {MANIFEST_NAME}.tmp: its first manifest write did "
+                "not finish")
+    return (f"no {MANIFEST_NAME} beside the telemetry: a partial copy, or not written by "
+            "rig run")
+
+
+def run_line(run_dir: Path) -> str:
+    """The ``rig logs`` line of one run folder: outcome and headline metrics, or why not.
+
+    Never raises on a damaged folder: an unreadable manifest (not UTF-8, not JSON, not an
+    object), a missing one, or values of the wrong type make the line say ``damaged (...)``
+    with the reason; what can be read is still shown.
+    """
+    name = run_dir.name
+    try:
+        if not (run_dir / MANIFEST_NAME).exists():
+            return f"{name}  damaged ({_no_manifest_reason(run_dir)})"
+    except OSError as err:
+        return f"{name}  damaged (cannot read the folder: {err.strerror or err})"
+    m = _read_manifest(run_dir / MANIFEST_NAME)
+    if isinstance(m, str):
+        return f"{name}  damaged ({MANIFEST_NAME} is {m})"
+    problems = manifest_problems(m)
+    raw_metrics = m.get("metrics")
+    met: Mapping[str, Any] = raw_metrics if isinstance(raw_metrics, Mapping) else {}
+
+    def fmt(key: str, unit: str) -> str:
+        v = met.get(key)
+        if v is None:
+            return "-"
+        return f"{v:.3g}{unit}" if _is_number(v) else "?"
+
+    outcome = m.get("outcome")
+    text = outcome if isinstance(outcome, str) and outcome else "?"
+    if text == "aborted":
+        reason = m.get("reason")
+        text = f"aborted ({reason if isinstance(reason, str) else '?'})"
+    parts = [
+        name, text,
+        f"escape50={fmt('escape_time_50_s', 's')} rms={fmt('rms_error_nm', 'Nm')} "
+        f"peak_u={fmt('peak_u_nm', 'Nm')} peak_p={fmt('peak_p_w', 'W')} "
+        f"overshoot={fmt('overshoot_rad', 'rad')}",
+    ]  # fmt: skip
+    rotor = _rotor_text(m)
+    if rotor:
+        parts.append(rotor)
+    if "minimal_manifest" in m:
+        parts.append("(minimal manifest: the full one did not fit)")
+    if problems:
+        shown = "; ".join(problems[:3]) + (f"; {len(problems) - 3} more" if len(problems) > 3
+                                           else "")
+        parts.append(f"damaged ({MANIFEST_NAME}: {shown})")
+    return "  ".join(parts)
+
+
+def _is_run_folder(path: Path) -> bool:
+    try:
+        return path.is_dir() and any((path / n).exists() for n in RUN_MARKERS)
+    except OSError:
+        return True  # unreadable: list it, and run_line says why
+
+
 def list_runs(out: Path, last: int) -> list[str]:
-    """One line per recent run: folder, outcome, and headline metrics."""
-    if not out.is_dir():
+    """One line per recent run: folder, outcome, headline metrics (see :func:`run_line`).
+
+    Args:
+        out: The folder of the run folders.
+        last: List at most this many runs, the most recent (by folder name, which starts with
+            the UTC start time); at least 1.
+
+    A run folder is a sub-folder with a manifest or telemetry files (:data:`RUN_MARKERS`);
+    other folders (e.g. ``report/``) are left out. Damaged runs are listed too, as such.
+
+    Raises:
+        ConfigError: ``last`` is below 1, or ``out`` is not a folder.
+        RunFolderError: ``out`` cannot be read.
+    """
+    if last < 1:
+        raise ConfigError(f"-n {last}: must be at least 1 (the number of recent runs to list)")
+    if not out.exists():
         return []
-    rows = []
-    dirs = sorted((p for p in out.iterdir() if (p / "manifest.json").exists()),
-                  key=lambda p: p.name)[-last:]
-    for d in dirs:
-        try:
-            m = json.loads((d / "manifest.json").read_text(encoding="utf-8"))
-        except (OSError, json.JSONDecodeError):
-            rows.append(f"{d.name}  (unreadable manifest)")
-            continue
-        met = m.get("metrics") or {}
-
-        def fmt(key: str, unit: str, met: dict[str, Any] = met) -> str:
-            v = met.get(key)
-            return "-" if v is None else f"{v:.3g}{unit}"
-
-        outcome = m.get("outcome", "?")
-        if outcome == "aborted":
-            outcome = f"aborted ({m.get('reason', '?')})"
-        rows.append(
-            f"{d.name}  {outcome}  escape50={fmt('escape_time_50_s', 's')} "
-            f"rms={fmt('rms_error_nm', 'Nm')} peak_u={fmt('peak_u_nm', 'Nm')} "
-            f"peak_p={fmt('peak_p_w', 'W')} overshoot={fmt('overshoot_rad', 'rad')}"
-        )
-    return rows
+    if not out.is_dir():
+        raise ConfigError(f"--out {out}: not a folder")
+    try:
+        dirs = sorted((p for p in out.iterdir() if _is_run_folder(p)), key=lambda p: p.name)
+    except OSError as err:
+        raise RunFolderError(f"{out}: cannot list the run folders ({err.strerror or err})") from err
+    return [run_line(d) for d in dirs[-last:]]
 
 
 # ---------------------------------------------------------------------------------- reading
@@ -185,6 +509,8 @@ class Run:
         columns: Column name -> float64 array (SI units), all of the same length.
         source: Where the table came from: ``"parquet"``, or ``"arrows"`` (no Parquet file).
         complete: False when the table came from a stream that was never closed.
+        manifest_error: Why the manifest could not be read (``load_run(...,
+            strict_manifest=False)`` only; ``manifest`` is then {}), else None.
     """
 
     path: Path
@@ -193,6 +519,14 @@ class Run:
     columns: dict[str, FloatArray]
     source: Literal["parquet", "arrows"]
     complete: bool
+    manifest_error: str | None = None
+
+    def _text(self, key: str) -> str | None:
+        for src in (self.manifest, self.meta):
+            v = src.get(key)
+            if isinstance(v, str) and v:
+                return v
+        return None
 
     def __getitem__(self, name: str) -> FloatArray:
         return self.columns[name]
@@ -215,12 +549,12 @@ class Run:
     @property
     def experiment(self) -> str:
         """``manifest["experiment"]`` (or ``"?"``)."""
-        return str(self.manifest.get("experiment") or self.meta.get("experiment") or "?")
+        return self._text("experiment") or "?"
 
     @property
     def controller(self) -> str:
         """``manifest["controller"]`` (or ``"?"``)."""
-        return str(self.manifest.get("controller") or self.meta.get("controller") or "?")
+        return self._text("controller") or "?"
 
     @property
     def start_angle_rad(self) -> float | None:
@@ -233,8 +567,9 @@ class Run:
 
     @property
     def outcome(self) -> str:
-        """``"completed"`` / ``"aborted"``, or ``"unknown"`` without a manifest."""
-        return str(self.manifest.get("outcome") or "unknown")
+        """``"completed"`` / ``"aborted"``, or ``"unknown"`` without a manifest (or a string)."""
+        v = self.manifest.get("outcome")
+        return v if isinstance(v, str) and v else "unknown"
 
     @property
     def metrics(self) -> dict[str, float | None]:
@@ -243,7 +578,7 @@ class Run:
         out: dict[str, float | None] = {}
         if isinstance(raw, Mapping):
             for k, v in raw.items():
-                out[str(k)] = float(v) if isinstance(v, int | float) else None
+                out[str(k)] = float(v) if _is_number(v) else None
         return out
 
     @property
@@ -252,70 +587,146 @@ class Run:
         return self.path / RRD_NAME
 
 
+def _kind(value: object) -> str:
+    if value is None:
+        return "null"
+    if isinstance(value, bool):
+        return "true/false"
+    if isinstance(value, list):
+        return "a list"
+    if isinstance(value, str):
+        return "a string"
+    return "a number"
+
+
+def _read_manifest(path: Path) -> dict[str, Any] | str:
+    """The manifest at ``path`` as a dict, or why not: a phrase after "manifest.json is"."""
+    try:
+        data = path.read_bytes()
+    except OSError as err:
+        return f"unreadable: {err.strerror or err}"
+    if not data.strip():
+        return "empty"
+    try:
+        value = json.loads(data.decode("utf-8"))
+    except UnicodeDecodeError as err:
+        return f"not UTF-8: byte 0x{data[err.start]:02x} at offset {err.start}"
+    except json.JSONDecodeError as err:
+        return f"not JSON: {err.msg} at line {err.lineno} column {err.colno}"
+    except (ValueError, RecursionError) as err:
+        return f"not JSON: {type(err).__name__}"
+    if not isinstance(value, dict):
+        return f"not a JSON object: it is {_kind(value)}"
+    return value
+
+
 def load_manifest(run_dir: Path) -> dict[str, Any]:
     """``manifest.json`` of a run folder ({} when absent).
 
     Raises:
-        RunFolderError: The manifest exists but is not a JSON object.
+        RunFolderError: The manifest exists but is unreadable (not UTF-8, not JSON) or is not a
+            JSON object.
     """
     path = Path(run_dir) / MANIFEST_NAME
     if not path.exists():
         return {}
-    try:
-        value = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, json.JSONDecodeError) as err:
-        raise RunFolderError(f"{path}: unreadable manifest ({err})") from err
-    if not isinstance(value, dict):
-        raise RunFolderError(f"{path}: the manifest is not a JSON object")
+    value = _read_manifest(path)
+    if isinstance(value, str):
+        raise RunFolderError(f"{path} is {value}")
     return value
 
 
-def _columns(table: pa.Table) -> dict[str, FloatArray]:
+def _columns(table: pa.Table, path: Path) -> dict[str, FloatArray]:
+    """Every column as float64; a column that does not hold numbers makes the file damaged.
+
+    Raises:
+        RunFolderError: A column holds strings, lists, timestamps ... (named with its type).
+    """
     out: dict[str, FloatArray] = {}
     for name in table.column_names:
         col = table.column(name)
-        out[name] = np.asarray(col.to_numpy(zero_copy_only=False), dtype=np.float64)
+        t = col.type
+        if not (pa.types.is_integer(t) or pa.types.is_floating(t) or pa.types.is_boolean(t)
+                or pa.types.is_null(t) or pa.types.is_decimal(t)):
+            raise RunFolderError(f"{path}: column {name!r} holds {t}, not numbers: a damaged "
+                                 "run")
+        try:
+            values = col.cast(pa.float64()).to_numpy(zero_copy_only=False)
+        except pa.ArrowException as err:
+            raise RunFolderError(f"{path}: column {name!r} ({t}) does not convert to float64 "
+                                 f"({err})") from err
+        out[name] = np.asarray(values, dtype=np.float64)
     return out
 
 
-def load_run(path: Path) -> Run:
+def _meta(schema: pa.Schema, path: Path) -> dict[str, Any]:
+    try:
+        return decode_meta(schema.metadata)
+    except ValueError as err:  # not UTF-8 / not JSON
+        raise RunFolderError(f"{path}: unreadable run meta in the schema ({err})") from err
+
+
+def load_run(path: Path, *, strict_manifest: bool = True) -> Run:
     """Read a run folder (or the ``recording.rrd``/``manifest.json`` inside one).
 
+    ``telemetry.parquet`` first; when it is missing, unreadable or damaged (a column that does
+    not hold numbers), ``telemetry.arrows``.
+
+    Args:
+        path: The run folder, or a file in it.
+        strict_manifest: False: an unreadable manifest does not raise; the run is read without
+            it (``manifest`` {}) and ``manifest_error`` says why.
+
     Raises:
-        RunFolderError: The folder does not exist, or has neither ``telemetry.parquet`` nor a
-            readable ``telemetry.arrows``.
+        RunFolderError: The folder does not exist, has neither a readable ``telemetry.parquet``
+            nor a readable ``telemetry.arrows``, a telemetry column does not hold numbers, or
+            (with ``strict_manifest``) the manifest is unreadable.
     """
     run_dir = Path(path)
     if run_dir.is_file():
         run_dir = run_dir.parent
     if not run_dir.is_dir():
         raise RunFolderError(f"{path}: no such run folder")
-    manifest = load_manifest(run_dir)
+    manifest_error: str | None = None
+    try:
+        manifest = load_manifest(run_dir)
+    except RunFolderError as err:
+        if strict_manifest:
+            raise
+        manifest, manifest_error = {}, str(err)
     parquet = run_dir / PARQUET_NAME
     arrows = run_dir / ARROWS_NAME
+    parquet_error: str | None = None
     if parquet.exists():
         try:
             table = pq.read_table(parquet)
+            columns = _columns(table, parquet)
+            meta = _meta(table.schema, parquet)
+        except RunFolderError as err:
+            parquet_error = str(err)
         except (OSError, pa.ArrowException) as err:
-            if not arrows.exists():
-                raise RunFolderError(f"{parquet}: unreadable ({err})") from err
+            parquet_error = f"{parquet}: unreadable ({err})"
         else:
-            return Run(
-                path=run_dir,
-                manifest=manifest,
-                meta=decode_meta(table.schema.metadata),
-                columns=_columns(table),
-                source="parquet",
-                complete=True,
-            )
+            return Run(path=run_dir, manifest=manifest, meta=meta, columns=columns,
+                       source="parquet", complete=True, manifest_error=manifest_error)
+        if not arrows.exists():
+            raise RunFolderError(parquet_error)
     if not arrows.exists():
         raise RunFolderError(f"{run_dir}: no {PARQUET_NAME} or {ARROWS_NAME}: not a run folder?")
-    contents = read_arrow_stream(arrows)
+    try:
+        contents = read_arrow_stream(arrows)
+        columns = _columns(contents.table, arrows)
+    except RunFolderError as err:
+        raise RunFolderError(str(err) + (f"; and {parquet_error}" if parquet_error else "")) \
+            from err
+    except ValueError as err:  # the stream's meta: not UTF-8 / not JSON
+        raise RunFolderError(f"{arrows}: unreadable run meta in the schema ({err})") from err
     return Run(
         path=run_dir,
         manifest=manifest,
         meta=contents.meta,
-        columns=_columns(contents.table),
+        columns=columns,
         source="arrows",
         complete=contents.complete,
+        manifest_error=manifest_error,
     )
