@@ -220,13 +220,16 @@ class FinalManifest:
         """One line for the console, or None when the full manifest was written."""
         if self.written == "full":
             return None
-        where = (f"; the full one is in {self.saved_to}" if self.saved_to is not None
-                 else "; the metrics and the rest are only in this output")
         if self.written == "minimal":
-            return (f"could not write the full {self.path} ({self.error}); wrote a minimal one "
-                    f"(outcome, reason, fault tick, end time){where}")
-        return (f"could not write {self.path} ({self.error}): it still says 'running'; the "
-                f"outcome is only in this output{where}")
+            head = (f"could not write the full {self.path} ({self.error}); wrote a minimal one "
+                    "(outcome, reason, fault tick, end time)")
+            rest = "the metrics and the rest"
+        else:
+            head = f"could not write {self.path} ({self.error}): it still says 'running'"
+            rest = "the outcome, the metrics and the rest"
+        if self.saved_to is not None:
+            return f"{head}; the full manifest is in {self.saved_to}"
+        return f"{head}; {rest} are only in this output"
 
 
 def _minimal_manifest(manifest: Mapping[str, Any], error: str) -> dict[str, Any]:
