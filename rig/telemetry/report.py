@@ -273,7 +273,7 @@ def load_runs(run_dirs: Sequence[Path],
     A run whose telemetry cannot be read (or holds a column that is not numbers) is left out; a
     run whose manifest is unreadable is kept without it (``manifest_error``), and one whose
     manifest has values of the wrong type is kept with those values left out. Each case is one
-    note, also passed to ``echo``.
+    note, also passed to ``echo`` (unless no run can be reported: then only the error says it).
 
     Raises:
         RunFolderError: Not one run could be read (the reasons in the message).
@@ -286,8 +286,6 @@ def load_runs(run_dirs: Sequence[Path],
 
     def note(text: str) -> None:
         notes.append(text)
-        if echo is not None:
-            echo(text)
 
     for p in run_dirs:
         try:
@@ -308,6 +306,9 @@ def load_runs(run_dirs: Sequence[Path],
             raise RunFolderError(skipped[0])
         raise RunFolderError(f"none of the {len(skipped)} run folders can be reported: "
                              + "; ".join(skipped))
+    if echo is not None:  # only now: when nothing can be reported, the error says it all
+        for text in notes:
+            echo(text)
     return runs, notes
 
 

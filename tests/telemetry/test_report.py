@@ -1,9 +1,12 @@
 from __future__ import annotations
 
+import json
 import re
 
 import matplotlib.image as mpimg
 import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
 import pytest
 
 from rig.telemetry.errors import RunFolderError
@@ -88,3 +91,48 @@ def test_report_needs_runs(tmp_path):
 def test_angle_labels(angle, text, ascii_):
     assert angle_label(angle) == text
     assert angle_label(angle, ascii_only=True) == ascii_
+
+
+def test_report_leaves_unreadable_runs_out_with_one_line_each(runs_pi, tmp_path):
+    sw, dsr = runs_pi
+    strings = write_run(tmp_path / "strings", controller="sr", start_angle_rad=np.pi)
+    table = pq.read_table(strings / "telemetry.parquet")
+    pq.write_table(table.set_column(0, "t", pa.array([str(i) for i in range(table.num_rows)])),
+                   strings / "telemetry.parquet")
+    (strings / "telemetry.arrows").unlink()
+    (sw / "manifest.json").write_bytes(b"\xff")  # the telemetry is fine: kept without it
+    m = json.loads((dsr / "manifest.json").read_text())
+    m["metrics"]["rms_error_nm"] = "3.14"
+    (dsr / "manifest.json").write_text(json.dumps(m))
+    notes: list[str] = []
+    paths = write_report([sw, strings, dsr, tmp_path / "nope"], tmp_path / "out",
+                         echo=notes.append)
+    assert notes == [
+        f"{sw}/manifest.json is not UTF-8: byte 0xff at offset 0; {sw} reported without its "
+        "manifest",
+        f"left out {strings}: {strings}/telemetry.parquet: column 't' holds string, not "
+        "numbers: a damaged run",
+        f'{dsr}: manifest.json: metrics.rms_error_nm is "3.14", not a number; those values are '
+        "left out",
+        f"left out {tmp_path / 'nope'}: {tmp_path / 'nope'}: no such run folder",
+    ]
+    assert [p.name for p in paths] == ["report_start_pi.png", "report_start_unknown.png",
+                                       "report.md"]
+    md = paths[-1].read_text(encoding="utf-8")
+    assert f"| quantity | unit | `{sw.name}` | `{dsr.name}` |" in md
+    assert _table_values(md)["rms_error_nm"] == ["–", "–"]
+    assert "## Runs left out or damaged" in md and "column 't' holds string" in md
+
+
+def test_report_fails_with_one_line_when_no_run_is_usable(tmp_path):
+    for name in ("a", "b"):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "manifest.json").write_text("{}")
+    with pytest.raises(RunFolderError) as info:
+        write_report([tmp_path / "a", tmp_path / "b"])
+    assert str(info.value) == (
+        f"none of the 2 run folders can be reported: {tmp_path / 'a'}: no telemetry.parquet or "
+        f"telemetry.arrows: not a run folder?; {tmp_path / 'b'}: no telemetry.parquet or "
+        "telemetry.arrows: not a run folder?")
+    assert "\n" not in str(info.value)
+    assert not (tmp_path / "report").exists()
