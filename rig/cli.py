@@ -121,30 +121,76 @@ def run_experiment(
 
 @app.command("list")
 def list_cmd(ctx: typer.Context) -> None:
-    """List experiments, controllers and rig profiles."""
+    """List experiments, controllers and rig profiles, and where each profile comes from."""
 
     def go() -> None:
-        from rig.config import CONTROLLERS, list_profiles, load_experiment, load_rig
+        from rig.config import CONTROLLERS, load_experiment, load_rig
+        from rig.config.finding import FoundProfile, find_profiles, search_folders
+
+        folders = search_folders()
+        typer.echo("profile folders (a bare name is looked up in this order; a .toml path is "
+                   "used as given):")
+        for f in folders:
+            typer.echo(f"  {f.describe(how=True, width=11)}")
+
+        def origin(p: FoundProfile) -> str:
+            hides = ", ".join(s.label for s in p.shadows)
+            return f"[{p.folder.label}; hides {hides}]" if hides else f"[{p.folder.label}]"
+
+        def none_found(kind: str, files: str) -> None:
+            where = ", ".join(f.label for f in folders)
+            typer.echo(f"  (none: no {kind} profile ({files}) in {where})")
+            if not any(f.source == "shipped" and f.path.is_dir() for f in folders):
+                typer.echo("  (the shipped profiles are missing: a broken install; reinstall "
+                           "cmg-rig)")
 
         typer.echo("experiments:")
-        for n in list_profiles("experiment"):
+        experiments = find_profiles("experiment")
+        for p in experiments:
             try:
-                exp, _ = load_experiment(n)
-                typer.echo(f"  {n:<10} {exp.description}")
+                exp, _ = load_experiment(str(p.path))
+                typer.echo(f"  {p.name:<10} {exp.description} {origin(p)}")
             except ConfigError as err:
-                typer.echo(f"  {n:<10} (invalid: {err})")
+                typer.echo(f"  {p.name:<10} (invalid: {err}) {origin(p)}")
+        if not experiments:
+            none_found("experiment", "*.toml not named rig*")
         typer.echo("controllers:")
         from rig.experiments.law_adapter import describe_controllers
 
         for c in CONTROLLERS:
             typer.echo(f"  {c:<10} {describe_controllers()[c]}")
         typer.echo("rig profiles:")
-        for n in list_profiles("rig"):
+        rigs = find_profiles("rig")
+        for p in rigs:
             try:
-                prof, path = load_rig(n)
-                typer.echo(f"  {n:<10} backend={prof.backend_kind} ({path.name})")
+                prof, path = load_rig(str(p.path))
+                typer.echo(f"  {p.name:<10} backend={prof.backend_kind} ({path.name}) "
+                           f"{origin(p)}")
             except ConfigError as err:
-                typer.echo(f"  {n:<10} (invalid: {err})")
+                typer.echo(f"  {p.name:<10} (invalid: {err}) {origin(p)}")
+        if not rigs:
+            none_found("rig", "rig.toml, rig-NAME.toml")
+
+    _guarded(ctx, go)
+
+
+@app.command("init")
+def init_cmd(
+    ctx: typer.Context,
+    folder: Annotated[Path, typer.Argument(
+        help="Working folder; the profiles go into its profiles/.")] = Path("."),
+    force: Annotated[bool, typer.Option("--force", help="Replace files that exist.")] = False,
+) -> None:
+    """Write editable copies of the shipped profiles into FOLDER/profiles/ (overwrites nothing)."""
+
+    def go() -> None:
+        from rig.config.finding import copy_shipped_profiles
+
+        for path in copy_shipped_profiles(folder, force=force):
+            typer.echo(f"wrote {path}")
+        typer.echo(f"run rig from {folder} and a bare name finds these copies first (rig list "
+                   "shows it); logs go to its logs/. For the real rig edit profiles/rig.toml "
+                   "(docs/hardware.md), then: rig check --rig rig")
 
     _guarded(ctx, go)
 

@@ -23,11 +23,12 @@ from typing import Annotated, Any, Literal, TypeVar
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+# Where profiles are found (a path, ./profiles, the user's folder, the shipped ones): finding.py.
+from rig.config.finding import PROFILES_DIR as PROFILES_DIR
+from rig.config.finding import list_profiles as list_profiles
+from rig.config.finding import resolve_profile as resolve_profile
 from rig.config.mock import MockRigParams
 from rig.errors import ConfigError
-
-#: Folder of the profiles that ship with the project.
-PROFILES_DIR = Path(__file__).resolve().parent.parent.parent / "profiles"
 
 PositiveFloat = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 NonNegFloat = Annotated[float, Field(ge=0, allow_inf_nan=False)]
@@ -582,38 +583,6 @@ def validate(model: type[M], data: Any, source: str) -> M:
         raise ConfigError(format_validation_error(source, err, model)) from err
     except _FieldError as err:  # raised outside pydantic's wrapping (should not happen)
         raise ConfigError(f"{source}: key {err.field} = {err.value!r}: {err.allowed}") from err
-
-
-def resolve_profile(name_or_path: str, prefix: str = "") -> Path:
-    """Find a profile by name in ``profiles/`` (``pi`` → ``profiles/pi.toml``) or by path.
-
-    Args:
-        name_or_path: A bare name or a path to a ``.toml`` file.
-        prefix: Prefix of bare names (``"rig-"`` for rig profiles).
-
-    Raises:
-        ConfigError: No such profile; the message lists the ones that exist.
-    """
-    p = Path(name_or_path)
-    if p.suffix == ".toml" or len(p.parts) > 1:
-        if not p.exists():
-            raise ConfigError(f"{p}: no such profile")
-        return p
-    for candidate in (PROFILES_DIR / f"{prefix}{name_or_path}.toml",
-                      PROFILES_DIR / f"{name_or_path}.toml"):
-        if candidate.exists():
-            return candidate
-    known = ", ".join(list_profiles(kind="rig" if prefix else "experiment"))
-    raise ConfigError(f"no profile named {name_or_path!r} in {PROFILES_DIR} (known: {known})")
-
-
-def list_profiles(kind: Literal["rig", "experiment"]) -> list[str]:
-    """Names of the shipped profiles of one kind."""
-    names = sorted(p.stem for p in PROFILES_DIR.glob("*.toml"))
-    if kind == "rig":
-        return [n.removeprefix("rig-") if n.startswith("rig-") else n
-                for n in names if n.startswith("rig")]
-    return [n for n in names if not n.startswith("rig")]
 
 
 def load_rig(name_or_path: str) -> tuple[RigProfile, Path]:
