@@ -44,10 +44,21 @@ def _settings(ctx: typer.Context) -> _Settings:
     return root.obj
 
 
+def _print_version(value: bool) -> None:
+    if value:
+        from rig import __version__
+
+        typer.echo(f"cmg-rig {__version__}")
+        raise typer.Exit()
+
+
 @app.callback()
 def _main(
     ctx: typer.Context,
     debug: Annotated[bool, typer.Option("--debug", help="Show tracebacks.")] = False,
+    version: Annotated[bool, typer.Option(
+        "--version", is_eager=True, callback=_print_version,
+        help="Print the package's version and exit.")] = False,
 ) -> None:
     _settings(ctx).debug = debug
 
@@ -291,9 +302,9 @@ def report_cmd(
 
 
 def main() -> None:
-    """Console-script entry point."""
+    """Console-script entry point (also ``python -m rig``)."""
     try:
-        app()
+        app(prog_name="rig")
     except SystemExit:
         raise
     except BaseException as err:  # pragma: no cover - last resort, never a bare traceback
