@@ -102,7 +102,10 @@ def run_experiment(
     duration: Annotated[float | None, typer.Option(help="Profile duration, s.")] = None,
     seed: Annotated[int | None, typer.Option(
         help="Seed of the mock's noise (default: the rig profile's, 0).")] = None,
-    out: Annotated[Path, typer.Option(help="Parent folder of the run folders.")] = Path("logs"),
+    # Relative: logs/ of the working folder at run time, never a folder of the install.
+    out: Annotated[Path, typer.Option(
+        envvar="RIG_LOGS", help="Parent folder of the run folders (default: ./logs of the "
+        "working folder).")] = Path("logs"),
     view: Annotated[bool, typer.Option(help="Open the native rerun viewer live.")] = False,
     serve: Annotated[bool, typer.Option(
         help="Serve rerun's web viewer and print its URL.")] = False,

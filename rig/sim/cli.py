@@ -122,7 +122,9 @@ def backpack_cmd(
         ),
     ] = 1e-6,
     duration: Annotated[float, typer.Option(metavar="S", help="Simulated time, s.")] = 0.6,
-    out: Annotated[Path, typer.Option(help="Parent folder of the run folders.")] = Path("logs"),
+    out: Annotated[Path, typer.Option(
+        envvar="RIG_LOGS", help="Parent folder of the run folders (default: ./logs of the "
+        "working folder).")] = Path("logs"),
     view: Annotated[bool, typer.Option(help="Stream to the native rerun viewer.")] = False,
     seed: Annotated[
         int | None,
@@ -162,7 +164,9 @@ def backpack_cmd(
 
 @sim_app.command("measures")
 def measures_cmd(
-    out: Annotated[Path, typer.Option(help="Folder for the PNG.")] = Path("logs"),
+    out: Annotated[Path, typer.Option(
+        envvar="RIG_LOGS", help="Folder for the PNG (default: ./logs of the working "
+        "folder).")] = Path("logs"),
     debug: Annotated[bool, typer.Option("--debug", help="Show tracebacks.")] = False,
 ) -> None:
     """Fig. 3: δ_SR, δ_SDA, δ_O from anti-saturation to saturation; the times of their minima."""

@@ -76,10 +76,15 @@ def make_run_dir(out: Path, experiment: str, controller: str, stamp: str | None 
 
 
 def package_versions() -> dict[str, str]:
-    """Versions of the packages that shape a run's results."""
-    out: dict[str, str] = {}
-    for name in ("cmg-rig", "numpy", "python-can", "pyserial", "pydantic", "rerun-sdk",
-                 "pyarrow", "typer"):
+    """Versions of the packages that shape a run's results.
+
+    ``cmg-rig`` is always the running package's own version (``rig.__version__``, which the
+    build's metadata takes too), also when it runs from a source tree that is not installed.
+    """
+    from rig import __version__
+
+    out: dict[str, str] = {"cmg-rig": __version__}
+    for name in ("numpy", "python-can", "pyserial", "pydantic", "rerun-sdk", "pyarrow", "typer"):
         try:
             out[name] = importlib.metadata.version(name)
         except importlib.metadata.PackageNotFoundError:
@@ -88,12 +93,23 @@ def package_versions() -> dict[str, str]:
 
 
 def git_revision() -> str | None:
-    """The git revision of the source tree (with ``-dirty``), or None outside a checkout."""
-    here = Path(__file__).resolve().parent
+    """The git revision (with ``-dirty``) of the checkout the running package comes from.
+
+    Only when the package runs from a git work tree: the folder that holds ``rig/`` must be
+    the tree's top (a ``.git`` there). An installed package has none, even inside some other
+    repository (a venv in a project folder) and whatever the working folder's repository is.
+
+    Returns:
+        ``git describe --always --dirty`` of that tree, or None.
+    """
+    root = Path(__file__).resolve().parent.parent.parent
+    if not (root / ".git").exists():
+        return None
+    env = {k: v for k, v in os.environ.items() if not k.startswith("GIT_")}
     try:
         rev = subprocess.run(
             ["git", "describe", "--always", "--dirty", "--abbrev=12"],
-            cwd=here, capture_output=True, text=True, timeout=5, check=True,
+            cwd=root, env=env, capture_output=True, text=True, timeout=5, check=True,
         ).stdout.strip()
     except (OSError, subprocess.SubprocessError):
         return None
