@@ -44,10 +44,21 @@ def _settings(ctx: typer.Context) -> _Settings:
     return root.obj
 
 
+def _print_version(value: bool) -> None:
+    if value:
+        from rig import __version__
+
+        typer.echo(f"cmg-rig {__version__}")
+        raise typer.Exit()
+
+
 @app.callback()
 def _main(
     ctx: typer.Context,
     debug: Annotated[bool, typer.Option("--debug", help="Show tracebacks.")] = False,
+    version: Annotated[bool, typer.Option(
+        "--version", is_eager=True, callback=_print_version,
+        help="Print the package's version and exit.")] = False,
 ) -> None:
     _settings(ctx).debug = debug
 
@@ -91,7 +102,10 @@ def run_experiment(
     duration: Annotated[float | None, typer.Option(help="Profile duration, s.")] = None,
     seed: Annotated[int | None, typer.Option(
         help="Seed of the mock's noise (default: the rig profile's, 0).")] = None,
-    out: Annotated[Path, typer.Option(help="Parent folder of the run folders.")] = Path("logs"),
+    # Relative: logs/ of the working folder at run time, never a folder of the install.
+    out: Annotated[Path, typer.Option(
+        envvar="RIG_LOGS", help="Parent folder of the run folders (default: ./logs of the "
+        "working folder).")] = Path("logs"),
     view: Annotated[bool, typer.Option(help="Open the native rerun viewer live.")] = False,
     serve: Annotated[bool, typer.Option(
         help="Serve rerun's web viewer and print its URL.")] = False,
@@ -121,30 +135,76 @@ def run_experiment(
 
 @app.command("list")
 def list_cmd(ctx: typer.Context) -> None:
-    """List experiments, controllers and rig profiles."""
+    """List experiments, controllers and rig profiles, and where each profile comes from."""
 
     def go() -> None:
-        from rig.config import CONTROLLERS, RigProfile, list_profiles, load_experiment, load_rig
+        from rig.config import CONTROLLERS, RigProfile, load_experiment, load_rig
+        from rig.config.finding import FoundProfile, find_profiles, search_folders
         from rig.experiments.law_adapter import check_gains, describe_controllers
 
+        folders = search_folders()
+        typer.echo("profile folders (a bare name is looked up in this order; a .toml path is "
+                   "used as given):")
+        for f in folders:
+            typer.echo(f"  {f.describe(how=True, width=11)}")
+
+        def origin(p: FoundProfile) -> str:
+            hides = ", ".join(s.label for s in p.shadows)
+            return f"[{p.folder.label}; hides {hides}]" if hides else f"[{p.folder.label}]"
+
+        def none_found(kind: str, files: str) -> None:
+            where = ", ".join(f.label for f in folders)
+            typer.echo(f"  (none: no {kind} profile ({files}) in {where})")
+            if not any(f.source == "shipped" and f.path.is_dir() for f in folders):
+                typer.echo("  (the shipped profiles are missing: a broken install; reinstall "
+                           "cmg-rig)")
+
         typer.echo("experiments:")
-        for n in list_profiles("experiment"):
+        experiments = find_profiles("experiment")
+        for p in experiments:
             try:
-                exp, exp_path = load_experiment(n)
+                exp, exp_path = load_experiment(str(p.path))
                 check_gains(exp, RigProfile(), str(exp_path))  # on the shipped mock's physics
-                typer.echo(f"  {n:<10} {exp.description}")
+                typer.echo(f"  {p.name:<10} {exp.description} {origin(p)}")
             except ConfigError as err:
-                typer.echo(f"  {n:<10} (invalid: {err})")
+                typer.echo(f"  {p.name:<10} (invalid: {err}) {origin(p)}")
+        if not experiments:
+            none_found("experiment", "*.toml not named rig*")
         typer.echo("controllers:")
         for c in CONTROLLERS:
             typer.echo(f"  {c:<10} {describe_controllers()[c]}")
         typer.echo("rig profiles:")
-        for n in list_profiles("rig"):
+        rigs = find_profiles("rig")
+        for p in rigs:
             try:
-                prof, path = load_rig(n)
-                typer.echo(f"  {n:<10} backend={prof.backend_kind} ({path.name})")
+                prof, path = load_rig(str(p.path))
+                typer.echo(f"  {p.name:<10} backend={prof.backend_kind} ({path.name}) "
+                           f"{origin(p)}")
             except ConfigError as err:
-                typer.echo(f"  {n:<10} (invalid: {err})")
+                typer.echo(f"  {p.name:<10} (invalid: {err}) {origin(p)}")
+        if not rigs:
+            none_found("rig", "rig.toml, rig-NAME.toml")
+
+    _guarded(ctx, go)
+
+
+@app.command("init")
+def init_cmd(
+    ctx: typer.Context,
+    folder: Annotated[Path, typer.Argument(
+        help="Working folder; the profiles go into its profiles/.")] = Path("."),
+    force: Annotated[bool, typer.Option("--force", help="Replace files that exist.")] = False,
+) -> None:
+    """Write editable copies of the shipped profiles into FOLDER/profiles/ (overwrites nothing)."""
+
+    def go() -> None:
+        from rig.config.finding import copy_shipped_profiles
+
+        for path in copy_shipped_profiles(folder, force=force):
+            typer.echo(f"wrote {path}")
+        typer.echo(f"run rig from {folder} and a bare name finds these copies first (rig list "
+                   "shows it); logs go to its logs/. For the real rig edit profiles/rig.toml "
+                   "(docs/hardware.md), then: rig check --rig rig")
 
     _guarded(ctx, go)
 
@@ -246,9 +306,9 @@ def report_cmd(
 
 
 def main() -> None:
-    """Console-script entry point."""
+    """Console-script entry point (also ``python -m rig``)."""
     try:
-        app()
+        app(prog_name="rig")
     except SystemExit:
         raise
     except BaseException as err:  # pragma: no cover - last resort, never a bare traceback

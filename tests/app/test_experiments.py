@@ -192,5 +192,6 @@ def test_cli_list_check_logs(runs: dict[str, RunResult]) -> None:
     out = runs["pi/sw"].run_dir.parent
     r = CliRunner().invoke(app, ["logs", "--out", str(out)])
     assert r.exit_code == 0
-    assert sum("completed" in ln for ln in r.output.splitlines()) == 4
+    # The folder holds every reference run of tests/app/conftest (8 complete, 1 with a fault).
+    assert sum("completed" in ln for ln in r.output.splitlines()) == 8
     assert runs["pi/dsr"].run_dir.name in r.output
