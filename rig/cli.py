@@ -232,15 +232,27 @@ def report_cmd(
     ctx: typer.Context,
     runs: Annotated[list[Path], typer.Argument(help="Run folders to compare.")],
     out: Annotated[Path | None, typer.Option(
-        help="Where to write (default: the run folder).")] = None,
+        help="The report's folder (default: next to the runs, in the folder they share, "
+             "named after them: report_<stamps>_<experiments>_<controllers>).")] = None,
+    fmt: Annotated[list[str] | None, typer.Option(
+        "--format", help="Figure format beside PNG: pdf or svg (repeatable, or a comma "
+                         "list: --format pdf,svg).")] = None,
+    force: Annotated[bool, typer.Option(
+        "--force", help="Write over a report already in the folder.")] = False,
 ) -> None:
-    """Write paper-style figures (PNG) and a Markdown table of the headline metrics."""
+    """Write paper-style figures (PNG, and PDF/SVG with --format) and a Markdown metrics table.
+
+    A second report of the same runs is refused unless --force; the command says where it wrote.
+    """
 
     def go() -> None:
         from rig.telemetry.report import write_report
 
-        for p in write_report(runs, out, echo=lambda line: typer.echo(line, err=True)):
-            typer.echo(f"wrote {p}")
+        formats = [f.strip().lower() for item in fmt or [] for f in item.split(",") if f.strip()]
+        paths = write_report(runs, out, formats=formats, force=force,
+                             echo=lambda line: typer.echo(line, err=True))
+        folder = paths[-1].parent
+        typer.echo(f"report in {folder}/: " + ", ".join(p.name for p in paths))
 
     _guarded(ctx, go)
 

@@ -34,6 +34,7 @@ from rig.errors import ConfigError
 from rig.telemetry.errors import RunFolderError
 from rig.telemetry.files import ARROWS_NAME, MANIFEST_NAME, PARQUET_NAME, RRD_NAME
 from rig.telemetry.ipc import decode_meta, read_arrow_stream
+from rig.telemetry.metric_defs import METRIC_KEYS as METRIC_KEYS  # re-exported: the readers' name
 from rig.telemetry.ring import FloatArray
 
 # ---------------------------------------------------------------------------------- writing
@@ -481,25 +482,6 @@ def list_runs(out: Path, last: int) -> list[str]:
 
 
 # ---------------------------------------------------------------------------------- reading
-
-#: Headline metrics of a run, in the order reports show them (keys of ``manifest["metrics"]``).
-METRIC_KEYS = (
-    "escape_time_10_s",
-    "escape_time_50_s",
-    "rms_error_nm",
-    "peak_u_nm",
-    "peak_p_w",
-    "energy_j",
-    "t_saturation_s",
-    "overshoot_rad",
-    "gamma_dot_sign_changes_last_s",
-    "m_est_p2p_last_s",
-    "late_p50_s",
-    "late_p99_s",
-    "late_max_s",
-    "overruns",
-)
-
 
 @dataclass(frozen=True)
 class Run:

@@ -79,6 +79,8 @@ def write_run(
     columns: Sequence[str] = COLUMNS_N1,
     meta: dict[str, Any] | None = None,
     outcome: str = "completed",
+    experiment: str | None = None,
+    manifest_extra: dict[str, Any] | None = None,
 ) -> Path:
     """A run folder written the real way (ring -> TelemetryWriter) plus a manifest."""
     ring = TelemetryRing(columns, n + 10)
@@ -87,7 +89,7 @@ def write_run(
         for r in rows:
             assert ring.push(r)
     manifest = {
-        "experiment": f"start_{start_angle_rad:.4f}",
+        "experiment": experiment or f"start_{start_angle_rad:.4f}",
         "controller": controller,
         "start_angle_rad": start_angle_rad,
         "backend": "mock",
@@ -97,6 +99,7 @@ def write_run(
         "started_utc": "2026-12-13T20:00:00Z",
         "ended_utc": "2026-12-13T20:00:03Z",
         "metrics": metrics or {},
+        **(manifest_extra or {}),
     }
     (run_dir / "manifest.json").write_text(json.dumps(manifest), encoding="utf-8")
     assert w.stats.rows_written == n
