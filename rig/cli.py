@@ -247,8 +247,9 @@ def report_cmd(
 
     def go() -> None:
         from rig.telemetry.report import write_report
+        from rig.telemetry.style import parse_formats
 
-        formats = [f.strip().lower() for item in fmt or [] for f in item.split(",") if f.strip()]
+        formats = parse_formats(fmt)
         paths = write_report(runs, out, formats=formats, force=force,
                              echo=lambda line: typer.echo(line, err=True))
         folder = paths[-1].parent

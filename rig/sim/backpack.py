@@ -73,7 +73,9 @@ SUMMARY_ROWS: tuple[tuple[str, str, str, float, str], ...] = (
     ("overshoot_rad", "overshoot past saturation", "rad", 1.0, ".3f"),
     ("t_overshoot_s", "overshoot peak at", "s", 1.0, ".3f"),
     ("gamma_dot_sign_changes_after_sat", "γ̇ sign changes after sat.", "1", 1.0, ".0f"),
+    ("rms_error_nm", "RMS error (command dir.)", "N m", 1.0, ".2f"),
     ("rms_error_to_sat_nm", "RMS error until sat.", "N m", 1.0, ".2f"),
+    ("rms_error_axial_nm", "RMS error (axial plane)", "N m", 1.0, ".2f"),
     ("cross_axis_rms_nm", "cross-axis RMS", "N m", 1.0, ".2f"),
     ("peak_u_nm", "peak |u|", "N m", 1.0, ".2f"),
     ("peak_p_w", "peak |p|", "W", 1.0, ".1f"),
@@ -245,6 +247,7 @@ def run_backpack(
     live: Any | None = None,
     echo: Echo | None = None,
     base: SimConfig | None = None,
+    formats: Sequence[str] = (),
 ) -> BackpackReport:
     """Simulate each law from the same start and write one run folder per law.
 
@@ -257,6 +260,7 @@ def run_backpack(
         live: A :class:`rig.telemetry.rerun_live.LiveSink` to stream to, or None.
         echo: Progress lines (default: silent).
         base: Everything else (default: :class:`SimConfig` defaults, the paper's Sec. V.A).
+        formats: Figure formats beside PNG (``pdf``, ``svg``).
 
     Returns:
         The runs, their metrics, the comparison and the figures.
@@ -313,7 +317,7 @@ def run_backpack(
         metrics = result_metrics(result)
         fig = save(
             fig5_backpack([(controller, result.columns)], _title([controller], cfg)),
-            run_dir / "fig5.png",
+            run_dir / "fig5.png", formats=formats,
         )
         manifest.update(
             outcome="completed",
@@ -336,7 +340,7 @@ def run_backpack(
                 [(r.controller, r.result.columns) for r in runs],
                 _title([r.controller for r in runs], cfg0),
             ),
-            out / f"{stamp}_{EXPERIMENT}_fig5.png",
+            out / f"{stamp}_{EXPERIMENT}_fig5.png", formats=formats,
         )
     return report
 

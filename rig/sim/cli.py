@@ -131,6 +131,9 @@ def backpack_cmd(
             "(default: along α, the scissor)."
         ),
     ] = None,
+    fmt: Annotated[list[str] | None, typer.Option(
+        "--format", help="Figure format beside PNG: pdf or svg (repeatable, or a comma list).",
+    )] = None,
     debug: Annotated[bool, typer.Option("--debug", help="Show tracebacks.")] = False,
 ) -> None:
     """Simulate two CMGs arresting a falling human (Sec. V.A, Fig. 5): one run folder per law."""
@@ -140,11 +143,14 @@ def backpack_cmd(
 
         controllers = parse_controllers(controller)
         validate_backpack_options(asymmetry, duration, out)
+        from rig.telemetry.style import parse_formats
+
+        formats = parse_formats(fmt)
         live = _live_sink() if view else None
         try:
             report = run_backpack(
                 controllers, asymmetry_rad=asymmetry, duration_s=duration, seed=seed, out=out,
-                live=live, echo=typer.echo,
+                live=live, echo=typer.echo, formats=formats,
             )  # fmt: skip
         finally:
             if live is not None:

@@ -12,13 +12,14 @@ from typing import Any, Literal, cast
 import matplotlib as mpl
 import numpy as np
 import numpy.typing as npt
+from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 
 from rig.telemetry.style import FIGURE_RC
 
-__all__ = ["CONTROLLER_COLORS", "LABELS", "fig3_measures", "fig5_backpack", "save"]
+__all__ = ["CONTROLLER_COLORS", "FIG5_PANELS", "LABELS", "fig3_measures", "fig5_backpack", "save"]
 
 FloatArray = npt.NDArray[np.float64]
 Columns = Mapping[str, FloatArray]
@@ -57,12 +58,34 @@ def _color(controller: str) -> str:
     return CONTROLLER_COLORS.get(controller, "#ff7f0e")
 
 
+#: (y label, channels, title, in degrees) of Fig. 5's panels, top to bottom.
+FIG5_PANELS: tuple[tuple[str, tuple[str, ...], str, bool], ...] = (
+    ("M [N m]", ("M_u", "M_v", "M_w"), "Moment on the CMGs (the human gets −M)", False),
+    ("θ [deg]", ("theta_1", "theta_2", "theta_3"), "Human attitude, Euler 3-2-3", True),
+    ("γ [rad]", ("gamma_1", "gamma_2"), "Gimbal angles", False),
+    ("u [N m]", ("u_1", "u_2"), "Gimbal motor torques, eq. (3)", False),
+    ("p [W]", ("p_1", "p_2"), "Gimbal motor powers", False),
+    ("δ_O [1]", ("delta_O",), "Directional singularity measure δ_O, eq. (6)", False),
+    ("δ_sat [1]", ("delta_sat",), "Saturation singularity measure δ_sat, eq. (7)", False),
+    ("δ_uns [1]", ("delta_uns",), "Unsaturated singularity measure δ_uns, eq. (8)", False),
+)
+
+
+def _style_legend(ax: Axes, labels: Sequence[str], handles: Sequence[Line2D]) -> None:
+    # Above the panel's top right corner: outside the data, whatever the curves do.
+    ax.legend(list(handles), list(labels), loc="lower right", bbox_to_anchor=(1.0, 1.0),
+              ncol=len(labels), frameon=False, fontsize=7, handlelength=2.4,
+              borderaxespad=0.1, borderpad=0.1, columnspacing=1.2)  # fmt: skip
+
+
 def fig5_backpack(runs: Sequence[tuple[str, Columns]], title: str) -> Figure:
     """Return the paper's Fig. 5 for one or more runs, overlaid.
 
     Panels, top to bottom: M_u, M_v, M_w (solid, dashed, dotted; M_ref,v thin black), θ₁..θ₃ in
-    degrees, γ₁, γ₂, u₁, u₂, p₁, p₂ (solid, dashed), δ_O, δ_sat, δ_uns (solid, dashed, dotted).
-    One colour per controller (legend at the top), one line style per component (per panel).
+    degrees, γ₁, γ₂, u₁, u₂, p₁, p₂ (solid, dashed), then δ_O, δ_sat and δ_uns each on its own
+    axis. One colour per controller (legend below the panels; later runs drawn thinner, so a run
+    under another shows), one line style per component (legend above each panel, never on
+    the data). Every panel spans the run.
 
     Args:
         runs: (controller, columns) pairs.
@@ -72,43 +95,43 @@ def fig5_backpack(runs: Sequence[tuple[str, Columns]], title: str) -> Figure:
         The figure (Agg canvas attached).
     """
     with mpl.rc_context(cast(Any, FIGURE_RC)):
-        fig = Figure(figsize=(7.0, 10.0))
+        fig = Figure(figsize=(7.0, 11.0), layout="constrained")
         FigureCanvasAgg(fig)
-        axes = fig.subplots(6, 1, sharex=True)
-        panels: list[tuple[str, tuple[str, ...], str, float]] = [
-            ("M [N m]", ("M_u", "M_v", "M_w"), "moment on the CMGs (human gets −M)", 1.0),
-            ("θ [deg]", ("theta_1", "theta_2", "theta_3"), "human attitude, Euler 3-2-3", 0.0),
-            ("γ [rad]", ("gamma_1", "gamma_2"), "gimbal angles", 1.0),
-            ("u [N m]", ("u_1", "u_2"), "gimbal motor torques, eq. (3)", 1.0),
-            ("p [W]", ("p_1", "p_2"), "gimbal motor powers", 1.0),
-            ("δ [1]", ("delta_O", "delta_sat", "delta_uns"), "singularity measures", 1.0),
-        ]
-        for ax, (ylabel, names, what, scale) in zip(axes, panels, strict=True):
-            for controller, cols in runs:
-                for k, name in enumerate(names):
+        n_delta = sum(1 for p in FIG5_PANELS if p[0].startswith("δ"))
+        axes = fig.subplots(len(FIG5_PANELS), 1, sharex=True, gridspec_kw={
+            "height_ratios": [1.0] * (len(FIG5_PANELS) - n_delta) + [0.62] * n_delta})
+        for ax, (ylabel, names, what, degrees) in zip(axes, FIG5_PANELS, strict=True):
+            for k, (controller, cols) in enumerate(runs):
+                for j, name in enumerate(names):
                     if name in cols:
-                        y = cols[name] if scale else np.degrees(cols[name])
-                        ax.plot(cols["t"], y, color=_color(controller), linestyle=_DASH[k])
-            # one legend for the line styles (components) per panel, one for the colours (laws)
-            proxies = [Line2D([], [], color="0.3", linestyle=_DASH[k]) for k in range(len(names))]
+                        y = np.degrees(cols[name]) if degrees else cols[name]
+                        ax.plot(cols["t"], y, color=_color(controller), linestyle=_DASH[j],
+                                linewidth=max(0.7, 1.6 - 0.6 * k))
+            proxies = [Line2D([], [], color="0.3", linestyle=_DASH[j]) for j in range(len(names))]
             labels = [_LATEX.get(n, n) for n in names]
-            if ylabel.startswith("M"):
+            if names[0] == "M_u":
                 proxies.append(Line2D([], [], color="k", linewidth=0.7))
                 labels.append("M_ref,v")
-            ax.legend(proxies, labels, loc="upper right", ncol=len(labels), frameon=False)
+            if len(names) > 1:
+                _style_legend(ax, labels, proxies)
             ax.set_ylabel(ylabel)
-            ax.set_title(what, loc="left", fontsize=8)
+            ax.set_title(what, loc="left")
+            if ylabel.startswith("δ"):
+                lo, hi = ax.dataLim.y0, ax.dataLim.y1
+                if np.isfinite(lo) and lo >= -1e-6 and hi <= 1.0 + 1e-6:
+                    ax.set_ylim(-0.06, 1.12)  # a measure at 1 stays a visible line
         if runs:
             cols0 = runs[0][1]
             axes[0].plot(cols0["t"], cols0["M_ref_v"], color="k", linewidth=0.7)
+            t_end = max(float(c["t"][-1]) for _, c in runs)
+            axes[-1].set_xlim(min(float(c["t"][0]) for _, c in runs), t_end)
             fig.legend(
-                [Line2D([], [], color=_color(c)) for c, _ in runs],
+                [Line2D([], [], color=_color(c), linewidth=2.0) for c, _ in runs],
                 [LABELS.get(c, c) for c, _ in runs],
-                loc="upper center", ncol=len(runs), frameon=False, bbox_to_anchor=(0.5, 0.965),
+                loc="outside lower center", ncol=len(runs), frameon=False, fontsize=8,
             )  # fmt: skip
         axes[-1].set_xlabel("t [s]")
-        fig.suptitle(title)
-        fig.tight_layout(rect=(0.0, 0.0, 1.0, 0.95))
+        fig.suptitle(title, fontsize=10)
         return fig
 
 
@@ -156,8 +179,16 @@ def fig3_measures(
         return fig
 
 
-def save(fig: Figure, path: Path, dpi: int = 150) -> Path:
-    """Write ``fig`` as PNG to ``path`` and return the path."""
+def save(fig: Figure, path: Path, dpi: int = 150, formats: Sequence[str] = ()) -> Path:
+    """Write ``fig`` as PNG to ``path`` (and beside it in each of ``formats``: pdf, svg).
+
+    Returns:
+        The PNG's path.
+    """
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=dpi)
+    with mpl.rc_context(cast(Any, FIGURE_RC)):
+        fig.savefig(path, dpi=dpi)
+        for fmt in dict.fromkeys(formats):
+            if fmt != "png":
+                fig.savefig(path.with_suffix(f".{fmt}"), dpi=dpi, format=fmt)
     return path

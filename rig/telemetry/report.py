@@ -47,7 +47,14 @@ from rig.telemetry.metric_defs import (
     metric_info,
 )
 from rig.telemetry.run_folder import Run, load_run, manifest_problems
-from rig.telemetry.style import DPI, FIGURE_RC, hex_color, run_colors, run_labels
+from rig.telemetry.style import (
+    DPI,
+    FIGURE_RC,
+    VECTOR_FORMATS,
+    hex_color,
+    run_colors,
+    run_labels,
+)
 
 FIGSIZE_IN = (7.0, 10.5)
 
@@ -392,8 +399,8 @@ def metrics_table(runs: Sequence[Run]) -> str:
 # --- entry point ------------------------------------------------------------------------------
 
 
-#: The figure formats ``rig report --format`` takes (PNG always written).
-FORMATS = ("png", "pdf", "svg")
+#: The figure formats ``write_report`` takes (PNG always written).
+FORMATS = ("png", *VECTOR_FORMATS)
 
 _STAMP = re.compile(r"^(\d{8}T\d{6}Z)_")
 

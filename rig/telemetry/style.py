@@ -4,12 +4,36 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+from rig.errors import ConfigError
 from rig.telemetry.run_folder import Run
 
 RGB = tuple[int, int, int]
 
 #: Resolution of every figure the project writes (reports, simulation figures).
 DPI = 150
+
+#: Figure formats beside the PNG every figure is written as (``--format``).
+VECTOR_FORMATS = ("pdf", "svg")
+
+
+def parse_formats(values: Sequence[str] | None) -> list[str]:
+    """The formats of ``--format`` (repeatable, or comma lists): ``png`` first, then pdf/svg.
+
+    Raises:
+        ConfigError: A format not png, pdf or svg.
+    """
+    out = ["png"]
+    for item in values or ():
+        for f in item.split(","):
+            f = f.strip().lower()
+            if not f:
+                continue
+            if f != "png" and f not in VECTOR_FORMATS:
+                raise ConfigError(f"--format {item!r}: unknown format {f!r}; valid: png, "
+                                  + ", ".join(VECTOR_FORMATS) + " (repeatable, or a comma list)")
+            out.append(f)
+    return list(dict.fromkeys(out))
+
 
 #: Matplotlib settings of every figure, applied only while one is drawn (``mpl.rc_context``);
 #: figures are built on the Agg canvas directly (no pyplot, no global backend, no display).
@@ -24,6 +48,7 @@ FIGURE_RC: dict[str, object] = {
     "grid.alpha": 0.3,
     "lines.linewidth": 1.1,
     "savefig.dpi": DPI,
+    "pdf.fonttype": 42,  # TrueType in PDFs, as journals ask (not Type 3)
 }
 
 #: tab10 colours by controller name (lower case); other controllers take the spares in order.
