@@ -5,7 +5,9 @@ The definitions (also in docs/experiments.md):
 * ``escape_time_10_s`` / ``escape_time_50_s``: first time after the profile starts at which the
   estimated moment along the tracked axis reaches 10 % / 50 % of the profile's peak reference;
   None if never.
-* ``rms_error_nm``: RMS of M_ref − M_est over the profile.
+* ``rms_error_nm``: RMS of M_ref − M_est over the profile: the tracking error in the command
+  direction (the tracked axis). The simulation's ``rms_error_nm`` is the same quantity
+  (:mod:`rig.sim.backpack_metrics`); its error in the whole axial plane has another name.
 * ``peak_u_nm``, ``peak_p_w``: largest |û| and |p̂|; ``peak_p_true_w`` the largest |γ̇·u_cmd|.
 * ``energy_j``: ∫|p̂| dt over the profile.
 * ``t_saturation_s``: first time γ comes within ``sat_band_rad`` of the saturation singularity

@@ -13,10 +13,13 @@ M the moment on the CMG assembly (eq. 1; the human receives −M), "peak" the pr
   in its direction of travel on arrival; ``t_overshoot_s``: when that excursion peaks;
   ``gamma_dot_sign_changes_after_sat``: sign changes of the gimbal rates after arrival (outside
   ±``rate_deadband_rad_s``), summed over the gimbals: oscillation at saturation.
-* ``rms_error_nm``: RMS over the run of the axial-plane tracking error ‖P·(M_ref − M)‖ (P the
-  projection on the axial plane, span(û, v̂)); ``rms_error_to_sat_nm``: the same until
-  ``t_saturation_s``; ``cross_axis_rms_nm``: RMS of the axial component of M normal to r̂ (the
-  moment the human receives about the wrong axis).
+* ``rms_error_nm``: RMS over the moment profile (from ``start_s``, the ramp's start, to the end)
+  of the tracking error in the command direction, r̂·(M_ref − M): the rig's definition
+  (:mod:`rig.experiments.metrics`), one name for one number (:mod:`rig.telemetry.metric_defs`);
+  ``rms_error_to_sat_nm``: the same until ``t_saturation_s``; ``rms_error_axial_nm``: RMS over
+  the profile of the axial-plane error ‖P·(M_ref − M)‖ (P the projection on the axial plane,
+  span(û, v̂)), which adds the cross-axis part; ``cross_axis_rms_nm``: RMS over the run of the
+  axial component of M normal to r̂ (the moment the human receives about the wrong axis).
 * ``peak_u_nm``, ``peak_p_w``: largest |u_i| and |p_i| over the gimbals (u of eq. 3, p = γ̇·u).
 * ``energy_j``: ∫ Σ|p_i| dt (no regeneration); ``net_work_j``: ∫ Σ p_i dt.
 * ``active_time_s``: time during which some |γ̇_i| > ``active_rate_rad_s``; ``mean_power_w``:
@@ -126,7 +129,10 @@ def backpack_metrics(
     P = np.eye(3) - np.outer(n, n)
     err = P @ (M_ref - M)
     err_norm = np.sqrt(np.sum(err * err, axis=0))
-    out["rms_error_nm"] = float(np.sqrt(np.mean(err_norm**2)))
+    in_profile = t >= start_s - 1e-12
+    err_cmd = r @ (M_ref - M)  # in the command direction
+    out["rms_error_nm"] = float(np.sqrt(np.mean(err_cmd[in_profile] ** 2)))
+    out["rms_error_axial_nm"] = float(np.sqrt(np.mean(err_norm[in_profile] ** 2)))
     r_ax = P @ r
     r_ax = r_ax / max(float(np.linalg.norm(r_ax)), 1e-12)
     cross = P @ M - np.outer(r_ax, r_ax @ (P @ M))
@@ -140,7 +146,10 @@ def backpack_metrics(
     if hit.size:
         i0 = int(hit[0])
         out["t_saturation_s"] = float(t[i0])
-        out["rms_error_to_sat_nm"] = float(np.sqrt(np.mean(err_norm[: i0 + 1] ** 2)))
+        to_sat = in_profile[: i0 + 1]
+        out["rms_error_to_sat_nm"] = (
+            float(np.sqrt(np.mean(err_cmd[: i0 + 1][to_sat] ** 2))) if to_sat.any() else 0.0
+        )
         best, t_best = 0.0, None
         for i in range(gamma.shape[0]):
             approach = -math.copysign(1.0, float(e[i, i0])) if e[i, i0] != 0.0 else 1.0

@@ -462,7 +462,7 @@ def list_runs(out: Path, last: int) -> list[str]:
             the UTC start time); at least 1.
 
     A run folder is a sub-folder with a manifest or telemetry files (:data:`RUN_MARKERS`);
-    other folders (e.g. ``report/``) are left out. Damaged runs are listed too, as such.
+    other folders (e.g. a report's ``report_.../``) are left out. Damaged runs are listed too.
 
     Raises:
         ConfigError: ``last`` is below 1, or ``out`` is not a folder.
