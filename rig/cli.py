@@ -120,13 +120,14 @@ def run_experiment(
 
     def go() -> None:
         from rig.experiments.runner import RunRequest, run_request
+        from rig.terminal import Terminal
 
         request = RunRequest.from_cli(
             experiment=name, controller=controller, rig=rig, backend=backend,
             lockstep=lockstep, duration=duration, seed=seed, out=out, view=view, serve=serve,
             bind=bind, faults=fault or [],
         )
-        results = run_request(request, echo=typer.echo)
+        results = run_request(request, echo=Terminal.for_stdout(typer.echo))
         if any(r.outcome != "completed" for r in results):
             raise typer.Exit(3)
 
@@ -238,17 +239,25 @@ def logs_cmd(
     last: Annotated[int, typer.Option(
         "-n", help="List at most N runs, the most recent (N >= 1).")] = 20,
 ) -> None:
-    """Recent runs with their outcome and headline metrics; damaged runs say why."""
+    """Recent runs, newest first: outcome and headline metrics; damaged runs say why."""
 
     def go() -> None:
-        from rig.telemetry.run_folder import list_runs
+        from rig.telemetry.run_folder import LOG_METRICS, list_runs
+        from rig.terminal import Cell, Column, Level, Terminal
 
         rows = list_runs(out, last)
         if not rows:
             typer.echo(f"no runs in {out}")
             return
-        for line in rows:
-            typer.echo(line)
+        levels: dict[str, Level] = {"completed": "ok", "aborted": "error", "running": "warning",
+                  "damaged": "warning"}
+        columns = [Column("run (newest first)", justify="left"), Column("outcome", justify="left"),
+                   *(Column(name, unit) for _, name, unit in LOG_METRICS),
+                   Column("notes", justify="left")]
+        Terminal.for_stdout(typer.echo).table(columns, [
+            [r.name, Cell(r.outcome, levels.get(r.outcome, "warning")), *r.metrics,
+             Cell(r.notes, "error" if "ROTOR" in r.notes else "info")]
+            for r in rows])
 
     _guarded(ctx, go)
 

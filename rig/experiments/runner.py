@@ -24,12 +24,19 @@ from typing import Any, Literal
 from rig.clock import Clock, LockstepClock, RealtimeClock
 from rig.config import ExperimentProfile, RigProfile
 from rig.errors import HardwareError, RigError
+from rig.experiments.console import (
+    RequestBars,
+    RunProgress,
+    phase_lengths_s,
+    summary_rows,
+    time_left_s,
+)
 from rig.experiments.law_adapter import LawAdapter
 from rig.experiments.metrics import run_metrics
 from rig.experiments.request import CheckOptions, RunOptions, RunRequest, bind_warning
 from rig.experiments.rotor import coast_time_s, describe_duration
 from rig.experiments.session import Fail, Phase, Session
-from rig.experiments.states import PHASE_TEXT, phase_names
+from rig.experiments.states import phase_names
 from rig.hal import make_backend
 from rig.hal.base import CheckResult
 from rig.loop import FixedRateLoop, realtime_section
@@ -47,11 +54,16 @@ from rig.telemetry.run_folder import (
 from rig.telemetry.schema import NAMES
 from rig.telemetry.traffic import TrafficLog
 from rig.telemetry.writer import TelemetryWriter, WriterStats
+from rig.terminal import Echo, Terminal
 
 __all__ = ["CheckOptions", "RunOptions", "RunRequest", "RunResult", "run_check", "run_one",
            "run_request"]
 
-Echo = Callable[[str], None]
+
+
+def as_terminal(echo: Echo | Terminal) -> Terminal:
+    """``echo`` itself, or plain lines through it (tests pass ``list.append``)."""
+    return echo if isinstance(echo, Terminal) else Terminal(echo)
 
 
 @dataclass
@@ -98,56 +110,6 @@ def _signals(flag: _StopFlag) -> Iterator[None]:
             signal.signal(s, h)
 
 
-# ---------------------------------------------------------------------------------- progress
-
-
-class _Progress(threading.Thread):
-    """Prints phase changes off the control thread (the loop only appends to a list)."""
-
-    def __init__(self, session: Session, echo: Echo, label: str,
-                 event: Callable[[float, str], None] | None = None) -> None:
-        super().__init__(name="progress", daemon=True)
-        self.session = session
-        self.echo = echo
-        self.event = event
-        self.label = label
-        self.stop_event = threading.Event()
-        self._shown = 0
-        self._notes_shown = 0
-
-    def flush(self) -> None:
-        # Phase changes and notes, in the order of their times (a phase first at equal times).
-        items: list[tuple[float, int, str, str]] = []
-        prog = self.session.progress
-        while self._shown < len(prog):
-            phase, t = prog[self._shown]
-            self._shown += 1
-            text = PHASE_TEXT[phase]
-            fault = self.session.fault
-            event = (f"{text}: {fault.reason}" if phase == Phase.SAFE_STOP and fault is not None
-                     else text)
-            items.append((t, 0, text, event))
-        notes = self.session.notes
-        while self._notes_shown < len(notes):
-            t, text = notes[self._notes_shown]
-            self._notes_shown += 1
-            items.append((t, 1, f"note: {text}", text))
-        for t, _, line, event in sorted(items, key=lambda i: (i[0], i[1])):
-            self.echo(f"  [{self.label}] t={t:7.3f} s  {line}")
-            if self.event is not None:
-                self.event(t, event)
-
-    def run(self) -> None:
-        while not self.stop_event.wait(0.1):
-            self.flush()
-
-    def finish(self) -> None:
-        """Stop the thread and print what is left."""
-        self.stop_event.set()
-        self.join(timeout=1.0)
-        self.flush()
-
-
 # ---------------------------------------------------------------------------------- one run
 
 
@@ -176,9 +138,13 @@ class _Teardown:
         return step
 
 
-def run_one(req: RunRequest, controller: str, echo: Echo,
-            stop: _StopFlag | None = None, live: Any = None) -> RunResult:
+def run_one(req: RunRequest, controller: str, echo: Echo | Terminal,
+            stop: _StopFlag | None = None, live: Any = None,
+            bars: RequestBars | None = None) -> RunResult:
     """Run the experiment once with one law; always leaves a complete run folder.
+
+    ``echo`` takes the console's lines (a :class:`~rig.terminal.Terminal`, or any callable for
+    plain lines); ``bars``, the request's progress bars on a terminal.
 
     The run's resources are entered into one :class:`contextlib.ExitStack` in the order they
     are made, so they are released in the reverse order whatever fails: the emergency stop
@@ -219,11 +185,26 @@ def run_one(req: RunRequest, controller: str, echo: Echo,
     loop = FixedRateLoop(clock, rate)
     grant_notes: list[str] = []
     end = _Teardown()
-    progress: _Progress | None = None
+    progress: RunProgress | None = None
+    term = as_terminal(echo)
+    lengths = phase_lengths_s(rig, exp, req.duration_s)
+
+    def t_now() -> float:
+        return loop.k / rate  # read off the control thread: one int
 
     def finish_progress() -> None:
         if progress is not None:
             progress.finish()
+        elif bars is not None:
+            bars.finish(0.0)
+        # The end of the run in events.jsonl (and rerun's /events), while the writer is open.
+        t = t_now()
+        for w in _warnings(session, rig) + _rotor_warning(rotor_at_end(session, rig)):
+            writer.event(t, f"warning: {w}", "WARNING")
+        if end.completed:
+            writer.event(t, "completed", "INFO")
+        else:
+            writer.event(t, f"aborted: {reason}", "WARNING")
 
     def close_writer() -> None:
         try:
@@ -246,12 +227,16 @@ def run_one(req: RunRequest, controller: str, echo: Echo,
         stack.callback(end.quietly("closing the traffic logs", traffic.close))
         stack.callback(end.quietly("closing the telemetry", close_writer))
         stack.callback(end.quietly("stopping the console thread", finish_progress))
+        if bars is not None:
+            bars.start(controller)
         try:
             writer.start()  # a disk without room for the telemetry files: a reason, not a crash
             backend = make_backend(rig, clock, traffic)
             manifest["backend_details"] = dict(backend.info.details)
-            echo(f"run {run_dir}  [{controller}] backend: {backend.info.kind} "
-                 f"({backend.info.description}); clock: {manifest['clock']}")
+            term.line(f"run {run_dir}")
+            term.line(f"  [{controller}] backend: {backend.info.kind}; clock: "
+                      f"{manifest['clock']}", "dim")
+            term.line(f"  [{controller}]   {backend.info.description}", "dim", shorten=True)
             stack.callback(end.quietly("closing the backend", backend.close))
             stack.callback(end.quietly("disarming the drive", backend.disarm))
             stack.callback(end.quietly("the emergency stop", lambda: None if end.completed
@@ -262,14 +247,14 @@ def run_one(req: RunRequest, controller: str, echo: Echo,
             backend.arm()
             session = Session(rig, exp, law, backend, ring.push, checks, loop.stats, clock.now,
                               req.duration_s)
-            progress = _Progress(session, echo, controller, writer.event)
+            progress = RunProgress(session, term, controller, writer.event, t_now, lengths, bars)
             progress.start()
             with realtime_section(rig.loop.realtime_priority, rig.loop.cpu,
                                   enabled=not req.lockstep) as grant:
                 grant_notes = grant.notes
                 for note in grant.notes:
                     if "not granted" in note or "not available" in note:
-                        echo(f"  [{controller}] note: {note}")
+                        term.line(f"  [{controller}] note: {note}", "warning")
                 loop.run(session.tick)
             if session.fault is None:
                 end.completed = True
@@ -304,15 +289,17 @@ def run_one(req: RunRequest, controller: str, echo: Echo,
     # The full manifest, else (a full disk) a minimal one with the outcome; never raises.
     final = write_final_manifest(run_dir, manifest)
     if (final_note := final.message()) is not None:
-        echo(f"  [{controller}] {final_note}")
+        term.line(f"  [{controller}] {final_note}", "warning")
     for w in manifest["warnings"]:
-        echo(f"  [{controller}] warning: {w}")
+        term.line(f"  [{controller}] warning: {w}", "warning")
     spinning = ("; ROTOR STILL SPINNING" if manifest["rotor_at_end"]["state"] == "coasting"
                 else "")
     if outcome == "completed":
-        echo(f"  [{controller}] completed{spinning}; logs in {run_dir}")
+        term.line(f"  [{controller}] completed{spinning}; logs in {run_dir}",
+                  "error" if spinning else "ok")
     else:
-        echo(f"  [{controller}] ABORTED: {reason}{spinning}; logs kept in {run_dir}")
+        term.line(f"  [{controller}] ABORTED: {reason}{spinning}; logs kept in {run_dir}",
+                  "error")
     return RunResult(controller, run_dir, outcome, reason, metrics)
 
 
@@ -427,7 +414,7 @@ def _warnings(session: Session | None, rig: RigProfile) -> list[str]:
     return out
 
 
-def _live_sink(req: RunRequest, echo: Echo) -> Any:
+def _live_sink(req: RunRequest, term: Terminal) -> Any:
     """The live viewer for ``--view`` / ``--serve`` (one for all the runs of a request)."""
     if not (req.view or req.serve):
         return None
@@ -435,15 +422,15 @@ def _live_sink(req: RunRequest, echo: Echo) -> Any:
 
     warning = bind_warning(req.bind)
     if warning is not None:
-        echo(f"warning: {warning}")
+        term.line(f"warning: {warning}", "warning")
     try:
         if req.serve:
             sink = LiveSink.serve_web(bind=req.bind)
             only = "" if warning is not None else " only"
-            echo(f"live web viewer: {sink.web_url} (listening on {req.bind}{only})")
+            term.line(f"live web viewer: {sink.web_url} (listening on {req.bind}{only})")
         else:
             sink = LiveSink.spawn_viewer(bind=req.bind)
-            echo("live viewer: native rerun viewer started")
+            term.line("live viewer: native rerun viewer started")
     except Exception as err:  # noqa: BLE001 - no viewer is no reason to refuse the run
         raise HardwareError(f"live viewer: cannot start ({err}); run without --view/--serve "
                             "or see docs/telemetry.md") from err
@@ -481,73 +468,42 @@ def _metrics(run_dir: Path, exp: ExperimentProfile, loop: FixedRateLoop,
 # ---------------------------------------------------------------------------------- commands
 
 
-def run_request(req: RunRequest, echo: Echo) -> list[RunResult]:
-    """Run every requested law in turn and print the side-by-side summary."""
+def run_request(req: RunRequest, echo: Echo | Terminal) -> list[RunResult]:
+    """Run every requested law in turn and print the side-by-side summary.
+
+    On a terminal (``echo`` a rich :class:`~rig.terminal.Terminal`) a bar shows each run's
+    phase and time left, and with several laws one more the whole request's.
+    """
+    term = as_terminal(echo)
     if req.backend == "mock":
-        echo(f"backend: mock (no hardware: rig profile '{req.rig.name}' uses the mock; "
-             f"device simulators + physics model, {'lockstep' if req.lockstep else 'real-time'}"
-             " clock)")
+        term.line(f"backend: mock (no hardware: rig profile '{req.rig.name}' uses the mock; "
+                  "device simulators + physics model, "
+                  f"{'lockstep' if req.lockstep else 'real-time'} clock)")
     else:
-        echo(f"backend: hardware (rig profile '{req.rig.name}' from {req.rig_path})")
+        term.line(f"backend: hardware (rig profile '{req.rig.name}' from {req.rig_path})")
     stop = _StopFlag()
     results = []
     # The handlers stay installed until every run folder is written: a Ctrl-C (or a second
     # one) during a safe stop or while the logs are written only records the request.
-    live = _live_sink(req, echo)
+    live = _live_sink(req, term)
+    run_s = time_left_s(phase_lengths_s(req.rig, req.experiment, req.duration_s), None, 0.0)
     try:
-        with _signals(stop):
+        with _signals(stop), term.progress():
+            bars = RequestBars(term, req.controllers, run_s) if not term.plain else None
             for c in req.controllers:
-                results.append(run_one(req, c, echo, stop, live))
+                results.append(run_one(req, c, term, stop, live, bars))
                 if stop.reason is not None:
-                    echo(f"stopped by the operator ({stop.reason}); remaining runs skipped")
+                    term.line(f"stopped by the operator ({stop.reason}); remaining runs "
+                              "skipped", "warning")
                     break
     finally:
         if live is not None:
             live.close()
-    echo("")
-    for line in summary_table(req, results):
-        echo(line)
+    term.line("")
+    if results:
+        term.table(*summary_rows(req.experiment.name, req.lockstep,
+                                 [(r.controller, r.outcome, r.metrics) for r in results]))
     return results
-
-
-SUMMARY_ROWS: tuple[tuple[str, str, str], ...] = (
-    ("escape_time_10_s", "escape time 10 %", "s"),
-    ("escape_time_50_s", "escape time 50 %", "s"),
-    ("rms_error_nm", "RMS tracking error", "N m"),
-    ("peak_u_nm", "peak |u_est|", "N m"),
-    ("peak_p_w", "peak |p_est|", "W"),
-    ("energy_j", "energy ∫|p|dt", "J"),
-    ("t_saturation_s", "arrival at saturation", "s"),
-    ("overshoot_rad", "overshoot past saturation", "rad"),
-    ("gamma_dot_sign_changes_last_s", "γ̇ sign changes, last 1 s", ""),
-    ("m_est_p2p_last_s", "M_est peak-to-peak, last 1 s", "N m"),
-    ("late_p50_s", "tick lateness p50", "s"),
-    ("late_p99_s", "tick lateness p99", "s"),
-    ("late_max_s", "tick lateness max", "s"),
-    ("overruns", "overruns", ""),
-)
-
-
-def summary_table(req: RunRequest, results: list[RunResult]) -> list[str]:
-    """The summary printed after the runs: one column per law."""
-    if not results:
-        return []
-    head = f"{req.experiment.name}: {'metric':<30}" + "".join(
-        f"{r.controller:>14}" for r in results)
-    lines = [head, "-" * len(head)]
-    lines.append(f"{'':{len(req.experiment.name) + 2}}{'outcome':<30}" + "".join(
-        f"{r.outcome:>14}" for r in results))
-    for key, label, unit in SUMMARY_ROWS:
-        cells = []
-        for r in results:
-            v = r.metrics.get(key)
-            if req.lockstep and key.startswith("late_"):
-                cells.append(f"{'(lockstep)':>14}")  # virtual time: lateness is zero by design
-                continue
-            cells.append(f"{'-' if v is None else f'{v:.4g}':>14}")
-        name = f"{label} [{unit}]" if unit else label
-        lines.append(f"{'':{len(req.experiment.name) + 2}}{name:<30}" + "".join(cells))
-    return lines
 
 
 def run_check(rig: str, backend: str | None) -> list[CheckResult]:

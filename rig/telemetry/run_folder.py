@@ -413,53 +413,87 @@ def _no_manifest_reason(run_dir: Path) -> str:
             "rig run")
 
 
-def run_line(run_dir: Path) -> str:
-    """The ``rig logs`` line of one run folder: outcome and headline metrics, or why not.
+#: The headline metrics of ``rig logs``: metric key, column name, unit.
+LOG_METRICS = (
+    ("escape_time_50_s", "escape 50 %", "s"),
+    ("rms_error_nm", "RMS error", "N m"),
+    ("peak_u_nm", "peak |u|", "N m"),
+    ("peak_p_w", "peak |p|", "W"),
+    ("overshoot_rad", "overshoot", "rad"),
+)
+
+
+@dataclass(frozen=True)
+class LogRow:
+    """One run in ``rig logs``: its folder, outcome, headline metrics and what else to know.
+
+    Attributes:
+        name: The run folder's name (it starts with the UTC start time).
+        outcome: ``completed``, ``aborted``, ``running`` (no final manifest), ``damaged`` (no
+            readable manifest) or ``?`` (not a string).
+        metrics: One cell per :data:`LOG_METRICS`: three significant digits, ``-`` when missing
+            or not finite, ``?`` when not a number.
+        notes: The abort reason, the rotor left spinning, a minimal manifest, what is damaged;
+            ``; ``-separated, empty when there is nothing to say.
+    """
+
+    name: str
+    outcome: str
+    metrics: tuple[str, ...]
+    notes: str
+
+    def cells(self) -> list[str]:
+        """The row's cells, in the order of ``rig logs``' columns."""
+        return [self.name, self.outcome, *self.metrics, self.notes]
+
+
+def _damaged(name: str, reason: str) -> LogRow:
+    return LogRow(name, "damaged", ("-",) * len(LOG_METRICS), reason)
+
+
+def run_row(run_dir: Path) -> LogRow:
+    """The ``rig logs`` row of one run folder: outcome and headline metrics, or why not.
 
     Never raises on a damaged folder: an unreadable manifest (not UTF-8, not JSON, not an
-    object), a missing one, or values of the wrong type make the line say ``damaged (...)``
-    with the reason; what can be read is still shown.
+    object) or a missing one makes the outcome ``damaged`` with the reason in the notes;
+    values of the wrong type add ``damaged (...)`` to the notes, and what can be read is
+    still shown.
     """
     name = run_dir.name
     try:
         if not (run_dir / MANIFEST_NAME).exists():
-            return f"{name}  damaged ({_no_manifest_reason(run_dir)})"
+            return _damaged(name, _no_manifest_reason(run_dir))
     except OSError as err:
-        return f"{name}  damaged (cannot read the folder: {err.strerror or err})"
+        return _damaged(name, f"cannot read the folder: {err.strerror or err}")
     m = _read_manifest(run_dir / MANIFEST_NAME)
     if isinstance(m, str):
-        return f"{name}  damaged ({MANIFEST_NAME} is {m})"
+        return _damaged(name, f"{MANIFEST_NAME} is {m}")
     problems = manifest_problems(m)
     raw_metrics = m.get("metrics")
     met: Mapping[str, Any] = raw_metrics if isinstance(raw_metrics, Mapping) else {}
 
-    def fmt(key: str, unit: str) -> str:
+    def fmt(key: str) -> str:
         v = met.get(key)
-        if v is None:
-            return "-"
-        return f"{v:.3g}{unit}" if _is_number(v) else "?"
+        if v is not None and not _is_number(v):
+            return "?"
+        return f"{v:.3g}" if v is not None and math.isfinite(v) else "-"
 
     outcome = m.get("outcome")
     text = outcome if isinstance(outcome, str) and outcome else "?"
+    notes: list[str] = []
     if text == "aborted":
         reason = m.get("reason")
-        text = f"aborted ({reason if isinstance(reason, str) else '?'})"
-    parts = [
-        name, text,
-        f"escape50={fmt('escape_time_50_s', 's')} rms={fmt('rms_error_nm', 'Nm')} "
-        f"peak_u={fmt('peak_u_nm', 'Nm')} peak_p={fmt('peak_p_w', 'W')} "
-        f"overshoot={fmt('overshoot_rad', 'rad')}",
-    ]  # fmt: skip
+        notes.append(reason if isinstance(reason, str) else "?")
     rotor = _rotor_text(m)
     if rotor:
-        parts.append(rotor)
+        notes.append(rotor)
     if "minimal_manifest" in m:
-        parts.append("(minimal manifest: the full one did not fit)")
+        notes.append("minimal manifest: the full one did not fit")
     if problems:
         shown = "; ".join(problems[:3]) + (f"; {len(problems) - 3} more" if len(problems) > 3
                                            else "")
-        parts.append(f"damaged ({MANIFEST_NAME}: {shown})")
-    return "  ".join(parts)
+        notes.append(f"damaged ({MANIFEST_NAME}: {shown})")
+    return LogRow(name, text, tuple(fmt(key) for key, _, _ in LOG_METRICS), "; ".join(notes))
 
 
 def _is_run_folder(path: Path) -> bool:
@@ -469,8 +503,8 @@ def _is_run_folder(path: Path) -> bool:
         return True  # unreadable: list it, and run_line says why
 
 
-def list_runs(out: Path, last: int) -> list[str]:
-    """One line per recent run: folder, outcome, headline metrics (see :func:`run_line`).
+def list_runs(out: Path, last: int) -> list[LogRow]:
+    """One row per recent run, newest first: outcome, headline metrics (see :func:`run_row`).
 
     Args:
         out: The folder of the run folders.
@@ -491,10 +525,11 @@ def list_runs(out: Path, last: int) -> list[str]:
     if not out.is_dir():
         raise ConfigError(f"--out {out}: not a folder")
     try:
-        dirs = sorted((p for p in out.iterdir() if _is_run_folder(p)), key=lambda p: p.name)
+        dirs = sorted((p for p in out.iterdir() if _is_run_folder(p)), key=lambda p: p.name,
+                      reverse=True)
     except OSError as err:
         raise RunFolderError(f"{out}: cannot list the run folders ({err.strerror or err})") from err
-    return [run_line(d) for d in dirs[-last:]]
+    return [run_row(d) for d in dirs[:last]]
 
 
 # ---------------------------------------------------------------------------------- reading

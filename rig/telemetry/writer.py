@@ -43,6 +43,9 @@ from rig.telemetry.rerun_live import LiveSink, LiveStats
 from rig.telemetry.ring import FloatArray, TelemetryRing
 from rig.telemetry.run_folder import load_run
 
+#: rerun's names of the :mod:`logging` levels that differ (``rr.TextLogLevel``).
+RERUN_LEVELS = {"WARNING": "WARN"}
+
 
 @dataclass
 class WriterStats:
@@ -124,7 +127,10 @@ class WriterFrontEnd:
     def event(self, t_s: float, text: str, level: str = "INFO") -> None:
         """Record an event (phase change, warning, abort reason) at run time ``t_s``.
 
-        Any thread may call it, but not every tick: it allocates.
+        ``level`` is a :mod:`logging` level name: ``INFO`` (phases), ``WARNING`` (the safe
+        stop, notes, warnings), ``ERROR``. ``events.jsonl`` keeps it as it is; rerun's
+        ``/events`` gets rerun's name for it (``WARN`` for ``WARNING``), so its viewer
+        colours it. Any thread may call it, but not every tick: it allocates.
         """
         self._events.append((float(t_s), str(level), str(text)))
 
@@ -382,7 +388,7 @@ class TelemetryWriter(WriterFrontEnd):
             self._rrd.rec.send_columns(
                 "/events",
                 indexes=[rr.TimeColumn(TIMELINE, duration=np.array([t_s]))],
-                columns=rr.TextLog.columns(text=[text], level=[level]),
+                columns=rr.TextLog.columns(text=[text], level=[RERUN_LEVELS.get(level, level)]),
                 strict=True,
             )
         self._events_file.flush()

@@ -92,8 +92,9 @@ def test_a_disk_full_at_the_end_still_records_the_outcome(tmp_path: Path,
     assert lines[-1] == f"  [dsr] completed; logs in {r.run_dir}"
     res = CliRunner().invoke(app, ["logs", "--out", str(tmp_path)])
     assert res.exit_code == 0
-    assert res.output.startswith(f"{r.run_dir.name}  completed  escape50=- ")
-    assert "(minimal manifest: the full one did not fit)" in res.output
+    row = res.output.splitlines()[2]
+    assert row.startswith(f"{r.run_dir.name}   completed "), res.output
+    assert row.endswith("minimal manifest: the full one did not fit")
 
 
 def test_cli_logs_lists_damaged_runs_and_checks_n(tmp_path: Path) -> None:
@@ -108,16 +109,28 @@ def test_cli_logs_lists_damaged_runs_and_checks_n(tmp_path: Path) -> None:
     (ok / "manifest.json").write_text(json.dumps(m))
     r = CliRunner().invoke(app, ["logs", "--out", str(tmp_path)])
     assert r.exit_code == 0, r.output
-    assert r.output.splitlines() == [
-        f"{ok.name}  completed  escape50=- rms=3Nm peak_u=- peak_p=- overshoot=-  ROTOR "
-        "COASTING ~348 rad/s",
-        f"{bad.name}  damaged (manifest.json is not UTF-8: byte 0xff at offset 0)",
-        f"{copy.name}  damaged (no manifest.json beside the telemetry: a partial copy, or not "
-        "written by rig run)",
+    head, rule, *rows = r.output.splitlines()
+    assert "\x1b" not in r.output  # CliRunner is not a terminal: plain text
+    assert head.split("  ")[0] == "run (newest first)"
+    for col in ("outcome", "escape 50 % [s]", "RMS error [N m]", "peak |u| [N m]",
+                "peak |p| [W]", "overshoot [rad]", "notes"):
+        assert col in head, head
+    assert set(rule) == {"-"} and len(rule) == max(len(x) for x in (head, *rows))
+    # Newest first, each cell under its header (right-aligned numbers end where theirs does).
+    assert [x.split()[0] for x in rows] == [copy.name, bad.name, ok.name]
+    at = head.index("outcome")
+    assert [x[at:].split()[0] for x in rows] == ["damaged", "damaged", "completed"]
+    rms_end = head.index("RMS error [N m]") + len("RMS error [N m]")
+    assert [x[:rms_end].split()[-1] for x in rows] == ["-", "-", "3"]
+    notes = head.index("notes")
+    assert [x[notes:] for x in rows] == [
+        "no manifest.json beside the telemetry: a partial copy, or not written by rig run",
+        "manifest.json is not UTF-8: byte 0xff at offset 0",
+        "ROTOR COASTING ~348 rad/s",
     ]
     r = CliRunner().invoke(app, ["logs", "--out", str(tmp_path), "-n", "1"])
-    assert r.exit_code == 0 and r.output.splitlines() == [r.output.splitlines()[0]]
-    assert r.output.startswith(copy.name)
+    assert r.exit_code == 0 and len(r.output.splitlines()) == 3
+    assert r.output.splitlines()[2].startswith(copy.name)
     for n in ("0", "-1"):
         r = CliRunner().invoke(app, ["logs", "--out", str(tmp_path), "-n", n])
         assert r.exit_code == 2

@@ -20,12 +20,13 @@ from rig.errors import ConfigError
 from rig.telemetry.errors import RunFolderError
 from rig.telemetry.run_folder import (
     METRIC_KEYS,
+    LogRow,
     list_runs,
     load_manifest,
     load_run,
     make_run_dir,
     manifest_problems,
-    run_line,
+    run_row,
     write_final_manifest,
     write_manifest,
     write_start_manifest,
@@ -112,11 +113,10 @@ def test_metrics_null_and_non_numbers_become_none(tmp_path, runs_pi):
 def test_logs_lists_an_unreadable_manifest_as_damaged_and_goes_on(runs_pi, content, reason):
     sw, dsr = runs_pi
     (sw / "manifest.json").write_bytes(content)
-    lines = list_runs(sw.parent, 20)
-    assert len(lines) == 2
-    bad, good = sorted(lines, key=lambda ln: not ln.startswith(sw.name))
-    assert bad.startswith(f"{sw.name}  damaged (") and reason in bad, bad
-    assert good.startswith(f"{dsr.name}  completed  escape50=0.35s rms=3.14Nm")
+    bad, good = list_runs(sw.parent, 20)  # newest first: sw_pi sorts after dsr_pi
+    assert (bad.name, bad.outcome, bad.metrics) == (sw.name, "damaged", ("-",) * 5)
+    assert bad.notes.startswith(reason), bad
+    assert good == LogRow(dsr.name, "completed", ("0.35", "3.14", "9.88", "42", "-"), "")
     with pytest.raises(RunFolderError, match="manifest.json is "):
         load_manifest(sw)
 
@@ -128,9 +128,11 @@ def test_logs_shows_what_it_can_of_a_manifest_with_wrong_types(runs_pi):
     m["metrics"]["peak_u_nm"] = True
     m["outcome"] = ["completed"]
     (sw / "manifest.json").write_text(json.dumps(m))
-    line = run_line(sw)
-    assert line.startswith(f"{sw.name}  ?  escape50=- rms=? peak_u=? peak_p=0.01W")
-    assert line.endswith('damaged (manifest.json: outcome is ["completed"], not a string; '
+    m["metrics"]["overshoot_rad"] = float("nan")  # json.dumps writes NaN
+    (sw / "manifest.json").write_text(json.dumps(m))
+    row = run_row(sw)
+    assert (row.name, row.outcome, row.metrics) == (sw.name, "?", ("-", "?", "?", "0.01", "-"))
+    assert row.notes == ('damaged (manifest.json: outcome is ["completed"], not a string; '
                          'metrics.rms_error_nm is "abc", not a number; metrics.peak_u_nm is '
                          "true, not a number)")
 
@@ -165,11 +167,11 @@ def test_logs_lists_folders_with_telemetry_but_no_manifest(runs_pi, tmp_path):
     (tmp_path / "report" / "report.md").write_text("# Run report\n")
     (tmp_path / "notes.txt").write_text("a file, not a folder")
     (tmp_path / "empty").mkdir()
-    assert list_runs(tmp_path, 20) == [
-        f"{dsr.name}  damaged (no manifest.json, only manifest.json.tmp: its first manifest "
-        "write did not finish)",
-        f"{sw.name}  damaged (no manifest.json beside the telemetry: a partial copy, or not "
-        "written by rig run)",
+    assert [(r.name, r.outcome, r.notes) for r in list_runs(tmp_path, 20)] == [
+        (sw.name, "damaged", "no manifest.json beside the telemetry: a partial copy, or not "
+         "written by rig run"),
+        (dsr.name, "damaged", "no manifest.json, only manifest.json.tmp: its first manifest "
+         "write did not finish"),
     ]
 
 
@@ -193,19 +195,16 @@ def test_logs_shows_a_rotor_left_spinning(runs_pi, rotor, shown):
         m["rotor_at_end"] = rotor
         m["warnings"] = ["the rotor was still spinning at the end"]
     (dsr / "manifest.json").write_text(json.dumps(m))
-    line = run_line(dsr)
-    assert line.startswith(f"{dsr.name}  aborted (ESC: serial link lost)  escape50=0.35s")
-    assert "damaged" not in line
-    if shown is None:
-        assert "ROTOR" not in line
-    else:
-        assert line.endswith(f"overshoot=-  {shown}"), line
+    row = run_row(dsr)
+    assert (row.outcome, row.metrics[0]) == ("aborted", "0.35")
+    assert row.notes == ("ESC: serial link lost" if shown is None
+                         else f"ESC: serial link lost; {shown}")
 
 
-def test_logs_n_is_at_most_n(runs_pi, tmp_path):
-    sw, dsr = runs_pi  # dsr_pi sorts before sw_pi
-    assert [ln.split()[0] for ln in list_runs(tmp_path, 1)] == [sw.name]
-    assert [ln.split()[0] for ln in list_runs(tmp_path, 2)] == [dsr.name, sw.name]
+def test_logs_n_is_at_most_n_newest_first(runs_pi, tmp_path):
+    sw, dsr = runs_pi  # dsr_pi sorts before sw_pi: sw_pi is the newest
+    assert [r.name for r in list_runs(tmp_path, 1)] == [sw.name]
+    assert [r.name for r in list_runs(tmp_path, 2)] == [sw.name, dsr.name]
     assert len(list_runs(tmp_path, 50)) == 2
     for n in (0, -1):
         with pytest.raises(ConfigError, match=f"^-n {n}: must be at least 1"):
@@ -216,13 +215,13 @@ def test_logs_n_is_at_most_n(runs_pi, tmp_path):
 
 
 @given(st.binary(max_size=64))
-def test_run_line_never_raises_on_any_bytes(data):
+def test_run_row_never_raises_on_any_bytes(data):
     with tempfile.TemporaryDirectory() as d:
         run = Path(d) / "20261213T195500Z_pi_dsr"
         run.mkdir()
         (run / "manifest.json").write_bytes(data)
-        line = run_line(run)
-    assert line.startswith("20261213T195500Z_pi_dsr  ")
+        row = run_row(run)
+    assert row.name == "20261213T195500Z_pi_dsr" and len(row.cells()) == 8
 
 
 _JSON = st.recursive(
@@ -239,14 +238,14 @@ _JSON = st.recursive(
     _JSON | st.dictionaries(st.sampled_from(["rms_error_nm", "peak_u_nm", "state",
                                              "speed_rad_s"]), _JSON),
 ))
-def test_run_line_never_raises_on_any_json_object(manifest):
+def test_run_row_never_raises_on_any_json_object(manifest):
     with tempfile.TemporaryDirectory() as d:
         run = Path(d) / "r"
         run.mkdir()
         (run / "manifest.json").write_text(json.dumps(manifest))
-        line = run_line(run)
-    assert line.startswith("r  ")
-    assert ("damaged (" in line) == bool(manifest_problems(manifest))
+        row = run_row(run)
+    assert row.name == "r" and len(row.cells()) == 8
+    assert ("damaged (" in row.notes) == bool(manifest_problems(manifest))
 
 
 # --- damaged telemetry ------------------------------------------------------------------------
@@ -429,9 +428,10 @@ def test_the_final_manifest_reaches_the_disk_whenever_it_can(tmp_path, monkeypat
         "warnings": ["rotor left coasting"],
         "minimal_manifest": "the full manifest could not be written (No space left on device)",
     }  # fmt: skip
-    line = run_line(run_dir)
-    assert line.startswith("run  aborted (logging failed: OSError: [Errno 28] No space left")
-    assert "ROTOR COASTING ~348 rad/s" in line and "(minimal manifest" in line
+    row = run_row(run_dir)
+    assert row.outcome == "aborted"
+    assert row.notes.startswith("logging failed: OSError: [Errno 28] No space left")
+    assert "ROTOR COASTING ~348 rad/s" in row.notes and "minimal manifest" in row.notes
 
 
 @pytest.fixture

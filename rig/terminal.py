@@ -1,0 +1,207 @@
+"""What the ``rig`` command prints: rich on a terminal, plain lines everywhere else.
+
+On a terminal (stdout a tty, ``NO_COLOR`` unset, ``TERM`` not ``dumb``) lines are coloured by
+their level, tables are drawn by rich and a run shows progress bars. Otherwise (a pipe, a CI log,
+typer's ``CliRunner``) every line is printed as it is, without ANSI codes or bar redraws, and
+tables are aligned plain text with an ASCII rule under the header.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import os
+import sys
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass
+from typing import Literal, TextIO
+
+from rich import box
+from rich.console import Console
+from rich.progress import (
+    BarColumn,
+    Progress,
+    TaskID,
+    TaskProgressColumn,
+    TextColumn,
+)
+from rich.table import Table
+from rich.text import Text
+
+__all__ = ["Cell", "Column", "Echo", "Level", "Terminal", "plain_output"]
+
+Echo = Callable[[str], None]
+Level = Literal["info", "dim", "ok", "warning", "error"]
+
+#: The colour of each level on a terminal (nothing in plain output).
+STYLES: dict[Level, str] = {
+    "info": "", "dim": "dim", "ok": "green", "warning": "yellow", "error": "bold red",
+}
+
+#: A header rule of dashes, no borders: the plain tables (and ``box.SIMPLE`` in ASCII).
+ASCII_RULE = box.Box("    \n    \n -- \n    \n    \n    \n    \n    \n", ascii=True)
+
+
+@dataclass(frozen=True)
+class Column:
+    """A table column: its name, the unit shown in the header, and which side it is aligned to."""
+
+    name: str
+    unit: str = ""
+    justify: Literal["left", "right"] = "right"
+
+    @property
+    def header(self) -> str:
+        """``name [unit]``, or the name alone."""
+        return f"{self.name} [{self.unit}]" if self.unit else self.name
+
+
+@dataclass(frozen=True)
+class Cell:
+    """A table cell with a level (its colour on a terminal)."""
+
+    text: str
+    level: Level = "info"
+
+
+def plain_output(stream: TextIO | None = None, environ: dict[str, str] | None = None) -> bool:
+    """Whether output to ``stream`` (stdout) must be plain text.
+
+    Plain when the stream is not a terminal, ``NO_COLOR`` is set to anything but the empty
+    string (no-color.org), or ``TERM`` is ``dumb``.
+    """
+    stream = sys.stdout if stream is None else stream
+    env = os.environ if environ is None else environ
+    if env.get("NO_COLOR", "") != "" or env.get("TERM") == "dumb":
+        return True
+    try:
+        return not stream.isatty()
+    except (AttributeError, ValueError):  # closed, or not a real stream
+        return True
+
+
+class Terminal:
+    """Lines with a level, aligned tables and progress bars, rich or plain.
+
+    Args:
+        echo: Where plain lines go (one call per line, no newline); ``typer.echo`` in the CLI,
+            ``list.append`` in tests.
+        console: A rich console for a terminal; ``None`` for plain output through ``echo``.
+    """
+
+    def __init__(self, echo: Echo, console: Console | None = None) -> None:
+        self.echo = echo
+        self.console = console
+        self._bars: Progress | None = None
+
+    @classmethod
+    def for_stdout(cls, echo: Echo) -> Terminal:
+        """Rich on a terminal, plain through ``echo`` otherwise (see :func:`plain_output`)."""
+        if plain_output():
+            return cls(echo)
+        return cls(echo, Console(highlight=False))
+
+    @property
+    def plain(self) -> bool:
+        """True when the output is plain text."""
+        return self.console is None
+
+    def line(self, text: str, level: Level = "info", *, shorten: bool = False) -> None:
+        """Print one line (coloured by its level on a terminal).
+
+        ``shorten``: on a terminal, cut at its width with ``…`` instead of wrapping (for
+        descriptions; plain output always has the whole line).
+        """
+        if self.console is None:
+            self.echo(text)
+        elif shorten:
+            self.console.print(text, style=STYLES[level], markup=False, highlight=False,
+                               no_wrap=True,
+                               overflow="ellipsis", crop=True)
+        else:
+            self.console.print(text, style=STYLES[level], markup=False, highlight=False,
+                               soft_wrap=True)
+
+    # ------------------------------------------------------------------ tables
+
+    def table(self, columns: Sequence[Column], rows: Sequence[Sequence[str | Cell]]) -> None:
+        """Print an aligned table with the units in the header.
+
+        On a terminal rich fits it to the width (wrapping the left-aligned text columns); plain
+        tables are never wrapped and have no trailing blanks.
+        """
+        if self.console is None:
+            for text in plain_table(columns, rows):
+                self.echo(text)
+        else:
+            self.console.print(_table(columns, rows, plain=False))
+
+    # ------------------------------------------------------------------ progress bars
+
+    @contextlib.contextmanager
+    def progress(self) -> Iterator[None]:
+        """Show progress bars (terminal only) while inside; lines printed meanwhile go above."""
+        if self.console is None or self._bars is not None:
+            yield
+            return
+        bars = Progress(
+            TextColumn("{task.description}", markup=False), BarColumn(bar_width=30),
+            TaskProgressColumn(), TextColumn("{task.fields[left]}", markup=False),
+            TextColumn("{task.fields[phase]}", style="cyan", markup=False),
+            console=self.console, transient=True, refresh_per_second=5)
+        self._bars = bars
+        try:
+            with bars:
+                yield
+        finally:
+            self._bars = None
+
+    def add_bar(self, description: str, total: float) -> TaskID | None:
+        """A new bar (``None`` when no bars are shown)."""
+        if self._bars is None:
+            return None
+        return self._bars.add_task(description, total=max(total, 1e-9), phase="",
+                                   left=format_left(None))
+
+    def update_bar(self, bar: TaskID | None, done: float, total: float, *,
+                   left_s: float | None = None, phase: str = "") -> None:
+        """Move a bar: ``done`` of ``total`` (any unit), about ``left_s`` (wall time) to go."""
+        if self._bars is not None and bar is not None:
+            self._bars.update(bar, completed=done, total=max(total, done, 1e-9), phase=phase,
+                              left=format_left(left_s))
+
+    def remove_bar(self, bar: TaskID | None) -> None:
+        """Remove a bar."""
+        if self._bars is not None and bar is not None:
+            self._bars.remove_task(bar)
+
+
+def format_left(seconds: float | None) -> str:
+    """``1:05 left`` (``-:-- left`` when not known yet); hours as ``2:01:05``."""
+    if seconds is None or not seconds >= 0 or seconds == float("inf"):
+        return "-:-- left"
+    s = round(seconds)
+    h, rest = divmod(s, 3600)
+    return (f"{h}:{rest // 60:02d}:{rest % 60:02d}" if h else f"{rest // 60}:{rest % 60:02d}"
+            ) + " left"
+
+
+def _table(columns: Sequence[Column], rows: Sequence[Sequence[str | Cell]], *,
+           plain: bool) -> Table:
+    table = Table(box=ASCII_RULE if plain else box.SIMPLE_HEAD, show_edge=False,
+                  header_style="" if plain else "bold", pad_edge=False)
+    for c in columns:
+        table.add_column(Text(c.header), justify=c.justify, no_wrap=plain or c.justify == "right")
+    for row in rows:
+        cells = [c if isinstance(c, Cell) else Cell(c) for c in row]
+        table.add_row(*(Text(c.text, style="" if plain else STYLES[c.level]) for c in cells))
+    return table
+
+
+def plain_table(columns: Sequence[Column], rows: Sequence[Sequence[str | Cell]]) -> list[str]:
+    """The lines of a plain table: aligned, a rule of dashes under the header, no ANSI codes."""
+    buf = io.StringIO()
+    console = Console(file=buf, width=100_000, color_system=None, force_terminal=False,
+                      no_color=True, highlight=False, markup=False, emoji=False)
+    console.print(_table(columns, rows, plain=True))
+    return [ln.rstrip() for ln in buf.getvalue().splitlines()]
