@@ -139,8 +139,12 @@ class Terminal:
     # ------------------------------------------------------------------ progress bars
 
     @contextlib.contextmanager
-    def progress(self) -> Iterator[None]:
-        """Show progress bars (terminal only) while inside; lines printed meanwhile go above."""
+    def progress(self, refresh_hz: float = 5.0) -> Iterator[None]:
+        """Show progress bars (terminal only) while inside; lines printed meanwhile go above.
+
+        ``refresh_hz``: how often rich redraws them, from a thread of its own (a redraw costs
+        a few ms of the interpreter; a real-time run asks for fewer).
+        """
         if self.console is None or self._bars is not None:
             yield
             return
@@ -148,7 +152,7 @@ class Terminal:
             TextColumn("{task.description}", markup=False), BarColumn(bar_width=30),
             TaskProgressColumn(), TextColumn("{task.fields[left]}", markup=False),
             TextColumn("{task.fields[phase]}", style="cyan", markup=False),
-            console=self.console, transient=True, refresh_per_second=5)
+            console=self.console, transient=True, refresh_per_second=refresh_hz)
         self._bars = bars
         try:
             with bars:

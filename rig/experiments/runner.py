@@ -190,7 +190,9 @@ def run_one(req: RunRequest, controller: str, echo: Echo | Terminal,
     lengths = phase_lengths_s(rig, exp, req.duration_s)
 
     def t_now() -> float:
-        return loop.k / rate  # read off the control thread: one int
+        # The run clock, read off the control thread. Only once a tick has run: before, the
+        # loop's t0 is not set, and reading it here would set it.
+        return loop.deadline(loop.k) if loop.stats.n else 0.0
 
     def finish_progress() -> None:
         if progress is not None:
@@ -488,7 +490,8 @@ def run_request(req: RunRequest, echo: Echo | Terminal) -> list[RunResult]:
     live = _live_sink(req, term)
     run_s = time_left_s(phase_lengths_s(req.rig, req.experiment, req.duration_s), None, 0.0)
     try:
-        with _signals(stop), term.progress():
+        # Real time: the bars redrawn once a second (a redraw takes the interpreter ~3 ms).
+        with _signals(stop), term.progress(refresh_hz=5.0 if req.lockstep else 1.0):
             bars = RequestBars(term, req.controllers, run_s) if not term.plain else None
             for c in req.controllers:
                 results.append(run_one(req, c, term, stop, live, bars))

@@ -11,6 +11,7 @@ from pathlib import Path
 import pytest
 from rich.cells import cell_len
 from rich.console import Console
+from rich.progress import TaskID
 from typer.testing import CliRunner
 
 from rig.cli import app
@@ -84,17 +85,17 @@ class _Bars(Terminal):
 
     def __init__(self) -> None:
         super().__init__(lambda s: None)
-        self.seen: dict[int, tuple[float, float, float | None, str]] = {}
+        self.seen: dict[int, list[object]] = {}
         self.n = 0
 
-    def add_bar(self, description: str, total: float) -> int:  # type: ignore[override]
+    def add_bar(self, description: str, total: float) -> TaskID | None:
         self.n += 1
-        return self.n
+        return TaskID(self.n)
 
-    def update_bar(self, bar: object, done: float, total: float, *,  # type: ignore[override]
+    def update_bar(self, bar: TaskID | None, done: float, total: float, *,
                    left_s: float | None = None, phase: str = "") -> None:
-        assert isinstance(bar, int)
-        self.seen[bar] = (done, total, left_s, phase)
+        assert bar is not None
+        self.seen[bar] = [done, total, left_s, phase]
 
 
 def test_bars_turn_run_time_into_wall_time_left() -> None:
@@ -103,18 +104,18 @@ def test_bars_turn_run_time_into_wall_time_left() -> None:
     bars = RequestBars(term, ["sw", "dsr"], 20.0, wall=lambda: now[0])
     bars.start("sw")
     bars.update(0.0, 20.0, "arming")
-    assert term.seen[2] == (0.0, 20.0, None, "arming")  # no rate yet
+    assert term.seen[2] == [0.0, 20.0, None, "arming"]  # no rate yet
     now[0] += 1.0  # opening the backend: no run time
     bars.update(0.25, 19.75, "arming")  # the first tick: the run's rate starts here
     now[0] += 2.0  # lockstep: 8 s of run time in 2 s
     bars.update(8.25, 11.75, "spinning the rotor up")
-    assert term.seen[2] == (8.25, 20.0, 11.75 / 4, "spinning the rotor up")
-    assert term.seen[1] == (8.25, 40.0, 31.75 / 4, "run 1 of 2")
+    assert term.seen[2] == [8.25, 20.0, 11.75 / 4, "spinning the rotor up"]
+    assert term.seen[1] == [8.25, 40.0, 31.75 / 4, "run 1 of 2"]
     bars.finish(20.0)
     now[0] += 3.0
     bars.start("dsr")
     bars.update(0.0, 20.0, "arming")  # the request's rate until this run has one
-    assert term.seen[1] == (20.0, 40.0, 20.0 / (20.0 / 6.0), "run 2 of 2")
+    assert term.seen[1] == [20.0, 40.0, 20.0 / (20.0 / 6.0), "run 2 of 2"]
 
 
 def _events(run_dir: Path) -> list[dict[str, object]]:

@@ -98,6 +98,14 @@ def test_a_lost_esc_link_says_the_rotor_coasts(tmp_path: Path) -> None:
     assert any("still spinning" in w for w in m["warnings"])
     assert lines[-1].startswith("  [dsr] ABORTED: ESC: serial link lost")
     assert "ROTOR STILL SPINNING" in lines[-1]
+    # events.jsonl (and rerun's /events): the note, the warning and the end at WARNING.
+    events = [json.loads(x) for x in (r.run_dir / "events.jsonl").read_text().splitlines()]
+    warned = [e["text"] for e in events if e["level"] == "WARNING"]
+    assert any(t.startswith("SAFE STOP: ") and "ESC: serial link lost" in t for t in warned)
+    assert any(t.startswith("ESC link lost: the rotor is left to coast") for t in warned)
+    assert any(t.startswith("warning: the rotor was still spinning") for t in warned)
+    assert warned[-1].startswith("aborted: ESC: serial link lost")
+    assert {e["level"] for e in events} == {"INFO", "WARNING"}
 
 
 def test_a_law_that_keeps_returning_nan_stops_the_run(
