@@ -253,7 +253,7 @@ def logs_cmd(
                   "damaged": "warning"}
         columns = [Column("run (newest first)", justify="left"), Column("outcome", justify="left"),
                    *(Column(name, unit) for _, name, unit in LOG_METRICS),
-                   Column("notes", justify="left")]
+                   Column("notes", justify="left", wrap=True)]
         Terminal.for_stdout(typer.echo).table(columns, [
             [r.name, Cell(r.outcome, levels.get(r.outcome, "warning")), *r.metrics,
              Cell(r.notes, "error" if "ROTOR" in r.notes else "info")]

@@ -44,11 +44,17 @@ ASCII_RULE = box.Box("    \n    \n -- \n    \n    \n    \n    \n    \n", ascii=T
 
 @dataclass(frozen=True)
 class Column:
-    """A table column: its name, the unit shown in the header, and which side it is aligned to."""
+    """A table column: its name, the unit shown in the header, and which side it is aligned to.
+
+    Plain tables have ``name [unit]`` on one line; on a terminal the unit goes on a second
+    header line, which keeps the columns of numbers narrow.
+    """
 
     name: str
     unit: str = ""
     justify: Literal["left", "right"] = "right"
+    #: On a terminal, wrap this column's text to fit the width (the others never wrap).
+    wrap: bool = False
 
     @property
     def header(self) -> str:
@@ -127,7 +133,7 @@ class Terminal:
     def table(self, columns: Sequence[Column], rows: Sequence[Sequence[str | Cell]]) -> None:
         """Print an aligned table with the units in the header.
 
-        On a terminal rich fits it to the width (wrapping the left-aligned text columns); plain
+        On a terminal rich fits it to the width (wrapping the columns marked ``wrap``); plain
         tables are never wrapped and have no trailing blanks.
         """
         if self.console is None:
@@ -195,7 +201,8 @@ def _table(columns: Sequence[Column], rows: Sequence[Sequence[str | Cell]], *,
     table = Table(box=ASCII_RULE if plain else box.SIMPLE_HEAD, show_edge=False,
                   header_style="" if plain else "bold", pad_edge=False)
     for c in columns:
-        table.add_column(Text(c.header), justify=c.justify, no_wrap=plain or c.justify == "right")
+        header = c.header if plain or not c.unit else f"{c.name}\n[{c.unit}]"
+        table.add_column(Text(header), justify=c.justify, no_wrap=plain or not c.wrap)
     for row in rows:
         cells = [c if isinstance(c, Cell) else Cell(c) for c in row]
         table.add_row(*(Text(c.text, style="" if plain else STYLES[c.level]) for c in cells))

@@ -90,3 +90,15 @@ def test_rich_terminal_colours_by_level() -> None:
                                          (7265, "2:01:05 left")])
 def test_format_left(s: float | None, text: str) -> None:
     assert format_left(s) == text
+
+
+def test_rich_tables_put_the_unit_under_the_name_and_wrap_only_what_may_wrap() -> None:
+    buf = io.StringIO()
+    term = Terminal(lambda s: None, Console(file=buf, width=56, color_system=None))
+    term.table([Column("run", justify="left"), Column("RMS error", "N m"),
+                Column("notes", justify="left", wrap=True)],
+               [["20261217T080227Z_pi_dsr", "6.45", "drive: not armed 2 s after the request"]])
+    lines = [ln.rstrip() for ln in buf.getvalue().splitlines()]
+    assert lines[0].split() == ["RMS", "error"] and lines[1].split() == ["run", "[N", "m]", "notes"]
+    assert lines[3].startswith("20261217T080227Z_pi_dsr        6.45   drive: not")
+    assert all(cell_len(ln) <= 56 for ln in lines) and len(lines) > 4  # the notes wrapped
