@@ -19,6 +19,7 @@ from typing import Any, Protocol
 from rig.config import ExperimentProfile, RigProfile
 from rig.experiments.session import Session
 from rig.experiments.states import PHASE_TEXT, Phase
+from rig.telemetry.metric_defs import LOCKSTEP_NA, metric_info
 from rig.terminal import Cell, Column, Level, Terminal
 
 __all__ = ["SUMMARY_ROWS", "RequestBars", "RunProgress", "format_metric", "phase_lengths_s",
@@ -230,22 +231,23 @@ class RunProgress(threading.Thread):
 
 # ---------------------------------------------------------------------------------- summary
 
-#: The summary's rows: metric key, label, unit.
-SUMMARY_ROWS: tuple[tuple[str, str, str], ...] = (
-    ("escape_time_10_s", "escape time 10 %", "s"),
-    ("escape_time_50_s", "escape time 50 %", "s"),
-    ("rms_error_nm", "RMS tracking error", "N m"),
-    ("peak_u_nm", "peak |u_est|", "N m"),
-    ("peak_p_w", "peak |p_est|", "W"),
-    ("energy_j", "energy ∫|p|dt", "J"),
-    ("t_saturation_s", "arrival at saturation", "s"),
-    ("overshoot_rad", "overshoot past saturation", "rad"),
-    ("gamma_dot_sign_changes_last_s", "γ̇ sign changes, last 1 s", ""),
-    ("m_est_p2p_last_s", "M_est peak-to-peak, last 1 s", "N m"),
-    ("late_p50_s", "tick lateness p50", "s"),
-    ("late_p99_s", "tick lateness p99", "s"),
-    ("late_max_s", "tick lateness max", "s"),
-    ("overruns", "overruns", ""),
+#: The summary's rows: metric key and label; the unit is the metric's
+#: (:func:`rig.telemetry.metric_defs.metric_info`), none for counts.
+SUMMARY_ROWS: tuple[tuple[str, str], ...] = (
+    ("escape_time_10_s", "escape time 10 %"),
+    ("escape_time_50_s", "escape time 50 %"),
+    ("rms_error_nm", "RMS tracking error"),
+    ("peak_u_nm", "peak |u_est|"),
+    ("peak_p_w", "peak |p_est|"),
+    ("energy_j", "energy ∫|p|dt"),
+    ("t_saturation_s", "arrival at saturation"),
+    ("overshoot_rad", "overshoot past saturation"),
+    ("gamma_dot_sign_changes_last_s", "γ̇ sign changes, last 1 s"),
+    ("m_est_p2p_last_s", "M_est peak-to-peak, last 1 s"),
+    ("late_p50_s", "tick lateness p50"),
+    ("late_p99_s", "tick lateness p99"),
+    ("late_max_s", "tick lateness max"),
+    ("overruns", "overruns"),
 )
 
 
@@ -269,10 +271,11 @@ def summary_rows(experiment: str, lockstep: bool, results: Sequence[tuple[str, s
     columns += [Column(law) for law, _, _ in results]
     rows: list[list[str | Cell]] = [
         ["outcome", *(Cell(o, "ok" if o == "completed" else "error") for _, o, _ in results)]]
-    for key, label, unit in SUMMARY_ROWS:
-        name = f"{label} [{unit}]" if unit else label
+    for key, label in SUMMARY_ROWS:
+        unit = metric_info(key)[0]
+        name = f"{label} [{unit}]" if unit != "1" else label
         if lockstep and key.startswith("late_"):
-            rows.append([name, *(Cell("n/a (lockstep)", "dim") for _ in results)])
+            rows.append([name, *(Cell(LOCKSTEP_NA, "dim") for _ in results)])
         else:
             rows.append([name, *(format_metric(m.get(key)) for _, _, m in results)])
     return columns, rows

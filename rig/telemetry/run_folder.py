@@ -35,6 +35,7 @@ from rig.telemetry.errors import RunFolderError
 from rig.telemetry.files import ARROWS_NAME, MANIFEST_NAME, PARQUET_NAME, RRD_NAME
 from rig.telemetry.ipc import decode_meta, read_arrow_stream
 from rig.telemetry.metric_defs import METRIC_KEYS as METRIC_KEYS  # re-exported: the readers' name
+from rig.telemetry.metric_defs import metric_info
 from rig.telemetry.ring import FloatArray
 
 # ---------------------------------------------------------------------------------- writing
@@ -413,14 +414,15 @@ def _no_manifest_reason(run_dir: Path) -> str:
             "rig run")
 
 
-#: The headline metrics of ``rig logs``: metric key, column name, unit.
-LOG_METRICS = (
-    ("escape_time_50_s", "escape 50 %", "s"),
-    ("rms_error_nm", "RMS error", "N m"),
-    ("peak_u_nm", "peak |u|", "N m"),
-    ("peak_p_w", "peak |p|", "W"),
-    ("overshoot_rad", "overshoot", "rad"),
-)
+#: The headline metrics of ``rig logs``: metric key, column name, unit (the metric's).
+LOG_METRICS: tuple[tuple[str, str, str], ...] = tuple(
+    (key, name, metric_info(key)[0]) for key, name in (
+        ("escape_time_50_s", "escape 50 %"),
+        ("rms_error_nm", "RMS error"),
+        ("peak_u_nm", "peak |u|"),
+        ("peak_p_w", "peak |p|"),
+        ("overshoot_rad", "overshoot"),
+    ))
 
 
 @dataclass(frozen=True)
