@@ -148,7 +148,7 @@ def test_cli_report_goes_on_without_an_unreadable_run(tmp_path: Path) -> None:
     err = r.stderr.splitlines()
     assert len(err) == 1, r.stderr
     assert err[0].startswith(f"left out {bad}: {bad}/telemetry.parquet: unreadable (")
-    assert f"wrote {tmp_path / 'out' / 'report.md'}" in r.stdout
+    assert f"report in {tmp_path / 'out'}/: " in r.stdout and "report.md" in r.stdout
     r = CliRunner().invoke(app, ["report", str(bad)])
     assert r.exit_code == 1
     assert len(r.output.splitlines()) == 1 and r.output.startswith(f"error: {bad}/telemetry.")
