@@ -242,7 +242,7 @@ def logs_cmd(
     """Recent runs, newest first: outcome and headline metrics; damaged runs say why."""
 
     def go() -> None:
-        from rig.telemetry.run_folder import LOG_METRICS, list_runs
+        from rig.telemetry.run_list import LOG_METRICS, list_runs
         from rig.terminal import Cell, Column, Level, Terminal
 
         rows = list_runs(out, last)

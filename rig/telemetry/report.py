@@ -46,7 +46,8 @@ from rig.telemetry.metric_defs import (
     SIM_METRICS,
     metric_info,
 )
-from rig.telemetry.run_folder import Run, load_run, manifest_problems
+from rig.telemetry.run_folder import Run, load_run
+from rig.telemetry.run_list import manifest_problems
 from rig.telemetry.style import (
     DPI,
     FIGURE_RC,

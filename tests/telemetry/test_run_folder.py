@@ -20,17 +20,14 @@ from rig.errors import ConfigError
 from rig.telemetry.errors import RunFolderError
 from rig.telemetry.run_folder import (
     METRIC_KEYS,
-    LogRow,
-    list_runs,
     load_manifest,
     load_run,
     make_run_dir,
-    manifest_problems,
-    run_row,
     write_final_manifest,
     write_manifest,
     write_start_manifest,
 )
+from rig.telemetry.run_list import LogRow, list_runs, manifest_problems, run_row
 
 
 def test_load_run_reads_parquet_and_manifest(runs_pi):
