@@ -386,7 +386,8 @@ class Amt21Bus(DeviceBase):
         self.timeout_s = timeout_s
         self.stale_after_s = stale_after_s
         self._latest: dict[int, Stamped[Position]] = {}
-        self._pending: tuple[int, bytes] | None = None
+        #: Requests sent and not yet answered, oldest first (:meth:`queue_position_request`).
+        self._pending: list[tuple[int, bytes]] = []
         #: Check-bit failures and echo mismatches seen.
         self.rx_error_count = 0
         #: Replies that did not arrive in time.
@@ -501,9 +502,67 @@ class Amt21Bus(DeviceBase):
         """
         spec = self._spec(address)
         request = encode_position_request(spec.address)
-        self._pending = None
+        self._pending = []
         self._write(request)
-        self._pending = (spec.address, request)
+        self._pending = [(spec.address, request)]
+
+    def queue_position_request(self, address: int | None = None) -> None:
+        """Send a position request behind the ones still unanswered (their replies kept).
+
+        :meth:`send_position_request` drops whatever is in the input buffer first; this does
+        not, so two encoders on the bus can be asked in turn before either reply is read. The
+        caller must leave the bus time for the earlier exchange (a request and its 2-byte reply
+        take 15 µs at 2 Mbit/s, plus the encoder's 3 µs turnaround) before queueing the next:
+        a request sent while an encoder answers collides with its reply. Replies are read back
+        oldest first with :meth:`receive_position`.
+
+        Raises:
+            ValueError: Unknown address.
+            LinkLostError: The port failed.
+        """
+        spec = self._spec(address)
+        request = encode_position_request(spec.address)
+        self._check_open()
+        try:
+            write_all(self._port, request, self.name)
+        except _SERIAL_ERRORS as err:
+            raise LinkLostError(io_failed(self.name, "write", err)) from err
+        if self._tap is not None:
+            self._tap("tx", request)
+        self._pending.append((spec.address, request))
+
+    @property
+    def pending(self) -> tuple[int, ...]:
+        """Addresses of the requests sent and not yet answered, oldest first."""
+        return tuple(a for a, _ in self._pending)
+
+    def wait_for_bytes(self, n: int, timeout_s: float) -> int:
+        """Wait (at most ``timeout_s``) until ``n`` bytes have arrived; return how many have.
+
+        Raises:
+            LinkLostError: The port failed.
+        """
+        self._check_open()
+        port = self._port
+        try:
+            waiting = int(port.in_waiting)
+            if waiting < n:
+                deadline = time.monotonic() + timeout_s
+                while waiting < n and time.monotonic() < deadline:
+                    yield_cpu()
+                    waiting = int(port.in_waiting)
+        except _SERIAL_ERRORS as err:
+            raise LinkLostError(io_failed(self.name, "read", err)) from err
+        return waiting
+
+    def drop_pending(self) -> None:
+        """Forget every unanswered request (their replies, if any, are discarded unread)."""
+        self._pending = []
+        self._check_open()
+        try:
+            self._port.reset_input_buffer()
+        except _SERIAL_ERRORS as err:
+            raise LinkLostError(io_failed(self.name, "read", err)) from err
 
     def receive_position(
         self, address: int | None = None, timeout_s: float | None = None
@@ -517,10 +576,9 @@ class Amt21Bus(DeviceBase):
             LinkLostError: The port failed.
         """
         spec = self._spec(address)
-        pending = self._pending
-        if pending is None or pending[0] != spec.address:
+        if not self._pending or self._pending[0][0] != spec.address:
             raise ValueError(f"{self._label(spec)}: no position request pending")
-        self._pending = None
+        pending = self._pending.pop(0)
         reply = self._exchange_reply(spec, pending[1], timeout_s)
         try:
             count = decode_position_reply(reply, spec.bits)
@@ -562,7 +620,7 @@ class Amt21Bus(DeviceBase):
         if not spec.multi_turn:
             raise ValueError(f"{self._label(spec)}: not a multi-turn part")
         request = encode_turns_request(spec.address)
-        self._pending = None
+        self._pending = []
         self._write(request)
         reply = self._exchange_reply(spec, request, timeout_s)
         try:
@@ -572,7 +630,7 @@ class Amt21Bus(DeviceBase):
             raise ProtocolError(f"{self._label(spec)}: {err}") from err
 
     def _extended(self, spec: EncoderSpec, request: bytes) -> None:
-        self._pending = None
+        self._pending = []
         self._write(request)
         if self.echo:
             echo = self._read(len(request), self.timeout_s)

@@ -240,6 +240,60 @@ class EncoderSection(_Model):
         return self
 
 
+class PendulumSection(_Model):
+    """The pendulum that carries the CMG (pivot axis +x), its encoder's calibration and limits.
+
+    Clamped (``free = false``, the paper's experiment and the default) the pendulum stays
+    upright and only the ``[moment]`` profiles run. Free, it is held at its start angle by a
+    release latch until the run releases it at the start of the profile; the ``fall`` and
+    ``balance`` experiments need it free and a pendulum encoder (``encoder.pendulum_address``).
+
+    Attributes:
+        free: True: the pendulum swings about its pivot (clamps removed, end stops fitted).
+        mass_kg: Total moving mass (pendulum + CMG), for gravity.
+        com_m: Pivot to centre of mass (the length of the pendulum for gravity, m g l sin θ).
+        inertia_kg_m2: Inertia about the pivot of everything but the gimbal frame's and rotor's
+            own rotational inertia (J_T(γ) is added by the physics and the balance design).
+        viscous_nm_s_rad: Pivot viscous friction.
+        stop_rad: The mechanical end stops at ±stop_rad (where a stopped CMG lets it fall).
+        tilt_limit_rad: Beyond this tilt, while the balance loop runs, the run stops safely
+            (below ``stop_rad``: the stop is what catches the pendulum after it).
+        encoder_offset_rad: Added to the pendulum encoder's raw angle so that θ = 0 upright.
+        encoder_direction: +1 or -1, the sign of θ per raw count (θ > 0 falls towards +y × x).
+        rate_cutoff_hz: Corner of the low-pass on the differentiated angle (θ̇).
+        max_jump_rad: A change of θ between two readings larger than the pendulum can make.
+        deficit_time_s: The balance loop asking for a moment the CMG cannot deliver (beyond
+            J_Ws·Ω·|sin γ|·gimbal_rate_max, or at the momentum budget) for longer than this
+            stops the run.
+    """
+
+    free: bool = False
+    mass_kg: float = Field(6.0, ge=0, le=1000)
+    com_m: float = Field(0.3, ge=-5, le=5)
+    inertia_kg_m2: float = Field(0.8, ge=0, le=1000)
+    viscous_nm_s_rad: float = Field(0.0, ge=0, le=1000)
+    stop_rad: float = Field(0.35, gt=0, le=math.pi / 2)
+    tilt_limit_rad: float = Field(0.26, gt=0, le=math.pi / 2)
+    encoder_offset_rad: float = Field(0.0, ge=-2 * math.pi, le=2 * math.pi)
+    encoder_direction: Literal[-1, 1] = 1
+    rate_cutoff_hz: float = Field(40.0, gt=0, le=1000)
+    max_jump_rad: float = Field(0.05, gt=0, le=math.pi)
+    deficit_time_s: float = Field(0.3, gt=0, le=60)
+
+    @model_validator(mode="after")
+    def _stops(self) -> PendulumSection:
+        if self.tilt_limit_rad >= self.stop_rad:
+            raise _field_error("tilt_limit_rad", self.tilt_limit_rad,
+                               f"must be below stop_rad = {self.stop_rad:g} rad (the run stops "
+                               "before the pendulum reaches its stops)")
+        return self
+
+    @property
+    def mgl(self) -> float:
+        """Gravity's torque per sin θ, N m."""
+        return self.mass_kg * 9.81 * self.com_m
+
+
 class LoopSection(_Model):
     """The fixed-rate control loop.
 
@@ -396,6 +450,7 @@ class RigProfile(_Model):
         encoder: The absolute encoder(s) (AMT21, RS-485).
         loop: The control loop.
         sequence: Time limits and thresholds of the run's phases.
+        pendulum: The pendulum: clamped or free, its parameters, its encoder, its limits.
         backend: Which backend, and its settings (``kind`` = ``hardware`` or ``mock``).
     """
 
@@ -408,6 +463,7 @@ class RigProfile(_Model):
     encoder: EncoderSection = EncoderSection()
     loop: LoopSection = LoopSection()
     sequence: SequenceSection = SequenceSection()
+    pendulum: PendulumSection = PendulumSection()
 
     @model_validator(mode="before")
     @classmethod
@@ -494,6 +550,7 @@ class RigProfile(_Model):
                 "gimbal": {"gear_ratio": p.drive.gear_ratio},
                 "rotor": {"pole_pairs": p.esc.pole_pairs, "coulomb_nm": p.cmg.rotor_coulomb_nm,
                           "viscous_nm_s_rad": p.cmg.rotor_viscous_nm_s_rad},
+                "pendulum": _pendulum_params(p.pendulum),
             },
             "odrive": {"node_id": p.drive.node_id, "firmware": p.drive.firmware,
                        "torque_limit_nm": p.drive.motor_torque_max_nm,
@@ -505,12 +562,21 @@ class RigProfile(_Model):
                               "offset_rad": -p.encoder.direction * p.encoder.angle_offset_rad,
                               "direction": p.encoder.direction}]
                 + ([{"address": p.encoder.pendulum_address, "bits": p.encoder.bits,
-                     "measures": "pendulum"}] if p.encoder.pendulum_address is not None
-                   else []),
+                     "measures": "pendulum",
+                     "offset_rad": -p.pendulum.encoder_direction * p.pendulum.encoder_offset_rad,
+                     "direction": p.pendulum.encoder_direction}]
+                   if p.encoder.pendulum_address is not None else []),
             },
         }
-        # The [backend] table wins where it says something (e.g. a different initial state).
-        data = _merge(derived, b.model_dump(exclude_unset=True, exclude={"kind", "seed"}))
+        # The [backend] table wins where it says something (e.g. a different initial state),
+        # except that it cannot free a pendulum the rig profile says is clamped, or the reverse.
+        extra = b.model_dump(exclude_unset=True, exclude={"kind", "seed"})
+        held = extra.get("plant", {}).get("pendulum", {}).get("held")
+        if held is not None and held == p.pendulum.free:
+            raise FieldError("backend.plant.pendulum.held", held,
+                             f"contradicts pendulum.free = {str(p.pendulum.free).lower()}: say "
+                             "whether the pendulum is free in [pendulum] free")
+        data = _merge(derived, extra)
         try:
             return MockRigParams.model_validate(data)
         except ValidationError as err:
@@ -543,6 +609,20 @@ class RigProfile(_Model):
         if isinstance(self.backend, MockConfig):
             self._merged_mock()  # the backend's parameters, checked now, not at the run
         return self
+
+
+def _pendulum_params(p: PendulumSection) -> dict[str, Any]:
+    """The mock plant's pendulum from the rig profile's ``[pendulum]``.
+
+    A clamped pendulum keeps the mock's held pendulum (the values do not enter its physics); a
+    free one waits on the release latch at its start angle until the run releases it.
+    """
+    out: dict[str, Any] = {"held": not p.free, "mass_kg": p.mass_kg, "com_m": p.com_m,
+                           "inertia_kg_m2": p.inertia_kg_m2,
+                           "viscous_nm_s_rad": p.viscous_nm_s_rad}
+    if p.free:
+        out.update(latched=True, stop_rad=p.stop_rad)
+    return out
 
 
 class MomentProfile(_Model):

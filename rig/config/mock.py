@@ -119,12 +119,34 @@ class RotorParams(_Model):
     friction_velocity_scale_rad_s: float = Field(0.5, gt=0, le=100)
 
 
+class Push(_Model):
+    """A push on the pendulum: a torque about +x held for a while (a rectangular impulse).
+
+    Attributes:
+        at_s: When it begins, s after the pendulum's release (the start of the profile).
+        torque_nm: Its torque about +x (positive tips the pendulum towards +θ).
+        duration_s: How long it lasts; the impulse is ``torque_nm × duration_s``.
+    """
+
+    at_s: float = Field(ge=0, le=3600)
+    torque_nm: float = Field(ge=-1000, le=1000)
+    duration_s: float = Field(gt=0, le=10)
+
+    @property
+    def impulse_nms(self) -> float:
+        """The push's angular impulse, N m s."""
+        return self.torque_nm * self.duration_s
+
+
 class PendulumParams(_Model):
     """The one-degree-of-freedom pendulum that carries the CMG (pivot axis +x).
 
     Attributes:
         held: True: the pendulum is clamped at ``theta0_rad`` (the paper's experiment).
             False: it swings freely under gravity and the CMG's reaction.
+        latched: A free pendulum waits on its release latch at ``theta0_rad`` (at rest) until
+            the run releases it (:meth:`rig.mock.plant.Plant.release_pendulum`); False: free
+            from the start.
         theta0_rad: Initial (or clamped) angle, 0 = upright.
         mass_kg: Total moving mass (pendulum + CMG), for gravity.
         com_m: Pivot to centre of mass; gravity torque m g l sin θ tips it over.
@@ -132,15 +154,25 @@ class PendulumParams(_Model):
             rotor's own rotational inertia (which the plant adds through J_T(γ)).
         viscous_nm_s_rad: Pivot viscous friction.
         gravity_m_s2: Gravitational acceleration.
+        stop_rad: Mechanical end stops at ±stop_rad (π: none).
+        stop_stiffness_nm_rad: The stops' contact stiffness.
+        stop_damping_nm_s_rad: The stops' contact damping (a unilateral contact: it only
+            pushes).
+        pushes: Disturbances, timed from the release (or from t = 0 when not latched).
     """
 
     held: bool = True
+    latched: bool = False
     theta0_rad: float = Field(0.0, ge=-math.pi, le=math.pi)
     mass_kg: float = Field(6.0, ge=0, le=1000)
     com_m: float = Field(0.3, ge=-5, le=5)
     inertia_kg_m2: float = Field(0.8, ge=0, le=1000)
     viscous_nm_s_rad: float = Field(0.0, ge=0, le=1000)
     gravity_m_s2: float = Field(9.81, ge=0, le=100)
+    stop_rad: float = Field(math.pi, gt=0, le=math.pi)
+    stop_stiffness_nm_rad: float = Field(2000.0, ge=0, le=1e6)
+    stop_damping_nm_s_rad: float = Field(40.0, ge=0, le=1e4)
+    pushes: tuple[Push, ...] = Field((), max_length=100)
 
 
 class SupplyParams(_Model):

@@ -48,7 +48,12 @@ class Measurements:
         esc_v: ESC input voltage, V.
         esc_current_a: Rotor motor current, A.
         theta: Pendulum angle (0 upright) if a pendulum encoder is fitted, rad.
-        theta_dot: Pendulum rate if known, rad/s.
+        theta_dot: Pendulum rate if known (the encoder's angle differentiated and low-passed),
+            rad/s.
+        age_theta_s: Age of ``theta`` and ``theta_dot`` (inf: no pendulum encoder, or never
+            read).
+        theta_ok: False if the last pendulum encoder read failed (or there is none).
+        theta_errors: Consecutive pendulum encoder read failures.
         age_encoder_s: Age of ``gamma``.
         age_drive_s: Age of ``gamma_dot``.
         age_esc_s: Age of ``Omega``.
@@ -69,6 +74,8 @@ class Measurements:
         gamma_dot_true: Mock only: the plant's gimbal rate, rad/s.
         Omega_true: Mock only: the plant's rotor speed, rad/s.
         M_true: Mock only: the plant's moment on the CMG along x, N m.
+        theta_true: Mock only: the plant's pendulum angle, rad.
+        theta_dot_true: Mock only: the plant's pendulum rate, rad/s.
     """
 
     t: float = 0.0
@@ -85,6 +92,9 @@ class Measurements:
     esc_current_a: float = NAN
     theta: float = 0.0
     theta_dot: float = 0.0
+    age_theta_s: float = math.inf
+    theta_ok: bool = False
+    theta_errors: int = 0
     age_encoder_s: float = math.inf
     age_drive_s: float = math.inf
     age_esc_s: float = math.inf
@@ -104,6 +114,8 @@ class Measurements:
     gamma_dot_true: float = NAN
     Omega_true: float = NAN
     M_true: float = NAN
+    theta_true: float = NAN
+    theta_dot_true: float = NAN
 
 
 RotorMode = Literal["speed", "brake", "coast"]
@@ -124,6 +136,8 @@ class Command:
         drive_enabled: False idles the gimbal drive on this write (after a zero setpoint); the
             safe stop clears it once the zero torque has gone out. The drive stays idle for the
             rest of the run.
+        pendulum_release: True opens the pendulum's release latch (from the start of the
+            profile on; the latch does not close again during a run).
     """
 
     gimbal_mode: Literal["torque", "velocity"] = "torque"
@@ -132,6 +146,7 @@ class Command:
     rotor_mode: RotorMode = "coast"
     rotor_speed_rad_s: float = 0.0
     drive_enabled: bool = True
+    pendulum_release: bool = False
 
 
 @dataclass(slots=True)

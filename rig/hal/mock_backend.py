@@ -24,7 +24,7 @@ from typing import Literal
 from rig.clock import Clock
 from rig.config import MockConfig, RigProfile
 from rig.config.mock import MockRigParams
-from rig.hal.base import BackendInfo, Measurements
+from rig.hal.base import BackendInfo, Command, Measurements
 from rig.hal.rig_backend import DriverBackend, Transports
 from rig.mock.rig import MockRig
 from rig.telemetry.traffic import TrafficLog
@@ -83,6 +83,8 @@ class MockBackend(DriverBackend):
         self.mock: MockRig | None = None
         nan = float("nan")
         self._truth: tuple[float, float, float, float] = (nan, nan, nan, nan)
+        self._truth_theta: tuple[float, float] = (nan, nan)
+        self._released = False
 
     @property
     def info(self) -> BackendInfo:
@@ -125,6 +127,7 @@ class MockBackend(DriverBackend):
             # that the mock's bookkeeping does not count as the control loop's compute time.
             tr = mock.truth()
             self._truth = (tr.gamma, tr.gamma_dot, tr.Omega, float(tr.moment_nm[0]))
+            self._truth_theta = (tr.theta, tr.theta_dot)
 
         self.clock.add_hook(advance)
         p = self.profile
@@ -140,6 +143,14 @@ class MockBackend(DriverBackend):
             mock.check()
         super().read(m)
         m.gamma_true, m.gamma_dot_true, m.Omega_true, m.M_true = self._truth
+        m.theta_true, m.theta_dot_true = self._truth_theta
+
+    def write(self, cmd: Command) -> None:
+        """As on hardware; the mock's release latch opens on the first ``pendulum_release``."""
+        if cmd.pendulum_release and not self._released and self.mock is not None:
+            self._released = True
+            self.mock.release_pendulum()
+        super().write(cmd)
 
     def _do_close(self) -> None:
         try:

@@ -98,6 +98,16 @@ class DriverBackend(Backend):
         self._tick = 0
         self._gamma_unwrapped = math.nan
         self._encoder_errors = 0
+        #: The pendulum encoder's address (None: not fitted), its state and θ̇'s filter.
+        self._pendulum = profile.encoder.pendulum_address
+        pe = profile.pendulum
+        self._theta_dir = float(pe.encoder_direction)
+        self._theta_offset = pe.encoder_offset_rad
+        self._theta_tau = 1.0 / (2.0 * math.pi * pe.rate_cutoff_hz)
+        self._theta_errors = 0
+        self._theta_requested = False
+        self._theta_prev: tuple[float, float] | None = None  # (t_rx, θ) of the last good one
+        self._theta_dot = 0.0
         self._esc_link_ok = True
         self._drive_link_ok = True
         self._link_error = ""
@@ -331,7 +341,9 @@ class DriverBackend(Backend):
                 self._esc_link_ok = False
                 self._link_error = str(err)
         m.encoder_ok = False
-        if self._encoder_pending:
+        if self._pendulum is not None:
+            self._read_both(enc, m, now)
+        elif self._encoder_pending:
             self._encoder_pending = False
             try:
                 pos = enc.receive_position(gimbal, self._encoder_timeout_s)
@@ -397,10 +409,6 @@ class DriverBackend(Backend):
             m.esc_fault = fault
             m.esc_fault_text = self._esc_fault_text
             m.age_esc_s = now - vals.t_rx_s
-        if self.profile.encoder.pendulum_address is not None:
-            ps = enc.latest(self.profile.encoder.pendulum_address)
-            if ps is not None:
-                m.theta = ps.value.rad
         m.drive_link_ok = self._drive_link_ok
         m.esc_link_ok = self._esc_link_ok
         m.link_error = self._link_error
@@ -454,10 +462,86 @@ class DriverBackend(Backend):
         if enc is None or self._encoder_pending:
             return
         try:
-            enc.send_position_request(self.profile.encoder.gimbal_address)
+            if enc.pending:
+                # The pendulum's request went out at the start of the tick; its exchange (18 µs
+                # on the wire) ended long before: ask the gimbal behind it, keeping its reply.
+                enc.queue_position_request(self.profile.encoder.gimbal_address)
+            else:
+                enc.send_position_request(self.profile.encoder.gimbal_address)
             self._encoder_pending = True
         except DriverError as err:
             self._link_error = str(err)
+
+    def _read_both(self, enc: Amt21Bus, m: Measurements, now: float) -> None:
+        """Both encoders of the bus: the replies to the pendulum's and the gimbal's requests.
+
+        The pendulum was asked at the start of the last tick, the gimbal at its end; both
+        replies are read now, oldest first, and the pendulum is asked again. When fewer reply
+        bytes arrived than were asked for, the bus cannot tell whose reply is missing (an AMT21
+        reply carries no address): both readings count as failed this tick.
+        """
+        gimbal, pend = self.profile.encoder.gimbal_address, self._pendulum
+        asked = enc.pending
+        size = 2 + (1 if enc.echo else 0)
+        self._encoder_pending = False
+        m.theta_ok = False
+        got_gamma = got_theta = False
+        try:
+            if asked:
+                waiting = enc.wait_for_bytes(size * len(asked), self._encoder_timeout_s)
+                if waiting < size * len(asked) and len(asked) > 1:
+                    enc.drop_pending()
+                    self._link_error = (f"AMT21 bus: {waiting} of {size * len(asked)} reply bytes "
+                                        f"(gimbal 0x{gimbal:02x}, pendulum 0x{pend:02x}): a reply "
+                                        "is missing, whose is not known")
+                else:
+                    for address in asked:
+                        try:
+                            pos = enc.receive_position(address, self._encoder_timeout_s)
+                        except DriverError as err:  # timeout, check bits, echo
+                            self._link_error = str(err)
+                            continue
+                        if address == gimbal:
+                            m.gamma = self._gamma_from_count(pos.rad)
+                            got_gamma = True
+                        else:
+                            self._theta_from_count(m, pos.rad, enc)
+                            got_theta = True
+        except DriverError as err:  # the link
+            self._link_error = str(err)
+        if got_gamma:
+            m.encoder_ok = True
+            self._encoder_errors = 0
+        else:
+            self._encoder_errors += 1
+        if got_theta:
+            m.theta_ok = True
+            self._theta_errors = 0
+        elif self._theta_requested:
+            self._theta_errors += 1
+        m.theta_errors = self._theta_errors
+        ps = enc.latest(pend)
+        m.age_theta_s = math.inf if ps is None else now - ps.t_rx_s
+        m.theta_dot = self._theta_dot
+        try:
+            enc.send_position_request(pend)
+            self._theta_requested = True
+        except DriverError as err:
+            self._link_error = str(err)
+
+    def _theta_from_count(self, m: Measurements, rad_raw: float, enc: Amt21Bus) -> None:
+        """θ (0 upright, wrapped to ±π) and θ̇ (differentiated, low-passed) from a reading."""
+        th = self._theta_dir * rad_raw + self._theta_offset
+        th = (th + math.pi) % TWO_PI - math.pi
+        s = enc.latest(self._pendulum)
+        t_rx = s.t_rx_s if s is not None else self.clock.now()
+        prev = self._theta_prev
+        if prev is not None and t_rx > prev[0]:
+            dt = t_rx - prev[0]
+            raw = ((th - prev[1] + math.pi) % TWO_PI - math.pi) / dt
+            self._theta_dot += dt / (self._theta_tau + dt) * (raw - self._theta_dot)
+        self._theta_prev = (t_rx, th)
+        m.theta = th
 
     def service(self) -> None:
         """ESC keep-alive (never lets its own timeout lapse while the rotor should spin)."""

@@ -70,7 +70,7 @@ class PlantConstants:
         "J_Ws", "J_Ts", "J_Tt", "J_Tg", "N", "J_g", "J_mr", "backlash", "half_play", "k_gear",
         "c_gear", "b_g", "F_g", "v_g", "b_r", "F_r", "v_r", "held", "J_p", "mgl", "b_p",
         "kt_m", "R_m", "kt_r", "R_r", "pole_pairs", "supply", "V_s", "R_s", "I_lim", "duty",
-        "P_allow", "theta0",
+        "P_allow", "theta0", "stop", "k_stop", "c_stop",
     )
 
     def __init__(self, p: PlantParams) -> None:
@@ -87,8 +87,12 @@ class PlantConstants:
                                         g.friction_velocity_scale_rad_s)
         self.b_r, self.F_r, self.v_r = (r.viscous_nm_s_rad, r.coulomb_nm,
                                         r.friction_velocity_scale_rad_s)
-        self.held = pe.held
+        # A latched free pendulum is held until :meth:`rig.mock.plant.Plant.release_pendulum`.
+        self.held = pe.held or pe.latched
         self.theta0 = pe.theta0_rad
+        self.stop = pe.stop_rad
+        self.k_stop = pe.stop_stiffness_nm_rad
+        self.c_stop = pe.stop_damping_nm_s_rad
         self.J_p = pe.inertia_kg_m2
         self.mgl = pe.mass_kg * pe.gravity_m_s2 * pe.com_m
         self.b_p = pe.viscous_nm_s_rad
@@ -142,6 +146,21 @@ def gear_torque(k: PlantConstants, x: State) -> float:
     return 0.0
 
 
+def stop_torque(k: PlantConstants, theta: float, theta_dot: float) -> float:
+    """Torque of the end stops at ±``stop``: a stiff, damped, unilateral contact (it only pushes).
+
+    Zero inside the stops; beyond one, ``k_stop`` times the penetration plus ``c_stop`` times
+    the rate into it, never pulling the pendulum back onto the stop.
+    """
+    if theta > k.stop:
+        f = k.k_stop * (theta - k.stop) + k.c_stop * theta_dot
+        return -f if f > 0.0 else 0.0
+    if theta < -k.stop:
+        f = k.k_stop * (-k.stop - theta) - k.c_stop * theta_dot
+        return f if f > 0.0 else 0.0
+    return 0.0
+
+
 def gimbal_friction(k: PlantConstants, gamma_dot: float) -> float:
     """Gimbal friction torque (opposes motion), gimbal side, N m."""
     return k.b_g * gamma_dot + k.F_g * math.tanh(gamma_dot / k.v_g)
@@ -191,6 +210,8 @@ def dynamics(t: float, x: State, u: PlantInput, params: PlantConstants) -> State
         d_inertia = 2.0 * dJ * s * c
         gdd = (q_gamma + dJ * s * c * thd * thd - k.J_Ws * om * thd * s) / k.J_g
         q_theta = u.pendulum_torque_nm - k.b_p * thd + k.mgl * math.sin(th)
+        if th > k.stop or th < -k.stop:
+            q_theta += stop_torque(k, th, thd)
         if u.rotor_locked:
             thdd = (q_theta - d_inertia * gd * thd) / inertia
             omd = 0.0
@@ -220,6 +241,9 @@ def energy(x: State, params: PlantConstants) -> float:
          + 0.5 * k.J_Ws * om * om)
     if not k.held:
         e += k.mgl * math.cos(x[THETA])
+        pen = abs(x[THETA]) - k.stop
+        if pen > 0:
+            e += 0.5 * k.k_stop * pen * pen
     if k.backlash:
         e += 0.5 * k.J_mr * x[GAMMA_M_DOT] ** 2
         d = x[GAMMA_M] - x[GAMMA]
@@ -366,6 +390,6 @@ def electrical(
 def initial_state(p: PlantParams) -> State:
     """The state vector at t = 0 from ``p.initial`` and ``p.pendulum``."""
     i = p.initial
-    thd = 0.0 if p.pendulum.held else i.theta_dot_rad_s
+    thd = 0.0 if p.pendulum.held or p.pendulum.latched else i.theta_dot_rad_s
     return (p.pendulum.theta0_rad, thd, i.gamma_rad, i.gamma_dot_rad_s, i.gamma_rad,
             i.gamma_dot_rad_s, 0.0, i.omega_rad_s)

@@ -33,6 +33,7 @@ from rig.mock.dynamics import (
     gimbal_friction,
     initial_state,
     rotor_friction,
+    stop_torque,
 )
 
 
@@ -185,7 +186,7 @@ def _rk4_free_rigid(
     drive = k.N * u.motor_torque_nm
     tr, tp, locked = u.rotor_torque_nm, u.pendulum_torque_nm, u.rotor_locked
     b_g, F_g, v_g, b_r, F_r, v_r = k.b_g, k.F_g, k.v_g, k.b_r, k.F_r, k.v_r
-    mgl, b_p = k.mgl, k.b_p
+    mgl, b_p, stop = k.mgl, k.b_p, k.stop
 
     def f(th: float, thd: float, g: float, gd: float, om: float) -> tuple[float, float, float]:
         s, c = sin(g), cos(g)
@@ -194,6 +195,8 @@ def _rk4_free_rigid(
                - J_Ws * om * thd * s) / J_g
         inertia = J_p + J_Ts * c * c + J_Tt * s * s
         q_theta = tp - b_p * thd + mgl * sin(th) - 2.0 * dJ * sc * gd * thd
+        if th > stop or th < -stop:
+            q_theta += stop_torque(k, th, thd)
         if locked:
             return q_theta / inertia, gdd, 0.0
         r_theta = q_theta + J_Ws * om * gd * s
@@ -241,10 +244,51 @@ class Plant:
         self.x: State = initial_state(self.params)
         self.rotor_locked = False
         self.pendulum_torque_nm = 0.0
-        self._fast = self.k.held and not self.k.backlash
-        self._free_rigid = not self.k.held and not self.k.backlash
         self._tau = (0.0, 0.0)
         self.elec = electrical(self.x, 0.0, 0.0, self.k)
+        pe = self.params.pendulum
+        #: When the latch let the pendulum go (None: latched, clamped or never latched).
+        self.released_at: float | None = None
+        #: The pushes as (start, end, torque) on the plant's clock, once they are timed.
+        self._pushes: list[tuple[float, float, float]] = []
+        self._set_paths()
+        if not pe.held and not pe.latched:
+            self._time_pushes(0.0)
+
+    def _set_paths(self) -> None:
+        self._fast = self.k.held and not self.k.backlash
+        self._free_rigid = not self.k.held and not self.k.backlash
+
+    def _time_pushes(self, t0: float) -> None:
+        self._pushes = [(t0 + p.at_s, t0 + p.at_s + p.duration_s, p.torque_nm)
+                        for p in self.params.pendulum.pushes]
+
+    @property
+    def latched(self) -> bool:
+        """A free pendulum still held by its release latch."""
+        pe = self.params.pendulum
+        return not pe.held and pe.latched and self.released_at is None
+
+    def release_pendulum(self) -> bool:
+        """Open the release latch: the pendulum falls from rest at its present angle.
+
+        The pushes are timed from now. Returns True when it was latched (a clamped pendulum, or
+        one already free, stays as it is).
+        """
+        if not self.latched:
+            return False
+        self.released_at = self.t
+        self.k.held = False
+        self._set_paths()
+        self._time_pushes(self.t)
+        return True
+
+    def _push_torque(self, t: float) -> float:
+        tau = 0.0
+        for t0, t1, torque in self._pushes:
+            if t0 <= t < t1:
+                tau += torque
+        return tau
 
     def step(self, h: float, motor_current_a: float, rotor_current_a: float) -> None:
         """Advance by ``h`` seconds with the drives asking for these currents.
@@ -261,6 +305,8 @@ class Plant:
         tau_m = k.kt_m * e.motor_current_a
         tau_r = k.kt_r * e.rotor_current_a
         self._tau = (tau_m, tau_r)
+        if self._pushes:
+            self.pendulum_torque_nm = self._push_torque(self.t)
         if self._fast and self.pendulum_torque_nm == 0.0:
             self.x = _rk4_held_rigid(self.x, tau_m, tau_r, locked, h, k)
         else:

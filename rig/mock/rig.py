@@ -438,6 +438,14 @@ class MockRig:
         """Fault edges applied so far: (rig time, spec, start/end)."""
         return list(self._fault_log)
 
+    def release_pendulum(self) -> bool:
+        """Open the pendulum's release latch (a free pendulum falls from where it was held).
+
+        Returns True when the pendulum was latched (see :meth:`Plant.release_pendulum`).
+        """
+        with self.lock:
+            return self.plant.release_pendulum()
+
     def set_state(self, **values: float) -> None:
         """Overwrite plant state entries (``gamma``, ``Omega`` ...), e.g. to start at speed."""
         with self.lock:
