@@ -38,7 +38,7 @@ from typing import Annotated, Any, Literal, TypeVar, Union, get_args, get_origin
 from pydantic import BaseModel, Field, ValidationError, model_validator
 
 from rig.config.fields import FieldError, ProfileModel
-from rig.config.mock import MockRigParams
+from rig.config.mock import MockRigParams, Push
 from rig.errors import ConfigError
 
 #: Folder of the profiles that ship with the project.
@@ -517,6 +517,37 @@ class RigProfile(_Model):
         new.mock_rig_params("command line")
         return new
 
+    def with_pendulum_experiment(self, balance: BalanceSection | None,
+                                 source: str = "experiment profile") -> RigProfile:
+        """This profile for an experiment on the free pendulum (``balance``: its table).
+
+        On the mock, the release angle and the pushes go to the plant (the latch holds it at
+        θ0; the pushes are timed from the release).
+
+        Raises:
+            ConfigError: The pendulum is clamped or has no encoder (one line, before anything
+                moves), or the merged mock parameters are invalid.
+        """
+        if balance is None:
+            return self
+        if not self.pendulum.free:
+            raise ConfigError(f"{source}: needs a free pendulum, and rig profile {self.name!r} "
+                              "has it clamped ([pendulum] free = false); use a rig profile with "
+                              "free = true and its end stops fitted (e.g. rig-mock-free)")
+        if self.encoder.pendulum_address is None:
+            raise ConfigError(f"{source}: needs the pendulum encoder, and rig profile "
+                              f"{self.name!r} has none ([encoder] pendulum_address)")
+        b = self.backend
+        if not isinstance(b, MockConfig):
+            return self
+        data = b.model_dump(exclude_unset=True)
+        pend = data.setdefault("plant", {}).setdefault("pendulum", {})
+        pend["theta0_rad"] = balance.release_angle_rad
+        pend["pushes"] = [p.model_dump() for p in balance.pushes]
+        new = self.model_copy(update={"backend": validate(MockConfig, data, source)})
+        new.mock_rig_params(source)
+        return new
+
     def mock_rig_params(self, source: str = "rig profile") -> MockRigParams:
         """The mock rig's parameters: the ``[backend]`` table tied to the rest of the profile.
 
@@ -653,6 +684,50 @@ class MomentProfile(_Model):
         return self
 
 
+class BalanceSection(_Model):
+    """The outer balance loop: M_ref from the pendulum's state instead of ``[moment]``.
+
+    An experiment with this table needs a free pendulum and a pendulum encoder in the rig
+    profile; the pendulum is released at the start of the profile and the balance loop
+    (:mod:`rig.control.balance`) gives the allocation law its moment every tick.
+
+    Attributes:
+        controller: ``lqr`` (the gains from the weights below, on the design model of the rig
+            profile's pendulum and CMG) or ``pd`` (``k_p``, ``k_d`` as given).
+        release_angle_rad: The tilt θ0 the pendulum is released from, at rest (on the mock:
+            where the release latch holds it; on hardware: where the latch is set).
+        q_theta: LQR weight on θ², 1/rad².
+        q_theta_dot: LQR weight on θ̇², s²/rad².
+        q_h: LQR weight on the stored momentum's deviation (h_x − h_ref)², 1/(N m s)²; 0: the
+            two-state design, the momentum left to itself.
+        r: LQR weight on M², 1/(N m)².
+        h_ref_nms: The momentum along the pivot the loop brings the CMG back to (0: the
+            gimbal at ±π/2), N m s.
+        k_p: PD gain on θ, N m/rad.
+        k_d: PD gain on θ̇, N m s/rad.
+        M_max_nm: The largest moment the loop asks for.
+        unmet_tolerance_nm: A demand within this of what the CMG can deliver counts as met
+            (the deficit check, ``pendulum.deficit_time_s``).
+        arrest_rate_rad_s: The fall counts as arrested once |θ̇| stays below this (metrics).
+        pushes: Pushes on the pendulum (s after the release); on the mock, the plant applies
+            them; on hardware, they are the operator's (the manifest records the plan).
+    """
+
+    controller: Literal["lqr", "pd"] = "lqr"
+    release_angle_rad: float = Field(0.0, ge=-0.5, le=0.5)
+    q_theta: float = Field(5000.0, ge=0, le=1e9)
+    q_theta_dot: float = Field(50.0, ge=0, le=1e9)
+    q_h: float = Field(0.0, ge=0, le=1e9)
+    r: float = Field(1.0, gt=0, le=1e9)
+    h_ref_nms: float = Field(0.0, ge=-100, le=100)
+    k_p: float = Field(90.0, ge=0, le=1e5)
+    k_d: float = Field(14.0, ge=0, le=1e4)
+    M_max_nm: float = Field(30.0, gt=0, le=1000)
+    unmet_tolerance_nm: float = Field(0.5, ge=0, le=100)
+    arrest_rate_rad_s: float = Field(0.05, gt=0, le=10)
+    pushes: tuple[Push, ...] = Field((), max_length=100)
+
+
 _SAFE_NAME = r"[A-Za-z0-9_.-]+"
 
 
@@ -690,6 +765,8 @@ class ExperimentProfile(_Model):
             (``rig.experiments.law_adapter.check_gains``), before any run folder exists.
         move_rate_rad_s: Gimbal rate when moving slowly to the start angle.
         settle_time_s: Hold time at the start angle before the profile.
+        balance: The outer balance loop on the free pendulum (``fall``, ``balance``); None:
+            the ``[moment]`` profile on a clamped (or free) pendulum.
     """
 
     name: str = Field(min_length=1, max_length=64)
@@ -702,6 +779,7 @@ class ExperimentProfile(_Model):
     gains: dict[str, dict[str, Any]] = Field(default_factory=dict)
     move_rate_rad_s: float = Field(1.0, gt=0, le=5)
     settle_time_s: float = Field(0.3, ge=0, le=10)
+    balance: BalanceSection | None = None
 
     @model_validator(mode="after")
     def _names(self) -> ExperimentProfile:

@@ -16,8 +16,8 @@ from rig.config import CONTROLLERS, ExperimentProfile, RigProfile, validate
 from rig.control.geometry import rig_geometry
 from rig.control.laws import make_law
 from rig.control.params import TABLE_I_EXP, ControlParams
-from rig.control.reference import RampHoldSpec, SineSpec, StepSpec, make_reference
 from rig.errors import ConfigError
+from rig.experiments.moment_source import MomentSource, make_moment_source
 
 _DESCRIPTIONS = {
     "sw": "static weights, eq. (9)-(18), with the hard limits of eq. (19)",
@@ -99,19 +99,11 @@ class LawAdapter:
         self.state = self.law.new_state()
         self.result = self.law.result
         m = exp.moment
-        spec: RampHoldSpec | StepSpec | SineSpec
-        if m.kind == "ramp":
-            spec = RampHoldSpec(rate_nm_s=m.rate_nm_s, peak_nm=m.peak_nm, start_s=m.start_s,
-                                direction=m.direction)
-        elif m.kind == "step":
-            spec = StepSpec(peak_nm=m.peak_nm, start_s=m.start_s, direction=m.direction)
-        else:
-            spec = SineSpec(peak_nm=m.peak_nm, frequency_hz=m.frequency_hz, start_s=m.start_s,
-                            direction=m.direction)
-        self.reference = make_reference(spec)
         d = np.asarray(m.direction, dtype=float)
         self.axis = d / np.linalg.norm(d)
         self._ax = (float(self.axis[0]), float(self.axis[1]), float(self.axis[2]))
+        #: Where M_ref comes from: the ``[moment]`` profile or the balance loop.
+        self.source: MomentSource = make_moment_source(rig, exp, self.axis)
         self.M_ref_vec = np.zeros(3)
         self.k_gamma = self.params.k_gamma_dot
         self.reset()
@@ -119,6 +111,10 @@ class LawAdapter:
     def params_dump(self) -> dict[str, Any]:
         """The resolved control parameters, for the manifest."""
         return self.params.model_dump(mode="json")
+
+    def source_dump(self) -> dict[str, Any]:
+        """The moment source (the balance loop's gains and design weights), for the manifest."""
+        return self.source.describe()
 
     def reset(self) -> None:
         """Zero the outputs (before a profile starts)."""
@@ -128,9 +124,10 @@ class LawAdapter:
         self.delta_O = self.delta_sat = self.delta_uns = self.delta_SR = 0.0
         self.w_sat_inv = self.W_uns = 0.0
         self.limit_active = False
+        self.source.reset()
 
     def step(self, t: float, gamma: float, gamma_dot: float, Omega: float,
-             theta_dot: float = 0.0) -> None:
+             theta_dot: float = 0.0, theta: float = 0.0) -> None:
         """One allocation step at profile time ``t`` (outputs in the attributes).
 
         Args:
@@ -139,6 +136,7 @@ class LawAdapter:
             gamma_dot: Measured gimbal rate, rad/s.
             Omega: Measured rotor speed, rad/s.
             theta_dot: Pendulum rate about +x (0 when held), rad/s.
+            theta: Pendulum tilt (0 upright or held), rad (for the balance loop).
         """
         st = self.state
         st.t = t
@@ -146,7 +144,7 @@ class LawAdapter:
         st.gamma_dot[0] = gamma_dot
         st.Omega[0] = Omega
         st.omega[0] = theta_dot
-        M = self.reference.evaluate(t, self.M_ref_vec)
+        M = self.source.evaluate(t, gamma, Omega, theta, theta_dot, self.M_ref_vec)
         r = self.law.step(st, M)
         ax, ay, az = self._ax
         self.M_ref = float(M[0]) * ax + float(M[1]) * ay + float(M[2]) * az

@@ -50,6 +50,8 @@ class RunContext:
             console thread; also in the manifest): a rotor left to coast, a brake without
             effect, a failure during the safe stop.
         nonfinite_ticks: Consecutive PROFILE ticks in which the law's setpoints were not finite.
+        pendulum: The experiment balances the free pendulum (its latch opens with PROFILE).
+        unmet_since: Since when the balance loop's demand has been beyond the CMG (None: met).
     """
 
     rig: RigProfile
@@ -73,6 +75,8 @@ class RunContext:
     estimate: Estimate | None = None
     notes: list[tuple[float, str]] = field(default_factory=list)
     nonfinite_ticks: int = 0
+    pendulum: bool = False
+    unmet_since: float | None = None
 
     def enter(self, phase: Phase, t: float) -> None:
         """Begin ``phase`` at ``t``."""
@@ -218,7 +222,13 @@ class Profile(PhaseHandler):
         tp = t - t0
         ctx.estimate = ctx.est.update(m.gamma, m.gamma_dot, m.Omega, m.theta_dot)
         law = ctx.law
-        law.step(tp, m.gamma, m.gamma_dot, m.Omega, m.theta_dot)
+        if ctx.pendulum:
+            # The pendulum's latch opens with the profile (it stays open for the run).
+            ctx.cmd.pendulum_release = True
+            law.step(tp, m.gamma, m.gamma_dot, m.Omega, m.theta_dot, m.theta)
+            self._check_deficit(ctx, t)
+        else:
+            law.step(tp, m.gamma, m.gamma_dot, m.Omega, m.theta_dot)
         ctx.law_ran = True
         if law.limit_active:
             ctx.limit_ticks += 1
@@ -238,6 +248,22 @@ class Profile(PhaseHandler):
         ctx.profile_ticks += 1
         if tp >= ctx.duration_s:
             ctx.enter(Phase.ARREST, t)
+
+
+    @staticmethod
+    def _check_deficit(ctx: RunContext, t: float) -> None:
+        """The balance loop asking for more than the CMG can deliver for too long: a fault."""
+        src = ctx.law.source
+        if not src.unmet:
+            ctx.unmet_since = None
+            return
+        if ctx.unmet_since is None:
+            ctx.unmet_since = t
+        limit = ctx.rig.pendulum.deficit_time_s
+        if t - ctx.unmet_since > limit:
+            raise Fail(f"balance: the loop asked for M_ref = {ctx.law.M_ref:.2f} N m, beyond what "
+                       f"the CMG can deliver (γ = {ctx.meas.gamma:.2f} rad), for more than "
+                       f"{limit:g} s (pendulum.deficit_time_s): momentum budget or singularity")
 
 
 class Arrest(PhaseHandler):

@@ -14,6 +14,7 @@ import numpy.typing as npt
 
 from rig.experiments.estimator import Estimate
 from rig.experiments.law_adapter import LawAdapter
+from rig.experiments.moment_source import BalanceSource
 from rig.hal.base import Command, Measurements
 from rig.telemetry.schema import COL
 
@@ -32,6 +33,9 @@ _BUS_V, _IQ_A, _LATE = COL["bus_v"], COL["iq_a"], COL["tick_late_s"]
 _AGE_ENC, _AGE_DRIVE, _AGE_ESC = COL["age_encoder_s"], COL["age_drive_s"], COL["age_esc_s"]
 _G_TRUE, _GD_TRUE, _O_TRUE, _M_TRUE = (COL["gamma_true"], COL["gamma_dot_true"],
                                        COL["Omega_true"], COL["M_true"])
+_THETA, _THETA_DOT, _AGE_THETA = COL["theta"], COL["theta_dot"], COL["age_theta_s"]
+_TH_TRUE, _THD_TRUE = COL["theta_true"], COL["theta_dot_true"]
+_M_DEMAND, _M_AVAIL, _H_X, _UNMET = COL["M_demand"], COL["M_avail"], COL["h_x"], COL["unmet"]
 #: Filled by the session last, just before the push (it measures the tick up to there).
 COMPUTE = COL["tick_compute_s"]
 
@@ -70,6 +74,13 @@ def fill_row(row: FloatArray, *, t: float, tick: int, phase: int, t_profile0: fl
         row[_W_SAT_INV] = law.w_sat_inv
         row[_W_UNS] = law.W_uns
         row[_LIMIT] = 1.0 if law.limit_active else 0.0
+        src = law.source
+        if isinstance(src, BalanceSource):
+            bl = src.loop
+            row[_M_DEMAND] = bl.M_demand
+            row[_M_AVAIL] = bl.M_avail
+            row[_H_X] = bl.h_x
+            row[_UNMET] = 1.0 if bl.unmet else 0.0
         if est is not None:
             row[_GDDF] = est.gamma_ddot_f
     if est is not None:
@@ -93,3 +104,8 @@ def fill_row(row: FloatArray, *, t: float, tick: int, phase: int, t_profile0: fl
     row[_GD_TRUE] = m.gamma_dot_true
     row[_O_TRUE] = m.Omega_true
     row[_M_TRUE] = m.M_true
+    row[_THETA] = m.theta
+    row[_THETA_DOT] = m.theta_dot
+    row[_AGE_THETA] = m.age_theta_s
+    row[_TH_TRUE] = m.theta_true
+    row[_THD_TRUE] = m.theta_dot_true

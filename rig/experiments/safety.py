@@ -36,6 +36,9 @@ class SafetyLimits:
         rotor_speed_max_rad_s: Overspeed.
         gimbal_rate_max_rad_s: The commanded rate limit (the trip is 1.25 × this).
         overruns_max: Loop overruns tolerated.
+        pendulum: The run balances the free pendulum: its encoder and its tilt are checked.
+        tilt_limit_rad: The largest tilt while the balance loop runs (PROFILE).
+        theta_jump_max_rad: Largest change of θ between two good readings.
     """
 
     encoder_errors_max: int
@@ -49,10 +52,13 @@ class SafetyLimits:
     rotor_speed_max_rad_s: float
     gimbal_rate_max_rad_s: float
     overruns_max: int
+    pendulum: bool = False
+    tilt_limit_rad: float = math.inf
+    theta_jump_max_rad: float = math.inf
 
     @classmethod
-    def from_profile(cls, rig: RigProfile) -> SafetyLimits:
-        """The limits a rig profile sets."""
+    def from_profile(cls, rig: RigProfile, pendulum: bool = False) -> SafetyLimits:
+        """The limits a rig profile sets (``pendulum``: for a run on the free pendulum)."""
         return cls(
             encoder_errors_max=rig.encoder.checkbit_errors_max,
             encoder_jump_max_rad=rig.encoder.max_jump_rad,
@@ -65,15 +71,21 @@ class SafetyLimits:
             rotor_speed_max_rad_s=rig.limits.rotor_speed_max_rad_s,
             gimbal_rate_max_rad_s=rig.limits.gimbal_rate_max_rad_s,
             overruns_max=rig.loop.overruns_max,
+            pendulum=pendulum,
+            tilt_limit_rad=rig.pendulum.tilt_limit_rad,
+            theta_jump_max_rad=rig.pendulum.max_jump_rad,
         )
 
 
 def check(m: Measurements, limits: SafetyLimits, phase: Phase, *,
-          prev_gamma: float = math.nan, overruns: int = 0) -> str | None:
+          prev_gamma: float = math.nan, overruns: int = 0,
+          prev_theta: float = math.nan) -> str | None:
     """Why the run must stop now, or None.
 
     While ``ARM`` runs only the links and the encoder are checked (the drive's state and the
     samples' ages are what arming waits for); ``PROFILE`` adds the rotor's lower speed limit.
+    On the free pendulum (``limits.pendulum``) the pendulum encoder is checked like the gimbal's
+    in every phase, and in ``PROFILE``, where the balance loop holds the pendulum, its tilt.
 
     Args:
         m: This tick's measurements.
@@ -81,12 +93,19 @@ def check(m: Measurements, limits: SafetyLimits, phase: Phase, *,
         phase: The phase whose logic runs this tick.
         prev_gamma: The last good encoder reading (NaN: none yet), for the jump check.
         overruns: The loop's overruns so far.
+        prev_theta: The last good pendulum reading (NaN: none yet), for its jump check.
     """
     lim = limits
     if not m.drive_link_ok:
         return f"drive: CAN link lost ({m.link_error})"
     if not m.esc_link_ok:
         return f"ESC: serial link lost ({m.link_error})"
+    if lim.pendulum and m.theta_errors >= lim.encoder_errors_max:
+        both = m.encoder_errors >= lim.encoder_errors_max
+        return (f"pendulum encoder: {m.theta_errors} consecutive failed reads "
+                f"(limit {lim.encoder_errors_max})"
+                + ("; the gimbal's too: a reply missing on the shared bus, whose is not known"
+                   if both else ""))
     if m.encoder_errors >= lim.encoder_errors_max:
         return (f"encoder: {m.encoder_errors} consecutive failed reads "
                 f"(limit {lim.encoder_errors_max})")
@@ -95,6 +114,10 @@ def check(m: Measurements, limits: SafetyLimits, phase: Phase, *,
         if jump > lim.encoder_jump_max_rad:
             return (f"encoder: jump of {jump:.3f} rad in one tick "
                     f"(limit {lim.encoder_jump_max_rad:g} rad)")
+    if lim.pendulum:
+        reason = _check_pendulum(m, lim, phase, prev_theta)
+        if reason is not None:
+            return reason
     if phase == Phase.ARM:
         return None
     if m.age_drive_s > lim.drive_stale_after_s:
@@ -127,4 +150,18 @@ def check(m: Measurements, limits: SafetyLimits, phase: Phase, *,
                 f"{lim.gimbal_rate_max_rad_s:g} rad/s")
     if overruns > lim.overruns_max:
         return f"loop: {overruns} overruns (limit {lim.overruns_max})"
+    return None
+
+
+def _check_pendulum(m: Measurements, lim: SafetyLimits, phase: Phase,
+                    prev_theta: float) -> str | None:
+    """The free pendulum's encoder jumps and, in PROFILE, its tilt."""
+    if m.theta_ok and not math.isnan(prev_theta):
+        jump = abs(m.theta - prev_theta)
+        if jump > lim.theta_jump_max_rad:
+            return (f"pendulum encoder: jump of {jump:.3f} rad in one tick "
+                    f"(limit {lim.theta_jump_max_rad:g} rad)")
+    if phase == Phase.PROFILE and abs(m.theta) > lim.tilt_limit_rad:
+        return (f"pendulum: tilt {m.theta:+.3f} rad ({math.degrees(m.theta):+.1f}°) beyond the "
+                f"limit ±{lim.tilt_limit_rad:g} rad (pendulum.tilt_limit_rad)")
     return None

@@ -63,19 +63,21 @@ class Session:
         self._checks = checks
         self._stats = stats
         self._now = clock_now
-        self.limits = SafetyLimits.from_profile(rig)
+        self.limits = SafetyLimits.from_profile(rig, pendulum=exp.balance is not None)
         dt = 1.0 / rig.loop.rate_hz
         self.ctx = RunContext(
             rig=rig, exp=exp, law=law,
             est=RigEstimator(rig.cmg.J_Ws, rig.cmg.J_Ts, rig.cmg.J_Tt, rig.cmg.J_Tg, dt),
             guard=Guard(rig.limits), meas=Measurements(),
-            cmd=Command(gimbal_mode=rig.drive.control_mode), dt=dt, duration_s=duration_s)
+            cmd=Command(gimbal_mode=rig.drive.control_mode), dt=dt, duration_s=duration_s,
+            pendulum=exp.balance is not None)
         self._handlers = make_handlers()
         self.row: FloatArray = np.full(len(COLUMNS), math.nan)
         self.fault: Fault | None = None
         #: Set by the runner (operator's Ctrl-C / SIGTERM); checked every tick after arming.
         self.stop_request: str | None = None
         self._prev_gamma = math.nan
+        self._prev_theta = math.nan
         self._rotor = RotorWatch(rig.esc)
         self._late_failure_noted = False
         self._brake_noted = False
@@ -182,9 +184,11 @@ class Session:
 
     def _check(self, m: Measurements, phase: Phase) -> None:
         reason = check(m, self.limits, phase, prev_gamma=self._prev_gamma,
-                       overruns=self._stats.overruns)
+                       overruns=self._stats.overruns, prev_theta=self._prev_theta)
         if reason is None and m.encoder_ok:
             self._prev_gamma = m.gamma
+        if reason is None and m.theta_ok:
+            self._prev_theta = m.theta
         if reason is None and phase != Phase.ARM and self.stop_request is not None:
             reason = self.stop_request
         if reason is not None:

@@ -488,12 +488,15 @@ class DriverBackend(Backend):
         got_gamma = got_theta = False
         try:
             if asked:
-                waiting = enc.wait_for_bytes(size * len(asked), self._encoder_timeout_s)
-                if waiting < size * len(asked) and len(asked) > 1:
+                need = size * len(asked)
+                waiting = enc.wait_for_bytes(need, self._encoder_timeout_s)
+                if waiting > need or (waiting < need and len(asked) > 1):
+                    # Too few: a reply is missing, whose is not known. Too many: a late reply
+                    # to an earlier request is in front; either way no byte can be attributed.
                     enc.drop_pending()
-                    self._link_error = (f"AMT21 bus: {waiting} of {size * len(asked)} reply bytes "
-                                        f"(gimbal 0x{gimbal:02x}, pendulum 0x{pend:02x}): a reply "
-                                        "is missing, whose is not known")
+                    self._link_error = (f"AMT21 bus: {waiting} reply bytes for {need} (gimbal "
+                                        f"0x{gimbal:02x}, pendulum 0x{pend:02x}): readings "
+                                        "dropped, they cannot be told apart")
                 else:
                     for address in asked:
                         try:

@@ -85,7 +85,26 @@ COLUMNS: tuple[Column, ...] = (
     _c("gamma_dot_true", "rad/s", "mock only: the plant's true γ̇ (NaN on hardware)"),
     _c("Omega_true", "rad/s", "mock only: the plant's true Ω (NaN on hardware)"),
     _c("M_true", "N m", "mock only: the plant's true moment along x (NaN on hardware)"),
+    _c("theta", "rad", "pendulum tilt from the pendulum encoder, 0 upright (0 when clamped "
+       "without one)"),
+    _c("theta_dot", "rad/s", "pendulum rate: the encoder's angle differentiated, low-passed "
+       "(0 when clamped)"),
+    _c("age_theta_s", "s", "age of the pendulum encoder's θ at the read (inf: none fitted)"),
+    _c("theta_true", "rad", "mock only: the plant's true θ (NaN on hardware)"),
+    _c("theta_dot_true", "rad/s", "mock only: the plant's true θ̇ (NaN on hardware)"),
+    _c("M_demand", "N m", "the balance loop's moment before its clip to M_max (while it runs)"),
+    _c("M_avail", "N m", "the moment the CMG can deliver now, J_Ws·Ω·|sin γ|·γ̇_max (while "
+       "the balance loop runs)"),
+    _c("h_x", "N m s", "the CMG's momentum along the pivot axis, J_Ws·Ω·cos γ (while the "
+       "balance loop runs)"),
+    _c("unmet", "1", "1 when the balance loop asked for more than the CMG can deliver, else 0 "
+       "(while it runs)"),
 )
+
+#: Columns added with the free pendulum (after the same-values reference was recorded); on a
+#: clamped pendulum their values are fixed (tests/app/test_same_values.py checks them).
+PENDULUM_COLUMNS: tuple[str, ...] = ("theta", "theta_dot", "age_theta_s", "theta_true",
+                                     "theta_dot_true", "M_demand", "M_avail", "h_x", "unmet")
 
 #: The column names, in order.
 NAMES: tuple[str, ...] = tuple(c.name for c in COLUMNS)

@@ -17,6 +17,7 @@ import pytest
 from rig.experiments.runner import RunResult
 from rig.telemetry import schema
 from tests.app.golden.record import (
+    ADDED,
     CASES,
     INDEX,
     REFERENCE,
@@ -32,7 +33,7 @@ _INDEX = json.loads(INDEX.read_text(encoding="utf-8"))
 
 def test_reference_covers_every_column() -> None:
     for key, entry in _INDEX.items():
-        assert set(entry["sha256"]) == set(schema.NAMES) - set(UNSTABLE), key
+        assert set(entry["sha256"]) == set(schema.NAMES) - set(UNSTABLE) - set(ADDED), key
 
 
 @pytest.mark.parametrize(("experiment", "controller", "faults"), CASES,
@@ -42,7 +43,7 @@ def test_same_values(reference_runs: dict[str, RunResult], experiment: str, cont
     key = case_key(experiment, controller, faults)
     ref = _INDEX[key]
     cols = columns_of(reference_runs[key].run_dir)
-    assert list(cols) == [n for n in schema.NAMES if n not in UNSTABLE]
+    assert list(cols) == [n for n in schema.NAMES if n not in UNSTABLE and n not in ADDED]
     assert next(iter(cols.values())).size == ref["rows"], key
     stored = np.load(REFERENCE)
     wrong = []
@@ -57,3 +58,20 @@ def test_same_values(reference_runs: dict[str, RunResult], experiment: str, cont
                 "differs between the stored rows"
             wrong.append(f"{name} ({where})")
     assert not wrong, f"{key}: columns not the same as recorded: {', '.join(wrong)}"
+
+
+#: What the free pendulum's columns hold on the clamped pendulum without an encoder.
+_CLAMPED = {"theta": 0.0, "theta_dot": 0.0, "age_theta_s": np.inf, "theta_true": 0.0,
+            "theta_dot_true": 0.0, "M_demand": np.nan, "M_avail": np.nan, "h_x": np.nan,
+            "unmet": np.nan}
+
+
+def test_added_columns_on_the_clamped_pendulum(reference_runs: dict[str, RunResult]) -> None:
+    import pyarrow.parquet as pq
+
+    assert set(_CLAMPED) == set(ADDED)
+    for key, result in reference_runs.items():
+        table = pq.read_table(result.run_dir / "telemetry.parquet")
+        for name, value in _CLAMPED.items():
+            col = np.asarray(table.column(name).to_numpy(zero_copy_only=False), dtype=float)
+            assert np.array_equal(col, np.full(col.size, value), equal_nan=True), (key, name)

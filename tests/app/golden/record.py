@@ -22,6 +22,7 @@ import numpy as np
 import pyarrow.parquet as pq
 
 from rig.experiments.runner import RunRequest, RunResult, run_request
+from rig.telemetry import schema
 
 HERE = Path(__file__).resolve().parent
 REFERENCE = HERE / "same_values.npz"
@@ -41,6 +42,9 @@ CASES: tuple[tuple[str, str, tuple[str, ...]], ...] = (
 )
 #: Timing columns: the run clock in lockstep (0), wall time in real time; not compared.
 UNSTABLE = ("tick_compute_s",)
+#: Columns added after the reference was recorded (the free pendulum's): not in the reference;
+#: test_same_values checks their fixed values on the clamped pendulum instead.
+ADDED = schema.PENDULUM_COLUMNS
 STRIDE = 25
 
 
@@ -65,7 +69,7 @@ def columns_of(run_dir: Path) -> dict[str, np.ndarray]:
     """A run's telemetry as float64 columns (the wall-clock ones left out)."""
     table = pq.read_table(run_dir / "telemetry.parquet")
     return {name: np.asarray(table.column(name).to_numpy(zero_copy_only=False), dtype=np.float64)
-            for name in table.column_names if name not in UNSTABLE}
+            for name in table.column_names if name not in UNSTABLE and name not in ADDED}
 
 
 def run_case(out: Path, experiment: str, controller: str,
