@@ -276,7 +276,7 @@ class PendulumSection(_Model):
     tilt_limit_rad: float = Field(0.26, gt=0, le=math.pi / 2)
     encoder_offset_rad: float = Field(0.0, ge=-2 * math.pi, le=2 * math.pi)
     encoder_direction: Literal[-1, 1] = 1
-    rate_cutoff_hz: float = Field(40.0, gt=0, le=1000)
+    rate_cutoff_hz: float = Field(20.0, gt=0, le=1000)
     max_jump_rad: float = Field(0.05, gt=0, le=math.pi)
     deficit_time_s: float = Field(0.3, gt=0, le=60)
 

@@ -108,7 +108,7 @@ class BalanceDesign:
 
     def as_dict(self) -> dict[str, object]:
         """For the manifest."""
-        return {"kind": self.kind, "k_theta_nm_rad": self.k_theta,
+        return {"controller": self.kind, "k_theta_nm_rad": self.k_theta,
                 "k_theta_dot_nm_s_rad": self.k_theta_dot, "k_h_1_s": self.k_h,
                 "closed_loop_poles": [list(p) for p in self.poles], "weights": self.weights,
                 "solver": self.solver}

@@ -62,19 +62,20 @@ def run_metrics(
         return out
     m_est = cols["M_est"]
     m_ref = cols["M_ref"]
-    peak = abs(peak_ref_nm) if peak_ref_nm else float(np.max(np.abs(m_ref)))
+    peak = abs(peak_ref_nm) if peak_ref_nm else float(np.nanmax(np.abs(m_ref)))
     sign = 1.0 if peak_ref_nm >= 0 else -1.0
     out["escape_time_10_s"] = _first_time(t, sign * m_est >= 0.1 * peak)
     out["escape_time_50_s"] = _first_time(t, sign * m_est >= 0.5 * peak)
+    # nan-aware: the tick a fault was seen has no estimate (an aborted run's last row).
     err = m_ref - m_est
-    out["rms_error_nm"] = float(np.sqrt(np.mean(err * err)))
-    out["peak_u_nm"] = float(np.max(np.abs(cols["u_est"])))
-    out["peak_p_w"] = float(np.max(np.abs(cols["p_est"])))
+    out["rms_error_nm"] = float(np.sqrt(np.nanmean(err * err)))
+    out["peak_u_nm"] = float(np.nanmax(np.abs(cols["u_est"])))
+    out["peak_p_w"] = float(np.nanmax(np.abs(cols["p_est"])))
     if "u_cmd" in cols:
-        out["peak_u_cmd_nm"] = float(np.max(np.abs(cols["u_cmd"])))
-        out["peak_p_true_w"] = float(np.max(np.abs(cols["u_cmd"] * cols["gamma_dot"])))
+        out["peak_u_cmd_nm"] = float(np.nanmax(np.abs(cols["u_cmd"])))
+        out["peak_p_true_w"] = float(np.nanmax(np.abs(cols["u_cmd"] * cols["gamma_dot"])))
     dt = np.diff(t, prepend=t[0])
-    out["energy_j"] = float(np.sum(np.abs(cols["p_est"]) * dt))
+    out["energy_j"] = float(np.nansum(np.abs(cols["p_est"]) * dt))
 
     gamma_w = wrap_pi(cols["gamma"])
     near = np.abs(gamma_w) < sat_band_rad
@@ -95,5 +96,83 @@ def run_metrics(
     signs = np.sign(gd[np.abs(gd) > rate_deadband])
     out["gamma_dot_sign_changes_last_s"] = float(np.count_nonzero(np.diff(signs)))
     m_last = m_est[last]
-    out["m_est_p2p_last_s"] = float(m_last.max() - m_last.min())
+    out["m_est_p2p_last_s"] = float(np.nanmax(m_last) - np.nanmin(m_last))
+    return out
+
+
+def pendulum_metrics(
+    cols: Mapping[str, Array],
+    *,
+    arrest_rate_rad_s: float,
+    pushes: tuple[tuple[float, float], ...] = (),
+    recovery_s: float = 1.0,
+    sat_band_rad: float = 0.15,
+    swing_band_rad: float = 0.3,
+    rate_deadband: float = 0.05,
+) -> dict[str, float | None]:
+    """The headline metrics of a run on the free pendulum (``fall``, ``balance``).
+
+    The definitions (also in docs/experiments.md):
+
+    * ``tilt_start_rad``: θ at the release; ``peak_tilt_rad``: the largest |θ| of the profile;
+      ``tilt_end_rad``: θ at its last tick; ``tilt_rms_rad``: RMS of θ over it.
+    * ``arrest_time_s``: the time after which |θ̇| stays below ``arrest_rate_rad_s`` to the end
+      of the profile, once it had been above it; None if the fall was never arrested (or the
+      pendulum never moved).
+    * ``escape_time_s``: the first time the estimated moment M̂ reaches half the balance loop's
+      M_ref (with |M_ref| above 0.5 N m): the CMG produces a moment; None if never.
+    * ``unmet_time_s``: time the loop asked for more than the CMG could deliver.
+    * ``saturation_encounters``: entries of γ into ±``sat_band_rad`` of the saturation
+      singularity; ``swings_at_saturation``: sign changes of γ̇ (outside ±``rate_deadband``)
+      within ±``swing_band_rad`` of it.
+    * With pushes (``(start s, impulse N m s)`` after the release): ``pushes_survived``, those
+      whose start plus ``recovery_s`` the profile outlived, and ``largest_push_survived_nms``
+      (None when none was).
+
+    Args:
+        cols: Telemetry columns of the profile phase only (``t`` from 0): ``t``, ``theta``,
+            ``theta_dot``, ``gamma``, ``gamma_dot``, ``M_ref``, ``M_est``, ``unmet``.
+        arrest_rate_rad_s: The arrest threshold on |θ̇|.
+        pushes: The pushes, (start, impulse).
+        recovery_s: A push counts as survived when the profile went on this long after it.
+        sat_band_rad: Distance from γ ≡ 0 that counts as being at saturation.
+        swing_band_rad: The band about saturation in which the gimbal's swings are counted.
+        rate_deadband: |γ̇| below this does not count as a sign.
+    """
+    t = cols["t"]
+    out: dict[str, float | None] = {}
+    if t.size == 0:
+        return out
+    th = cols["theta"]
+    thd = cols["theta_dot"]
+    out["tilt_start_rad"] = float(th[0])
+    out["peak_tilt_rad"] = float(np.nanmax(np.abs(th)))
+    out["tilt_end_rad"] = float(th[-1])
+    out["tilt_rms_rad"] = float(np.sqrt(np.nanmean(th * th)))
+    fast = np.abs(thd) >= arrest_rate_rad_s
+    if fast.any() and not fast[-1]:
+        out["arrest_time_s"] = float(t[int(np.flatnonzero(fast)[-1]) + 1])
+    else:
+        out["arrest_time_s"] = None
+    m_ref, m_est = cols["M_ref"], cols["M_est"]
+    with np.errstate(invalid="ignore"):
+        produced = (np.abs(m_ref) > 0.5) & (np.sign(m_est) == np.sign(m_ref)) & (
+            np.abs(m_est) >= 0.5 * np.abs(m_ref))
+        unmet = cols["unmet"] > 0.5
+    out["escape_time_s"] = _first_time(t, produced)
+    dt = np.diff(t, prepend=t[0])
+    out["unmet_time_s"] = float(np.sum(dt[unmet]))
+    gw = wrap_pi(cols["gamma"])
+    near = np.abs(gw) < sat_band_rad
+    out["saturation_encounters"] = float(np.count_nonzero(np.diff(near.astype(np.int8)) > 0)
+                                         + int(near[0]))
+    band = np.abs(gw) < swing_band_rad
+    gd = cols["gamma_dot"][band]
+    signs = np.sign(gd[np.abs(gd) > rate_deadband])
+    out["swings_at_saturation"] = float(np.count_nonzero(np.diff(signs)))
+    if pushes:
+        survived = [imp for start, imp in pushes if t[-1] >= start + recovery_s]
+        out["pushes_survived"] = float(len(survived))
+        out["largest_push_survived_nms"] = (float(max(survived, key=abs)) if survived
+                                            else None)
     return out

@@ -25,7 +25,7 @@ from rig.clock import Clock, LockstepClock, RealtimeClock
 from rig.config import ExperimentProfile, RigProfile
 from rig.errors import HardwareError, RigError
 from rig.experiments.law_adapter import LawAdapter
-from rig.experiments.metrics import run_metrics
+from rig.experiments.metrics import pendulum_metrics, run_metrics
 from rig.experiments.request import CheckOptions, RunOptions, RunRequest, bind_warning
 from rig.experiments.rotor import coast_time_s, describe_duration
 from rig.experiments.session import Fail, Phase, Session
@@ -379,6 +379,7 @@ def _manifest(req: RunRequest, controller: str, law: LawAdapter,
                            "values": exp.model_dump(mode="json")},
         },
         "control_params": law.params_dump(),
+        "moment_source": law.source_dump(),
         "columns": list(NAMES),
         "metrics": {},
         "warnings": _live_warnings(req),
@@ -465,7 +466,14 @@ def _metrics(run_dir: Path, exp: ExperimentProfile, loop: FixedRateLoop,
         prof = {k: v[sel] for k, v in cols.items()}
         if prof["t"].size:
             prof["t"] = prof["t_profile"]
-            out.update(run_metrics(prof, exp.moment.peak_nm))
+            b = exp.balance
+            if b is None:
+                out.update(run_metrics(prof, exp.moment.peak_nm))
+            else:  # the balance loop's M_ref has no preset peak: its largest is the scale
+                out.update(run_metrics(prof, 0.0))
+                out.update(pendulum_metrics(
+                    prof, arrest_rate_rad_s=b.arrest_rate_rad_s,
+                    pushes=tuple((p.at_s, p.impulse_nms) for p in b.pushes)))
     ls = loop.stats.summary()
     for key in ("late_p50_s", "late_p99_s", "late_max_s", "compute_p50_s", "compute_p99_s",
                 "compute_max_s", "overruns"):
@@ -527,6 +535,22 @@ SUMMARY_ROWS: tuple[tuple[str, str, str], ...] = (
 )
 
 
+#: The free pendulum's rows (``fall``, ``balance``), shown before the rest but the escape times.
+PENDULUM_SUMMARY_ROWS: tuple[tuple[str, str, str], ...] = (
+    ("tilt_start_rad", "tilt at release", "rad"),
+    ("peak_tilt_rad", "peak tilt", "rad"),
+    ("arrest_time_s", "time to arrest", "s"),
+    ("tilt_end_rad", "tilt at the end", "rad"),
+    ("tilt_rms_rad", "tilt RMS", "rad"),
+    ("escape_time_s", "escape: M_est ≥ M_ref/2", "s"),
+    ("unmet_time_s", "moment asked, not deliverable", "s"),
+    ("saturation_encounters", "saturation encounters", ""),
+    ("swings_at_saturation", "γ̇ sign changes at saturation", ""),
+    ("pushes_survived", "pushes survived", ""),
+    ("largest_push_survived_nms", "largest push survived", "N m s"),
+)
+
+
 def summary_table(req: RunRequest, results: list[RunResult]) -> list[str]:
     """The summary printed after the runs: one column per law."""
     if not results:
@@ -536,7 +560,9 @@ def summary_table(req: RunRequest, results: list[RunResult]) -> list[str]:
     lines = [head, "-" * len(head)]
     lines.append(f"{'':{len(req.experiment.name) + 2}}{'outcome':<30}" + "".join(
         f"{r.outcome:>14}" for r in results))
-    for key, label, unit in SUMMARY_ROWS:
+    rows = SUMMARY_ROWS if req.experiment.balance is None else (
+        PENDULUM_SUMMARY_ROWS + SUMMARY_ROWS[2:])
+    for key, label, unit in rows:
         cells = []
         for r in results:
             v = r.metrics.get(key)

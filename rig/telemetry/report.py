@@ -148,11 +148,20 @@ def _first(run: Run, *bases: str) -> list[str]:
     return []
 
 
+def is_pendulum_run(run: Run) -> bool:
+    """A run of the balance loop on the free pendulum (``fall``, ``balance``)."""
+    src = run.manifest.get("moment_source")
+    return isinstance(src, dict) and src.get("kind") == "balance"
+
+
 def figure_for(runs: Sequence[Run], title: str) -> Figure:
     """The six-panel comparison figure of ``runs`` (one start angle).
 
     Colour tells the run (legend at the bottom), line style the quantity (legend in each panel).
+    Runs on the free pendulum get the paper's Fig. 5 panels instead: θ, M, γ, u, p, δ.
     """
+    if runs and all(is_pendulum_run(r) for r in runs):
+        return _pendulum_figure(runs, title)
     fig = Figure(figsize=FIGSIZE_IN, dpi=DPI, layout="constrained")
     FigureCanvasAgg(fig)
     axes = fig.subplots(6, 1, sharex=True)
@@ -302,3 +311,48 @@ def write_report(run_dirs: Sequence[Path], out_dir: Path | None = None) -> list[
     md.write_text("\n".join(parts), encoding="utf-8")
     written.append(md)
     return written
+
+
+def _pendulum_figure(runs: Sequence[Run], title: str) -> Figure:
+    """Fig. 5 of the paper on the rig: tilt, moment, gimbal angle, torque, power, measures."""
+    fig = Figure(figsize=FIGSIZE_IN, dpi=DPI, layout="constrained")
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(6, 1, sharex=True)
+    styles: dict[int, dict[str, LineStyle]] = {i: {} for i in range(6)}
+    colors = [hex_color(c) for c in run_colors(runs)]
+    for run, c in zip(runs, colors, strict=True):
+        panels: list[tuple[int, list[str], LineStyle, str]] = [
+            (0, ["theta"], "-", "θ (encoder)"),
+            (0, ["theta_true"], ":", "θ (mock's truth)"),
+            (1, ["M_est"], "-", "M̂ (estimate)"),
+            (1, ["M_ref"], "--", "M_ref (balance loop)"),
+            (2, ["gamma"], "-", "γ"),
+            (3, ["u_est"], "-", "û (estimate)"),
+            (3, ["u_meas"], ":", "u (drive)"),
+            (4, ["p_est"], "-", "p̂"),
+            (5, ["delta_O"], "-", "δ_O"),
+            (5, ["delta_sat"], "--", "δ_sat"),
+            (5, ["delta_uns"], ":", "δ_uns"),
+        ]
+        for i, names, style, text in panels:
+            if _plot(axes[i], run, names, c, style):
+                styles[i].setdefault(text, style)
+    for i, ax in enumerate(axes):
+        if styles[i]:
+            handles = [Line2D([], [], color="0.25", linestyle=st) for st in styles[i].values()]
+            ax.legend(handles, list(styles[i]), loc="upper right", ncol=len(handles),
+                      fontsize=6.5, framealpha=0.85, handlelength=2.4)  # fmt: skip
+    labels = [("θ [rad]", "Pendulum tilt"), ("M [N m]", "Moment about the pivot"),
+              ("γ [rad]", "Gimbal angle"), ("u [N m]", "Gimbal motor torque"),
+              ("p [W]", "Gimbal motor power"), ("δ [1]", "Singularity measures")]
+    for ax, (ylabel, text) in zip(axes, labels, strict=True):
+        ax.set_ylabel(ylabel)
+        ax.set_title(text, loc="left")
+    axes[2].yaxis.set_major_locator(MultipleLocator(math.pi / 2))
+    axes[2].yaxis.set_major_formatter(FuncFormatter(_pi_formatter))
+    axes[5].set_xlabel("t [s] from the release of the pendulum")
+    run_handles = [Line2D([], [], color=c, linewidth=2.0) for c in colors]
+    fig.legend(run_handles, run_labels(runs), loc="outside lower center",
+               ncol=max(1, min(len(runs), 2)), frameon=False, fontsize=8)
+    fig.suptitle(title, fontsize=10)
+    return fig
