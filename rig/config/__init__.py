@@ -262,6 +262,12 @@ class PendulumSection(_Model):
         encoder_direction: +1 or -1, the sign of θ per raw count (θ > 0 falls towards +y × x).
         rate_cutoff_hz: Corner of the low-pass on the differentiated angle (θ̇).
         max_jump_rad: A change of θ between two readings larger than the pendulum can make.
+        encoder_errors_max: Consecutive failed pendulum encoder reads before a safe stop (the
+            balance loop flies blind meanwhile, on the last θ).
+        lower_rate_rad_s: After the profile the balance loop lowers the pendulum onto its
+            stop at this rate (the LOWER phase).
+        lower_timeout_s: The pendulum not resting on its stop this long after the profile: a
+            safe stop.
         deficit_time_s: The balance loop asking for a moment the CMG cannot deliver (beyond
             J_Ws·Ω·|sin γ|·gimbal_rate_max, or at the momentum budget) for longer than this
             stops the run.
@@ -278,7 +284,10 @@ class PendulumSection(_Model):
     encoder_direction: Literal[-1, 1] = 1
     rate_cutoff_hz: float = Field(20.0, gt=0, le=1000)
     max_jump_rad: float = Field(0.05, gt=0, le=math.pi)
-    deficit_time_s: float = Field(0.3, gt=0, le=60)
+    encoder_errors_max: int = Field(2, ge=1, le=100)
+    lower_rate_rad_s: float = Field(0.5, gt=0, le=10)
+    lower_timeout_s: float = Field(5.0, gt=0, le=60)
+    deficit_time_s: float = Field(0.5, gt=0, le=60)
 
     @model_validator(mode="after")
     def _stops(self) -> PendulumSection:
@@ -518,11 +527,13 @@ class RigProfile(_Model):
         return new
 
     def with_pendulum_experiment(self, balance: BalanceSection | None,
-                                 source: str = "experiment profile") -> RigProfile:
+                                 source: str = "experiment profile",
+                                 duration_s: float = math.inf) -> RigProfile:
         """This profile for an experiment on the free pendulum (``balance``: its table).
 
         On the mock, the release angle and the pushes go to the plant (the latch holds it at
-        θ0; the pushes are timed from the release).
+        θ0; the pushes are timed from the release); a push that would begin after the profile
+        (``duration_s``, e.g. shortened by ``--duration``) is left out.
 
         Raises:
             ConfigError: The pendulum is clamped or has no encoder (one line, before anything
@@ -543,7 +554,7 @@ class RigProfile(_Model):
         data = b.model_dump(exclude_unset=True)
         pend = data.setdefault("plant", {}).setdefault("pendulum", {})
         pend["theta0_rad"] = balance.release_angle_rad
-        pend["pushes"] = [p.model_dump() for p in balance.pushes]
+        pend["pushes"] = [p.model_dump() for p in balance.pushes if p.at_s < duration_s]
         new = self.model_copy(update={"backend": validate(MockConfig, data, source)})
         new.mock_rig_params(source)
         return new

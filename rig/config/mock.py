@@ -426,6 +426,7 @@ FaultKind = Literal[
     "odrive-disarm",
     "encoder-checkbit",
     "encoder-missing",
+    "encoder-jump",
     "vesc-fault",
     "serial-disconnect",
     "rotor-stall",
@@ -486,7 +487,7 @@ class FaultSpec(_Model):
                 raise ValueError(f"serial-disconnect needs the port as value: one of "
                                  f"{', '.join(_SERIAL_TARGETS)} (got {v!r})")
         elif k in ("odrive-error", "vesc-fault", "can-delay", "encoder-checkbit",
-                   "encoder-missing"):
+                   "encoder-missing", "encoder-jump"):
             if v is not None and (isinstance(v, str) or isinstance(v, bool) or v != int(v)):
                 raise ValueError(f"fault {k!r} needs an integer value, got {v!r}")
             if v is not None and int(v) < 0:

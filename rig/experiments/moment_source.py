@@ -130,16 +130,19 @@ class BalanceSource:
         self._J_Ws = rig.cmg.J_Ws
         self._ax = (float(axis[0]), float(axis[1]), float(axis[2]))
         self.unmet = False
+        #: The tilt the loop holds the pendulum at (0: upright; the LOWER phase moves it).
+        self.theta_ref = 0.0
 
     def reset(self) -> None:
         """See :class:`MomentSource`."""
         self.loop.reset()
         self.unmet = False
+        self.theta_ref = 0.0
 
     def evaluate(self, t: float, gamma: float, Omega: float, theta: float, theta_dot: float,
                  out: FloatArray) -> FloatArray:
         """See :class:`MomentSource`."""
-        m = self.loop.step(theta, theta_dot, gamma, Omega, self._J_Ws)
+        m = self.loop.step(theta - self.theta_ref, theta_dot, gamma, Omega, self._J_Ws)
         self.unmet = self.loop.unmet
         ax, ay, az = self._ax
         out[0] = m * ax

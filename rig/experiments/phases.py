@@ -18,6 +18,7 @@ from rig.config import ExperimentProfile, RigProfile
 from rig.experiments.estimator import Estimate, RigEstimator
 from rig.experiments.guard import Guard, hold_setpoints, wrap_pi
 from rig.experiments.law_adapter import LawAdapter
+from rig.experiments.moment_source import BalanceSource
 from rig.experiments.states import Fail, Phase
 from rig.hal.base import Command, Measurements
 
@@ -215,40 +216,22 @@ class Profile(PhaseHandler):
 
     def step(self, ctx: RunContext, t: float) -> None:
         """See the class."""
-        m = ctx.meas
         t0 = ctx.t_profile0
         if t0 is None:  # entered only through STEADY, which sets it
             raise Fail("internal: PROFILE without a start time")
         tp = t - t0
-        ctx.estimate = ctx.est.update(m.gamma, m.gamma_dot, m.Omega, m.theta_dot)
-        law = ctx.law
         if ctx.pendulum:
             # The pendulum's latch opens with the profile (it stays open for the run).
             ctx.cmd.pendulum_release = True
-            law.step(tp, m.gamma, m.gamma_dot, m.Omega, m.theta_dot, m.theta)
+        law = step_law(ctx, tp)
+        if ctx.pendulum:
             self._check_deficit(ctx, t)
-        else:
-            law.step(tp, m.gamma, m.gamma_dot, m.Omega, m.theta_dot)
-        ctx.law_ran = True
         if law.limit_active:
             ctx.limit_ticks += 1
-        if math.isfinite(law.u_cmd) and math.isfinite(law.gamma_dot_ref):
-            ctx.nonfinite_ticks = 0
-        else:
-            # The guard sends zero instead; a law that keeps doing it is broken (a bad gain).
-            ctx.nonfinite_ticks += 1
-            limit = ctx.rig.sequence.law_nonfinite_ticks_max
-            if ctx.nonfinite_ticks > limit:
-                raise Fail(f"law {law.name}: setpoints not finite for {ctx.nonfinite_ticks} "
-                           f"ticks in a row (u = {law.u_cmd}, γ̇_ref = {law.gamma_dot_ref}; "
-                           f"limit {limit}): check its gains")
-        ctx.set_gimbal(law.u_cmd, law.gamma_dot_ref)
-        ctx.cmd.rotor_mode = "speed"
-        ctx.cmd.rotor_speed_rad_s = ctx.rig.cmg.Omega_rad_s
         ctx.profile_ticks += 1
         if tp >= ctx.duration_s:
-            ctx.enter(Phase.ARREST, t)
-
+            # On the free pendulum the balance loop first lowers it onto its stop.
+            ctx.enter(Phase.LOWER if ctx.pendulum else Phase.ARREST, t)
 
     @staticmethod
     def _check_deficit(ctx: RunContext, t: float) -> None:
@@ -264,6 +247,84 @@ class Profile(PhaseHandler):
             raise Fail(f"balance: the loop asked for M_ref = {ctx.law.M_ref:.2f} N m, beyond what "
                        f"the CMG can deliver (γ = {ctx.meas.gamma:.2f} rad), for more than "
                        f"{limit:g} s (pendulum.deficit_time_s): momentum budget or singularity")
+
+
+def step_law(ctx: RunContext, tp: float) -> LawAdapter:
+    """One step of the estimator and the law at profile time ``tp`` (PROFILE and LOWER).
+
+    The gimbal's setpoints go through the guard; the rotor is held at Ω.
+
+    Raises:
+        FaultDetectedError: The law's setpoints were not finite too many ticks in a row.
+    """
+    m = ctx.meas
+    ctx.estimate = ctx.est.update(m.gamma, m.gamma_dot, m.Omega, m.theta_dot)
+    law = ctx.law
+    if ctx.pendulum:
+        law.step(tp, m.gamma, m.gamma_dot, m.Omega, m.theta_dot, m.theta)
+    else:
+        law.step(tp, m.gamma, m.gamma_dot, m.Omega, m.theta_dot)
+    ctx.law_ran = True
+    if math.isfinite(law.u_cmd) and math.isfinite(law.gamma_dot_ref):
+        ctx.nonfinite_ticks = 0
+    else:
+        # The guard sends zero instead; a law that keeps doing it is broken (a bad gain).
+        ctx.nonfinite_ticks += 1
+        limit = ctx.rig.sequence.law_nonfinite_ticks_max
+        if ctx.nonfinite_ticks > limit:
+            raise Fail(f"law {law.name}: setpoints not finite for {ctx.nonfinite_ticks} "
+                       f"ticks in a row (u = {law.u_cmd}, γ̇_ref = {law.gamma_dot_ref}; "
+                       f"limit {limit}): check its gains")
+    ctx.set_gimbal(law.u_cmd, law.gamma_dot_ref)
+    ctx.cmd.rotor_mode = "speed"
+    ctx.cmd.rotor_speed_rad_s = ctx.rig.cmg.Omega_rad_s
+    return law
+
+
+class Lower(PhaseHandler):
+    """The free pendulum lowered onto its end stop by the balance loop, before the arrest.
+
+    A spun-down CMG cannot hold the pendulum, so every run on the free pendulum ends on a stop;
+    falling there freely, the pendulum's rate would swing the gimbal through the gyroscopic
+    torque J_Ws·Ω·θ̇·sin γ (beyond u_max from about 1.2 rad/s). The loop's tilt reference moves
+    at ``pendulum.lower_rate_rad_s`` to just past the stop, on the side where gravity gives
+    back the momentum the CMG holds (the side of the tilt when it holds little); once the
+    pendulum rests on the stop the gimbal is arrested. The tilt limit does not apply here (the
+    stop is beyond it); ``pendulum.lower_timeout_s`` does.
+    """
+
+    def __init__(self) -> None:
+        self._side = 0.0
+        self._on_since: float | None = None
+
+    def step(self, ctx: RunContext, t: float) -> None:
+        """See the class."""
+        m, pe = ctx.meas, ctx.rig.pendulum
+        src = ctx.law.source
+        if not isinstance(src, BalanceSource) or ctx.t_profile0 is None:
+            raise Fail("internal: LOWER without the balance loop")
+        if self._side == 0.0:
+            dh = src.loop.h_x - src.loop.h_ref
+            if abs(dh) > 0.5:
+                self._side = -1.0 if dh > 0 else 1.0
+            else:
+                self._side = -1.0 if m.theta < 0 else 1.0
+        target = self._side * (pe.stop_rad + 0.03)
+        step = pe.lower_rate_rad_s * ctx.dt
+        d = target - src.theta_ref
+        src.theta_ref += d if abs(d) <= step else math.copysign(step, d)
+        step_law(ctx, t - ctx.t_profile0)
+        if abs(m.theta) >= pe.stop_rad - 0.01 and abs(m.theta_dot) < 0.1:
+            if self._on_since is None:
+                self._on_since = t
+            if t - self._on_since >= 0.1:
+                ctx.enter(Phase.ARREST, t)
+                return
+        else:
+            self._on_since = None
+        if t - ctx.phase_t0 > pe.lower_timeout_s:
+            raise Fail(f"pendulum not on its stop {pe.lower_timeout_s:g} s after the profile "
+                       f"(tilt {m.theta:+.3f} rad, stop ±{pe.stop_rad:g} rad)")
 
 
 class Arrest(PhaseHandler):
@@ -361,5 +422,5 @@ def make_handlers() -> dict[Phase, PhaseHandler]:
     """A fresh handler for every phase that has logic (DONE has none)."""
     spin = SpinUp()
     return {Phase.ARM: Arm(), Phase.MOVE: Move(), Phase.SPINUP: spin, Phase.STEADY: spin,
-            Phase.PROFILE: Profile(), Phase.ARREST: Arrest(), Phase.SPINDOWN: SpinDown(),
-            Phase.SAFE_STOP: SafeStop()}
+            Phase.PROFILE: Profile(), Phase.LOWER: Lower(), Phase.ARREST: Arrest(),
+            Phase.SPINDOWN: SpinDown(), Phase.SAFE_STOP: SafeStop()}

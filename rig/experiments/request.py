@@ -262,8 +262,9 @@ class RunRequest:
                 raise ConfigError(f"command line: --fault = {text!r}: {err}") from err
         rig_prof = rig_prof.with_mock_run(opts.seed, list(opts.faults))
         # fall / balance: a free pendulum with its encoder, or one line and exit 2, here.
-        rig_prof = rig_prof.with_pendulum_experiment(exp.balance,
-                                                     f"experiment {str(exp_path)!r}")
+        rig_prof = rig_prof.with_pendulum_experiment(
+            exp.balance, f"experiment {str(exp_path)!r}",
+            opts.duration if opts.duration is not None else exp.duration_s)
         controllers = opts.controllers(exp)
         from rig.experiments.law_adapter import check_gains
 

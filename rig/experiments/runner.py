@@ -205,6 +205,9 @@ def run_one(req: RunRequest, controller: str, echo: Echo,
         "command_axis": list(exp.moment.direction), "J_Ws": rig.cmg.J_Ws,
         "phases": phase_names(),
     }
+    if exp.balance is not None:  # the 3-D scene draws the free pendulum, tilted by θ
+        meta["pendulum_length"] = 1.6
+
     # In real time the files are written by a child process: a writer thread here would compete
     # with the loop for the interpreter (late ticks). Lockstep runs have no deadlines to miss and
     # keep the thread (it starts at once).
@@ -283,7 +286,7 @@ def run_one(req: RunRequest, controller: str, echo: Echo,
                 fault_tick = loop.k
     outcome: Literal["completed", "aborted"] = "completed" if end.completed else "aborted"
     stats = end.stats if end.stats is not None else writer.stats
-    metrics = _metrics(run_dir, exp, loop, session)
+    metrics = _metrics(run_dir, exp, loop, session, req.duration_s)
     manifest.update(
         outcome=outcome, reason=reason, fault_tick=fault_tick,
         ended_utc=dt.datetime.now(dt.UTC).isoformat(), metrics=metrics,
@@ -451,7 +454,7 @@ def _live_sink(req: RunRequest, echo: Echo) -> Any:
 
 
 def _metrics(run_dir: Path, exp: ExperimentProfile, loop: FixedRateLoop,
-             session: Session | None) -> dict[str, Any]:
+             session: Session | None, duration_s: float = math.inf) -> dict[str, Any]:
     from rig.telemetry.run_folder import load_run
 
     out: dict[str, Any] = {}
@@ -473,7 +476,8 @@ def _metrics(run_dir: Path, exp: ExperimentProfile, loop: FixedRateLoop,
                 out.update(run_metrics(prof, 0.0))
                 out.update(pendulum_metrics(
                     prof, arrest_rate_rad_s=b.arrest_rate_rad_s,
-                    pushes=tuple((p.at_s, p.impulse_nms) for p in b.pushes)))
+                    pushes=tuple((p.at_s, p.impulse_nms) for p in b.pushes
+                                 if p.at_s < duration_s)))
     ls = loop.stats.summary()
     for key in ("late_p50_s", "late_p99_s", "late_max_s", "compute_p50_s", "compute_p99_s",
                 "compute_max_s", "overruns"):

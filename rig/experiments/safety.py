@@ -39,6 +39,7 @@ class SafetyLimits:
         pendulum: The run balances the free pendulum: its encoder and its tilt are checked.
         tilt_limit_rad: The largest tilt while the balance loop runs (PROFILE).
         theta_jump_max_rad: Largest change of θ between two good readings.
+        theta_errors_max: Consecutive failed pendulum encoder reads tolerated.
     """
 
     encoder_errors_max: int
@@ -55,6 +56,7 @@ class SafetyLimits:
     pendulum: bool = False
     tilt_limit_rad: float = math.inf
     theta_jump_max_rad: float = math.inf
+    theta_errors_max: int = 2
 
     @classmethod
     def from_profile(cls, rig: RigProfile, pendulum: bool = False) -> SafetyLimits:
@@ -74,6 +76,7 @@ class SafetyLimits:
             pendulum=pendulum,
             tilt_limit_rad=rig.pendulum.tilt_limit_rad,
             theta_jump_max_rad=rig.pendulum.max_jump_rad,
+            theta_errors_max=rig.pendulum.encoder_errors_max,
         )
 
 
@@ -100,12 +103,13 @@ def check(m: Measurements, limits: SafetyLimits, phase: Phase, *,
         return f"drive: CAN link lost ({m.link_error})"
     if not m.esc_link_ok:
         return f"ESC: serial link lost ({m.link_error})"
-    if lim.pendulum and m.theta_errors >= lim.encoder_errors_max:
-        both = m.encoder_errors >= lim.encoder_errors_max
+    if lim.pendulum and m.theta_errors >= lim.theta_errors_max:
+        if m.encoder_errors >= m.theta_errors:  # both at once: a reply missing on the bus
+            return (f"pendulum or gimbal encoder: {m.theta_errors} ticks in a row with a reply "
+                    f"missing on the shared RS-485 bus, whose is not known (limit "
+                    f"{lim.theta_errors_max})")
         return (f"pendulum encoder: {m.theta_errors} consecutive failed reads "
-                f"(limit {lim.encoder_errors_max})"
-                + ("; the gimbal's too: a reply missing on the shared bus, whose is not known"
-                   if both else ""))
+                f"(limit {lim.theta_errors_max})")
     if m.encoder_errors >= lim.encoder_errors_max:
         return (f"encoder: {m.encoder_errors} consecutive failed reads "
                 f"(limit {lim.encoder_errors_max})")

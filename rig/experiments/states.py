@@ -1,7 +1,8 @@
 """The phases of a run and how a run ends: the names every other module of a run shares.
 
 A run goes ``ARM`` → ``MOVE`` → ``SPINUP`` → ``STEADY`` → ``PROFILE`` → ``ARREST`` →
-``SPINDOWN`` → ``DONE``; any fault switches to ``SAFE_STOP``, which ends in ``DONE`` too
+``SPINDOWN`` → ``DONE`` (on the free pendulum ``PROFILE`` → ``LOWER`` → ``ARREST``: the balance
+loop lowers the pendulum onto its end stop before the gimbal is arrested); any fault switches to ``SAFE_STOP``, which ends in ``DONE`` too
 (:mod:`rig.experiments.phases` has one handler per phase, :mod:`rig.experiments.safety` the
 checks that raise :class:`FaultDetectedError`).
 """
@@ -26,6 +27,9 @@ class Phase(IntEnum):
     SPINDOWN = 6
     SAFE_STOP = 7
     DONE = 8
+    #: The balance loop lowers the free pendulum onto its stop (after PROFILE; the codes
+    #: before it are those of the runs logged before the free pendulum).
+    LOWER = 9
 
 
 #: What the console says when a phase begins.
@@ -39,6 +43,7 @@ PHASE_TEXT: dict[Phase, str] = {
     Phase.SPINDOWN: "spinning the rotor down",
     Phase.SAFE_STOP: "SAFE STOP: gimbal torque zero, rotor spinning down",
     Phase.DONE: "done",
+    Phase.LOWER: "lowering the pendulum onto its end stop",
 }
 
 

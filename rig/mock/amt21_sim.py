@@ -46,6 +46,10 @@ class _Encoder:
         self.replies = 0
 
 
+#: How far an ``encoder-jump`` fault shifts an encoder's reading, rad.
+JUMP_RAD = 0.5
+
+
 class Amt21Sim(PtySim):
     """AMT21 encoders on one pty (see the module docstring).
 
@@ -89,7 +93,8 @@ class Amt21Sim(PtySim):
         """Nothing is time-driven on the bus itself (silence windows are times)."""
 
     def apply_fault(self, spec: FaultSpec, edge: FaultEdge) -> None:
-        """Start or end ``encoder-checkbit`` / ``encoder-missing`` (VALUE = address)."""
+        """Start or end ``encoder-checkbit`` / ``encoder-missing`` / ``encoder-jump`` (VALUE =
+        address)."""
         targets = list(self.encoders.values())
         if spec.value is not None:
             targets = [e for e in targets if e.p.address == int(spec.value)]
@@ -98,6 +103,8 @@ class Amt21Sim(PtySim):
                 enc.bad_checkbits += spec.count or 1
             elif spec.kind == "encoder-missing":
                 enc.missing = edge == "start"
+            elif spec.kind == "encoder-jump" and edge == "start":
+                enc.zero_rad -= JUMP_RAD  # a slipped coupling: the reading shifts and stays
 
     def _angle(self, enc: _Encoder) -> float:
         x = self.plant.x if self._latched is None else self._latched[1]

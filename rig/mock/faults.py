@@ -30,6 +30,8 @@ odrive-disarm       The ODrive axis drops to IDLE without an error.
 encoder-checkbit    The next COUNT (default 1) encoder replies carry wrong check bits.
                     VALUE: the encoder's address (default: every encoder).
 encoder-missing     The encoders do not answer. Duration (default: forever). VALUE: address.
+encoder-jump        The encoders' readings jump by 0.5 rad and stay there (a coupling that
+                    slipped). VALUE: the encoder's address (default: every encoder).
 vesc-fault          The VESC reports fault code VALUE (default 4, ABS_OVER_CURRENT) and
                     releases the motor. Duration (default: latched until the rig closes).
 serial-disconnect   The pty master of VALUE (``vesc`` or ``encoder``, required) is closed: the

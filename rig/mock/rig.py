@@ -383,7 +383,7 @@ class MockRig:
         k = spec.kind
         if k in ("can-drop", "can-delay", "odrive-error", "odrive-disarm"):
             self.odrive.apply_fault(spec, edge)
-        elif k in ("encoder-checkbit", "encoder-missing"):
+        elif k in ("encoder-checkbit", "encoder-missing", "encoder-jump"):
             self.encoders.apply_fault(spec, edge)
         elif k == "vesc-fault":
             self.vesc.apply_fault(spec, edge)

@@ -43,8 +43,10 @@ class SceneGeometry:
     [kg m²]; optional ``cmg_positions`` (N×3, scene units), ``command_axis`` (3, the axis of a
     scalar ``M_est``/``M_ref``; default +x, the rig's tracked axis), ``Omega_nom`` [rad/s] (the
     ``h`` arrow is 1 long at this speed; default 419), ``M_scale_nm`` (moment arrows are 1 long at
-    this moment; default 10). For N = 1 without axes, the rig's geometry of
-    ``docs/architecture.md`` is assumed: ĝ_g = +z, ĝ_s(0) = +x.
+    this moment; default 10), ``pendulum_length`` (scene units: the CMGs ride on a pendulum
+    whose pivot lies this far below them, tilted by the ``theta`` column about +x; default none).
+    For N = 1 without axes, the rig's geometry of ``docs/architecture.md`` is assumed: ĝ_g = +z,
+    ĝ_s(0) = +x.
     """
 
     gimbal_axes: npt.NDArray[np.float64]
@@ -55,6 +57,7 @@ class SceneGeometry:
     J_Ws: float
     Omega_nom: float
     M_scale_nm: float
+    pendulum_length: float | None = None
 
     @property
     def n(self) -> int:
@@ -97,6 +100,8 @@ class SceneGeometry:
             J_Ws=float(meta.get("J_Ws", 0.02)),
             Omega_nom=float(meta.get("Omega_nom", 419.0)),
             M_scale_nm=float(meta.get("M_scale_nm", 10.0)),
+            pendulum_length=(float(meta["pendulum_length"]) if "pendulum_length" in meta
+                             else None),
         )
 
 
@@ -130,6 +135,8 @@ class CmgScene:
         )
         self._m_scalar = idx.get("M_est")
         self._m_ref_scalar = idx.get("M_ref")
+        # the free pendulum: the CMGs' frames tilt with θ about the pivot
+        self._theta = idx.get("theta") if geometry.pendulum_length is not None else None
 
     @classmethod
     def for_run(
@@ -151,7 +158,9 @@ class CmgScene:
             k = i + 1
             base = f"/cmg/{k}"
             frame0 = np.column_stack([geo.spin_axes0[i], geo.transverse0[i], geo.gimbal_axes[i]])
-            rec.log(base, rr.Transform3D(translation=geo.positions[i], mat3x3=frame0), static=True)
+            if self._theta is None:  # else its transform follows θ (_log_rows)
+                rec.log(base, rr.Transform3D(translation=geo.positions[i], mat3x3=frame0),
+                        static=True)
             # in the gimbal frame: local x = ĝ_s, y = ĝ_t, z = ĝ_g
             rec.log(
                 f"{base}/gimbal_axis",
@@ -182,6 +191,22 @@ class CmgScene:
                 rr.Arrows3D.from_fields(colors=[TAB10[0]], labels=[f"h{k}"], radii=[0.025]),
                 static=True,
             )
+        if self._theta is not None and geo.pendulum_length is not None:
+            length = geo.pendulum_length
+            # the arm from the pivot to the CMG, in the pendulum's frame (origin at the pivot)
+            rec.log(
+                "/cmg/pendulum/arm",
+                rr.Boxes3D(centers=[[0.0, 0.0, 0.5 * (length - 0.5)]],
+                           half_sizes=[[0.05, 0.05, 0.5 * (length - 0.5)]],
+                           colors=[(110, 90, 70)], fill_mode="solid"),
+                static=True,
+            )  # fmt: skip
+            rec.log(
+                "/cmg/pivot",
+                rr.Boxes3D(centers=[[0.0, 0.0, -length]], half_sizes=[[0.3, 0.08, 0.08]],
+                           colors=[(60, 60, 60)], fill_mode="solid"),
+                static=True,
+            )  # fmt: skip
         rec.log(
             "/cmg/M",
             rr.Arrows3D.from_fields(colors=[TAB10[3]], labels=["M"], radii=[0.03]),
@@ -239,6 +264,9 @@ class CmgScene:
         geo = self.geometry
         indexes = [rr.TimeColumn(TIMELINE, duration=t), rr.TimeColumn(TICK_TIMELINE, sequence=seq)]
         zeros = np.zeros(rows.shape[0])
+        if self._theta is not None:
+            self._log_pendulum(rec, indexes, np.nan_to_num(rows[:, self._theta]))
+            pacer.checkpoint()
         for i, jg in enumerate(self._gamma):
             k = i + 1
             half = 0.5 * np.nan_to_num(rows[:, jg])
@@ -278,3 +306,32 @@ class CmgScene:
                 strict=True,
             )
             pacer.checkpoint()
+
+    def _log_pendulum(self, rec: rr.RecordingStream, indexes: list[Any],
+                      theta: FloatArray) -> None:
+        """The pendulum tilted by θ about +x through its pivot, the CMGs' frames with it."""
+        geo = self.geometry
+        length = geo.pendulum_length or 0.0
+        n = theta.size
+        c, s = np.cos(theta), np.sin(theta)
+        rot = np.zeros((n, 3, 3))
+        rot[:, 0, 0] = 1.0
+        rot[:, 1, 1], rot[:, 1, 2] = c, -s
+        rot[:, 2, 1], rot[:, 2, 2] = s, c
+        pivot = np.array([0.0, 0.0, -length])
+        rec.send_columns(
+            "/cmg/pendulum",
+            indexes=indexes,
+            columns=rr.Transform3D.columns(translation=np.tile(pivot, (n, 1)), mat3x3=rot),
+            strict=True,
+        )
+        for i in range(geo.n):
+            frame0 = np.column_stack([geo.spin_axes0[i], geo.transverse0[i], geo.gimbal_axes[i]])
+            mats = rot @ frame0
+            trans = (rot @ (geo.positions[i] - pivot)) + pivot
+            rec.send_columns(
+                f"/cmg/{i + 1}",
+                indexes=indexes,
+                columns=rr.Transform3D.columns(translation=trans, mat3x3=mats),
+                strict=True,
+            )
