@@ -611,13 +611,15 @@ class RigProfile(_Model):
             },
         }
         # The [backend] table wins where it says something (e.g. a different initial state),
-        # except that it cannot free a pendulum the rig profile says is clamped, or the reverse.
+        # except that it cannot clamp a pendulum the rig profile says is free. (It may free the
+        # mock's pendulum from t = 0 for the plant's own tests; the experiments on the free
+        # pendulum go by [pendulum] free.)
         extra = b.model_dump(exclude_unset=True, exclude={"kind", "seed"})
         held = extra.get("plant", {}).get("pendulum", {}).get("held")
-        if held is not None and held == p.pendulum.free:
+        if held is True and p.pendulum.free:
             raise FieldError("backend.plant.pendulum.held", held,
-                             f"contradicts pendulum.free = {str(p.pendulum.free).lower()}: say "
-                             "whether the pendulum is free in [pendulum] free")
+                             "contradicts pendulum.free = true: say whether the pendulum is "
+                             "free in [pendulum] free")
         data = _merge(derived, extra)
         try:
             return MockRigParams.model_validate(data)

@@ -1,10 +1,11 @@
 """The phases of a run and how a run ends: the names every other module of a run shares.
 
 A run goes ``ARM`` → ``MOVE`` → ``SPINUP`` → ``STEADY`` → ``PROFILE`` → ``ARREST`` →
-``SPINDOWN`` → ``DONE`` (on the free pendulum ``PROFILE`` → ``LOWER`` → ``ARREST``: the balance
-loop lowers the pendulum onto its end stop before the gimbal is arrested); any fault switches to ``SAFE_STOP``, which ends in ``DONE`` too
-(:mod:`rig.experiments.phases` has one handler per phase, :mod:`rig.experiments.safety` the
-checks that raise :class:`FaultDetectedError`).
+``SPINDOWN`` → ``DONE`` (on the free pendulum ``PROFILE`` → ``LOWER`` → ``ARREST``: the
+balance loop lowers the pendulum onto its end stop before the gimbal is arrested); any fault
+switches to ``SAFE_STOP``, which ends in ``DONE`` too (:mod:`rig.experiments.phases` has one
+handler per phase, :mod:`rig.experiments.safety` the checks that raise
+:class:`FaultDetectedError`).
 """
 
 from __future__ import annotations

@@ -93,8 +93,7 @@ class Amt21Sim(PtySim):
         """Nothing is time-driven on the bus itself (silence windows are times)."""
 
     def apply_fault(self, spec: FaultSpec, edge: FaultEdge) -> None:
-        """Start or end ``encoder-checkbit`` / ``encoder-missing`` / ``encoder-jump`` (VALUE =
-        address)."""
+        """Start or end an encoder fault (checkbit, missing, jump; VALUE: the address)."""
         targets = list(self.encoders.values())
         if spec.value is not None:
             targets = [e for e in targets if e.p.address == int(spec.value)]

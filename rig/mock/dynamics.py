@@ -90,7 +90,7 @@ class PlantConstants:
         # A latched free pendulum is held until :meth:`rig.mock.plant.Plant.release_pendulum`.
         self.held = pe.held or pe.latched
         self.theta0 = pe.theta0_rad
-        self.stop = pe.stop_rad
+        self.stop = pe.stop_rad if pe.stop_rad < math.pi else math.inf  # π: no stops
         self.k_stop = pe.stop_stiffness_nm_rad
         self.c_stop = pe.stop_damping_nm_s_rad
         self.J_p = pe.inertia_kg_m2
@@ -242,7 +242,7 @@ def energy(x: State, params: PlantConstants) -> float:
     if not k.held:
         e += k.mgl * math.cos(x[THETA])
         pen = abs(x[THETA]) - k.stop
-        if pen > 0:
+        if pen > 0 and math.isfinite(pen):
             e += 0.5 * k.k_stop * pen * pen
     if k.backlash:
         e += 0.5 * k.J_mr * x[GAMMA_M_DOT] ** 2

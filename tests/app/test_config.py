@@ -109,7 +109,7 @@ def test_cli_unknown_experiment(tmp_path: Path) -> None:
     result = CliRunner().invoke(app, ["run", "experiment", "nope"])
     assert result.exit_code == 2
     assert "no profile named 'nope'" in result.output
-    assert "known: pi, pi-half" in result.output
+    assert "known: balance, fall, pi, pi-half" in result.output
 
 
 @pytest.mark.parametrize(

@@ -93,7 +93,7 @@ def test_moment_source_is_the_profile_unless_balance() -> None:
 
 
 def _free(**kw: object) -> Plant:
-    return Plant(PlantParams(pendulum=PendulumParams(held=False, **kw)))  # type: ignore[arg-type]
+    return Plant(PlantParams(pendulum=PendulumParams.model_validate({"held": False, **kw})))
 
 
 def test_the_latch_holds_until_released() -> None:
@@ -159,10 +159,11 @@ def test_the_cli_says_one_line_and_exits_2(tmp_path: Path) -> None:
     assert not list(tmp_path.iterdir())  # nothing ran, no run folder
 
 
-def test_the_backend_cannot_free_a_clamped_pendulum() -> None:
+def test_the_backend_cannot_clamp_a_free_pendulum() -> None:
     with pytest.raises(Exception, match="contradicts pendulum.free"):
-        RigProfile.model_validate({"backend": {"kind": "mock",
-                                               "plant": {"pendulum": {"held": False}}}})
+        RigProfile.model_validate({"pendulum": {"free": True},
+                                   "backend": {"kind": "mock",
+                                               "plant": {"pendulum": {"held": True}}}})
 
 
 def test_the_release_angle_and_pushes_go_to_the_mock() -> None:
@@ -241,7 +242,7 @@ def test_fall_dsr_escapes_and_arrests_sw_falls_on(fall_runs: dict[str, RunResult
     assert abs(md["tilt_end_rad"]) < 0.01
     # SW: locked on the anti-saturation singularity, no moment, the pendulum falls on to the
     # tilt limit: a safe stop, then the end stop.
-    assert sw.outcome == "aborted" and sw.reason.startswith("pendulum: tilt")
+    assert sw.outcome == "aborted" and (sw.reason or "").startswith("pendulum: tilt")
     ms = sw.metrics
     assert ms["escape_time_s"] is None
     assert ms["peak_tilt_rad"] > 2 * md["peak_tilt_rad"]
@@ -320,7 +321,7 @@ def _detect_ticks(man: dict[str, object], at_s: float, rate_hz: float = 500.0) -
                          ids=[f[0].split("@")[0] for f in PENDULUM_MATRIX])
 def test_pendulum_fault_matrix(tmp_path: Path, fault: str, reason: str, bound: int) -> None:
     (r,) = run_request(_req(tmp_path, "fall", "mock-free", faults=(fault,)), echo=lambda s: None)
-    assert r.outcome == "aborted" and r.reason.startswith(reason), r.reason
+    assert r.outcome == "aborted" and (r.reason or "").startswith(reason), r.reason
     man = json.loads((r.run_dir / "manifest.json").read_text())
     assert 0 <= _detect_ticks(man, PEND_FAULT_AT) <= bound
     c = _cols(r)
@@ -337,7 +338,8 @@ def test_a_moment_the_cmg_cannot_deliver_for_too_long_stops_the_run(tmp_path: Pa
                     encoding="utf-8")
     # SW on the anti-saturation singularity: M_ref from the first tick, nothing deliverable.
     (r,) = run_request(_req(tmp_path, "fall", str(prof), controller="sw"), echo=lambda s: None)
-    assert r.outcome == "aborted" and r.reason.startswith("balance: the loop asked for"), r.reason
+    assert r.outcome == "aborted", r.reason
+    assert (r.reason or "").startswith("balance: the loop asked for"), r.reason
     man = json.loads((r.run_dir / "manifest.json").read_text())
     c = _cols(r)
     first_unmet = int(c["tick"][np.flatnonzero(c["unmet"] == 1.0)[0]])

@@ -210,6 +210,18 @@ def test_encoder_missing(make_rig: Any) -> None:
     assert d.enc.read_position().count >= 0
 
 
+def test_encoder_jump(make_rig: Any) -> None:
+    d = Drivers(make_rig, ["encoder-jump@0.1"])
+    d.run_to(0.05)
+    before = d.enc.read_position().rad
+    d.run_to(0.12)
+    after = d.enc.read_position().rad
+    jump = (after - before + math.pi) % (2 * math.pi) - math.pi
+    assert abs(jump - 0.5) < 0.01  # the reading shifted by 0.5 rad (and stays)
+    d.run_to(0.2)
+    assert abs((d.enc.read_position().rad - after + math.pi) % (2 * math.pi) - math.pi) < 0.01
+
+
 def test_vesc_fault(make_rig: Any) -> None:
     d = Drivers(make_rig, ["vesc-fault@0.1:6"])
     d.run_to(0.2)
@@ -244,6 +256,7 @@ def test_rotor_stall(make_rig: Any) -> None:
 
 def test_every_kind_is_covered() -> None:
     tested = {"can-drop", "can-delay", "odrive-error", "odrive-disarm", "encoder-checkbit",
-              "encoder-missing", "vesc-fault", "serial-disconnect", "rotor-stall"}
+              "encoder-missing", "encoder-jump", "vesc-fault", "serial-disconnect",
+              "rotor-stall"}
     assert tested == set(FAULT_KINDS)
     assert math.isinf(FaultSpec(kind="can-drop", at_s=1).end_s)
