@@ -536,6 +536,73 @@ class Amt21Bus(DeviceBase):
         """Addresses of the requests sent and not yet answered, oldest first."""
         return tuple(a for a, _ in self._pending)
 
+    def receive_all(self, timeout_s: float | None = None) -> list[Position | ProtocolError]:
+        """The replies to every pending request, oldest first, read in one go.
+
+        One poll of the input count and one read for all of them (the tick's budget: each call
+        into the port costs microseconds). An item is a :class:`ProtocolError` when that reply's
+        check bits (or echo) were wrong; the others are stamped as :meth:`receive_position`
+        does.
+
+        Raises:
+            DeviceTimeoutError: Fewer bytes arrived than the replies take: one is missing, and
+                an AMT21 reply carries no address to say whose (every request is dropped).
+            ProtocolError: More bytes than asked for were waiting (a late reply to an earlier
+                request in front): none can be attributed (every request is dropped).
+            LinkLostError: The port failed.
+        """
+        pending, self._pending = self._pending, []
+        if not pending:
+            return []
+        timeout = self.timeout_s if timeout_s is None else timeout_s
+        n_echo = [len(req) if self.echo else 0 for _, req in pending]
+        size = sum(n_echo) + 2 * len(pending)
+        self._check_open()
+        port = self._port
+        try:
+            waiting = int(port.in_waiting)
+            if waiting < size:
+                deadline = time.monotonic() + timeout
+                while waiting < size and time.monotonic() < deadline:
+                    yield_cpu()
+                    waiting = int(port.in_waiting)
+            data = bytes(port.read(waiting)) if waiting else b""
+        except _SERIAL_ERRORS as err:
+            raise LinkLostError(io_failed(self.name, "read", err)) from err
+        if data and self._tap is not None:
+            self._tap("rx", data)
+        who = ", ".join(f"0x{a:02x}" for a, _ in pending)
+        if len(data) < size:
+            self.timeout_count += 1
+            raise DeviceTimeoutError(f"{self.name}: {len(data)} of {size} reply bytes for "
+                                     f"{who} within {timeout} s: a reply is missing")
+        if len(data) > size:
+            self.rx_error_count += 1
+            raise ProtocolError(f"{self.name}: {len(data)} bytes for {size} ({who}): a late "
+                                "reply in front, none can be attributed", data)
+        out: list[Position | ProtocolError] = []
+        now = self._time_fn()
+        i = 0
+        for (address, req), ne in zip(pending, n_echo, strict=True):
+            spec = self._specs[address]
+            echo, reply = data[i:i + ne], data[i + ne:i + ne + 2]
+            i += ne + 2
+            if ne and echo != req:
+                self.rx_error_count += 1
+                out.append(ProtocolError(f"{self._label(spec)}: echo {echo.hex(' ')} does not "
+                                         f"match request {req.hex(' ')}", data))
+                continue
+            try:
+                count = decode_position_reply(reply, spec.bits)
+            except ProtocolError as err:
+                self.rx_error_count += 1
+                out.append(ProtocolError(f"{self._label(spec)}: {err}", reply))
+                continue
+            pos = Position(address, count, spec.bits)
+            self._latest[address] = Stamped(pos, now)
+            out.append(pos)
+        return out
+
     def wait_for_bytes(self, n: int, timeout_s: float) -> int:
         """Wait (at most ``timeout_s``) until ``n`` bytes have arrived; return how many have.
 

@@ -108,6 +108,7 @@ class DriverBackend(Backend):
         self._theta_requested = False
         self._theta_prev: tuple[float, float] | None = None  # (t_rx, θ) of the last good one
         self._theta_dot = 0.0
+        self._gamma_rx: float | None = None  # when the gimbal's last good reply was read
         self._esc_link_ok = True
         self._drive_link_ok = True
         self._link_error = ""
@@ -355,8 +356,12 @@ class DriverBackend(Backend):
                 self._link_error = str(err)
         else:
             self._encoder_errors += 1
-        s = enc.latest(gimbal)
-        m.age_encoder_s = math.inf if s is None else now - s.t_rx_s
+        if self._pendulum is not None:  # stamped by _read_both (saves the driver's lookup)
+            t_rx = self._gamma_rx
+            m.age_encoder_s = math.inf if t_rx is None else now - t_rx
+        else:
+            s = enc.latest(gimbal)
+            m.age_encoder_s = math.inf if s is None else now - s.t_rx_s
         m.encoder_errors = self._encoder_errors
         g = self._gear
         es = od.latest_encoder()
@@ -476,42 +481,32 @@ class DriverBackend(Backend):
         """Both encoders of the bus: the replies to the pendulum's and the gimbal's requests.
 
         The pendulum was asked at the start of the last tick, the gimbal at its end; both
-        replies are read now, oldest first, and the pendulum is asked again. When fewer reply
-        bytes arrived than were asked for, the bus cannot tell whose reply is missing (an AMT21
-        reply carries no address): both readings count as failed this tick.
+        replies are read now in one go (:meth:`Amt21Bus.receive_all`), and the pendulum is asked
+        again. When fewer reply bytes arrived than were asked for, the bus cannot tell whose
+        reply is missing (an AMT21 reply carries no address): both readings count as failed
+        this tick; so do both when a late reply stands in front.
         """
         gimbal, pend = self.profile.encoder.gimbal_address, self._pendulum
         asked = enc.pending
-        size = 2 + (1 if enc.echo else 0)
         self._encoder_pending = False
         m.theta_ok = False
         got_gamma = got_theta = False
+        clean = True
         try:
-            if asked:
-                need = size * len(asked)
-                waiting = enc.wait_for_bytes(need, self._encoder_timeout_s)
-                if waiting > need or (waiting < need and len(asked) > 1):
-                    # Too few: a reply is missing, whose is not known. Too many: a late reply
-                    # to an earlier request is in front; either way no byte can be attributed.
-                    enc.drop_pending()
-                    self._link_error = (f"AMT21 bus: {waiting} reply bytes for {need} (gimbal "
-                                        f"0x{gimbal:02x}, pendulum 0x{pend:02x}): readings "
-                                        "dropped, they cannot be told apart")
+            replies = enc.receive_all(self._encoder_timeout_s)
+            for address, r in zip(asked, replies, strict=True):
+                if isinstance(r, DriverError):
+                    self._link_error = str(r)
+                elif address == gimbal:
+                    m.gamma = self._gamma_from_count(r.rad)
+                    self._gamma_rx = now
+                    got_gamma = True
                 else:
-                    for address in asked:
-                        try:
-                            pos = enc.receive_position(address, self._encoder_timeout_s)
-                        except DriverError as err:  # timeout, check bits, echo
-                            self._link_error = str(err)
-                            continue
-                        if address == gimbal:
-                            m.gamma = self._gamma_from_count(pos.rad)
-                            got_gamma = True
-                        else:
-                            self._theta_from_count(m, pos.rad, enc)
-                            got_theta = True
-        except DriverError as err:  # the link
+                    self._theta_from_count(m, r.rad, now)
+                    got_theta = True
+        except DriverError as err:  # a reply missing, a late one in front, the link
             self._link_error = str(err)
+            clean = False
         if got_gamma:
             m.encoder_ok = True
             self._encoder_errors = 0
@@ -523,21 +518,22 @@ class DriverBackend(Backend):
         elif self._theta_requested:
             self._theta_errors += 1
         m.theta_errors = self._theta_errors
-        ps = enc.latest(pend)
-        m.age_theta_s = math.inf if ps is None else now - ps.t_rx_s
+        prev = self._theta_prev
+        m.age_theta_s = math.inf if prev is None else now - prev[0]
         m.theta_dot = self._theta_dot
         try:
-            enc.send_position_request(pend)
+            if clean:  # everything that arrived was read: nothing to flush
+                enc.queue_position_request(pend)
+            else:
+                enc.send_position_request(pend)
             self._theta_requested = True
         except DriverError as err:
             self._link_error = str(err)
 
-    def _theta_from_count(self, m: Measurements, rad_raw: float, enc: Amt21Bus) -> None:
+    def _theta_from_count(self, m: Measurements, rad_raw: float, t_rx: float) -> None:
         """θ (0 upright, wrapped to ±π) and θ̇ (differentiated, low-passed) from a reading."""
         th = self._theta_dir * rad_raw + self._theta_offset
         th = (th + math.pi) % TWO_PI - math.pi
-        s = enc.latest(self._pendulum)
-        t_rx = s.t_rx_s if s is not None else self.clock.now()
         prev = self._theta_prev
         if prev is not None and t_rx > prev[0]:
             dt = t_rx - prev[0]
