@@ -324,3 +324,79 @@ def test_writes_never_wait_and_a_short_write_is_link_lost(pty_port: PtyFactory) 
     with a.Amt21Bus(full, timeout_s=0.01) as bus:
         with pytest.raises(LinkLostError, match="write incomplete: the output buffer took 0 of 1"):
             bus.send_position_request()
+
+
+# ------------------------------------------------------------------ two encoders in one tick
+
+
+class _Loop:
+    """A port whose every request is answered at once from a table (address -> reply bytes)."""
+
+    port = "loop"
+    timeout = 0.0
+    write_timeout = 0.0
+    is_open = True
+
+    def __init__(self, replies: dict[int, bytes]) -> None:
+        self.replies = replies
+        self.buf = b""
+
+    @property
+    def in_waiting(self) -> int:
+        return len(self.buf)
+
+    def read(self, n: int) -> bytes:
+        data, self.buf = self.buf[:n], self.buf[n:]
+        return data
+
+    def write(self, data: bytes) -> int:
+        for b in data:
+            self.buf += self.replies.get(b & 0xFC, b"")
+        return len(data)
+
+    def reset_input_buffer(self) -> None:
+        self.buf = b""
+
+    def flush(self) -> None:
+        pass
+
+    def close(self) -> None:
+        self.is_open = False
+
+
+def _two(replies: dict[int, bytes]) -> tuple[a.Amt21Bus, _Loop]:
+    port = _Loop(replies)
+    specs = [a.EncoderSpec(address=0x54, bits=14, name="gimbal"),
+             a.EncoderSpec(address=0x58, bits=14, name="pendulum")]
+    bus = a.Amt21Bus(port, encoders=specs, low_latency=False,  # type: ignore[arg-type]
+                     timeout_s=1e-4)
+    return bus, port
+
+
+def test_two_requests_queued_are_read_back_in_order() -> None:
+    bus, _ = _two({0x54: a.encode_position_reply(100), 0x58: a.encode_position_reply(9000)})
+    bus.send_position_request(0x58)
+    bus.queue_position_request(0x54)
+    assert bus.pending == (0x58, 0x54)
+    got = bus.receive_all()
+    assert [p.count for p in got if isinstance(p, a.Position)] == [9000, 100]
+    assert not bus.pending
+
+
+def test_a_missing_reply_drops_both() -> None:
+    bus, _ = _two({0x54: a.encode_position_reply(100)})  # the pendulum does not answer
+    bus.send_position_request(0x58)
+    bus.queue_position_request(0x54)
+    with pytest.raises(DeviceTimeoutError, match="2 of 4 reply bytes"):
+        bus.receive_all()
+    assert bus.pending == ()
+
+
+def test_a_bad_checkbit_is_that_reply_only() -> None:
+    bad = a.encode_position_reply(9000)
+    bus, _ = _two({0x54: a.encode_position_reply(100), 0x58: bytes((bad[0], bad[1] ^ 0x40))})
+    bus.send_position_request(0x58)
+    bus.queue_position_request(0x54)
+    first, second = bus.receive_all()
+    assert isinstance(first, ProtocolError) and isinstance(second, a.Position)
+    assert second.count == 100
