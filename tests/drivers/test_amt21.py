@@ -368,7 +368,7 @@ def _two(replies: dict[int, bytes]) -> tuple[a.Amt21Bus, _Loop]:
     port = _Loop(replies)
     specs = [a.EncoderSpec(address=0x54, bits=14, name="gimbal"),
              a.EncoderSpec(address=0x58, bits=14, name="pendulum")]
-    bus = a.Amt21Bus(port, encoders=specs, low_latency=False,  # type: ignore[arg-type]
+    bus = a.Amt21Bus(port, encoders=specs, low_latency=False,
                      timeout_s=1e-4)
     return bus, port
 
