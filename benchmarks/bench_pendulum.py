@@ -12,8 +12,10 @@ Every call of ``Session.tick`` is timed with ``time.perf_counter`` (wall) and
 ``time.thread_time`` (the loop thread's CPU) and put in the phase the run logged for it. The
 figures compared are the medians of STEADY (rotor at speed, gimbal held: the difference is the
 second encoder's exchange and the pendulum checks) and of PROFILE (the law runs: the difference
-adds the balance loop). The issue's budget: at most 20 µs more per tick. A third figure times
-the balance loop's step alone (``BalanceSource.evaluate``), without the drivers.
+adds the balance loop). The issue's budget: at most 20 µs more per tick. Two more figures time
+the balance loop's step alone (``BalanceSource.evaluate``), and the AMT21 driver's own work for
+one and for two encoders on an in-memory port (no syscalls): what is left of the difference is
+the transport (a pty write and its settling on the mock; a USB-serial write on the rig).
 
 Run: ``python benchmarks/bench_pendulum.py [--runs 3]``. The figures depend on the machine and
 its load; nothing here is asserted by the tests.
@@ -93,6 +95,65 @@ def balance_step_us(n: int = 20000) -> float:
     return statistics.median(rounds)
 
 
+class _LoopPort:
+    """An in-memory port that answers every position request at once (no syscalls)."""
+
+    port = "loop"
+    timeout = 0.0
+    write_timeout = 0.0
+    is_open = True
+
+    def __init__(self, reply: bytes) -> None:
+        self.reply = reply
+        self.buf = b""
+
+    @property
+    def in_waiting(self) -> int:
+        return len(self.buf)
+
+    def read(self, n: int) -> bytes:
+        data, self.buf = self.buf[:n], self.buf[n:]
+        return data
+
+    def write(self, data: bytes) -> int:
+        self.buf += self.reply * len(data)
+        return len(data)
+
+    def reset_input_buffer(self) -> None:
+        self.buf = b""
+
+    def flush(self) -> None:
+        pass
+
+    def close(self) -> None:
+        self.is_open = False
+
+
+def driver_us(n: int = 20000) -> tuple[float, float]:
+    """The drivers' own work per tick without a transport: one encoder, two (µs, median of 5)."""
+    from drivers.amt21 import Amt21Bus, EncoderSpec, encode_position_reply
+
+    specs = [EncoderSpec(address=0x54, bits=14, name="gimbal"),
+             EncoderSpec(address=0x58, bits=14, name="pendulum")]
+    bus = Amt21Bus(_LoopPort(encode_position_reply(1234)), encoders=specs,
+                   low_latency=False, timeout_s=1e-4)
+    one, two = [], []
+    for _ in range(5):
+        t0 = time.perf_counter()
+        for _ in range(n):
+            bus.send_position_request(0x54)
+            bus.receive_position(0x54)
+        t1 = time.perf_counter()
+        for _ in range(n):
+            bus.send_position_request(0x58)
+            bus.queue_position_request(0x54)
+            bus.receive_all()
+        t2 = time.perf_counter()
+        one.append((t1 - t0) / n * 1e6)
+        two.append((t2 - t1) / n * 1e6)
+    return statistics.median(one), statistics.median(two)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     ap.add_argument("--runs", type=int, default=3, help="counted runs per case")
@@ -122,6 +183,9 @@ def main() -> None:
             print(f"{phase.name:<9} {name:>5} {a:8.1f} {b:9.1f} {b - a:+7.1f} "
                   f"{p99('pi', phase, which):8.1f} {p99('fall', phase, which):9.1f}")
     print(f"balance loop step alone: {balance_step_us():.2f} µs per call")
+    one, two = driver_us()
+    print(f"AMT21 driver, in-memory port: one encoder {one:.1f} µs, two {two:.1f} µs per tick "
+          f"(+{two - one:.1f}; the rest of the difference above is the transport)")
 
 
 if __name__ == "__main__":
