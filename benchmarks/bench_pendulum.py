@@ -182,6 +182,17 @@ def main() -> None:
             a, b = med("pi", phase, which), med("fall", phase, which)
             print(f"{phase.name:<9} {name:>5} {a:8.1f} {b:9.1f} {b - a:+7.1f} "
                   f"{p99('pi', phase, which):8.1f} {p99('fall', phase, which):9.1f}")
+    print("paired: fall − pi of the runs done next to each other (median [lowest, highest]), µs")
+    for phase in (Phase.STEADY, Phase.PROFILE):
+        for which, name in ((0, "wall"), (1, "cpu")):
+            diffs = []
+            for a, b in zip(results["pi"], results["fall"], strict=True):
+                xa, xb = a.get(int(phase), ([], []))[which], b.get(int(phase), ([], []))[which]
+                if xa and xb:
+                    diffs.append((statistics.median(xb) - statistics.median(xa)) * 1e6)
+            if diffs:
+                print(f"{phase.name:<9} {name:>5} {statistics.median(diffs):+7.1f} "
+                      f"[{min(diffs):+.1f}, {max(diffs):+.1f}]")
     print(f"balance loop step alone: {balance_step_us():.2f} µs per call")
     one, two = driver_us()
     print(f"AMT21 driver, in-memory port: one encoder {one:.1f} µs, two {two:.1f} µs per tick "

@@ -571,12 +571,12 @@ class Amt21Bus(DeviceBase):
             raise LinkLostError(io_failed(self.name, "read", err)) from err
         if data and self._tap is not None:
             self._tap("rx", data)
-        who = ", ".join(f"0x{a:02x}" for a, _ in pending)
-        if len(data) < size:
-            self.timeout_count += 1
-            raise DeviceTimeoutError(f"{self.name}: {len(data)} of {size} reply bytes for "
-                                     f"{who} within {timeout} s: a reply is missing")
-        if len(data) > size:
+        if len(data) != size:
+            who = ", ".join(f"0x{a:02x}" for a, _ in pending)
+            if len(data) < size:
+                self.timeout_count += 1
+                raise DeviceTimeoutError(f"{self.name}: {len(data)} of {size} reply bytes for "
+                                         f"{who} within {timeout} s: a reply is missing")
             self.rx_error_count += 1
             raise ProtocolError(f"{self.name}: {len(data)} bytes for {size} ({who}): a late "
                                 "reply in front, none can be attributed", data)

@@ -344,3 +344,36 @@ def test_a_moment_the_cmg_cannot_deliver_for_too_long_stops_the_run(tmp_path: Pa
     c = _cols(r)
     first_unmet = int(c["tick"][np.flatnonzero(c["unmet"] == 1.0)[0]])
     assert 0 <= man["fault_tick"] - (first_unmet + 0.2 * 500) <= 2
+
+
+@pytest.mark.slow
+def test_report_draws_the_fall_figure(fall_runs: dict[str, RunResult], tmp_path: Path) -> None:
+    from rig.telemetry.report import is_pendulum_run, write_report
+    from rig.telemetry.run_folder import load_run
+
+    dirs = [fall_runs["sw"].run_dir, fall_runs["dsr"].run_dir]
+    assert all(is_pendulum_run(load_run(d)) for d in dirs)
+    paths = write_report(dirs, tmp_path / "report")
+    pngs = [p for p in paths if p.suffix == ".png"]
+    assert pngs and all(p.stat().st_size > 10_000 for p in pngs)
+
+
+def test_the_scene_tilts_the_cmg_on_its_pendulum() -> None:
+    import rerun as rr
+
+    from rig.telemetry.pacer import TickPacer
+    from rig.telemetry.rerun_scene import CmgScene
+    from rig.telemetry.schema import COL, NAMES
+
+    scene = CmgScene.for_run(NAMES, {"pendulum_length": 1.6}, every=1)
+    assert scene is not None and scene.geometry.pendulum_length == 1.6
+    rec = rr.RecordingStream("test-pendulum-scene")
+    mem = rec.memory_recording()
+    scene.log_static(rec)
+    rows = np.zeros((10, len(NAMES)))
+    rows[:, COL["theta"]] = np.linspace(0.0, 0.3, 10)
+    t = np.arange(10, dtype=np.float64) * 0.002
+    scene.log_batch(rec, rows, t, np.arange(10, dtype=np.int64), TickPacer(None))
+    assert len(mem.drain_as_bytes()) > 0
+    clamped = CmgScene.for_run(NAMES, {}, every=1)  # a run on the clamped pendulum: no tilt
+    assert clamped is not None and clamped.geometry.pendulum_length is None
