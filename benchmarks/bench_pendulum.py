@@ -186,8 +186,9 @@ def main() -> None:
     for phase in (Phase.STEADY, Phase.PROFILE):
         for which, name in ((0, "wall"), (1, "cpu")):
             diffs = []
-            for a, b in zip(results["pi"], results["fall"], strict=True):
-                xa, xb = a.get(int(phase), ([], []))[which], b.get(int(phase), ([], []))[which]
+            for r_pi, r_fall in zip(results["pi"], results["fall"], strict=True):
+                xa = r_pi.get(int(phase), ([], []))[which]
+                xb = r_fall.get(int(phase), ([], []))[which]
                 if xa and xb:
                     diffs.append((statistics.median(xb) - statistics.median(xa)) * 1e6)
             if diffs:
