@@ -151,8 +151,10 @@ def run_in_process(controller: str, faults: list[str], duration_s: float,
     for f in faults:
         args += ["--fault", f]
     done = CliRunner().invoke(app, args)
-    return done.exit_code, done.output + ("Traceback" if done.exc_info and not isinstance(
-        done.exception, SystemExit) else "")
+    # A run that completes exits 0: CliRunner then keeps exc_info (SystemExit(0)) but sets
+    # exception to None, which is no failure.
+    failed = done.exception is not None and not isinstance(done.exception, SystemExit)
+    return done.exit_code, done.output + ("Traceback" if failed else "")
 
 
 def run_case(case: Case, out: Path, duration_s: float, limit_s: float, wall_limit_s: float,
