@@ -386,7 +386,8 @@ class Amt21Bus(DeviceBase):
         self.timeout_s = timeout_s
         self.stale_after_s = stale_after_s
         self._latest: dict[int, Stamped[Position]] = {}
-        self._pending: tuple[int, bytes] | None = None
+        #: Requests sent and not yet answered, oldest first (:meth:`queue_position_request`).
+        self._pending: list[tuple[int, bytes]] = []
         #: Check-bit failures and echo mismatches seen.
         self.rx_error_count = 0
         #: Replies that did not arrive in time.
@@ -501,9 +502,134 @@ class Amt21Bus(DeviceBase):
         """
         spec = self._spec(address)
         request = encode_position_request(spec.address)
-        self._pending = None
+        self._pending = []
         self._write(request)
-        self._pending = (spec.address, request)
+        self._pending = [(spec.address, request)]
+
+    def queue_position_request(self, address: int | None = None) -> None:
+        """Send a position request behind the ones still unanswered (their replies kept).
+
+        :meth:`send_position_request` drops whatever is in the input buffer first; this does
+        not, so two encoders on the bus can be asked in turn before either reply is read. The
+        caller must leave the bus time for the earlier exchange (a request and its 2-byte reply
+        take 15 µs at 2 Mbit/s, plus the encoder's 3 µs turnaround) before queueing the next:
+        a request sent while an encoder answers collides with its reply. Replies are read back
+        oldest first with :meth:`receive_position`.
+
+        Raises:
+            ValueError: Unknown address.
+            LinkLostError: The port failed.
+        """
+        spec = self._spec(address)
+        request = encode_position_request(spec.address)
+        self._check_open()
+        try:
+            write_all(self._port, request, self.name)
+        except _SERIAL_ERRORS as err:
+            raise LinkLostError(io_failed(self.name, "write", err)) from err
+        if self._tap is not None:
+            self._tap("tx", request)
+        self._pending.append((spec.address, request))
+
+    @property
+    def pending(self) -> tuple[int, ...]:
+        """Addresses of the requests sent and not yet answered, oldest first."""
+        return tuple(a for a, _ in self._pending)
+
+    def receive_all(self, timeout_s: float | None = None) -> list[Position | ProtocolError]:
+        """The replies to every pending request, oldest first, read in one go.
+
+        One poll of the input count and one read for all of them (the tick's budget: each call
+        into the port costs microseconds). An item is a :class:`ProtocolError` when that reply's
+        check bits (or echo) were wrong; the others are stamped as :meth:`receive_position`
+        does.
+
+        Raises:
+            DeviceTimeoutError: Fewer bytes arrived than the replies take: one is missing, and
+                an AMT21 reply carries no address to say whose (every request is dropped).
+            ProtocolError: More bytes than asked for were waiting (a late reply to an earlier
+                request in front): none can be attributed (every request is dropped).
+            LinkLostError: The port failed.
+        """
+        pending, self._pending = self._pending, []
+        if not pending:
+            return []
+        timeout = self.timeout_s if timeout_s is None else timeout_s
+        n_echo = [len(req) if self.echo else 0 for _, req in pending]
+        size = sum(n_echo) + 2 * len(pending)
+        self._check_open()
+        port = self._port
+        try:
+            waiting = int(port.in_waiting)
+            if waiting < size:
+                deadline = time.monotonic() + timeout
+                while waiting < size and time.monotonic() < deadline:
+                    yield_cpu()
+                    waiting = int(port.in_waiting)
+            data = bytes(port.read(waiting)) if waiting else b""
+        except _SERIAL_ERRORS as err:
+            raise LinkLostError(io_failed(self.name, "read", err)) from err
+        if data and self._tap is not None:
+            self._tap("rx", data)
+        if len(data) != size:
+            who = ", ".join(f"0x{a:02x}" for a, _ in pending)
+            if len(data) < size:
+                self.timeout_count += 1
+                raise DeviceTimeoutError(f"{self.name}: {len(data)} of {size} reply bytes for "
+                                         f"{who} within {timeout} s: a reply is missing")
+            self.rx_error_count += 1
+            raise ProtocolError(f"{self.name}: {len(data)} bytes for {size} ({who}): a late "
+                                "reply in front, none can be attributed", data)
+        out: list[Position | ProtocolError] = []
+        now = self._time_fn()
+        i = 0
+        for (address, req), ne in zip(pending, n_echo, strict=True):
+            spec = self._specs[address]
+            echo, reply = data[i:i + ne], data[i + ne:i + ne + 2]
+            i += ne + 2
+            if ne and echo != req:
+                self.rx_error_count += 1
+                out.append(ProtocolError(f"{self._label(spec)}: echo {echo.hex(' ')} does not "
+                                         f"match request {req.hex(' ')}", data))
+                continue
+            try:
+                count = decode_position_reply(reply, spec.bits)
+            except ProtocolError as err:
+                self.rx_error_count += 1
+                out.append(ProtocolError(f"{self._label(spec)}: {err}", reply))
+                continue
+            pos = Position(address, count, spec.bits)
+            self._latest[address] = Stamped(pos, now)
+            out.append(pos)
+        return out
+
+    def wait_for_bytes(self, n: int, timeout_s: float) -> int:
+        """Wait (at most ``timeout_s``) until ``n`` bytes have arrived; return how many have.
+
+        Raises:
+            LinkLostError: The port failed.
+        """
+        self._check_open()
+        port = self._port
+        try:
+            waiting = int(port.in_waiting)
+            if waiting < n:
+                deadline = time.monotonic() + timeout_s
+                while waiting < n and time.monotonic() < deadline:
+                    yield_cpu()
+                    waiting = int(port.in_waiting)
+        except _SERIAL_ERRORS as err:
+            raise LinkLostError(io_failed(self.name, "read", err)) from err
+        return waiting
+
+    def drop_pending(self) -> None:
+        """Forget every unanswered request (their replies, if any, are discarded unread)."""
+        self._pending = []
+        self._check_open()
+        try:
+            self._port.reset_input_buffer()
+        except _SERIAL_ERRORS as err:
+            raise LinkLostError(io_failed(self.name, "read", err)) from err
 
     def receive_position(
         self, address: int | None = None, timeout_s: float | None = None
@@ -517,10 +643,9 @@ class Amt21Bus(DeviceBase):
             LinkLostError: The port failed.
         """
         spec = self._spec(address)
-        pending = self._pending
-        if pending is None or pending[0] != spec.address:
+        if not self._pending or self._pending[0][0] != spec.address:
             raise ValueError(f"{self._label(spec)}: no position request pending")
-        self._pending = None
+        pending = self._pending.pop(0)
         reply = self._exchange_reply(spec, pending[1], timeout_s)
         try:
             count = decode_position_reply(reply, spec.bits)
@@ -562,7 +687,7 @@ class Amt21Bus(DeviceBase):
         if not spec.multi_turn:
             raise ValueError(f"{self._label(spec)}: not a multi-turn part")
         request = encode_turns_request(spec.address)
-        self._pending = None
+        self._pending = []
         self._write(request)
         reply = self._exchange_reply(spec, request, timeout_s)
         try:
@@ -572,7 +697,7 @@ class Amt21Bus(DeviceBase):
             raise ProtocolError(f"{self._label(spec)}: {err}") from err
 
     def _extended(self, spec: EncoderSpec, request: bytes) -> None:
-        self._pending = None
+        self._pending = []
         self._write(request)
         if self.echo:
             echo = self._read(len(request), self.timeout_s)

@@ -43,7 +43,7 @@ from rig.config.fields import FieldError, ProfileModel
 from rig.config.finding import PROFILES_DIR as PROFILES_DIR
 from rig.config.finding import list_profiles as list_profiles
 from rig.config.finding import resolve_profile as resolve_profile
-from rig.config.mock import MockRigParams
+from rig.config.mock import MockRigParams, Push
 from rig.errors import ConfigError
 
 PositiveFloat = Annotated[float, Field(gt=0, allow_inf_nan=False)]
@@ -242,6 +242,69 @@ class EncoderSection(_Model):
         return self
 
 
+class PendulumSection(_Model):
+    """The pendulum that carries the CMG (pivot axis +x), its encoder's calibration and limits.
+
+    Clamped (``free = false``, the paper's experiment and the default) the pendulum stays
+    upright and only the ``[moment]`` profiles run. Free, it is held at its start angle by a
+    release latch until the run releases it at the start of the profile; the ``fall`` and
+    ``balance`` experiments need it free and a pendulum encoder (``encoder.pendulum_address``).
+
+    Attributes:
+        free: True: the pendulum swings about its pivot (clamps removed, end stops fitted).
+        mass_kg: Total moving mass (pendulum + CMG), for gravity.
+        com_m: Pivot to centre of mass (the length of the pendulum for gravity, m g l sin θ).
+        inertia_kg_m2: Inertia about the pivot of everything but the gimbal frame's and rotor's
+            own rotational inertia (J_T(γ) is added by the physics and the balance design).
+        viscous_nm_s_rad: Pivot viscous friction.
+        stop_rad: The mechanical end stops at ±stop_rad (where a stopped CMG lets it fall).
+        tilt_limit_rad: Beyond this tilt, while the balance loop runs, the run stops safely
+            (below ``stop_rad``: the stop is what catches the pendulum after it).
+        encoder_offset_rad: Added to the pendulum encoder's raw angle so that θ = 0 upright.
+        encoder_direction: +1 or -1, the sign of θ per raw count (θ > 0 falls towards +y × x).
+        rate_cutoff_hz: Corner of the low-pass on the differentiated angle (θ̇).
+        max_jump_rad: A change of θ between two readings larger than the pendulum can make.
+        encoder_errors_max: Consecutive failed pendulum encoder reads before a safe stop (the
+            balance loop flies blind meanwhile, on the last θ).
+        lower_rate_rad_s: After the profile the balance loop lowers the pendulum onto its
+            stop at this rate (the LOWER phase).
+        lower_timeout_s: The pendulum not resting on its stop this long after the profile: a
+            safe stop.
+        deficit_time_s: The balance loop asking for a moment the CMG cannot deliver (beyond
+            J_Ws·Ω·|sin γ|·gimbal_rate_max, or at the momentum budget) for longer than this
+            stops the run.
+    """
+
+    free: bool = False
+    mass_kg: float = Field(6.0, ge=0, le=1000)
+    com_m: float = Field(0.3, ge=-5, le=5)
+    inertia_kg_m2: float = Field(0.8, ge=0, le=1000)
+    viscous_nm_s_rad: float = Field(0.0, ge=0, le=1000)
+    stop_rad: float = Field(0.35, gt=0, le=math.pi / 2)
+    tilt_limit_rad: float = Field(0.26, gt=0, le=math.pi / 2)
+    encoder_offset_rad: float = Field(0.0, ge=-2 * math.pi, le=2 * math.pi)
+    encoder_direction: Literal[-1, 1] = 1
+    rate_cutoff_hz: float = Field(20.0, gt=0, le=1000)
+    max_jump_rad: float = Field(0.05, gt=0, le=math.pi)
+    encoder_errors_max: int = Field(2, ge=1, le=100)
+    lower_rate_rad_s: float = Field(0.5, gt=0, le=10)
+    lower_timeout_s: float = Field(5.0, gt=0, le=60)
+    deficit_time_s: float = Field(0.5, gt=0, le=60)
+
+    @model_validator(mode="after")
+    def _stops(self) -> PendulumSection:
+        if self.tilt_limit_rad >= self.stop_rad:
+            raise _field_error("tilt_limit_rad", self.tilt_limit_rad,
+                               f"must be below stop_rad = {self.stop_rad:g} rad (the run stops "
+                               "before the pendulum reaches its stops)")
+        return self
+
+    @property
+    def mgl(self) -> float:
+        """Gravity's torque per sin θ, N m."""
+        return self.mass_kg * 9.81 * self.com_m
+
+
 class LoopSection(_Model):
     """The fixed-rate control loop.
 
@@ -415,6 +478,7 @@ class RigProfile(_Model):
         encoder: The absolute encoder(s) (AMT21, RS-485).
         loop: The control loop.
         sequence: Time limits and thresholds of the run's phases.
+        pendulum: The pendulum: clamped or free, its parameters, its encoder, its limits.
         backend: Which backend, and its settings (``kind`` = ``hardware`` or ``mock``).
     """
 
@@ -427,6 +491,7 @@ class RigProfile(_Model):
     encoder: EncoderSection = EncoderSection()
     loop: LoopSection = LoopSection()
     sequence: SequenceSection = SequenceSection()
+    pendulum: PendulumSection = PendulumSection()
 
     @model_validator(mode="before")
     @classmethod
@@ -480,6 +545,39 @@ class RigProfile(_Model):
         new.mock_rig_params("command line")
         return new
 
+    def with_pendulum_experiment(self, balance: BalanceSection | None,
+                                 source: str = "experiment profile",
+                                 duration_s: float = math.inf) -> RigProfile:
+        """This profile for an experiment on the free pendulum (``balance``: its table).
+
+        On the mock, the release angle and the pushes go to the plant (the latch holds it at
+        θ0; the pushes are timed from the release); a push that would begin after the profile
+        (``duration_s``, e.g. shortened by ``--duration``) is left out.
+
+        Raises:
+            ConfigError: The pendulum is clamped or has no encoder (one line, before anything
+                moves), or the merged mock parameters are invalid.
+        """
+        if balance is None:
+            return self
+        if not self.pendulum.free:
+            raise ConfigError(f"{source}: needs a free pendulum, and rig profile {self.name!r} "
+                              "has it clamped ([pendulum] free = false); use a rig profile with "
+                              "free = true and its end stops fitted (e.g. rig-mock-free)")
+        if self.encoder.pendulum_address is None:
+            raise ConfigError(f"{source}: needs the pendulum encoder, and rig profile "
+                              f"{self.name!r} has none ([encoder] pendulum_address)")
+        b = self.backend
+        if not isinstance(b, MockConfig):
+            return self
+        data = b.model_dump(exclude_unset=True)
+        pend = data.setdefault("plant", {}).setdefault("pendulum", {})
+        pend["theta0_rad"] = balance.release_angle_rad
+        pend["pushes"] = [p.model_dump() for p in balance.pushes if p.at_s < duration_s]
+        new = self.model_copy(update={"backend": validate(MockConfig, data, source)})
+        new.mock_rig_params(source)
+        return new
+
     def mock_rig_params(self, source: str = "rig profile") -> MockRigParams:
         """The mock rig's parameters: the ``[backend]`` table tied to the rest of the profile.
 
@@ -513,6 +611,7 @@ class RigProfile(_Model):
                 "gimbal": {"gear_ratio": p.drive.gear_ratio},
                 "rotor": {"pole_pairs": p.esc.pole_pairs, "coulomb_nm": p.cmg.rotor_coulomb_nm,
                           "viscous_nm_s_rad": p.cmg.rotor_viscous_nm_s_rad},
+                "pendulum": _pendulum_params(p.pendulum),
             },
             "odrive": {"node_id": p.drive.node_id, "firmware": p.drive.firmware,
                        "torque_limit_nm": p.drive.motor_torque_max_nm,
@@ -524,12 +623,23 @@ class RigProfile(_Model):
                               "offset_rad": -p.encoder.direction * p.encoder.angle_offset_rad,
                               "direction": p.encoder.direction}]
                 + ([{"address": p.encoder.pendulum_address, "bits": p.encoder.bits,
-                     "measures": "pendulum"}] if p.encoder.pendulum_address is not None
-                   else []),
+                     "measures": "pendulum",
+                     "offset_rad": -p.pendulum.encoder_direction * p.pendulum.encoder_offset_rad,
+                     "direction": p.pendulum.encoder_direction}]
+                   if p.encoder.pendulum_address is not None else []),
             },
         }
-        # The [backend] table wins where it says something (e.g. a different initial state).
-        data = _merge(derived, b.model_dump(exclude_unset=True, exclude={"kind", "seed"}))
+        # The [backend] table wins where it says something (e.g. a different initial state),
+        # except that it cannot clamp a pendulum the rig profile says is free. (It may free the
+        # mock's pendulum from t = 0 for the plant's own tests; the experiments on the free
+        # pendulum go by [pendulum] free.)
+        extra = b.model_dump(exclude_unset=True, exclude={"kind", "seed"})
+        held = extra.get("plant", {}).get("pendulum", {}).get("held")
+        if held is True and p.pendulum.free:
+            raise FieldError("backend.plant.pendulum.held", held,
+                             "contradicts pendulum.free = true: say whether the pendulum is "
+                             "free in [pendulum] free")
+        data = _merge(derived, extra)
         try:
             return MockRigParams.model_validate(data)
         except ValidationError as err:
@@ -572,6 +682,20 @@ class RigProfile(_Model):
         return self
 
 
+def _pendulum_params(p: PendulumSection) -> dict[str, Any]:
+    """The mock plant's pendulum from the rig profile's ``[pendulum]``.
+
+    A clamped pendulum keeps the mock's held pendulum (the values do not enter its physics); a
+    free one waits on the release latch at its start angle until the run releases it.
+    """
+    out: dict[str, Any] = {"held": not p.free, "mass_kg": p.mass_kg, "com_m": p.com_m,
+                           "inertia_kg_m2": p.inertia_kg_m2,
+                           "viscous_nm_s_rad": p.viscous_nm_s_rad}
+    if p.free:
+        out.update(latched=True, stop_rad=p.stop_rad)
+    return out
+
+
 class MomentProfile(_Model):
     """The reference moment M_ref(t) along the tracked axis.
 
@@ -598,6 +722,50 @@ class MomentProfile(_Model):
         if n < 1e-9:
             raise _field_error("direction", list(self.direction), "must not be the zero vector")
         return self
+
+
+class BalanceSection(_Model):
+    """The outer balance loop: M_ref from the pendulum's state instead of ``[moment]``.
+
+    An experiment with this table needs a free pendulum and a pendulum encoder in the rig
+    profile; the pendulum is released at the start of the profile and the balance loop
+    (:mod:`rig.control.balance`) gives the allocation law its moment every tick.
+
+    Attributes:
+        controller: ``lqr`` (the gains from the weights below, on the design model of the rig
+            profile's pendulum and CMG) or ``pd`` (``k_p``, ``k_d`` as given).
+        release_angle_rad: The tilt θ0 the pendulum is released from, at rest (on the mock:
+            where the release latch holds it; on hardware: where the latch is set).
+        q_theta: LQR weight on θ², 1/rad².
+        q_theta_dot: LQR weight on θ̇², s²/rad².
+        q_h: LQR weight on the stored momentum's deviation (h_x − h_ref)², 1/(N m s)²; 0: the
+            two-state design, the momentum left to itself.
+        r: LQR weight on M², 1/(N m)².
+        h_ref_nms: The momentum along the pivot the loop brings the CMG back to (0: the
+            gimbal at ±π/2), N m s.
+        k_p: PD gain on θ, N m/rad.
+        k_d: PD gain on θ̇, N m s/rad.
+        M_max_nm: The largest moment the loop asks for.
+        unmet_tolerance_nm: A demand within this of what the CMG can deliver counts as met
+            (the deficit check, ``pendulum.deficit_time_s``).
+        arrest_rate_rad_s: The fall counts as arrested once |θ̇| stays below this (metrics).
+        pushes: Pushes on the pendulum (s after the release); on the mock, the plant applies
+            them; on hardware, they are the operator's (the manifest records the plan).
+    """
+
+    controller: Literal["lqr", "pd"] = "lqr"
+    release_angle_rad: float = Field(0.0, ge=-0.5, le=0.5)
+    q_theta: float = Field(5000.0, ge=0, le=1e9)
+    q_theta_dot: float = Field(50.0, ge=0, le=1e9)
+    q_h: float = Field(0.0, ge=0, le=1e9)
+    r: float = Field(1.0, gt=0, le=1e9)
+    h_ref_nms: float = Field(0.0, ge=-100, le=100)
+    k_p: float = Field(90.0, ge=0, le=1e5)
+    k_d: float = Field(14.0, ge=0, le=1e4)
+    M_max_nm: float = Field(30.0, gt=0, le=1000)
+    unmet_tolerance_nm: float = Field(0.5, ge=0, le=100)
+    arrest_rate_rad_s: float = Field(0.05, gt=0, le=10)
+    pushes: tuple[Push, ...] = Field((), max_length=100)
 
 
 _SAFE_NAME = r"[A-Za-z0-9_.-]+"
@@ -637,6 +805,8 @@ class ExperimentProfile(_Model):
             (``rig.experiments.law_adapter.check_gains``), before any run folder exists.
         move_rate_rad_s: Gimbal rate when moving slowly to the start angle.
         settle_time_s: Hold time at the start angle before the profile.
+        balance: The outer balance loop on the free pendulum (``fall``, ``balance``); None:
+            the ``[moment]`` profile on a clamped (or free) pendulum.
     """
 
     name: str = Field(min_length=1, max_length=64)
@@ -649,6 +819,7 @@ class ExperimentProfile(_Model):
     gains: dict[str, dict[str, Any]] = Field(default_factory=dict)
     move_rate_rad_s: float = Field(1.0, gt=0, le=5)
     settle_time_s: float = Field(0.3, ge=0, le=10)
+    balance: BalanceSection | None = None
 
     @model_validator(mode="after")
     def _names(self) -> ExperimentProfile:

@@ -251,6 +251,22 @@ SUMMARY_ROWS: tuple[tuple[str, str], ...] = (
 )
 
 
+#: The free pendulum's rows (``fall``, ``balance``): shown first, in place of the escape times.
+PENDULUM_SUMMARY_ROWS: tuple[tuple[str, str], ...] = (
+    ("tilt_start_rad", "tilt at release"),
+    ("peak_tilt_rad", "peak tilt"),
+    ("arrest_time_s", "time to arrest"),
+    ("tilt_end_rad", "tilt at the end"),
+    ("tilt_rms_rad", "tilt RMS"),
+    ("escape_time_s", "escape: M_est ≥ M_ref/2"),
+    ("unmet_time_s", "moment asked, not deliverable"),
+    ("saturation_encounters", "saturation encounters"),
+    ("swings_at_saturation", "γ̇ sign changes at saturation"),
+    ("pushes_survived", "pushes survived"),
+    ("largest_push_survived_nms", "largest push survived"),
+)
+
+
 def format_metric(v: object) -> str:
     """A metric for a table: four significant digits, ``-`` when missing or not finite."""
     if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
@@ -258,20 +274,22 @@ def format_metric(v: object) -> str:
     return f"{v:.4g}"
 
 
-def summary_rows(experiment: str, lockstep: bool, results: Sequence[tuple[str, str, dict[str, Any]]]
-                 ) -> tuple[list[Column], list[list[str | Cell]]]:
+def summary_rows(experiment: str, lockstep: bool,
+                 results: Sequence[tuple[str, str, dict[str, Any]]],
+                 pendulum: bool = False) -> tuple[list[Column], list[list[str | Cell]]]:
     """The summary printed after the runs: one column per law, units in the metric's name.
 
     Args:
         experiment: Its name (the first header).
         lockstep: Lateness is ``n/a (lockstep)``: virtual time is never late.
         results: ``(law, outcome, metrics)`` per run.
+        pendulum: The runs balance the free pendulum (its rows first, no escape times).
     """
     columns = [Column(f"{experiment}: metric [unit]", justify="left")]
     columns += [Column(law) for law, _, _ in results]
     rows: list[list[str | Cell]] = [
         ["outcome", *(Cell(o, "ok" if o == "completed" else "error") for _, o, _ in results)]]
-    for key, label in SUMMARY_ROWS:
+    for key, label in (PENDULUM_SUMMARY_ROWS + SUMMARY_ROWS[2:]) if pendulum else SUMMARY_ROWS:
         unit = metric_info(key)[0]
         name = f"{label} [{unit}]" if unit != "1" else label
         if lockstep and key.startswith("late_"):

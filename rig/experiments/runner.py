@@ -32,7 +32,7 @@ from rig.experiments.console import (
     time_left_s,
 )
 from rig.experiments.law_adapter import LawAdapter
-from rig.experiments.metrics import run_metrics
+from rig.experiments.metrics import pendulum_metrics, run_metrics
 from rig.experiments.request import CheckOptions, RunOptions, RunRequest, bind_warning
 from rig.experiments.rotor import coast_time_s, describe_duration
 from rig.experiments.session import Fail, Phase, Session
@@ -172,6 +172,9 @@ def run_one(req: RunRequest, controller: str, echo: Echo | Terminal,
         "command_axis": list(exp.moment.direction), "J_Ws": rig.cmg.J_Ws,
         "phases": phase_names(),
     }
+    if exp.balance is not None:  # the 3-D scene draws the free pendulum, tilted by θ
+        meta["pendulum_length"] = 1.6
+
     # In real time the files are written by a child process: a writer thread here would compete
     # with the loop for the interpreter (late ticks). Lockstep runs have no deadlines to miss and
     # keep the thread (it starts at once).
@@ -271,7 +274,7 @@ def run_one(req: RunRequest, controller: str, echo: Echo | Terminal,
                 fault_tick = loop.k
     outcome: Literal["completed", "aborted"] = "completed" if end.completed else "aborted"
     stats = end.stats if end.stats is not None else writer.stats
-    metrics = _metrics(run_dir, exp, loop, session)
+    metrics = _metrics(run_dir, exp, loop, session, req.duration_s)
     manifest.update(
         outcome=outcome, reason=reason, fault_tick=fault_tick,
         ended_utc=dt.datetime.now(dt.UTC).isoformat(), metrics=metrics,
@@ -369,6 +372,7 @@ def _manifest(req: RunRequest, controller: str, law: LawAdapter,
                            "values": exp.model_dump(mode="json")},
         },
         "control_params": law.params_dump(),
+        "moment_source": law.source_dump(),
         "columns": list(NAMES),
         "metrics": {},
         "warnings": _live_warnings(req),
@@ -440,7 +444,7 @@ def _live_sink(req: RunRequest, term: Terminal) -> Any:
 
 
 def _metrics(run_dir: Path, exp: ExperimentProfile, loop: FixedRateLoop,
-             session: Session | None) -> dict[str, Any]:
+             session: Session | None, duration_s: float = math.inf) -> dict[str, Any]:
     from rig.telemetry.run_folder import load_run
 
     out: dict[str, Any] = {}
@@ -455,7 +459,15 @@ def _metrics(run_dir: Path, exp: ExperimentProfile, loop: FixedRateLoop,
         prof = {k: v[sel] for k, v in cols.items()}
         if prof["t"].size:
             prof["t"] = prof["t_profile"]
-            out.update(run_metrics(prof, exp.moment.peak_nm))
+            b = exp.balance
+            if b is None:
+                out.update(run_metrics(prof, exp.moment.peak_nm))
+            else:  # the balance loop's M_ref has no preset peak: its largest is the scale
+                out.update(run_metrics(prof, 0.0))
+                out.update(pendulum_metrics(
+                    prof, arrest_rate_rad_s=b.arrest_rate_rad_s,
+                    pushes=tuple((p.at_s, p.impulse_nms) for p in b.pushes
+                                 if p.at_s < duration_s)))
     ls = loop.stats.summary()
     for key in ("late_p50_s", "late_p99_s", "late_max_s", "compute_p50_s", "compute_p99_s",
                 "compute_max_s", "overruns"):
@@ -505,7 +517,8 @@ def run_request(req: RunRequest, echo: Echo | Terminal) -> list[RunResult]:
     term.line("")
     if results:
         term.table(*summary_rows(req.experiment.name, req.lockstep,
-                                 [(r.controller, r.outcome, r.metrics) for r in results]))
+                                 [(r.controller, r.outcome, r.metrics) for r in results],
+                                 pendulum=req.experiment.balance is not None))
     return results
 
 

@@ -42,6 +42,10 @@ class SafetyLimits:
         window_overruns_max: Overruns tolerated in any window of ``window_ticks``.
         overrun_share_max: The share behind ``window_overruns_max`` (for the message).
         overrun_window_s: The window, s (for the message).
+        pendulum: The run balances the free pendulum: its encoder and its tilt are checked.
+        tilt_limit_rad: The largest tilt while the balance loop runs (PROFILE).
+        theta_jump_max_rad: Largest change of θ between two good readings.
+        theta_errors_max: Consecutive failed pendulum encoder reads tolerated.
     """
 
     encoder_errors_max: int
@@ -59,10 +63,14 @@ class SafetyLimits:
     window_overruns_max: int
     overrun_share_max: float
     overrun_window_s: float
+    pendulum: bool = False
+    tilt_limit_rad: float = math.inf
+    theta_jump_max_rad: float = math.inf
+    theta_errors_max: int = 2
 
     @classmethod
-    def from_profile(cls, rig: RigProfile) -> SafetyLimits:
-        """The limits a rig profile sets."""
+    def from_profile(cls, rig: RigProfile, pendulum: bool = False) -> SafetyLimits:
+        """The limits a rig profile sets (``pendulum``: for a run on the free pendulum)."""
         return cls(
             encoder_errors_max=rig.encoder.checkbit_errors_max,
             encoder_jump_max_rad=rig.encoder.max_jump_rad,
@@ -80,6 +88,10 @@ class SafetyLimits:
                 1, round(rig.loop.overrun_window_s * rig.loop.rate_hz))),
             overrun_share_max=rig.loop.overrun_share_max,
             overrun_window_s=rig.loop.overrun_window_s,
+            pendulum=pendulum,
+            tilt_limit_rad=rig.pendulum.tilt_limit_rad,
+            theta_jump_max_rad=rig.pendulum.max_jump_rad,
+            theta_errors_max=rig.pendulum.encoder_errors_max,
         )
 
 
@@ -116,12 +128,14 @@ LOOP_HINT = ("try --lockstep (virtual time: no deadline to miss), a quieter mach
 
 
 def check(m: Measurements, limits: SafetyLimits, phase: Phase, *,
-          prev_gamma: float = math.nan, late_s: float = 0.0,
-          window_overruns: int = 0) -> str | None:
+          prev_gamma: float = math.nan, late_s: float = 0.0, window_overruns: int = 0,
+          prev_theta: float = math.nan) -> str | None:
     """Why the run must stop now, or None.
 
     While ``ARM`` runs only the links and the encoder are checked (the drive's state and the
     samples' ages are what arming waits for); ``PROFILE`` adds the rotor's lower speed limit.
+    On the free pendulum (``limits.pendulum``) the pendulum encoder is checked like the gimbal's
+    in every phase, and in ``PROFILE``, where the balance loop holds the pendulum, its tilt.
 
     Args:
         m: This tick's measurements.
@@ -130,12 +144,20 @@ def check(m: Measurements, limits: SafetyLimits, phase: Phase, *,
         prev_gamma: The last good encoder reading (NaN: none yet), for the jump check.
         late_s: How late this tick started (a stall beyond ``stall_max_s`` stops the run).
         window_overruns: Overruns in the last ``window_ticks`` ticks, this one included.
+        prev_theta: The last good pendulum reading (NaN: none yet), for its jump check.
     """
     lim = limits
     if not m.drive_link_ok:
         return f"drive: CAN link lost ({m.link_error})"
     if not m.esc_link_ok:
         return f"ESC: serial link lost ({m.link_error})"
+    if lim.pendulum and m.theta_errors >= lim.theta_errors_max:
+        if m.encoder_errors >= m.theta_errors:  # both at once: a reply missing on the bus
+            return (f"pendulum or gimbal encoder: {m.theta_errors} ticks in a row with a reply "
+                    f"missing on the shared RS-485 bus, whose is not known (limit "
+                    f"{lim.theta_errors_max})")
+        return (f"pendulum encoder: {m.theta_errors} consecutive failed reads "
+                f"(limit {lim.theta_errors_max})")
     if m.encoder_errors >= lim.encoder_errors_max:
         return (f"encoder: {m.encoder_errors} consecutive failed reads "
                 f"(limit {lim.encoder_errors_max})")
@@ -144,6 +166,10 @@ def check(m: Measurements, limits: SafetyLimits, phase: Phase, *,
         if jump > lim.encoder_jump_max_rad:
             return (f"encoder: jump of {jump:.3f} rad in one tick "
                     f"(limit {lim.encoder_jump_max_rad:g} rad)")
+    if lim.pendulum:
+        reason = _check_pendulum(m, lim, phase, prev_theta)
+        if reason is not None:
+            return reason
     if phase == Phase.ARM:
         return None
     if m.age_drive_s > lim.drive_stale_after_s:
@@ -181,4 +207,18 @@ def check(m: Measurements, limits: SafetyLimits, phase: Phase, *,
         return (f"loop: {window_overruns} overruns in the last {lim.overrun_window_s:g} s "
                 f"({window_overruns / lim.window_ticks:.0%} of the ticks; limit "
                 f"loop.overrun_share_max = {lim.overrun_share_max:.0%}); {LOOP_HINT}")
+    return None
+
+
+def _check_pendulum(m: Measurements, lim: SafetyLimits, phase: Phase,
+                    prev_theta: float) -> str | None:
+    """The free pendulum's encoder jumps and, in PROFILE, its tilt."""
+    if m.theta_ok and not math.isnan(prev_theta):
+        jump = abs(m.theta - prev_theta)
+        if jump > lim.theta_jump_max_rad:
+            return (f"pendulum encoder: jump of {jump:.3f} rad in one tick "
+                    f"(limit {lim.theta_jump_max_rad:g} rad)")
+    if phase == Phase.PROFILE and abs(m.theta) > lim.tilt_limit_rad:
+        return (f"pendulum: tilt {m.theta:+.3f} rad ({math.degrees(m.theta):+.1f}°) beyond the "
+                f"limit ±{lim.tilt_limit_rad:g} rad (pendulum.tilt_limit_rad)")
     return None

@@ -98,6 +98,17 @@ class DriverBackend(Backend):
         self._tick = 0
         self._gamma_unwrapped = math.nan
         self._encoder_errors = 0
+        #: The pendulum encoder's address (None: not fitted), its state and θ̇'s filter.
+        self._pendulum = profile.encoder.pendulum_address
+        pe = profile.pendulum
+        self._theta_dir = float(pe.encoder_direction)
+        self._theta_offset = pe.encoder_offset_rad
+        self._theta_tau = 1.0 / (2.0 * math.pi * pe.rate_cutoff_hz)
+        self._theta_errors = 0
+        self._theta_requested = False
+        self._theta_prev: tuple[float, float] | None = None  # (t_rx, θ) of the last good one
+        self._theta_dot = 0.0
+        self._gamma_rx: float | None = None  # when the gimbal's last good reply was read
         self._esc_link_ok = True
         self._drive_link_ok = True
         self._link_error = ""
@@ -331,7 +342,9 @@ class DriverBackend(Backend):
                 self._esc_link_ok = False
                 self._link_error = str(err)
         m.encoder_ok = False
-        if self._encoder_pending:
+        if self._pendulum is not None:
+            self._read_both(enc, m, now)
+        elif self._encoder_pending:
             self._encoder_pending = False
             try:
                 pos = enc.receive_position(gimbal, self._encoder_timeout_s)
@@ -343,8 +356,12 @@ class DriverBackend(Backend):
                 self._link_error = str(err)
         else:
             self._encoder_errors += 1
-        s = enc.latest(gimbal)
-        m.age_encoder_s = math.inf if s is None else now - s.t_rx_s
+        if self._pendulum is not None:  # stamped by _read_both (saves the driver's lookup)
+            t_rx = self._gamma_rx
+            m.age_encoder_s = math.inf if t_rx is None else now - t_rx
+        else:
+            s = enc.latest(gimbal)
+            m.age_encoder_s = math.inf if s is None else now - s.t_rx_s
         m.encoder_errors = self._encoder_errors
         g = self._gear
         es = od.latest_encoder()
@@ -397,10 +414,6 @@ class DriverBackend(Backend):
             m.esc_fault = fault
             m.esc_fault_text = self._esc_fault_text
             m.age_esc_s = now - vals.t_rx_s
-        if self.profile.encoder.pendulum_address is not None:
-            ps = enc.latest(self.profile.encoder.pendulum_address)
-            if ps is not None:
-                m.theta = ps.value.rad
         m.drive_link_ok = self._drive_link_ok
         m.esc_link_ok = self._esc_link_ok
         m.link_error = self._link_error
@@ -454,10 +467,80 @@ class DriverBackend(Backend):
         if enc is None or self._encoder_pending:
             return
         try:
-            enc.send_position_request(self.profile.encoder.gimbal_address)
+            if enc.pending:
+                # The pendulum's request went out at the start of the tick; its exchange (18 µs
+                # on the wire) ended long before: ask the gimbal behind it, keeping its reply.
+                enc.queue_position_request(self.profile.encoder.gimbal_address)
+            else:
+                enc.send_position_request(self.profile.encoder.gimbal_address)
             self._encoder_pending = True
         except DriverError as err:
             self._link_error = str(err)
+
+    def _read_both(self, enc: Amt21Bus, m: Measurements, now: float) -> None:
+        """Both encoders of the bus: the replies to the pendulum's and the gimbal's requests.
+
+        The pendulum was asked at the start of the last tick, the gimbal at its end; both
+        replies are read now in one go (:meth:`Amt21Bus.receive_all`), and the pendulum is asked
+        again. When fewer reply bytes arrived than were asked for, the bus cannot tell whose
+        reply is missing (an AMT21 reply carries no address): both readings count as failed
+        this tick; so do both when a late reply stands in front.
+        """
+        gimbal, pend = self.profile.encoder.gimbal_address, self._pendulum
+        asked = enc.pending
+        self._encoder_pending = False
+        m.theta_ok = False
+        got_gamma = got_theta = False
+        clean = True
+        try:
+            replies = enc.receive_all(self._encoder_timeout_s)
+            for address, r in zip(asked, replies, strict=True):
+                if isinstance(r, DriverError):
+                    self._link_error = str(r)
+                elif address == gimbal:
+                    m.gamma = self._gamma_from_count(r.rad)
+                    self._gamma_rx = now
+                    got_gamma = True
+                else:
+                    self._theta_from_count(m, r.rad, now)
+                    got_theta = True
+        except DriverError as err:  # a reply missing, a late one in front, the link
+            self._link_error = str(err)
+            clean = False
+        if got_gamma:
+            m.encoder_ok = True
+            self._encoder_errors = 0
+        else:
+            self._encoder_errors += 1
+        if got_theta:
+            m.theta_ok = True
+            self._theta_errors = 0
+        elif self._theta_requested:
+            self._theta_errors += 1
+        m.theta_errors = self._theta_errors
+        prev = self._theta_prev
+        m.age_theta_s = math.inf if prev is None else now - prev[0]
+        m.theta_dot = self._theta_dot
+        try:
+            if clean:  # everything that arrived was read: nothing to flush
+                enc.queue_position_request(pend)
+            else:
+                enc.send_position_request(pend)
+            self._theta_requested = True
+        except DriverError as err:
+            self._link_error = str(err)
+
+    def _theta_from_count(self, m: Measurements, rad_raw: float, t_rx: float) -> None:
+        """θ (0 upright, wrapped to ±π) and θ̇ (differentiated, low-passed) from a reading."""
+        th = self._theta_dir * rad_raw + self._theta_offset
+        th = (th + math.pi) % TWO_PI - math.pi
+        prev = self._theta_prev
+        if prev is not None and t_rx > prev[0]:
+            dt = t_rx - prev[0]
+            raw = ((th - prev[1] + math.pi) % TWO_PI - math.pi) / dt
+            self._theta_dot += dt / (self._theta_tau + dt) * (raw - self._theta_dot)
+        self._theta_prev = (t_rx, th)
+        m.theta = th
 
     def service(self) -> None:
         """ESC keep-alive (never lets its own timeout lapse while the rotor should spin)."""

@@ -383,7 +383,7 @@ class MockRig:
         k = spec.kind
         if k in ("can-drop", "can-delay", "odrive-error", "odrive-disarm"):
             self.odrive.apply_fault(spec, edge)
-        elif k in ("encoder-checkbit", "encoder-missing"):
+        elif k in ("encoder-checkbit", "encoder-missing", "encoder-jump"):
             self.encoders.apply_fault(spec, edge)
         elif k == "vesc-fault":
             self.vesc.apply_fault(spec, edge)
@@ -437,6 +437,14 @@ class MockRig:
     def fault_log(self) -> list[tuple[float, FaultSpec, FaultEdge]]:
         """Fault edges applied so far: (rig time, spec, start/end)."""
         return list(self._fault_log)
+
+    def release_pendulum(self) -> bool:
+        """Open the pendulum's release latch (a free pendulum falls from where it was held).
+
+        Returns True when the pendulum was latched (see :meth:`Plant.release_pendulum`).
+        """
+        with self.lock:
+            return self.plant.release_pendulum()
 
     def set_state(self, **values: float) -> None:
         """Overwrite plant state entries (``gamma``, ``Omega`` ...), e.g. to start at speed."""

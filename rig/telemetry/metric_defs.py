@@ -36,6 +36,18 @@ METRICS: tuple[tuple[str, str, str], ...] = (
     ("limit_active_ticks", "1", "profile ticks in which a hard limit (u_max, p_max) bound the law"),
     ("rate_clipped_ticks", "1", "velocity setpoints clipped to the gimbal's rate limit"),
     ("guard_clipped_ticks", "1", "setpoints the last guard clipped (or replaced: not finite)"),
+    # The free pendulum (fall, balance): rig.experiments.metrics.pendulum_metrics
+    ("tilt_start_rad", "rad", "θ when the pendulum was released"),
+    ("peak_tilt_rad", "rad", "largest abs(θ) over the profile"),
+    ("arrest_time_s", "s", "from when on abs(θ̇) stays below the arrest rate"),
+    ("tilt_end_rad", "rad", "θ at the profile's last tick"),
+    ("tilt_rms_rad", "rad", "RMS of θ over the profile"),
+    ("escape_time_s", "s", "M̂ first reaches half the balance loop's M_ref"),
+    ("unmet_time_s", "s", "time the balance loop asked for more than the CMG could give"),
+    ("saturation_encounters", "1", "entries of γ into the band about saturation"),
+    ("swings_at_saturation", "1", "γ̇ sign changes at saturation"),
+    ("pushes_survived", "1", "pushes whose recovery time the profile outlived"),
+    ("largest_push_survived_nms", "N m s", "the largest of those pushes' impulse"),
 )
 
 #: The first fourteen: the metrics every rig run has (``rig logs``, the console summary).
