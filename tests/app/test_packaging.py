@@ -30,7 +30,8 @@ from rig.config.finding import find_profiles, resolve_profile, user_profiles_dir
 from rig.telemetry.run_folder import git_revision
 
 ROOT = Path(__file__).resolve().parents[2]
-SHIPPED = ("pi-half.toml", "pi.toml", "rig-mock.toml", "rig.toml")
+SHIPPED = ("balance.toml", "fall.toml", "pi-half.toml", "pi.toml", "rig-mock-free.toml", "rig-mock.toml",
+           "rig.toml")
 
 
 def _write_experiment(folder: Path, name: str, description: str) -> Path:
@@ -81,8 +82,8 @@ def test_a_name_resolves_path_then_cwd_then_user_then_shipped(work, tmp_path) ->
     assert found["pi"].folder.source == "cwd"
     assert [f.source for f in found["pi"].shadows] == ["user", "shipped"]
     assert found["pi-half"].folder.source == "user"
-    assert {p.name: p.folder.source for p in find_profiles("rig")} == {"mock": "shipped",
-                                                                        "rig": "shipped"}
+    assert {p.name: p.folder.source for p in find_profiles("rig")} == {
+        "mock": "shipped", "mock-free": "shipped", "rig": "shipped"}
     r = CliRunner().invoke(app, ["list"])
     assert r.exit_code == 0, r.output
     lines = r.output.splitlines()
@@ -117,9 +118,9 @@ def test_an_unknown_name_is_one_line_naming_the_folders(work) -> None:
     assert len(lines) == 1, r.output
     assert "no profile named 'nope' in ./profiles" in lines[0]
     assert str(work / "profiles") in lines[0] and str(PROFILES_DIR) in lines[0]
-    assert lines[0].endswith("(known: pi, pi-half)")
+    assert lines[0].endswith("(known: balance, fall, pi, pi-half)")
     r = CliRunner().invoke(app, ["check", "--rig", "nope"])
-    assert r.exit_code == 2 and "(known: mock, rig)" in r.output
+    assert r.exit_code == 2 and "(known: mock, mock-free, rig)" in r.output
 
 
 def test_list_says_why_a_section_is_empty(work, tmp_path, monkeypatch) -> None:
@@ -147,7 +148,7 @@ def test_init_writes_refuses_and_forces(work, tmp_path) -> None:
     r = CliRunner().invoke(app, ["init", "site"])
     assert r.exit_code == 2
     assert r.output.strip().splitlines() == [
-        f"error: {Path('site/profiles/pi-half.toml')}: exists; rig init overwrites nothing "
+        f"error: {Path('site/profiles/balance.toml')}: exists; rig init overwrites nothing "
         "(--force to replace it)"]
     assert (target / "pi.toml").read_text(encoding="utf-8") == "# mine\n"
 
