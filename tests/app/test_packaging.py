@@ -30,8 +30,8 @@ from rig.config.finding import find_profiles, resolve_profile, user_profiles_dir
 from rig.telemetry.run_folder import git_revision
 
 ROOT = Path(__file__).resolve().parents[2]
-SHIPPED = ("balance.toml", "fall.toml", "pi-half.toml", "pi.toml", "rig-mock-free.toml", "rig-mock.toml",
-           "rig.toml")
+SHIPPED = ("balance.toml", "fall.toml", "pi-half.toml", "pi.toml", "rig-mock-free.toml",
+           "rig-mock.toml", "rig.toml")
 
 
 def _write_experiment(folder: Path, name: str, description: str) -> Path:
