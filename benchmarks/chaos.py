@@ -43,7 +43,7 @@ import can
 import numpy as np
 
 from rig.config import load_experiment, load_rig
-from rig.config.mock import FAULT_KINDS, WINDOWED_KINDS
+from rig.config.faults import FAULT_KINDS, WINDOWED_KINDS
 from rig.telemetry.run_folder import load_run
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -253,7 +253,7 @@ class RunRequest:
             raise ConfigError("command line: --lockstep: only the mock backend has virtual time")
         if kind == "hardware" and opts.faults:
             raise ConfigError("command line: --fault: fault injection needs the mock backend")
-        from rig.config.mock import parse_fault
+        from rig.config.faults import parse_fault
 
         for text in opts.faults:
             try:

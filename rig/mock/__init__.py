@@ -15,18 +15,15 @@ replaced. The parameter models (:class:`MockRigParams` and all it nests) are in
 :mod:`rig.config.mock`; they are re-exported here.
 """
 
+from rig.config.faults import FAULT_KINDS, FaultSpec, parse_fault, parse_faults
 from rig.config.mock import (
-    FAULT_KINDS,
     Amt21EncoderParams,
     Amt21SimParams,
     CyclicRates,
-    FaultSpec,
     MockRigParams,
     OdriveSimParams,
     PlantParams,
     VescSimParams,
-    parse_fault,
-    parse_faults,
 )
 from rig.mock.faults import FaultSchedule
 from rig.mock.plant import Plant, Truth

@@ -49,7 +49,7 @@ from collections.abc import Iterable
 from typing import Literal
 
 # The specs and their parser are configuration (rig.config.mock); re-exported for the mock.
-from rig.config.mock import (
+from rig.config.faults import (
     FAULT_KINDS,
     WINDOWED_KINDS,
     FaultKind,

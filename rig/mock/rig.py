@@ -41,7 +41,8 @@ from collections.abc import Iterable
 from typing import Any, Literal
 
 from rig.clock import Clock
-from rig.config.mock import FaultSpec, MockRigParams
+from rig.config.faults import FaultSpec
+from rig.config.mock import MockRigParams
 from rig.errors import ConfigError, HardwareError
 from rig.mock.amt21_sim import Amt21Sim
 from rig.mock.dynamics import OMEGA

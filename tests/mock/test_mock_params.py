@@ -40,7 +40,7 @@ def test_every_nested_model_is_in_rig_config_mock_and_forbids_unknown_keys() -> 
         "PendulumParams", "SupplyParams", "InitialState", "OdriveSimParams", "CyclicRates",
         "VescSimParams", "Amt21SimParams", "Amt21EncoderParams", "FaultSpec"}
     for model in models:
-        assert model.__module__ == "rig.config.mock", model
+        assert model.__module__ in ("rig.config.mock", "rig.config.faults"), model
         assert model.model_config.get("extra") == "forbid", model
     # rig.mock re-exports the same classes.
     for name in ("MockRigParams", "PlantParams", "OdriveSimParams", "CyclicRates",
