@@ -173,7 +173,8 @@ def fig3_measures(
         ax_d.set_ylabel("δ / max δ [1]")
         ax_d.set_xlabel("t [s]")
         for ax in (ax_m, ax_g, ax_d):
-            ax.legend(loc="upper right", frameon=False, ncol=3)
+            handles, labels_ = ax.get_legend_handles_labels()
+            _style_legend(ax, labels_, handles)  # above the panel: never on the data
         fig.suptitle(title)
         fig.tight_layout()
         return fig
