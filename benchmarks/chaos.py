@@ -12,7 +12,11 @@ fills up. For each run it checks:
   the loop saw it);
 * the gimbal torque was zero from the tick that saw the fault on;
 * every file of the run folder is readable (telemetry, CAN and serial logs, events);
-* a rotor still spinning at the end is reported (``rotor_at_end`` and a warning).
+* a rotor still spinning at the end is reported (``rotor_at_end`` and a warning; not checked on
+  a full disk, where the telemetry stops early).
+
+A signal that arrives after the run has ended (its manifest final, its reason not the operator's)
+ends the process with the signal's exit code; that is not counted as a failure.
 
     python benchmarks/chaos.py [--runs 300] [--seed 1] [--jobs 2] [--duration 1.0]
                                [--signals 0.15] [--disk-full 0.05] [--out DIR] [--keep]
@@ -231,7 +235,12 @@ def _check_folder(result: Outcome, logs: Path, limit_s: float, code: int | None,
     if result.outcome not in ("completed", "aborted"):
         result.broken.append(f"manifest outcome {result.outcome!r}")
         return
-    if (code == 0) != (result.outcome == "completed") or code not in (0, 3):
+    late_signal = (result.case.signal_after_s is not None
+                   and not str(manifest.get("reason") or "").startswith("operator: ")
+                   and code in (-signal.SIGINT, -signal.SIGTERM, 130, 143))
+    if late_signal:
+        pass  # the signal came after the run had ended (its manifest is final): it ended the process
+    elif (code == 0) != (result.outcome == "completed") or code not in (0, 3):
         result.broken.append(f"exit code {code} for outcome {result.outcome}")
     if result.outcome == "aborted" and not manifest.get("reason"):
         result.broken.append("aborted without a reason")
@@ -267,6 +276,8 @@ def _check_folder(result: Outcome, logs: Path, limit_s: float, code: int | None,
             (run_dir / "serial.log").read_text(encoding="utf-8")
         except Exception as err:  # noqa: BLE001
             result.broken.append(f"a log is unreadable: {type(err).__name__}: {err}")
+    if disk_full:
+        return  # the telemetry stops where the disk filled: its last Ω is not the run's last
     rig, _ = load_rig("mock")
     stopped = max(rig.sequence.rotor_stopped_min_rad_s,
                   rig.sequence.rotor_stopped_fraction * rig.cmg.Omega_rad_s)
