@@ -239,7 +239,7 @@ def _check_folder(result: Outcome, logs: Path, limit_s: float, code: int | None,
                    and not str(manifest.get("reason") or "").startswith("operator: ")
                    and code in (-signal.SIGINT, -signal.SIGTERM, 130, 143))
     if late_signal:
-        pass  # the signal came after the run had ended (its manifest is final): it ended the process
+        pass  # it came after the run had ended (its manifest is final) and ended the process
     elif (code == 0) != (result.outcome == "completed") or code not in (0, 3):
         result.broken.append(f"exit code {code} for outcome {result.outcome}")
     if result.outcome == "aborted" and not manifest.get("reason"):
