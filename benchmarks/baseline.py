@@ -4,8 +4,8 @@
 ``PYTHONPATH=PATH`` in front, so that the worker's ``rig`` and ``drivers`` are the other
 checkout's; the worker answers one JSON line per request on its stdout (:func:`serve`). The
 parent then runs its own rounds and the worker's in turn (A B B A …: :func:`order`), so that a
-drift of the host's load weighs on both sides equally. Used by ``bench_mock.py`` and
-``bench_session.py`` (``bench_allocation.py`` has its own copy of the same few lines).
+drift of the host's load weighs on both sides equally. Used by ``bench_allocation.py``,
+``bench_mock.py`` and ``bench_session.py``.
 """
 
 from __future__ import annotations

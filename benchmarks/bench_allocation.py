@@ -21,10 +21,7 @@ figures depend on the machine and its load; nothing here is asserted by the test
 from __future__ import annotations
 
 import argparse
-import json
-import os
 import statistics
-import subprocess
 import sys
 import time
 from collections.abc import Callable
@@ -45,6 +42,9 @@ from rig.control import (
     rig_geometry,
 )
 from rig.control.reference_impl import reference_step
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from baseline import Baseline, serve  # noqa: E402
 
 #: (law, N, params, geometry, peak |M_ref| in N·m, body rate ω ≠ 0) of every case.
 CASES = [
@@ -101,53 +101,10 @@ class Case:
         return [time_per_call(partial(step, st, M), CALLS) for st, M in self.states]
 
 
-class Baseline:
-    """This script in a worker process that imports ``rig`` from another checkout."""
-
-    def __init__(self, root: Path) -> None:
-        env = dict(os.environ)
-        env["PYTHONPATH"] = os.pathsep.join(
-            p for p in (str(root), os.environ.get("PYTHONPATH", "")) if p
-        )
-        self.proc = subprocess.Popen(
-            [sys.executable, __file__, "--worker", str(root)],
-            stdin=subprocess.PIPE,
-            stdout=subprocess.PIPE,
-            env=env,
-            text=True,
-        )
-        self.rig_file = self.ask({"cmd": "hello"})
-
-    def ask(self, cmd: dict[str, object]) -> Any:
-        stdin, stdout = self.proc.stdin, self.proc.stdout
-        if stdin is None or stdout is None:
-            raise SystemExit("baseline worker has no pipes")
-        stdin.write(json.dumps(cmd) + "\n")
-        stdin.flush()
-        line = stdout.readline()
-        if not line:
-            raise SystemExit(f"baseline worker exited (code {self.proc.wait()})")
-        return json.loads(line)["ok"]
-
-    def close(self) -> None:
-        if self.proc.stdin is not None:
-            self.proc.stdin.close()
-        self.proc.wait()
-
-
-def worker(root: Path) -> None:
-    """Serve timing rounds of the baseline's step on stdin/stdout, one JSON line each."""
-    if not Path(rig.__file__).resolve().is_relative_to(root.resolve()):
-        raise SystemExit(f"baseline worker: imported rig from {rig.__file__}, not from {root}")
-    cases: dict[int, Case] = {}
-    for line in sys.stdin:
-        cmd = json.loads(line)
-        if cmd["cmd"] == "hello":
-            reply: Any = rig.__file__
-        else:
-            case = cases.setdefault(cmd["case"], Case(cmd["case"], cmd["states"]))
-            reply = case.results() if cmd["cmd"] == "results" else case.round()
-        print(json.dumps({"ok": reply}), flush=True)
+def handle(cases: dict[int, Case], cmd: dict[str, Any]) -> Any:
+    """The worker's answer to one request: a case's results or one timing round."""
+    case = cases.setdefault(cmd["case"], Case(cmd["case"], cmd["states"]))
+    return case.results() if cmd["cmd"] == "results" else case.round()
 
 
 def bench(index: int, n_states: int, repeat: int, old: Baseline | None) -> dict[str, float]:
@@ -212,9 +169,10 @@ def main() -> None:
     ap.add_argument("--worker", type=Path, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.worker is not None:
-        worker(args.worker)
+        cases: dict[int, Case] = {}
+        serve(args.worker, partial(handle, cases))
         return
-    old = Baseline(args.baseline) if args.baseline is not None else None
+    old = Baseline(__file__, args.baseline) if args.baseline is not None else None
     print(f"new: {rig.__file__}")
     if old is not None:
         print(f"old: {old.rig_file}")
