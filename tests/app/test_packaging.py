@@ -297,9 +297,10 @@ def installed(tmp_path_factory: pytest.TempPathFactory) -> Path:
          "-q", str(wheel)], env=_clean_env(), capture_output=True, text=True, timeout=300)
     assert install.returncode == 0, install.stdout + install.stderr
     # The dependencies: this interpreter's site-packages, as plain paths (no .pth file of
-    # theirs runs, so an editable install of this tree stays out).
+    # theirs runs, so an editable install of this tree stays out). That venv may well live
+    # inside the checkout (CI's .ci-venv), so no path is excluded for where it lies.
     deps = [p for p in sys.path if p.endswith(("site-packages", "dist-packages"))
-            and Path(p).is_dir() and not Path(p).resolve().is_relative_to(ROOT)]
+            and Path(p).is_dir()]
     (site_dir / "zz-test-deps.pth").write_text("\n".join(deps) + "\n", encoding="utf-8")
     return venv
 
