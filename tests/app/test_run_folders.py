@@ -3,7 +3,6 @@ and a full disk at the start and at the end of a run (docs/telemetry.md, docs/sa
 
 from __future__ import annotations
 
-import errno
 import json
 from pathlib import Path
 from typing import Any
@@ -14,7 +13,7 @@ from typer.testing import CliRunner
 
 from rig.cli import app
 from rig.experiments.runner import RunRequest, run_one
-from tests.telemetry._support import write_run
+from tests.telemetry._support import FailingWrites, write_run
 
 
 def _request(out: Path) -> RunRequest:
@@ -31,28 +30,14 @@ def _no_room_for_manifests(monkeypatch: pytest.MonkeyPatch, larger_than: int,
     real_open = Path.open
     sizes: list[int] = []
 
-    class _File:
-        def __init__(self, f: Any) -> None:
-            self.f = f
-
-        def write(self, text: str) -> int:
-            sizes.append(len(text))
-            if len(sizes) > after and len(text) > larger_than:
-                raise OSError(errno.ENOSPC, "No space left on device")
-            return int(self.f.write(text))
-
-        def __getattr__(self, name: str) -> Any:
-            return getattr(self.f, name)
-
-        def __enter__(self) -> _File:
-            return self
-
-        def __exit__(self, *exc: object) -> None:
-            self.f.close()
+    def full(n: int) -> bool:
+        return len(sizes) > after and n > larger_than
 
     def fake_open(path: Path, mode: str = "r", *args: Any, **kwargs: Any) -> Any:
         f = real_open(path, mode, *args, **kwargs)
-        return _File(f) if path.name == "manifest.json.tmp" and "w" in mode else f
+        if path.name == "manifest.json.tmp" and "w" in mode:
+            return FailingWrites(f, full, sizes)
+        return f
 
     monkeypatch.setattr(Path, "open", fake_open)
     return sizes

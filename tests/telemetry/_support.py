@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import base64
 import contextlib
+import errno
 import json
 import os
 import select
@@ -11,7 +12,7 @@ import shutil
 import subprocess
 import tempfile
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -225,3 +226,29 @@ class HeadlessChromium:
         os.close(self._w)
         os.close(self._r)
         shutil.rmtree(self._profile, ignore_errors=True)
+
+
+class FailingWrites:
+    """A text file whose ``write`` raises ENOSPC when ``full(len(text))`` says so.
+
+    Stands in for the file ``Path.open`` returned, in tests that fill the disk under one
+    writer; every attempted write's length is appended to ``attempts``.
+    """
+
+    def __init__(self, f: Any, full: Callable[[int], bool], attempts: list[int]) -> None:
+        self.f, self.full, self.attempts = f, full, attempts
+
+    def write(self, text: str) -> int:
+        self.attempts.append(len(text))
+        if self.full(len(text)):
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return int(self.f.write(text))
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.f, name)
+
+    def __enter__(self) -> FailingWrites:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.f.close()

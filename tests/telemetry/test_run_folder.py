@@ -28,6 +28,7 @@ from rig.telemetry.run_folder import (
     write_start_manifest,
 )
 from rig.telemetry.run_list import LogRow, list_runs, manifest_problems, run_row
+from tests.telemetry._support import FailingWrites
 
 
 def test_load_run_reads_parquet_and_manifest(runs_pi):
@@ -301,29 +302,13 @@ class _FullDisk:
         real_open, real_pwrite = Path.open, os.pwrite
         disk = self
 
-        class _File:
-            def __init__(self, f: Any) -> None:
-                self.f = f
-
-            def write(self, text: str) -> int:
-                disk.attempts.append(len(text))
-                if disk.free is not None and len(text) > disk.free:
-                    raise OSError(errno.ENOSPC, "No space left on device")
-                return int(self.f.write(text))
-
-            def __getattr__(self, name: str) -> Any:
-                return getattr(self.f, name)
-
-            def __enter__(self) -> _File:
-                return self
-
-            def __exit__(self, *exc: object) -> None:
-                self.f.close()
+        def full(n: int) -> bool:
+            return disk.free is not None and n > disk.free
 
         def fake_open(path: Path, mode: str = "r", *args: Any, **kwargs: Any) -> Any:
             f = real_open(path, mode, *args, **kwargs)
             if "w" in mode and path.parent == disk.folder:
-                return _File(f)
+                return FailingWrites(f, full, disk.attempts)
             return f
 
         def fake_pwrite(fd: int, data: bytes, offset: int) -> int:
