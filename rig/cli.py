@@ -91,7 +91,8 @@ def run_experiment(
     ctx: typer.Context,
     name: Annotated[str, typer.Argument(help="Experiment profile: pi, pi-half, or a .toml path.")],
     controller: Annotated[str | None, typer.Option(
-        help="sw, dsr, sr, sda, or all (default: the profile's list).")] = None,
+        help="sw, dsr, sr, sda, all (these four), an installed plugin law, or "
+             "module:Class (default: the profile's list).")] = None,
     rig: Annotated[str, typer.Option(help="Rig profile name or path.")] = "mock",
     backend: Annotated[str | None, typer.Option(
         help="mock or hardware (overrides the rig profile).")] = None,
@@ -174,6 +175,10 @@ def list_cmd(ctx: typer.Context) -> None:
         typer.echo("controllers:")
         for c in CONTROLLERS:
             typer.echo(f"  {c:<10} {describe_controllers()[c]}")
+        from rig.experiments.law_adapter import describe_plugins
+
+        for line in describe_plugins():
+            typer.echo(line)
         typer.echo("rig profiles:")
         rigs = find_profiles("rig")
         for p in rigs:

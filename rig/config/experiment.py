@@ -6,6 +6,7 @@ gains.
 
 from __future__ import annotations
 
+import importlib.metadata
 import math
 import re
 from typing import Any, Literal
@@ -105,8 +106,54 @@ def safe_name(name: str, default: str = "experiment") -> str:
     return s[:64] or default
 
 
-#: Names of the allocation laws the experiments can run (see rig.control).
+#: Names of the built-in allocation laws the experiments can run (see rig.control);
+#: ``--controller all`` runs these.
 CONTROLLERS = ("sw", "dsr", "sr", "sda")
+
+#: The entry-point group of plugin laws: the same string as
+#: ``rig.control.plugins.ENTRY_POINT_GROUP`` (a test holds them equal; rig.config does not
+#: import the control core).
+LAW_ENTRY_POINT_GROUP = "cmg_rig.laws"
+
+#: ``module:Class``, the other way to name a plugin law.
+_LAW_TARGET = r"[A-Za-z_]\w*(\.[A-Za-z_]\w*)*:[A-Za-z_]\w*(\.[A-Za-z_]\w*)*"
+
+
+def plugin_law_names() -> list[str]:
+    """Names of the installed plugin laws (entry points of :data:`LAW_ENTRY_POINT_GROUP`)."""
+    eps = importlib.metadata.entry_points(group=LAW_ENTRY_POINT_GROUP)
+    return sorted({ep.name for ep in eps} - set(CONTROLLERS))
+
+
+def law_name_ok(name: str) -> bool:
+    """A built-in law, an installed plugin law's name, or ``module:Class``.
+
+    Only the name is checked here; that it loads and builds is checked when the experiment is
+    loaded for a run (``rig.experiments.law_adapter.check_gains``), before any run folder.
+    """
+    return (name in CONTROLLERS or re.fullmatch(_LAW_TARGET, name) is not None
+            or name in plugin_law_names())
+
+
+def laws_allowed() -> str:
+    """What a law's name may be, for an error line."""
+    plugins = plugin_law_names()
+    found = (f"an installed plugin law ({', '.join(plugins)})" if plugins
+             else f"an installed plugin law (none in {LAW_ENTRY_POINT_GROUP!r})")
+    return f"allowed: {', '.join(CONTROLLERS)}, {found}, or module:Class"
+
+
+class ControllerSection(_Model):
+    """What the laws themselves take from the experiment (``[controller.params.<law>]``).
+
+    Attributes:
+        params: Per law, its own parameters, validated against the pydantic model the law class
+            declares (``Params``; see docs/control.md) when the experiment is loaded for a run,
+            and recorded in the run's manifest (``law.params``). A law that declares none takes
+            no table here (its control gains go in ``[gains.<law>]``).
+    """
+
+    params: dict[str, dict[str, Any]] = Field(default_factory=dict, max_length=16)
 
 
 class ExperimentProfile(_Model):
@@ -122,6 +169,8 @@ class ExperimentProfile(_Model):
         moment: The moment profile.
         controllers: The laws to run, in order, when ``--controller`` is not given (1 to 16:
             each is a run of its own).
+        controller: The laws' own parameters (``[controller.params.<law>]``, for a plugin law
+            that declares them).
         gains: Per law, overrides of the control parameters (Table I gains and the open
             choices of docs/control.md), e.g. ``[gains.dsr] k_uns_tau = 5.0``. Only the law
             names are checked here (``rig.config`` does not import the control core); the
@@ -142,6 +191,7 @@ class ExperimentProfile(_Model):
     controllers: list[str] = Field(default_factory=lambda: ["sw", "dsr"], min_length=1,
                                    max_length=16)
     gains: dict[str, dict[str, Any]] = Field(default_factory=dict)
+    controller: ControllerSection = ControllerSection()
     move_rate_rad_s: float = Field(1.0, gt=0, le=5)
     settle_time_s: float = Field(0.3, ge=0, le=10)
     balance: BalanceSection | None = None
@@ -149,11 +199,14 @@ class ExperimentProfile(_Model):
     @model_validator(mode="after")
     def _names(self) -> ExperimentProfile:
         for c in self.controllers:
-            if c not in CONTROLLERS:
-                raise _field_error("controllers", c, f"allowed: {', '.join(CONTROLLERS)}")
+            if not law_name_ok(c):
+                raise _field_error("controllers", c, laws_allowed())
         for c in self.gains:
-            if c not in CONTROLLERS:
-                raise _field_error("gains", c, f"allowed: {', '.join(CONTROLLERS)}")
+            if not law_name_ok(c):
+                raise _field_error("gains", c, laws_allowed())
+        for c in self.controller.params:
+            if not law_name_ok(c):
+                raise _field_error("controller.params", c, laws_allowed())
         if not re.fullmatch(_SAFE_NAME, self.name):
             raise _field_error("name", self.name, "letters, digits, '-', '_' and '.' only "
                                f"(it names the run folders), e.g. {safe_name(self.name)!r}")

@@ -18,7 +18,9 @@ g = EᵀWf) and, for Wie, the moment weight. :func:`make_law` knows all five law
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from math import exp, sin
+from types import MappingProxyType
 
 from rig.control.allocation import AllocationLaw, System1, System2, Terms1, Terms2
 from rig.control.baselines import SdaLaw, SrLaw
@@ -27,6 +29,7 @@ from rig.control.params import ControlParams
 from rig.errors import ConfigError
 
 __all__ = [
+    "BUILTIN_LAWS",
     "LAW_NAMES",
     "DsrLaw",
     "SwLaw",
@@ -151,6 +154,9 @@ _REGISTRY: dict[str, type[AllocationLaw]] = {
 
 #: Names accepted by :func:`make_law`.
 LAW_NAMES: tuple[str, ...] = tuple(_REGISTRY)
+
+#: The built-in law classes by name (read-only; plugin laws: :mod:`rig.control.plugins`).
+BUILTIN_LAWS: Mapping[str, type[AllocationLaw]] = MappingProxyType(_REGISTRY)
 
 
 def make_law(name: str, params: ControlParams, geometry: CmgGeometry) -> AllocationLaw:

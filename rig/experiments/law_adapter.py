@@ -1,23 +1,36 @@
 """The bridge from the experiment runner to the control core, for the single-CMG rig.
 
 :class:`LawAdapter` builds the control parameters (Table I 'exp' column, with the rig profile's
-physical values and limits and the experiment's per-law gains on top), the rig geometry and the
-moment reference, and turns one tick's scalar measurements into one allocation step, exposing
-the outputs as plain floats for the session and the telemetry row.
+physical values and limits and the experiment's per-law gains on top), the rig geometry, the law
+(a built-in or a plugin law, :func:`rig.control.plugins.resolve_law`, with its own parameters
+from ``[controller.params.<law>]``) and the moment reference, and turns one tick's scalar
+measurements into one allocation step, exposing the outputs as plain floats for the session and
+the telemetry row. A law that raises during a step is a fault of the run (the safe stop).
 """
 
 from __future__ import annotations
 
+import difflib
+import re
 from typing import Any
 
 import numpy as np
+from pydantic import BaseModel
 
-from rig.config import CONTROLLERS, ExperimentProfile, RigProfile, validate
+from rig.config import ExperimentProfile, RigProfile, validate
+from rig.config.fields import allowed_range, check_numbers
 from rig.control.geometry import rig_geometry
-from rig.control.laws import make_law
 from rig.control.params import TABLE_I_EXP, ControlParams
-from rig.errors import ConfigError
+from rig.control.plugins import (
+    ENTRY_POINT_GROUP,
+    LawSpec,
+    build_law,
+    installed_laws,
+    resolve_law,
+)
+from rig.errors import ConfigError, FieldError
 from rig.experiments.moment_source import MomentSource, make_moment_source
+from rig.experiments.states import Fail
 
 _DESCRIPTIONS = {
     "sw": "static weights, eq. (9)-(18), with the hard limits of eq. (19)",
@@ -35,6 +48,26 @@ _RIG_OWNED = frozenset({"N", "Omega_rad_s", "J_Ws", "J_Ts", "J_Tt", "J_Tg", "u_m
 def describe_controllers() -> dict[str, str]:
     """One line per controller for ``rig list``."""
     return dict(_DESCRIPTIONS)
+
+
+def describe_plugins() -> list[str]:
+    """``rig list``'s lines on the installed plugin laws: name, description, where from."""
+    entries = installed_laws()
+    lines = [f"plugin laws (entry points in {ENTRY_POINT_GROUP!r}; also --controller "
+             "module:Class):"]
+    if not entries:
+        lines.append("  (none installed; docs/control.md says how to write and install one)")
+    for e in entries:
+        where = f"[{e.value} from {e.dist}]"
+        if e.shadowed:
+            lines.append(f"  {e.name:<10} (hidden by the built-in law of that name) {where}")
+        elif e.spec is None:
+            lines.append(f"  {e.name:<10} (broken: {e.error}) {where}")
+        else:
+            own = (f"; parameters: {', '.join(e.spec.Params.model_fields)}"
+                   if e.spec.Params is not None and e.spec.Params.model_fields else "")
+            lines.append(f"  {e.name:<10} {e.spec.description}{own} {where}")
+    return lines
 
 
 def control_params(name: str, rig: RigProfile, exp: ExperimentProfile,
@@ -61,41 +94,118 @@ def control_params(name: str, rig: RigProfile, exp: ExperimentProfile,
     return validate(ControlParams, base, source, prefix=f"gains.{name}.")
 
 
+def _key(name: str) -> str:
+    """A law's name as a TOML key (quoted unless it is a bare key: ``"mypkg.laws:MyLaw"``)."""
+    return name if re.fullmatch(r"[A-Za-z0-9_-]+", name) else f'"{name}"'
+
+
+def law_params(spec: LawSpec, exp: ExperimentProfile,
+               source: str = "experiment profile") -> BaseModel | None:
+    """The law's own parameters: ``[controller.params.<law>]`` validated by its ``Params``.
+
+    Every key must be a field of the model (a typo is an error even if the plugin's model
+    would ignore it), a number may not be a boolean, and a bad value is one line naming the
+    file, the key, the value and the field's range.
+
+    Returns:
+        The validated ``Params`` instance (its defaults if the table is absent), or None for a
+        law that declares no ``Params``.
+
+    Raises:
+        ConfigError: A table for a law without ``Params``, an unknown key or a bad value.
+    """
+    data = exp.controller.params.get(spec.name, {})
+    where = f"controller.params.{_key(spec.name)}"
+    if spec.Params is None:
+        if data:
+            raise ConfigError(f"{source}: key {where} = {data!r}: law {spec.name!r} declares "
+                              "no parameters (no Params model); its control gains go in "
+                              f"[gains.{_key(spec.name)}]")
+        return None
+    model = spec.Params
+    fields = model.model_fields
+    known = set(fields) | {f.alias for f in fields.values() if f.alias}
+    for key in data:
+        if key not in known:
+            close = difflib.get_close_matches(key, sorted(known), n=1)
+            hint = f"; did you mean {close[0]}?" if close else ""
+            raise ConfigError(f"{source}: unknown key {where}.{key} (allowed: "
+                              f"{', '.join(sorted(known)) or 'none'}){hint}")
+    try:
+        check_numbers(model, data)
+    except FieldError as err:
+        raise ConfigError(f"{source}: key {where}.{err.field} = {err.value!r}: "
+                          f"{err.allowed}") from err
+    try:
+        return validate(model, data, source, prefix=f"{where}.")
+    except ConfigError as err:
+        line = str(err)
+        bad = next((k for k in data if f"{where}.{k} " in line + " "), None)
+        if bad is not None and "allowed:" not in line:
+            rng = allowed_range(fields.get(bad))
+            if rng != "allowed: a number":
+                line = f"{line} ({rng})"
+        raise ConfigError(line) from err
+
+
+def laws_to_check(exp: ExperimentProfile, controllers: list[str] | None = None) -> list[str]:
+    """Every law the profile names (its list, its gains, its params), then ``controllers``."""
+    names: list[str] = []
+    for name in [*exp.controllers, *exp.gains, *exp.controller.params, *(controllers or ())]:
+        if name not in names:
+            names.append(name)
+    return names
+
+
 def check_gains(exp: ExperimentProfile, rig: RigProfile, source: str,
                 controllers: list[str] | None = None) -> None:
-    """Validate the ``[gains.<law>]`` table of every law the profile names, run or not.
+    """Validate every law the profile names, run or not: it resolves, its gains, its params.
 
     A typo in ``[gains.sw]`` is an error even with ``--controller dsr``: the profile is wrong
-    either way, and the next run with ``sw`` would stop on it.
+    either way, and the next run with ``sw`` would stop on it. A plugin law is also found
+    (entry point or ``module:Class``), built and stepped once at rest, so that a broken plugin
+    is one line before any run folder exists.
 
     Args:
         exp: The experiment profile.
         rig: The rig profile (its physics and limits are the base of the parameters).
         source: The experiment profile's file, named by an error.
-        controllers: Laws to check besides those with a gains table (the ones to run).
+        controllers: Laws to check besides those the profile names (the ones to run).
 
     Raises:
-        ConfigError: The first bad gain, as one line.
+        ConfigError: The first bad law, gain or parameter, as one line.
     """
-    for name in CONTROLLERS:
-        if name in exp.gains or name in (controllers or ()):
-            control_params(name, rig, exp, source)
+    for name in laws_to_check(exp, controllers):
+        try:
+            spec = resolve_law(name)
+        except ConfigError as err:
+            raise ConfigError(f"{source}: {err}") from err
+        params = control_params(name, rig, exp, source)
+        own = law_params(spec, exp, source)
+        try:
+            build_law(spec, params, rig_geometry(), own, probe=spec.kind != "built-in")
+        except ConfigError as err:
+            raise ConfigError(f"{source}: {err}") from err
 
 
 class LawAdapter:
     """One allocation law on the rig (N = 1, tracked axis +x), fed with scalars.
 
     Args:
-        name: ``sw``, ``dsr``, ``sr`` or ``sda``.
+        name: ``sw``, ``dsr``, ``sr``, ``sda``, a plugin law's entry-point name or
+            ``module:Class`` (:func:`rig.control.plugins.resolve_law`).
         rig: The rig profile.
-        exp: The experiment profile (moment reference, gains).
+        exp: The experiment profile (moment reference, gains, the law's own parameters).
     """
 
     def __init__(self, name: str, rig: RigProfile, exp: ExperimentProfile) -> None:
         self.name = name
-        self.params = control_params(name, rig, exp, f"experiment {exp.name}")
+        source = f"experiment {exp.name}"
+        self.spec = resolve_law(name)
+        self.params = control_params(name, rig, exp, source)
+        self.law_params = law_params(self.spec, exp, source)
         self.geometry = rig_geometry()
-        self.law = make_law(name, self.params, self.geometry)
+        self.law = build_law(self.spec, self.params, self.geometry, self.law_params)
         self.state = self.law.new_state()
         self.result = self.law.result
         m = exp.moment
@@ -111,6 +221,10 @@ class LawAdapter:
     def params_dump(self) -> dict[str, Any]:
         """The resolved control parameters, for the manifest."""
         return self.params.model_dump(mode="json")
+
+    def law_dump(self) -> dict[str, Any]:
+        """The law for the manifest: its name, class, where it came from, its own parameters."""
+        return self.spec.describe(self.law_params)
 
     def source_dump(self) -> dict[str, Any]:
         """The moment source (the balance loop's gains and design weights), for the manifest."""
@@ -145,7 +259,10 @@ class LawAdapter:
         st.Omega[0] = Omega
         st.omega[0] = theta_dot
         M = self.source.evaluate(t, gamma, Omega, theta, theta_dot, self.M_ref_vec)
-        r = self.law.step(st, M)
+        try:
+            r = self.law.step(st, M)
+        except Exception as err:  # any law, built-in or plugin: a fault, so the safe stop
+            raise Fail(f"law {self.name}: its step raised {type(err).__name__}: {err}") from err
         ax, ay, az = self._ax
         self.M_ref = float(M[0]) * ax + float(M[1]) * ay + float(M[2]) * az
         self.gamma_dot_ref = float(r.gamma_dot_ref[0])

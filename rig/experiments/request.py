@@ -26,6 +26,7 @@ from rig.config import (
     load_experiment,
     load_rig,
 )
+from rig.config.experiment import law_name_ok, laws_allowed
 from rig.errors import ConfigError
 
 BackendKind = Literal["hardware", "mock"]
@@ -155,7 +156,8 @@ class RunOptions(_BackendOptions):
 
     Attributes:
         experiment: Experiment profile name or path.
-        controller: A law, ``all``, or None (the profile's list).
+        controller: A law (built-in, a plugin's entry-point name, or ``module:Class``),
+            ``all`` (the built-in laws), or None (the profile's list).
         lockstep: True/False (``--lockstep``/``--realtime``), or None (lockstep unless a live
             viewer is asked for).
         duration: Profile duration, s, or None (the profile's).
@@ -181,8 +183,15 @@ class RunOptions(_BackendOptions):
     @model_validator(mode="after")
     def _values(self) -> Self:
         c = self.controller
+        if c is not None and c != "all" and not law_name_ok(c):
+            raise _OptionError(f"--controller = {c!r}: {laws_allowed()}, or all")
         if c is not None and c != "all" and c not in CONTROLLERS:
-            raise _OptionError(f"--controller = {c!r}: allowed: {', '.join(CONTROLLERS)}, all")
+            from rig.control.plugins import resolve_law
+
+            try:
+                resolve_law(c)  # a plugin that does not load: one line, before anything
+            except ConfigError as err:
+                raise _OptionError(f"--controller = {c!r}: {err}") from err
         d = self.duration
         if d is not None and (math.isnan(d) or not 0 < d <= 600):
             raise _OptionError(f"--duration = {d}: allowed: 0 < duration <= 600 s")

@@ -153,12 +153,12 @@ def run_one(req: RunRequest, controller: str, echo: Echo | Terminal,
     after all of them.
     """
     exp, rig = req.experiment, req.rig
+    law = LawAdapter(controller, rig, exp)  # a law that cannot be built: before any run folder
     run_dir = make_run_dir(req.out, exp.name, controller, utc_stamp())
     started = dt.datetime.now(dt.UTC)
     clock: Clock = (LockstepClock() if req.lockstep
                     else RealtimeClock.for_loop(rig.loop.rate_hz, spin_s=rig.loop.spin_s))
     stop = stop or _StopFlag()
-    law = LawAdapter(controller, rig, exp)
     manifest = _manifest(req, controller, law, started)
     write_start_manifest(run_dir, manifest)  # ConfigError (full disk ...): nothing started yet
     rate = rig.loop.rate_hz
@@ -372,6 +372,7 @@ def _manifest(req: RunRequest, controller: str, law: LawAdapter,
                            "values": exp.model_dump(mode="json")},
         },
         "control_params": law.params_dump(),
+        "law": law.law_dump(),
         "moment_source": law.source_dump(),
         "columns": list(NAMES),
         "metrics": {},
