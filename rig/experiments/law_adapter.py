@@ -175,17 +175,20 @@ def check_gains(exp: ExperimentProfile, rig: RigProfile, source: str,
     Raises:
         ConfigError: The first bad law, gain or parameter, as one line.
     """
+    named = laws_to_check(exp)
     for name in laws_to_check(exp, controllers):
+        # A law only the command line names is the command line's error, not the profile's.
+        where = source if name in named else f"command line: --controller = {name!r}"
         try:
             spec = resolve_law(name)
         except ConfigError as err:
-            raise ConfigError(f"{source}: {err}") from err
+            raise ConfigError(f"{where}: {err}") from err
         params = control_params(name, rig, exp, source)
         own = law_params(spec, exp, source)
         try:
             build_law(spec, params, rig_geometry(), own, probe=spec.kind != "built-in")
         except ConfigError as err:
-            raise ConfigError(f"{source}: {err}") from err
+            raise ConfigError(f"{where}: {err}") from err
 
 
 class LawAdapter:
