@@ -135,7 +135,7 @@ class LawSpec:
     def description(self) -> str:
         """The first line of the class's docstring (``rig list``)."""
         doc = (self.cls.__doc__ or "").strip()
-        return doc.splitlines()[0].strip() if doc else "(no description)"
+        return doc.splitlines()[0].strip().rstrip(".") if doc else "(no description)"
 
     def describe(self, law_params: BaseModel | None = None) -> dict[str, Any]:
         """The law for the run's manifest: name, kind, class, origin and its own parameters."""
