@@ -129,12 +129,13 @@ def test_entry_point_path(plugins: Path) -> None:
     with pytest.raises(ConfigError, match=r"law 'broken' \(entry point 'broken' = "
                        r"tests.app.plugin_laws:NoSuchClass of fake-laws 0.3\): cannot be loaded"):
         resolve_law("broken")
+    # (CI also has examples/custom-law installed: its ``dls`` is listed too.)
     entries = {e.name: e for e in installed_laws()}
-    assert set(entries) == {"broken", "dsr", "greedy"}
+    assert {"broken", "dsr", "greedy"} <= set(entries)
     assert entries["greedy"].spec is not None and entries["greedy"].dist == "fake-laws 0.3"
     assert entries["broken"].spec is None and "AttributeError" in (entries["broken"].error or "")
     assert entries["dsr"].shadowed
-    assert plugin_law_names() == ["broken", "greedy"]
+    assert {"broken", "greedy"} <= set(plugin_law_names()) and "dsr" not in plugin_law_names()
     # The profile may name it (rig.config checks only the name; the runner builds it).
     path = plugins.parent / "e.toml"
     path.write_text("start_angle_rad = 1.0\ncontrollers = ['greedy', 'dsr']\n")

@@ -11,9 +11,9 @@ import math
 
 import numpy as np
 import pytest
+from cmg_rig_dls import DlsLaw, DlsParams
 from pydantic import ValidationError
 
-from cmg_rig_dls import DlsLaw, DlsParams
 from rig.control import TABLE_I_EXP, rig_geometry
 from rig.control.plugins import LawProtocol, build_law, resolve_law
 
@@ -32,7 +32,7 @@ def test_it_is_a_law() -> None:
 
 @pytest.mark.parametrize("gamma", [0.3, 1.0, 2.0, -1.2])
 def test_the_damped_least_squares_solution(gamma: float) -> None:
-    """N = 1 on the rig: γ̇_ref = â·τ_x / ((â² + λ²)·J_Ws·Ω) with â = −sin γ (A_x = −J_Ws·Ω·sin γ)."""
+    """N = 1 on the rig: γ̇_ref = â·τ_x / ((â² + λ²)·J_Ws·Ω), â = −sin γ (A_x = −J_Ws·Ω·sin γ)."""
     law = _law(0.05)
     state = law.new_state()
     state.gamma[0] = gamma
