@@ -37,6 +37,7 @@ import numpy as np
 import numpy.typing as npt
 from pydantic import BaseModel
 
+from rig import __version__
 from rig.control.geometry import CmgGeometry
 from rig.control.laws import BUILTIN_LAWS, LAW_NAMES
 from rig.control.params import ControlParams
@@ -122,6 +123,8 @@ class LawSpec:
         origin: Where it came from, one line (``built-in``, ``entry point 'dls' of
             cmg-rig-custom-law 0.1.0``, ``module mypkg.laws``).
         Params: The pydantic model of the law's own parameters, or None.
+        version: The version of what ships it: cmg-rig's for a built-in, the distribution's
+            for an entry point, the module's ``__version__`` (if any) for ``module:Class``.
     """
 
     name: str
@@ -130,6 +133,7 @@ class LawSpec:
     target: str
     origin: str
     Params: type[BaseModel] | None
+    version: str | None = None
 
     @property
     def description(self) -> str:
@@ -144,7 +148,7 @@ class LawSpec:
             "kind": self.kind,
             "class": self.target,
             "origin": self.origin,
-            "version": _version_of(self.cls),
+            "version": self.version,
             "params": None if law_params is None else law_params.model_dump(mode="json"),
         }
 
@@ -168,16 +172,6 @@ class PluginEntry:
     spec: LawSpec | None
     error: str | None
     shadowed: bool
-
-
-def _version_of(cls: type[Any]) -> str | None:
-    """The version of the distribution that ships ``cls``'s top-level package, if known."""
-    top = cls.__module__.partition(".")[0]
-    try:
-        dists = md.packages_distributions().get(top, [])
-        return md.version(dists[0]) if dists else None
-    except Exception:  # noqa: BLE001 - a version is a courtesy, never a failure
-        return None
 
 
 def _dist_of(ep: md.EntryPoint) -> str:
@@ -216,8 +210,9 @@ def _load(ep: md.EntryPoint) -> LawSpec:
         raise ConfigError(f"law {ep.name!r} ({origin}): cannot be loaded: "
                           f"{type(err).__name__}: {err}") from err
     cls, params = _check_class(obj, ep.name, origin)
+    dist = getattr(ep, "dist", None)
     return LawSpec(ep.name, cls, "entry-point", f"{cls.__module__}:{cls.__qualname__}", origin,
-                   params)
+                   params, None if dist is None else dist.version)
 
 
 def _import_target(name: str) -> LawSpec:
@@ -236,7 +231,9 @@ def _import_target(name: str) -> LawSpec:
             raise ConfigError(f"law {name!r}: module {module!r} has no attribute {attr!r}")
         obj = getattr(obj, part)
     cls, params = _check_class(obj, name, origin)
-    return LawSpec(name, cls, "module", f"{cls.__module__}:{cls.__qualname__}", origin, params)
+    version = getattr(importlib.import_module(module), "__version__", None)
+    return LawSpec(name, cls, "module", f"{cls.__module__}:{cls.__qualname__}", origin, params,
+                   version if isinstance(version, str) else None)
 
 
 def installed_laws() -> list[PluginEntry]:
@@ -278,7 +275,7 @@ def resolve_law(name: str) -> LawSpec:
     if name in BUILTIN_LAWS:
         cls = BUILTIN_LAWS[name]
         return LawSpec(name, cls, "built-in", f"{cls.__module__}:{cls.__qualname__}",
-                       "built-in", None)
+                       "built-in", None, __version__)
     if ":" in name:
         if not _TARGET.fullmatch(name):
             raise ConfigError(f"law {name!r}: not module:Class (e.g. mypkg.laws:MyLaw)")

@@ -247,7 +247,7 @@ def test_a_law_asking_for_1000_nm_cannot_pass_the_limits(plugins: Path, tmp_path
     r = _run(tmp_path / "logs", "greedy")
     m = _manifest(r)
     assert m["law"]["kind"] == "entry-point" and m["law"]["class"] == f"{MOD}:GreedyLaw"
-    assert "fake-laws 0.3" in m["law"]["origin"]
+    assert "fake-laws 0.3" in m["law"]["origin"] and m["law"]["version"] == "0.3"
     t = _telemetry(r)
     law_ran = np.isfinite(t["gamma_dot_ref"])  # its columns are NaN where the law did not run
     assert law_ran.sum() > 10 and np.all(t["phase"][law_ran] == int(Phase.PROFILE))
