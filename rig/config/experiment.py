@@ -135,12 +135,12 @@ def law_name_ok(name: str) -> bool:
             or name in plugin_law_names())
 
 
-def laws_allowed() -> str:
-    """What a law's name may be, for an error line."""
+def laws_allowed(*extra: str) -> str:
+    """What a law's name may be, for an error line (``extra``: more names, e.g. ``all``)."""
     plugins = plugin_law_names()
     found = (f"an installed plugin law ({', '.join(plugins)})" if plugins
              else f"an installed plugin law (none in {LAW_ENTRY_POINT_GROUP!r})")
-    return f"allowed: {', '.join(CONTROLLERS)}, {found}, or module:Class"
+    return f"allowed: {', '.join((*CONTROLLERS, *extra))}, {found}, or module:Class"
 
 
 class ControllerSection(_Model):
@@ -168,7 +168,8 @@ class ExperimentProfile(_Model):
         duration_s: Length of the moment profile.
         moment: The moment profile.
         controllers: The laws to run, in order, when ``--controller`` is not given (1 to 16:
-            each is a run of its own).
+            each is a run of its own): built-in names, installed plugin laws' entry-point
+            names, or ``module:Class`` (docs/control.md, "Your own law").
         controller: The laws' own parameters (``[controller.params.<law>]``, for a plugin law
             that declares them).
         gains: Per law, overrides of the control parameters (Table I gains and the open

@@ -262,18 +262,18 @@ class LawAdapter:
         st.Omega[0] = Omega
         st.omega[0] = theta_dot
         M = self.source.evaluate(t, gamma, Omega, theta, theta_dot, self.M_ref_vec)
+        ax, ay, az = self._ax
+        self.M_ref = float(M[0]) * ax + float(M[1]) * ay + float(M[2]) * az  # before the law
         try:
             r = self.law.step(st, M)
+            self.gamma_dot_ref = float(r.gamma_dot_ref[0])
+            self.u_cmd = float(r.u[0])
+            self.delta_O = r.delta_O
+            self.delta_sat = r.delta_sat
+            self.delta_uns = r.delta_uns
+            self.delta_SR = r.delta_SR
+            self.w_sat_inv = r.w_sat_inv
+            self.W_uns = r.w_uns
+            self.limit_active = bool(r.clipped)
         except Exception as err:  # any law, built-in or plugin: a fault, so the safe stop
             raise Fail(f"law {self.name}: its step raised {type(err).__name__}: {err}") from err
-        ax, ay, az = self._ax
-        self.M_ref = float(M[0]) * ax + float(M[1]) * ay + float(M[2]) * az
-        self.gamma_dot_ref = float(r.gamma_dot_ref[0])
-        self.u_cmd = float(r.u[0])
-        self.delta_O = r.delta_O
-        self.delta_sat = r.delta_sat
-        self.delta_uns = r.delta_uns
-        self.delta_SR = r.delta_SR
-        self.w_sat_inv = r.w_sat_inv
-        self.W_uns = r.w_uns
-        self.limit_active = r.clipped

@@ -184,7 +184,7 @@ class RunOptions(_BackendOptions):
     def _values(self) -> Self:
         c = self.controller
         if c is not None and c != "all" and not law_name_ok(c):
-            raise _OptionError(f"--controller = {c!r}: {laws_allowed()}, or all")
+            raise _OptionError(f"--controller = {c!r}: {laws_allowed('all')}")
         if c is not None and c != "all" and c not in CONTROLLERS:
             from rig.control.plugins import resolve_law
 

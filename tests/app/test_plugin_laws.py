@@ -190,8 +190,8 @@ def test_the_example_package_entry_point_without_installing_it(
 @pytest.mark.parametrize(
     ("controller", "expected"),
     [
-        ("nosuch", "--controller = 'nosuch': allowed: sw, dsr, sr, sda, an installed plugin "
-                   "law"),
+        ("nosuch", "--controller = 'nosuch': allowed: sw, dsr, sr, sda, all, an installed "
+                   "plugin law"),
         ("no_such_module:Law", "cannot import module 'no_such_module'"),
         (f"{MOD}:NoSuchClass", f"module '{MOD}' has no attribute 'NoSuchClass'"),
         (f"{MOD}:NOT_A_LAW", "42 is not a class"),
