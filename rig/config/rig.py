@@ -13,6 +13,7 @@ from typing import TYPE_CHECKING, Annotated, Any, Literal
 from pydantic import Field, ValidationError, model_validator
 
 from rig.config.fields import FieldError
+from rig.config.identify import IdentifiedSection, IdentifySection
 from rig.config.loading import _field_error, _first_error, validate
 from rig.config.mock import MockRigParams
 from rig.config.sections import (
@@ -51,6 +52,10 @@ MOCK_PROFILE_DEFAULTS: dict[str, Any] = {
 }
 
 
+#: The mock's gimbal motor inertia when its table does not say (``GimbalDriveParams``).
+_DEFAULT_MOTOR_INERTIA = MockRigParams().plant.gimbal.motor_inertia_kg_m2
+
+
 def _merge(base: dict[str, Any], extra: dict[str, Any]) -> dict[str, Any]:
     """``base`` with ``extra`` on top, tables merged key by key (``extra`` wins)."""
     out = copy.deepcopy(base)
@@ -74,10 +79,15 @@ class MockConfig(MockRigParams):
     Attributes:
         kind: The discriminator.
         seed: Seed of the simulators' noise (``--seed`` overrides it).
+        plant_from: ``profile`` (the plant of this table and the profile's sections) or
+            ``identified``: the rig profile's ``[identified]`` values (``rig identify``) win
+            over both, so the mock becomes a twin of the identified rig
+            (:meth:`~rig.config.identify.IdentifiedSection.plant_overrides`).
     """
 
     kind: Literal["mock"] = "mock"
     seed: int = Field(0, ge=0, lt=2**32)
+    plant_from: Literal["profile", "identified"] = "profile"
 
     @model_validator(mode="before")
     @classmethod
@@ -109,6 +119,8 @@ class RigProfile(_Model):
         loop: The control loop.
         sequence: Time limits and thresholds of the run's phases.
         pendulum: The pendulum: clamped or free, its parameters, its encoder, its limits.
+        identify: The budget of ``rig identify`` (:mod:`rig.config.identify`).
+        identified: What ``rig identify`` found (None: nothing yet).
         backend: Which backend, and its settings (``kind`` = ``hardware`` or ``mock``).
     """
 
@@ -122,6 +134,8 @@ class RigProfile(_Model):
     loop: LoopSection = LoopSection()
     sequence: SequenceSection = SequenceSection()
     pendulum: PendulumSection = PendulumSection()
+    identify: IdentifySection = IdentifySection()
+    identified: IdentifiedSection | None = None
 
     @model_validator(mode="before")
     @classmethod
@@ -240,7 +254,8 @@ class RigProfile(_Model):
                         "J_Tg": p.cmg.J_Tg},
                 "gimbal": {"gear_ratio": p.drive.gear_ratio},
                 "rotor": {"pole_pairs": p.esc.pole_pairs, "coulomb_nm": p.cmg.rotor_coulomb_nm,
-                          "viscous_nm_s_rad": p.cmg.rotor_viscous_nm_s_rad},
+                          "viscous_nm_s_rad": p.cmg.rotor_viscous_nm_s_rad,
+                          "kt_nm_a": p.identify.rotor_kt_nm_a},
                 "pendulum": _pendulum_params(p.pendulum),
             },
             "odrive": {"node_id": p.drive.node_id, "firmware": p.drive.firmware,
@@ -263,13 +278,22 @@ class RigProfile(_Model):
         # except that it cannot clamp a pendulum the rig profile says is free. (It may free the
         # mock's pendulum from t = 0 for the plant's own tests; the experiments on the free
         # pendulum go by [pendulum] free.)
-        extra = b.model_dump(exclude_unset=True, exclude={"kind", "seed"})
+        extra = b.model_dump(exclude_unset=True, exclude={"kind", "seed", "plant_from"})
         held = extra.get("plant", {}).get("pendulum", {}).get("held")
         if held is True and p.pendulum.free:
             raise FieldError("backend.plant.pendulum.held", held,
                              "contradicts pendulum.free = true: say whether the pendulum is "
                              "free in [pendulum] free")
         data = _merge(derived, extra)
+        if b.plant_from == "identified":
+            if p.identified is None:
+                raise FieldError("backend.plant_from", b.plant_from,
+                                 "needs an [identified] section (run rig identify gimbal|rotor "
+                                 'first), or plant_from = "profile"')
+            gim = data["plant"].get("gimbal", {})
+            data = _merge(data, {"plant": p.identified.plant_overrides(
+                float(gim.get("gear_ratio", p.drive.gear_ratio)),
+                float(gim.get("motor_inertia_kg_m2", _DEFAULT_MOTOR_INERTIA)))})
         try:
             return MockRigParams.model_validate(data)
         except ValidationError as err:
@@ -307,6 +331,13 @@ class RigProfile(_Model):
         if self.drive.stale_after_s < 1.0 / self.loop.rate_hz:
             raise _field_error("drive.stale_after_s", self.drive.stale_after_s,
                                f"must be at least one loop period ({1.0 / self.loop.rate_hz:g} s)")
+        if self.identify.torque_nm > self.limits.u_max_nm + 1e-9:
+            raise _field_error("identify.torque_nm", self.identify.torque_nm,
+                               f"must be at most limits.u_max_nm = {self.limits.u_max_nm:g}")
+        if self.identify.rotor_speed_rad_s > self.limits.rotor_speed_max_rad_s:
+            raise _field_error("identify.rotor_speed_rad_s", self.identify.rotor_speed_rad_s,
+                               "must be at most limits.rotor_speed_max_rad_s = "
+                               f"{self.limits.rotor_speed_max_rad_s:g}")
         if isinstance(self.backend, MockConfig):
             self._merged_mock()  # the backend's parameters, checked now, not at the run
         return self
