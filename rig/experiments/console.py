@@ -14,13 +14,16 @@ import math
 import threading
 import time
 from collections.abc import Callable, Sequence
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 from rig.config import ExperimentProfile, RigProfile
 from rig.experiments.session import Session
 from rig.experiments.states import PHASE_TEXT, Phase
 from rig.telemetry.metric_defs import LOCKSTEP_NA, metric_info
 from rig.terminal import Cell, Column, Level, Terminal
+
+if TYPE_CHECKING:
+    from rig.bringup.procedure import Procedure
 
 __all__ = ["SUMMARY_ROWS", "RequestBars", "RunProgress", "format_metric", "phase_lengths_s",
            "summary_rows", "time_left_s"]
@@ -160,11 +163,12 @@ class RunProgress(threading.Thread):
         t_now: The run clock now, s (the loop's tick over its rate).
         lengths: :func:`phase_lengths_s`.
         bars: The request's bars, if any.
+        procedure: A procedure's run: its readings are printed too (not logged as events).
     """
 
     def __init__(self, session: Session, term: Terminal, label: str, event: Event | None,
                  t_now: Callable[[], float], lengths: dict[Phase, float],
-                 bars: RequestBars | None = None) -> None:
+                 bars: RequestBars | None = None, procedure: Procedure | None = None) -> None:
         super().__init__(name="progress", daemon=True)
         self.session = session
         self.term = term
@@ -176,6 +180,8 @@ class RunProgress(threading.Thread):
         self.stop_event = threading.Event()
         self._shown = 0
         self._notes_shown = 0
+        self.procedure = procedure
+        self._readings_shown = 0
 
     def flush(self) -> None:
         """Print what the run said since the last call, in the order of its times."""
@@ -186,7 +192,8 @@ class RunProgress(threading.Thread):
         while self._shown < len(prog):
             phase, t = prog[self._shown]
             self._shown += 1
-            text = PHASE_TEXT[phase]
+            proc_text = self.procedure.phase_text if self.procedure is not None else {}
+            text = proc_text.get(phase, PHASE_TEXT[phase])
             fault = self.session.fault
             if phase == Phase.SAFE_STOP:
                 event = f"{text}: {fault.reason}" if fault is not None else text
@@ -198,9 +205,16 @@ class RunProgress(threading.Thread):
             t, text = notes[self._notes_shown]
             self._notes_shown += 1
             items.append((t, 1, f"note: {text}", "warning", text, "WARNING"))
+        proc = self.procedure
+        if proc is not None:
+            readings = proc.readings
+            while self._readings_shown < len(readings):
+                t, values = readings[self._readings_shown]
+                self._readings_shown += 1
+                items.append((t, 2, proc.format_reading(values), "info", "", ""))
         for t, _, line, level, event, event_level in sorted(items, key=lambda i: (i[0], i[1])):
             self.term.line(f"  [{self.label}] t={t:7.3f} s  {line}", level)
-            if self.event is not None:
+            if self.event is not None and event:
                 self.event(t, event, event_level)
         self._move_bars()
 

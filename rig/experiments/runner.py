@@ -19,7 +19,7 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import FrameType
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 from rig.clock import Clock, LockstepClock, RealtimeClock
 from rig.config import ExperimentProfile, RigProfile
@@ -55,6 +55,9 @@ from rig.telemetry.schema import NAMES
 from rig.telemetry.traffic import TrafficLog
 from rig.telemetry.writer import TelemetryWriter, WriterStats
 from rig.terminal import Echo, Terminal
+
+if TYPE_CHECKING:
+    from rig.bringup.procedure import Procedure
 
 __all__ = ["CheckOptions", "RunOptions", "RunRequest", "RunResult", "run_check", "run_one",
            "run_request"]
@@ -140,11 +143,14 @@ class _Teardown:
 
 def run_one(req: RunRequest, controller: str, echo: Echo | Terminal,
             stop: _StopFlag | None = None, live: Any = None,
-            bars: RequestBars | None = None) -> RunResult:
+            bars: RequestBars | None = None, procedure: Procedure | None = None) -> RunResult:
     """Run the experiment once with one law; always leaves a complete run folder.
 
     ``echo`` takes the console's lines (a :class:`~rig.terminal.Terminal`, or any callable for
-    plain lines); ``bars``, the request's progress bars on a terminal.
+    plain lines); ``bars``, the request's progress bars on a terminal. With ``procedure`` (a
+    jog, a calibration …: :mod:`rig.bringup.procedure`) the run is that procedure's: its
+    handlers replace the experiment's after ARM, the run folder is ``<stamp>_<name>_procedure``
+    and the manifest records it under ``procedure``.
 
     The run's resources are entered into one :class:`contextlib.ExitStack` in the order they
     are made, so they are released in the reverse order whatever fails: the emergency stop
@@ -153,13 +159,17 @@ def run_one(req: RunRequest, controller: str, echo: Echo | Terminal,
     after all of them.
     """
     exp, rig = req.experiment, req.rig
-    run_dir = make_run_dir(req.out, exp.name, controller, utc_stamp())
+    label = controller if procedure is None else procedure.name
+    run_dir = make_run_dir(req.out, exp.name, controller if procedure is None else "procedure",
+                           utc_stamp())
     started = dt.datetime.now(dt.UTC)
     clock: Clock = (LockstepClock() if req.lockstep
                     else RealtimeClock.for_loop(rig.loop.rate_hz, spin_s=rig.loop.spin_s))
     stop = stop or _StopFlag()
     law = LawAdapter(controller, rig, exp)
     manifest = _manifest(req, controller, law, started)
+    if procedure is not None:
+        manifest["procedure"] = procedure.describe()
     write_start_manifest(run_dir, manifest)  # ConfigError (full disk ...): nothing started yet
     rate = rig.loop.rate_hz
     ring = TelemetryRing(NAMES, int((req.duration_s + 180.0) * rate))
@@ -190,7 +200,8 @@ def run_one(req: RunRequest, controller: str, echo: Echo | Terminal,
     end = _Teardown()
     progress: RunProgress | None = None
     term = as_terminal(echo)
-    lengths = phase_lengths_s(rig, exp, req.duration_s)
+    lengths = (phase_lengths_s(rig, exp, req.duration_s) if procedure is None
+               else procedure.lengths(rig))
 
     def t_now() -> float:
         # The run clock, read off the control thread. Only once a tick has run: before, the
@@ -237,11 +248,13 @@ def run_one(req: RunRequest, controller: str, echo: Echo | Terminal,
         try:
             writer.start()  # a disk without room for the telemetry files: a reason, not a crash
             backend = make_backend(rig, clock, traffic)
+            if procedure is not None:
+                procedure.prepare(backend)
             manifest["backend_details"] = dict(backend.info.details)
             term.line(f"run {run_dir}")
-            term.line(f"  [{controller}] backend: {backend.info.kind}; clock: "
+            term.line(f"  [{label}] backend: {backend.info.kind}; clock: "
                       f"{manifest['clock']}", "dim")
-            term.line(f"  [{controller}]   {backend.info.description}", "dim", shorten=True)
+            term.line(f"  [{label}]   {backend.info.description}", "dim", shorten=True)
             stack.callback(end.quietly("closing the backend", backend.close))
             stack.callback(end.quietly("disarming the drive", backend.disarm))
             stack.callback(end.quietly("the emergency stop", lambda: None if end.completed
@@ -251,16 +264,20 @@ def run_one(req: RunRequest, controller: str, echo: Echo | Terminal,
             backend.configure()
             backend.arm()
             session = Session(rig, exp, law, backend, ring.push, checks, loop.stats, clock.now,
-                              req.duration_s)
-            progress = RunProgress(session, term, controller, writer.event, t_now, lengths, bars)
+                              req.duration_s,
+                              handlers=None if procedure is None else procedure.handlers())
+            progress = RunProgress(session, term, label, writer.event, t_now, lengths, bars,
+                                   procedure=procedure)
             progress.start()
             with realtime_section(rig.loop.realtime_priority, rig.loop.cpu,
                                   enabled=not req.lockstep) as grant:
                 grant_notes = grant.notes
                 for note in grant.notes:
                     if "not granted" in note or "not available" in note:
-                        term.line(f"  [{controller}] note: {note}", "warning")
+                        term.line(f"  [{label}] note: {note}", "warning")
                 loop.run(session.tick)
+            if procedure is not None:
+                procedure.finish(session.ctx)
             if session.fault is None:
                 end.completed = True
             else:
@@ -294,16 +311,16 @@ def run_one(req: RunRequest, controller: str, echo: Echo | Terminal,
     # The full manifest, else (a full disk) a minimal one with the outcome; never raises.
     final = write_final_manifest(run_dir, manifest)
     if (final_note := final.message()) is not None:
-        term.line(f"  [{controller}] {final_note}", "warning")
+        term.line(f"  [{label}] {final_note}", "warning")
     for w in manifest["warnings"]:
-        term.line(f"  [{controller}] warning: {w}", "warning")
+        term.line(f"  [{label}] warning: {w}", "warning")
     spinning = ("; ROTOR STILL SPINNING" if manifest["rotor_at_end"]["state"] == "coasting"
                 else "")
     if outcome == "completed":
-        term.line(f"  [{controller}] completed{spinning}; logs in {run_dir}",
+        term.line(f"  [{label}] completed{spinning}; logs in {run_dir}",
                   "error" if spinning else "ok")
     else:
-        term.line(f"  [{controller}] ABORTED: {reason}{spinning}; logs kept in {run_dir}",
+        term.line(f"  [{label}] ABORTED: {reason}{spinning}; logs kept in {run_dir}",
                   "error")
     return RunResult(controller, run_dir, outcome, reason, metrics)
 

@@ -19,7 +19,7 @@ whatever else fails meanwhile, and what does is noted once. Nothing here does fi
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 
 import numpy as np
 
@@ -27,7 +27,7 @@ from rig.config import ExperimentProfile, RigProfile
 from rig.experiments.estimator import RigEstimator
 from rig.experiments.guard import Guard
 from rig.experiments.law_adapter import LawAdapter
-from rig.experiments.phases import RunContext, SafeStop, make_handlers
+from rig.experiments.phases import PhaseHandler, RunContext, SafeStop, make_handlers
 from rig.experiments.rotor import RotorWatch
 from rig.experiments.row import COMPUTE, FloatArray, fill_row
 from rig.experiments.safety import OverrunWindow, SafetyLimits, check
@@ -52,12 +52,16 @@ class Session:
         stats: The loop's lateness statistics (for the overrun check).
         clock_now: The run's clock.
         duration_s: Profile duration (the experiment's unless overridden).
+        handlers: Handlers that replace the experiment's for some phases (a procedure's own
+            steps, :mod:`rig.bringup.procedure`); the others, ARM and SAFE_STOP among them,
+            stay :func:`~rig.experiments.phases.make_handlers`'.
     """
 
     def __init__(self, rig: RigProfile, exp: ExperimentProfile, law: LawAdapter,
                  backend: Backend, push_row: Callable[[FloatArray], bool],
                  checks: Callable[[], None], stats: LoopStats, clock_now: Callable[[], float],
-                 duration_s: float) -> None:
+                 duration_s: float,
+                 handlers: Mapping[Phase, PhaseHandler] | None = None) -> None:
         self.backend = backend
         self._push = push_row
         self._checks = checks
@@ -72,6 +76,8 @@ class Session:
             cmd=Command(gimbal_mode=rig.drive.control_mode), dt=dt, duration_s=duration_s,
             pendulum=exp.balance is not None)
         self._handlers = make_handlers()
+        if handlers is not None:
+            self._handlers.update(handlers)
         self.row: FloatArray = np.full(len(COLUMNS), math.nan)
         self.fault: Fault | None = None
         #: Set by the runner (operator's Ctrl-C / SIGTERM); checked every tick after arming.
