@@ -79,15 +79,18 @@ class MockConfig(MockRigParams):
     Attributes:
         kind: The discriminator.
         seed: Seed of the simulators' noise (``--seed`` overrides it).
-        plant_from: ``profile`` (the plant of this table and the profile's sections) or
-            ``identified``: the rig profile's ``[identified]`` values (``rig identify``) win
-            over both, so the mock becomes a twin of the identified rig
-            (:meth:`~rig.config.identify.IdentifiedSection.plant_overrides`).
+        plant_from: ``profile`` (the plant of this table and the profile's sections),
+            ``identified`` (the rig profile's ``[identified]`` values, ``rig identify``'s, win
+            over both, so the mock becomes a twin of the identified rig:
+            :meth:`~rig.config.identify.IdentifiedSection.plant_overrides`; an error without
+            ``[identified]``), or ``auto``: ``identified`` when the profile has the section,
+            else ``profile`` (so ``--backend mock`` on an identified hardware profile runs its
+            twin).
     """
 
     kind: Literal["mock"] = "mock"
     seed: int = Field(0, ge=0, lt=2**32)
-    plant_from: Literal["profile", "identified"] = "profile"
+    plant_from: Literal["auto", "profile", "identified"] = "auto"
 
     @model_validator(mode="before")
     @classmethod
@@ -285,7 +288,8 @@ class RigProfile(_Model):
                              "contradicts pendulum.free = true: say whether the pendulum is "
                              "free in [pendulum] free")
         data = _merge(derived, extra)
-        if b.plant_from == "identified":
+        if b.plant_from == "identified" or (b.plant_from == "auto"
+                                            and p.identified is not None):
             if p.identified is None:
                 raise FieldError("backend.plant_from", b.plant_from,
                                  "needs an [identified] section (run rig identify gimbal|rotor "

@@ -37,6 +37,7 @@ _THETA, _THETA_DOT, _AGE_THETA = COL["theta"], COL["theta_dot"], COL["age_theta_
 _TH_TRUE, _THD_TRUE = COL["theta_true"], COL["theta_dot_true"]
 _M_DEMAND, _M_AVAIL, _H_X, _UNMET = COL["M_demand"], COL["M_avail"], COL["h_x"], COL["unmet"]
 #: Filled by the session last, just before the push (it measures the tick up to there).
+_G_DRIVE, _ESC_I = COL["gamma_drive"], COL["esc_current_a"]
 COMPUTE = COL["tick_compute_s"]
 
 
@@ -94,6 +95,8 @@ def fill_row(row: FloatArray, *, t: float, tick: int, phase: int, t_profile0: fl
     row[_U_MEAS] = m.torque_meas
     row[_BUS_V] = m.bus_v
     row[_IQ_A] = m.iq_a
+    row[_G_DRIVE] = m.gamma_drive
+    row[_ESC_I] = m.esc_current_a
     row[_AGE_ENC] = m.age_encoder_s
     row[_AGE_DRIVE] = m.age_drive_s
     row[_AGE_ESC] = m.age_esc_s

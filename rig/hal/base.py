@@ -118,7 +118,7 @@ class Measurements:
     theta_dot_true: float = NAN
 
 
-RotorMode = Literal["speed", "brake", "coast"]
+RotorMode = Literal["speed", "brake", "coast", "current"]
 
 
 @dataclass(slots=True)
@@ -131,8 +131,11 @@ class Command:
             feed-forward).
         gimbal_torque_nm: Gimbal torque setpoint (already within the limits).
         gimbal_velocity_rad_s: Gimbal velocity setpoint.
-        rotor_mode: ``speed`` (hold ``rotor_speed_rad_s``), ``brake`` (brake current) or ``coast``.
+        rotor_mode: ``speed`` (hold ``rotor_speed_rad_s``), ``brake`` (brake current),
+            ``coast``, or ``current`` (drive the rotor at ``rotor_current_a``: ``rig identify
+            rotor``).
         rotor_speed_rad_s: Rotor speed setpoint for ``speed`` mode.
+        rotor_current_a: Rotor motor current for ``current`` mode, A (negative: braking).
         drive_enabled: False idles the gimbal drive on this write (after a zero setpoint); the
             safe stop clears it once the zero torque has gone out. The drive stays idle for the
             rest of the run.
@@ -145,6 +148,7 @@ class Command:
     gimbal_velocity_rad_s: float = 0.0
     rotor_mode: RotorMode = "coast"
     rotor_speed_rad_s: float = 0.0
+    rotor_current_a: float = 0.0
     drive_enabled: bool = True
     pendulum_release: bool = False
 

@@ -452,6 +452,9 @@ class DriverBackend(Backend):
         elif cmd.rotor_mode == "brake":
             frames.append(encode_set_current_brake(self.profile.esc.brake_current_a))
             self._rotor_released = False
+        elif cmd.rotor_mode == "current":
+            frames.append(encode_set_current(cmd.rotor_current_a))
+            self._rotor_released = False
         elif not self._rotor_released:
             frames.append(encode_set_current(0.0))
             self._rotor_released = True

@@ -6,12 +6,16 @@ differentiated twice and the noise of the measured rates enters only once:
 - the gimbal (rotor at rest, pendulum held), ``J γ̈ + b γ̇ + c sign γ̇ = u`` over a window
   ``[t_i, t_j]``:  ``J (γ̇_j − γ̇_i) + b (γ_j − γ_i) + c Σ sign(γ̇) dt = Σ u dt``, with the drive's
   velocity estimate γ̇, the encoder's γ and the commanded torque ``u`` (delayed by the drive's
-  latency, which the fit finds: the number of ticks with the smallest residual);
-- the rotor, ``J_Ws Ω̇ + b_r Ω + c_r sign Ω = K_t I`` over windows of the ESC's samples, with
-  the ESC's measured current ``I`` and the motor's torque constant ``K_t``.
+  latency, which the fit finds: the number of ticks with the smallest residual); only windows
+  in which the gimbal slides one way at :data:`MIN_RATE_RAD_S` or more (at rest and through a
+  reversal the friction sticks, and ``c sign γ̇`` would bias the viscous term);
+- the rotor, ``J_Ws Ω̇ + b_r Ω + c_r sign Ω = K_t I``, with the ESC's measured current ``I``
+  and the motor's torque constant ``K_t``: an output-error fit of the measured speed, segment
+  by segment (spin-up, coast, braking, coast), on the equation's closed-form solution
+  (:func:`fit_rotor`).
 
 Each estimate comes with its standard error, from the fit's covariance ``s² (XᵀX)⁻¹`` (``s²``
-the residual variance), and the fit with its residual (RMS, and relative to the RMS of the
+the residual variance, X the regressors or the Jacobian), and the fit with its residual (RMS, and relative to the RMS of the
 right-hand side). A fit that cannot be trusted — too few rows, a regressor matrix that is
 (nearly) singular, an estimate that is not physical or not determined to better than
 :data:`MAX_RELATIVE_SE` — raises :class:`IdentificationError` (one line, exit code 2).
@@ -204,6 +208,8 @@ class GimbalData:
 
 #: The gimbal fit's windows: this many ticks each (20 ms at 500 Hz).
 GIMBAL_WINDOW = 10
+#: Windows with a rate below this (gimbal side) are left out: near rest the gimbal sticks.
+MIN_RATE_RAD_S = 0.05
 #: The drive latencies tried, ticks.
 LATENCIES = range(0, 5)
 
@@ -223,7 +229,13 @@ def _gimbal_rows(d: GimbalData, latency: int, window: int) -> tuple[FloatArray, 
     y = csum_u[end] - csum_u[start]
     X = np.column_stack([gd[end] - gd[start], d.gamma[end] - d.gamma[start],
                          csum_s[end] - csum_s[start]])
-    return X, y
+    # Only windows in which the gimbal slides one way throughout: near rest and through a
+    # reversal the friction is not c·sign(γ̇) (it holds the gimbal, or the drive's rate is noise).
+    slow = np.abs(gd) < MIN_RATE_RAD_S
+    csum_slow = np.concatenate([[0], np.cumsum(slow)])
+    steady = ((csum_slow[end + 1] - csum_slow[start]) == 0) & (np.sign(gd[start])
+                                                               == np.sign(gd[end]))
+    return X[steady], y[steady]
 
 
 def fit_gimbal(d: GimbalData, *, window: int = GIMBAL_WINDOW) -> FitResult:
@@ -267,8 +279,9 @@ def fit_backlash(gamma: FloatArray, gamma_drive: FloatArray, u: FloatArray) -> E
     s2 = float(resid @ resid) / max(1, diff.size - 3)
     cov = s2 * np.linalg.inv(X.T @ X)
     value, se = float(theta[1]), float(math.sqrt(cov[1, 1]))
-    # A play cannot be negative: a negative estimate is noise about zero.
-    return Estimate("gimbal_backlash_rad", max(0.0, value), se, "rad")
+    # A play cannot be negative, and one within two standard errors of zero is not resolved:
+    # the gear counts as rigid (0), the standard error says how small a play would show.
+    return Estimate("gimbal_backlash_rad", value if value > 2.0 * se else 0.0, se, "rad")
 
 
 # ---------------------------------------------------------------------------------- rotor
@@ -291,47 +304,86 @@ class RotorData:
     segment: npt.NDArray[np.int64]
 
 
-#: The rotor fit's windows: this many ESC samples each.
-ROTOR_WINDOW = 5
+def _segment_speed(t: FloatArray, omega0: float, alpha: float, beta: float) -> FloatArray:
+    """Ω(t) of ``Ω̇ = α − β Ω`` from ``Ω(0) = omega0`` (β ≥ 0; β = 0 a straight line)."""
+    if beta <= 1e-12:
+        return omega0 + alpha * t
+    return omega0 * np.exp(-beta * t) - (alpha / beta) * np.expm1(-beta * t)
 
 
-def fit_rotor(d: RotorData, kt_nm_a: float, *, window: int = ROTOR_WINDOW,
-              skip: int = 3) -> FitResult:
-    """J_Ws and the rotor's viscous and Coulomb friction.
+def fit_rotor(d: RotorData, kt_nm_a: float, *, skip: int = 3) -> FitResult:
+    """J_Ws and the rotor's viscous and Coulomb friction, from every ESC sample.
 
-    Windows of ``window`` samples inside one segment, the first ``skip`` samples of every
-    segment left out (the current settling after a change of command).
+    Within a segment the current is (nearly) constant, so ``J Ω̇ = K_t Ī − b Ω − c`` has the
+    closed-form solution of :func:`_segment_speed`; the speed of every segment (from a starting
+    speed of its own, a nuisance parameter) is fitted to the measured Ω by nonlinear least
+    squares (:func:`scipy.optimize.least_squares`), the standard errors from its Jacobian. The
+    first ``skip`` samples of every segment are left out (the current settling after a change
+    of command). The rotor turns one way throughout (Ω > 0), so sign Ω = 1.
 
     Raises:
         IdentificationError: The fit cannot be trusted.
     """
-    rows_X: list[FloatArray] = []
-    rows_y: list[FloatArray] = []
+    from scipy.optimize import least_squares as nls
+
     seg = d.segment
     bounds = np.flatnonzero(np.diff(seg)) + 1
+    parts: list[tuple[FloatArray, FloatArray, float]] = []
     for a, b in zip(np.concatenate([[0], bounds]), np.concatenate([bounds, [seg.size]]),
                     strict=True):
-        a = a + skip
-        if b - a < window + 1:
+        a = int(a) + skip
+        if b - a < 10:
             continue
         t, om, cur = d.t[a:b], d.omega[a:b], d.current[a:b]
-        dt = np.diff(t)
-        # trapezoids between samples
-        int_i = np.concatenate([[0.0], np.cumsum(0.5 * (cur[1:] + cur[:-1]) * dt)])
-        int_o = np.concatenate([[0.0], np.cumsum(0.5 * (om[1:] + om[:-1]) * dt)])
-        sgn = np.sign(om)
-        int_s = np.concatenate([[0.0], np.cumsum(0.5 * (sgn[1:] + sgn[:-1]) * dt)])
-        s = np.arange(0, om.size - window, window)
-        e = s + window
-        rows_X.append(np.column_stack([om[e] - om[s], int_o[e] - int_o[s],
-                                       int_s[e] - int_s[s]]))
-        rows_y.append(kt_nm_a * (int_i[e] - int_i[s]))
-    if not rows_X:
-        raise IdentificationError("identify rotor: no segment of the run is long enough to fit "
-                                  "(the rotor did not spin up, or the log has gaps)")
-    fit = least_squares(np.concatenate(rows_X), np.concatenate(rows_y),
-                        ("J_Ws", "rotor_viscous_nm_s_rad", "rotor_coulomb_nm"),
-                        ("kg m²", "N m s/rad", "N m"), "rotor")
+        if np.any(om <= 0) or not np.isfinite(om).all():
+            continue
+        parts.append((t - t[0], om, float(np.mean(cur))))
+    n = sum(p[1].size for p in parts)
+    if len(parts) < 2 or n < MIN_ROWS:
+        raise IdentificationError("identify rotor: too few samples of a spinning rotor to fit "
+                                  f"({len(parts)} segments, {n} samples): the rotor did not "
+                                  "spin up, or the log has gaps")
+    J0 = 1e-2
+    x0 = np.array([J0, 0.0, 0.0, *(p[1][0] for p in parts)])
+    scale_om = max(1.0, float(np.max([np.abs(p[1]).max() for p in parts])))
+
+    def resid(x: FloatArray) -> FloatArray:
+        J, b, c = x[0], x[1], x[2]
+        out = []
+        for k, (t, om, cur) in enumerate(parts):
+            alpha = (kt_nm_a * cur - c) / J
+            out.append(_segment_speed(t, x[3 + k], alpha, max(b, 0.0) / J) - om)
+        return np.concatenate(out)
+
+    lo = np.array([1e-6, 0.0, 0.0, *([-np.inf] * len(parts))])
+    hi = np.array([10.0, 10.0, 10.0, *([np.inf] * len(parts))])
+    x_scale = np.array([J0, 1e-4, 1e-2, *([scale_om] * len(parts))])
+    sol = nls(resid, x0, bounds=(lo, hi), x_scale=x_scale, method="trf", xtol=1e-12,
+              ftol=1e-12, gtol=1e-12, max_nfev=2000)
+    if not sol.success:
+        raise IdentificationError(f"identify rotor: the fit did not converge ({sol.message})")
+    r = sol.fun
+    dof = r.size - sol.x.size
+    Jac = sol.jac * x_scale
+    cond = float(np.linalg.cond(Jac))
+    if not math.isfinite(cond) or cond > MAX_CONDITION:
+        raise IdentificationError(f"identify rotor: the fit is singular (condition number "
+                                  f"{cond:.3g}): too little excitation to tell the parameters "
+                                  "apart")
+    s2 = float(r @ r) / max(1, dof)
+    cov = s2 * np.linalg.inv(Jac.T @ Jac) * np.outer(x_scale, x_scale)
+    se = np.sqrt(np.diag(cov))
+    rms = float(np.sqrt(np.mean(r * r)))
+    om_all = np.concatenate([p[1] for p in parts])
+    spread = float(np.std(om_all))
+    fit = FitResult(
+        what="rotor",
+        estimates=[Estimate("J_Ws", float(sol.x[0]), float(se[0]), "kg m²"),
+                   Estimate("rotor_viscous_nm_s_rad", float(sol.x[1]), float(se[1]),
+                            "N m s/rad"),
+                   Estimate("rotor_coulomb_nm", float(sol.x[2]), float(se[2]), "N m")],
+        residual_rms=rms, residual_rel=rms / spread if spread > 0 else math.inf, rows=r.size,
+        condition=cond, extra={"segments": float(len(parts))})
     check_physical(fit, positive=("J_Ws",),
                    nonneg=("rotor_viscous_nm_s_rad", "rotor_coulomb_nm"))
     return fit

@@ -99,12 +99,18 @@ COLUMNS: tuple[Column, ...] = (
        "balance loop runs)"),
     _c("unmet", "1", "1 when the balance loop asked for more than the CMG can deliver, else 0 "
        "(while it runs)"),
+    _c("gamma_drive", "rad", "gimbal angle from the drive's motor encoder through the gear "
+       "(relative; rig identify's backlash)"),
+    _c("esc_current_a", "A", "the ESC's measured rotor motor current (at its poll rate)"),
 )
 
 #: Columns added with the free pendulum (after the same-values reference was recorded); on a
 #: clamped pendulum their values are fixed (tests/app/test_same_values.py checks them).
 PENDULUM_COLUMNS: tuple[str, ...] = ("theta", "theta_dot", "age_theta_s", "theta_true",
                                      "theta_dot_true", "M_demand", "M_avail", "h_x", "unmet")
+
+#: Columns added for ``rig identify`` (after the same-values reference was recorded).
+IDENTIFY_COLUMNS: tuple[str, ...] = ("gamma_drive", "esc_current_a")
 
 #: The column names, in order.
 NAMES: tuple[str, ...] = tuple(c.name for c in COLUMNS)

@@ -69,9 +69,12 @@ _CLAMPED = {"theta": 0.0, "theta_dot": 0.0, "age_theta_s": np.inf, "theta_true":
 def test_added_columns_on_the_clamped_pendulum(reference_runs: dict[str, RunResult]) -> None:
     import pyarrow.parquet as pq
 
-    assert set(_CLAMPED) == set(ADDED)
+    assert set(_CLAMPED) | set(schema.IDENTIFY_COLUMNS) == set(ADDED)
     for key, result in reference_runs.items():
         table = pq.read_table(result.run_dir / "telemetry.parquet")
         for name, value in _CLAMPED.items():
             col = np.asarray(table.column(name).to_numpy(zero_copy_only=False), dtype=float)
             assert np.array_equal(col, np.full(col.size, value), equal_nan=True), (key, name)
+        for name in schema.IDENTIFY_COLUMNS:  # the drive's angle and the ESC's current: read
+            col = np.asarray(table.column(name).to_numpy(zero_copy_only=False), dtype=float)
+            assert np.isfinite(col[col.size // 2:]).all(), (key, name)

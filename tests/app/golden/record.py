@@ -44,7 +44,7 @@ CASES: tuple[tuple[str, str, tuple[str, ...]], ...] = (
 UNSTABLE = ("tick_compute_s",)
 #: Columns added after the reference was recorded (the free pendulum's): not in the reference;
 #: test_same_values checks their fixed values on the clamped pendulum instead.
-ADDED = schema.PENDULUM_COLUMNS
+ADDED = schema.PENDULUM_COLUMNS + schema.IDENTIFY_COLUMNS
 STRIDE = 25
 
 
