@@ -28,6 +28,9 @@ app = typer.Typer(
 run_app = typer.Typer(no_args_is_help=True, help="Run something on the rig.")
 app.add_typer(run_app, name="run")
 app.add_typer(sim_app, name="sim")
+calibrate_app = typer.Typer(no_args_is_help=True,
+                            help="Calibrate the rig (writes the rig profile).")
+app.add_typer(calibrate_app, name="calibrate")
 
 @dataclass
 class _Settings:
@@ -216,18 +219,109 @@ def check_cmd(
     rig: Annotated[str, typer.Option(help="Rig profile name or path.")] = "mock",
     backend: Annotated[str | None, typer.Option(help="mock or hardware.")] = None,
 ) -> None:
-    """Preflight: every device answers, firmware, faults, bus voltage, encoder."""
+    """Preflight: which backend answered (the mock names its simulators), every device, firmware."""
 
     def go() -> None:
-        from rig.experiments.runner import run_check
+        from rig.bringup.commands import check_lines, describe_backend, load
+        from rig.experiments.runner import check_rig
 
-        rows = run_check(rig, backend)
-        width = max(len(r.device) for r in rows)
-        for r in rows:
-            mark = "ok  " if r.ok else "FAIL"
-            typer.echo(f"{mark} {r.device:<{width}}  {r.check:<28} {r.detail}")
+        prof, path = load(rig, backend)
+        for line in describe_backend(prof, path):
+            typer.echo(line)
+        rows = check_rig(prof)
+        for line in check_lines(prof, rows):
+            typer.echo(line)
         if not all(r.ok for r in rows):
             raise RigError("preflight failed")
+
+    _guarded(ctx, go)
+
+
+def _ask(question: str) -> str | None:
+    """The user's answer at a terminal; None when there is none to ask at."""
+    if not sys.stdin.isatty():
+        return None
+    try:
+        return input(question)
+    except EOFError:
+        return None
+
+
+@app.command("jog")
+def jog_cmd(
+    ctx: typer.Context,
+    to: Annotated[float | None, typer.Option(
+        "--to", help="Target angle γ by the encoder, degrees.")] = None,
+    by: Annotated[float | None, typer.Option(
+        "--by", help="Relative move on the drive's angle, degrees.")] = None,
+    rate: Annotated[float | None, typer.Option(
+        "--rate", help="Rate, deg/s (with --for; or the peak rate of --to/--by; default 5 %% "
+                       "of limits.gimbal_rate_max_rad_s).")] = None,
+    for_s: Annotated[float | None, typer.Option(
+        "--for", help="Duration of a rate jog, s.")] = None,
+    rig: Annotated[str, typer.Option(help="Rig profile name or path.")] = "mock",
+    backend: Annotated[str | None, typer.Option(help="mock or hardware.")] = None,
+    out: Annotated[Path, typer.Option(envvar="RIG_LOGS", help="Parent of the run folder.")]
+    = Path("logs"),
+) -> None:
+    """Jog the gimbal (rotor at rest): γ from the encoder and from the drive, side by side."""
+
+    def go() -> None:
+        from rig.bringup.commands import jog
+        from rig.terminal import Terminal
+
+        jog(rig, backend, to_deg=to, by_deg=by, rate_deg_s=rate, for_s=for_s, out=out,
+            term=Terminal.for_stdout(typer.echo))
+
+    _guarded(ctx, go)
+
+
+@app.command("spin")
+def spin_cmd(
+    ctx: typer.Context,
+    omega: Annotated[float | None, typer.Option(
+        help="Rotor speed, rad/s (default: the profile's cmg.Omega_rad_s).")] = None,
+    hold: Annotated[float, typer.Option(help="How long Ω is held, s.")] = 5.0,
+    rig: Annotated[str, typer.Option(help="Rig profile name or path.")] = "mock",
+    backend: Annotated[str | None, typer.Option(help="mock or hardware.")] = None,
+    out: Annotated[Path, typer.Option(envvar="RIG_LOGS", help="Parent of the run folder.")]
+    = Path("logs"),
+) -> None:
+    """Spin the rotor up, hold, spin down (gimbal held): Ω, current, voltage, temperatures."""
+
+    def go() -> None:
+        from rig.bringup.commands import spin
+        from rig.terminal import Terminal
+
+        spin(rig, backend, omega=omega, hold_s=hold, out=out,
+             term=Terminal.for_stdout(typer.echo))
+
+    _guarded(ctx, go)
+
+
+@calibrate_app.command("encoder")
+def calibrate_encoder_cmd(
+    ctx: typer.Context,
+    rig: Annotated[str, typer.Option(help="Rig profile (your own copy: rig init).")] = "rig",
+    backend: Annotated[str | None, typer.Option(help="mock or hardware.")] = None,
+    mark_reached: Annotated[bool, typer.Option(
+        "--mark-reached", help="The spin axis is on the γ = 0 mark already (on the mock: the "
+        "mock jogs to its own true mark).")] = False,
+    yes: Annotated[bool, typer.Option("--yes", help="Write the change without asking.")] = False,
+    step: Annotated[float, typer.Option(help="The positive test step, degrees.")] = 5.0,
+    rate: Annotated[float | None, typer.Option(help="Peak rate of the moves, deg/s.")] = None,
+    out: Annotated[Path, typer.Option(envvar="RIG_LOGS", help="Parent of the run folders.")]
+    = Path("logs"),
+) -> None:
+    """Find [encoder] angle_offset_rad and direction at the γ = 0 mark; write them (diff first)."""
+
+    def go() -> None:
+        from rig.bringup.commands import calibrate_encoder
+        from rig.terminal import Terminal
+
+        calibrate_encoder(rig, backend, step_deg=step, rate_deg_s=rate,
+                          mark_reached=mark_reached, yes=yes, out=out,
+                          term=Terminal.for_stdout(typer.echo), ask=_ask)
 
     _guarded(ctx, go)
 

@@ -37,7 +37,6 @@ Example (a procedure that moves the gimbal by +0.1 rad and ends)::
 
 from __future__ import annotations
 
-import contextlib
 import math
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
@@ -45,18 +44,15 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
-from rig.clock import Clock, LockstepClock, RealtimeClock
 from rig.config import ExperimentProfile, RigProfile
-from rig.errors import HardwareError
 from rig.experiments.guard import hold_setpoints
 from rig.experiments.phases import PhaseHandler, RunContext
 from rig.experiments.states import Fail, Phase
-from rig.hal import Backend, make_backend
-from rig.hal.base import CheckResult
+from rig.hal import Backend
 from rig.terminal import Echo, Terminal
 
 __all__ = ["GimbalSteps", "HoldDrive", "MoveAt", "MoveBy", "Procedure", "ProcedureResult",
-           "Settle", "Step", "check_rig", "hold_on_drive", "run_procedure"]
+           "Settle", "Step", "hold_on_drive", "procedure_rig", "run_procedure"]
 
 
 class Procedure(ABC):
@@ -374,44 +370,6 @@ class ProcedureResult:
     details: dict[str, Any] = field(default_factory=dict)
 
 
-def check_rig(rig: RigProfile) -> list[CheckResult]:
-    """Open the rig's backend, run the preflight, close: the rows of ``rig check``.
-
-    Raises:
-        HardwareError: The backend cannot be opened (a port or bus missing: one line).
-        ConfigError: A bad profile.
-    """
-    clock: Clock = LockstepClock() if rig.backend_kind == "mock" else RealtimeClock()
-    with contextlib.ExitStack() as stack:
-        b = make_backend(rig, clock, None)
-        stack.callback(b.close)
-        b.open()
-        return b.preflight()
-
-
-def require_rig_answers(rig: RigProfile, rig_path: Path | str) -> None:
-    """On hardware: stop before anything is made unless every device answers.
-
-    The first step of every run and procedure on hardware (on the mock the run's own
-    preflight is enough: its simulators always start).
-
-    Raises:
-        HardwareError: One line: which devices did not answer, and ``rig check``.
-    """
-    if rig.backend_kind != "hardware":
-        return
-    try:
-        rows = check_rig(rig)
-    except HardwareError as err:
-        raise HardwareError(f"the rig does not answer ({err}); nothing was run and no run "
-                            f"folder made (rig check --rig {rig_path})") from err
-    failed = [r for r in rows if not r.ok]
-    if failed:
-        raise HardwareError("the rig does not answer: " + "; ".join(
-            f"{r.device} {r.check}: {r.detail}" for r in failed)
-            + f"; nothing was run and no run folder made (rig check --rig {rig_path})")
-
-
 def procedure_rig(rig: RigProfile, proc: Procedure) -> RigProfile:
     """The rig profile as the procedure runs it: the drive in the procedure's control mode."""
     mode = proc.gimbal_mode
@@ -435,7 +393,14 @@ def run_procedure(proc: Procedure, rig: RigProfile, rig_path: Path, *, out: Path
     Raises:
         HardwareError: On hardware, the rig did not answer (nothing made).
     """
-    from rig.experiments.runner import RunRequest, _signals, _StopFlag, as_terminal, run_one
+    from rig.experiments.runner import (
+        RunRequest,
+        _signals,
+        _StopFlag,
+        as_terminal,
+        require_rig_answers,
+        run_one,
+    )
 
     require_rig_answers(rig, rig_path)
     kind = rig.backend_kind

@@ -143,11 +143,8 @@ class ProfileEdit:
                               "nothing written (run the command again)")
         if validate:
             self._validate(new)
+        self.check_writable()
         folder = self.path.parent
-        if not os.access(folder, os.W_OK) or (self.path.exists()
-                                              and not os.access(self.path, os.W_OK)):
-            raise ConfigError(f"{self.path}: the profile cannot be written (read-only); "
-                              "nothing written")
         fd, tmp = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".tmp", dir=folder)
         try:
             with os.fdopen(fd, "w", encoding="utf-8", newline="") as f:
@@ -162,6 +159,18 @@ class ProfileEdit:
                               "nothing written") from e
         self._original = new
         self._digest = _digest(new.encode("utf-8"))
+
+    def check_writable(self) -> None:
+        """Refuse now if the file or its folder cannot be written (before a calibration moves).
+
+        Raises:
+            ConfigError: One line, nothing written.
+        """
+        folder = self.path.parent
+        if not os.access(folder, os.W_OK) or (self.path.exists()
+                                              and not os.access(self.path, os.W_OK)):
+            raise ConfigError(f"{self.path}: the profile cannot be written (read-only); "
+                              "nothing written")
 
     # ----------------------------------------------------------------------------- helpers
 

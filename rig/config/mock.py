@@ -393,6 +393,25 @@ class Amt21EncoderParams(_Model):
         return v
 
 
+class EncoderMount(_Model):
+    """How the mock's gimbal encoder is really mounted (``[backend.encoder_mount]``).
+
+    The rig profile's ``[encoder] angle_offset_rad`` and ``direction`` are what the rig *believes*;
+    this is what the simulated part does, unknown to the rig profile under test, so that
+    ``rig calibrate encoder`` has something to find. The encoder reads
+    ``direction·γ + offset_rad`` (γ the plant's angle, 0 at the saturation singularity of a
+    positive command). The defaults (0, +1) are what the default rig profile believes, so a
+    profile that keeps its encoder's defaults reads the plant's γ.
+
+    Attributes:
+        offset_rad: What the encoder reads at the plant's γ = 0, rad.
+        direction: +1 or −1: the sign of the encoder's counts per γ.
+    """
+
+    offset_rad: float = Field(0.0, ge=-_TWO_PI, le=_TWO_PI)
+    direction: Literal[-1, 1] = 1
+
+
 class Amt21SimParams(_Model):
     """The encoder bus.
 

@@ -14,7 +14,7 @@ from pydantic import Field, ValidationError, model_validator
 
 from rig.config.fields import FieldError
 from rig.config.loading import _field_error, _first_error, validate
-from rig.config.mock import MockRigParams
+from rig.config.mock import EncoderMount, MockRigParams
 from rig.config.sections import (
     CmgSection,
     DriveSection,
@@ -74,10 +74,13 @@ class MockConfig(MockRigParams):
     Attributes:
         kind: The discriminator.
         seed: Seed of the simulators' noise (``--seed`` overrides it).
+        encoder_mount: How the simulated gimbal encoder is really mounted (its reading at the
+            plant's γ = 0 and its sign), whatever ``[encoder]`` believes.
     """
 
     kind: Literal["mock"] = "mock"
     seed: int = Field(0, ge=0, lt=2**32)
+    encoder_mount: EncoderMount = EncoderMount()
 
     @model_validator(mode="before")
     @classmethod
@@ -212,9 +215,11 @@ class RigProfile(_Model):
         """The mock rig's parameters: the ``[backend]`` table tied to the rest of the profile.
 
         What the profile's sections say (Table I inertias, gear ratio, the drive's torque limit,
-        node id, firmware, watchdog, pole pairs, encoder addresses, resolution, echo and offset,
-        the loop period) is filled in, so that the two cannot disagree, unless the table says
-        otherwise. Checked when the profile is validated, so a bad merge is a load error.
+        node id, firmware, watchdog, pole pairs, encoder addresses, resolution and echo, the
+        pendulum encoder's offset, the loop period) is filled in, so that the two cannot
+        disagree, unless the table says otherwise (the gimbal encoder's mounting is the mock's
+        own: ``encoder_mount``). Checked when the profile is validated, so a bad merge is a
+        load error.
 
         Args:
             source: The file (or "command line") named by an error.
@@ -250,8 +255,9 @@ class RigProfile(_Model):
                 "echo": p.encoder.echo,
                 "encoders": [{"address": p.encoder.gimbal_address, "bits": p.encoder.bits,
                               "measures": "gimbal",
-                              "offset_rad": -p.encoder.direction * p.encoder.angle_offset_rad,
-                              "direction": p.encoder.direction}]
+                              # The part as mounted, not as the profile believes it is.
+                              "offset_rad": b.encoder_mount.offset_rad,
+                              "direction": b.encoder_mount.direction}]
                 + ([{"address": p.encoder.pendulum_address, "bits": p.encoder.bits,
                      "measures": "pendulum",
                      "offset_rad": -p.pendulum.encoder_direction * p.pendulum.encoder_offset_rad,
@@ -263,7 +269,7 @@ class RigProfile(_Model):
         # except that it cannot clamp a pendulum the rig profile says is free. (It may free the
         # mock's pendulum from t = 0 for the plant's own tests; the experiments on the free
         # pendulum go by [pendulum] free.)
-        extra = b.model_dump(exclude_unset=True, exclude={"kind", "seed"})
+        extra = b.model_dump(exclude_unset=True, exclude={"kind", "seed", "encoder_mount"})
         held = extra.get("plant", {}).get("pendulum", {}).get("held")
         if held is True and p.pendulum.free:
             raise FieldError("backend.plant.pendulum.held", held,

@@ -78,6 +78,8 @@ class RunResult:
     outcome: Literal["completed", "aborted"]
     reason: str | None
     metrics: dict[str, Any]
+    #: False when the run ended before its loop began (the rig did not answer or arm).
+    reached_loop: bool = True
 
 
 # ---------------------------------------------------------------------------------- signals
@@ -322,7 +324,8 @@ def run_one(req: RunRequest, controller: str, echo: Echo | Terminal,
     else:
         term.line(f"  [{label}] ABORTED: {reason}{spinning}; logs kept in {run_dir}",
                   "error")
-    return RunResult(controller, run_dir, outcome, reason, metrics)
+    return RunResult(controller, run_dir, outcome, reason, metrics,
+                     reached_loop=loop.stats.n > 0)
 
 
 def rotor_at_end(session: Session | None, rig: RigProfile) -> dict[str, Any]:
@@ -512,6 +515,7 @@ def run_request(req: RunRequest, echo: Echo | Terminal) -> list[RunResult]:
                   f"{'lockstep' if req.lockstep else 'real-time'} clock)")
     else:
         term.line(f"backend: hardware (rig profile '{req.rig.name}' from {req.rig_path})")
+    require_rig_answers(req.rig, req.rig_path)  # hardware: before any run folder
     stop = _StopFlag()
     results = []
     # The handlers stay installed until every run folder is written: a Ctrl-C (or a second
@@ -524,6 +528,13 @@ def run_request(req: RunRequest, echo: Echo | Terminal) -> list[RunResult]:
             bars = RequestBars(term, req.controllers, run_s) if not term.plain else None
             for c in req.controllers:
                 results.append(run_one(req, c, term, stop, live, bars))
+                r = results[-1]
+                if r.outcome == "aborted" and not r.reached_loop:
+                    left = req.controllers[len(results):]
+                    if left:
+                        term.line(f"the rig stopped answering before the run began; remaining "
+                                  f"runs skipped ({', '.join(left)})", "warning")
+                    break
                 if stop.reason is not None:
                     term.line(f"stopped by the operator ({stop.reason}); remaining runs "
                               "skipped", "warning")
@@ -545,7 +556,37 @@ def run_check(rig: str, backend: str | None) -> list[CheckResult]:
     Raises:
         ConfigError: A bad profile or option.
     """
-    prof = CheckOptions.parse(rig=rig, backend=backend).load_rig()
+    return check_rig(CheckOptions.parse(rig=rig, backend=backend).load_rig())
+
+
+def require_rig_answers(rig: RigProfile, rig_path: Path | str) -> None:
+    """On hardware, the first step of every run and procedure: every device must answer.
+
+    ``rig check`` itself, before any run folder is made; on the mock the run's own preflight
+    is enough (its simulators start with the run).
+
+    Raises:
+        HardwareError: One line: what did not answer, and that nothing was run.
+    """
+    if rig.backend_kind != "hardware":
+        return
+    hint = f"nothing was run and no run folder made (see: rig check --rig {rig_path})"
+    try:
+        rows = check_rig(rig)
+    except HardwareError as err:
+        raise HardwareError(f"the rig does not answer: {err}; {hint}") from err
+    failed = [r for r in rows if not r.ok]
+    if failed:
+        raise HardwareError("the rig does not answer: " + "; ".join(
+            f"{r.device} {r.check}: {r.detail}" for r in failed) + f"; {hint}")
+
+
+def check_rig(prof: RigProfile) -> list[CheckResult]:
+    """Open the profile's backend, run its preflight, close; the rows.
+
+    Raises:
+        HardwareError: A bus or port cannot be opened.
+    """
     clock: Clock = LockstepClock() if prof.backend_kind == "mock" else RealtimeClock()
     with contextlib.ExitStack() as stack:
         b = make_backend(prof, clock, None)

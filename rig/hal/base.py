@@ -70,6 +70,10 @@ class Measurements:
         drive_link_ok: False once the CAN link failed (bus-off, adapter gone).
         esc_link_ok: False once the ESC's serial link failed.
         link_error: The last link failure, for the log (empty when none).
+        drive_fet_c: The drive's FET temperature, °C (NaN: not reported; 0.6 firmware only).
+        drive_motor_c: The gimbal motor's temperature from the drive, °C (NaN: none).
+        esc_fet_c: The ESC's MOSFET temperature, °C (NaN until a poll asked for it).
+        esc_motor_c: The rotor motor's temperature from the ESC, °C (NaN: as above).
         gamma_true: Mock only: the plant's gimbal angle, rad (NaN on hardware).
         gamma_dot_true: Mock only: the plant's gimbal rate, rad/s.
         Omega_true: Mock only: the plant's rotor speed, rad/s.
@@ -110,6 +114,10 @@ class Measurements:
     drive_link_ok: bool = True
     esc_link_ok: bool = True
     link_error: str = ""
+    drive_fet_c: float = NAN
+    drive_motor_c: float = NAN
+    esc_fet_c: float = NAN
+    esc_motor_c: float = NAN
     gamma_true: float = NAN
     gamma_dot_true: float = NAN
     Omega_true: float = NAN

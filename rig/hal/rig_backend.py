@@ -122,6 +122,8 @@ class DriverBackend(Backend):
         self._axis_error_text = ""
         self._esc_fault = 0
         self._esc_fault_text = ""
+        #: The fields of the ESC's poll (a procedure may add the temperatures: ``rig spin``).
+        self.esc_poll_mask = ESC_POLL_MASK
 
     # ------------------------------------------------------------------------------ lifecycle
 
@@ -373,6 +375,10 @@ class DriverBackend(Backend):
         if tq is not None:
             m.torque_meas = tq.value.torque_estimate_nm * g
             m.torque_target = tq.value.torque_target_nm * g
+        temp = od.latest_temperature() if self._fw is Firmware.V0_6 else None
+        if temp is not None:
+            m.drive_fet_c = temp.value.fet_temperature_c
+            m.drive_motor_c = temp.value.motor_temperature_c
         iq = od.latest_iq()
         if iq is not None:
             m.iq_a = iq.value.iq_measured_a
@@ -407,6 +413,10 @@ class DriverBackend(Backend):
                 m.esc_v = v.v_in_v
             if v.current_motor_a is not None:
                 m.esc_current_a = v.current_motor_a
+            if v.temp_fet_c is not None:
+                m.esc_fet_c = v.temp_fet_c
+            if v.temp_motor_c is not None:
+                m.esc_motor_c = v.temp_motor_c
             fault = v.fault or 0
             if fault != self._esc_fault:
                 self._esc_fault = fault
@@ -455,7 +465,7 @@ class DriverBackend(Backend):
         elif not self._rotor_released:
             frames.append(encode_set_current(0.0))
             self._rotor_released = True
-        frames.append(encode_get_values_selective(ESC_POLL_MASK))
+        frames.append(encode_get_values_selective(self.esc_poll_mask))
         try:
             vesc.send_frames(frames)
         except DriverError as err:
