@@ -31,6 +31,9 @@ app.add_typer(sim_app, name="sim")
 calibrate_app = typer.Typer(no_args_is_help=True,
                             help="Calibrate the rig (writes the rig profile).")
 app.add_typer(calibrate_app, name="calibrate")
+identify_app = typer.Typer(no_args_is_help=True,
+                           help="Identify the rig's gimbal or rotor (writes the profile's \\[identified]).")
+app.add_typer(identify_app, name="identify")
 
 @dataclass
 class _Settings:
@@ -324,6 +327,55 @@ def calibrate_encoder_cmd(
                           term=Terminal.for_stdout(typer.echo), ask=_ask)
 
     _guarded(ctx, go)
+
+
+def _identify(ctx: typer.Context, what: str, rig: str, backend: str | None, out: Path,
+              yes: bool, write: bool, **options: float | None) -> None:
+    def go() -> None:
+        from rig.bringup.commands import load
+        from rig.identify.run import identify
+        from rig.terminal import Terminal
+
+        prof, path = load(rig, backend)
+        identify("gimbal" if what == "gimbal" else "rotor", prof, path, out=out,
+                 echo=Terminal.for_stdout(typer.echo), write=write, yes=yes,
+                 confirm=lambda q: (_ask(q + " [y/N] ") or "").strip().lower() in ("y", "yes"),
+                 **options)
+
+    _guarded(ctx, go)
+
+
+_IdRig = Annotated[str, typer.Option(help="Rig profile (your own copy: rig init).")]
+_IdBackend = Annotated[str | None, typer.Option(help="mock or hardware.")]
+_IdOut = Annotated[Path, typer.Option(envvar="RIG_LOGS", help="Parent of the run folder.")]
+_IdYes = Annotated[bool, typer.Option("--yes", help="Write \\[identified] without asking.")]
+_IdWrite = Annotated[bool, typer.Option("--write/--no-write",
+                                        help="Offer to write \\[identified] (or only report).")]
+
+
+@identify_app.command("gimbal")
+def identify_gimbal_cmd(
+    ctx: typer.Context, rig: _IdRig = "rig", backend: _IdBackend = None,
+    torque: Annotated[float | None, typer.Option(
+        help="Chirp amplitude, N m (default identify.excitation_nm; at most "
+             "identify.torque_nm).")] = None,
+    duration: Annotated[float | None, typer.Option(
+        help="Chirp length, s (default identify.duration_s).")] = None,
+    out: _IdOut = Path("logs"), yes: _IdYes = False, write: _IdWrite = True,
+) -> None:
+    """Rotor at rest, a torque chirp on the gimbal: fit J_Tg, viscous and Coulomb friction."""
+    _identify(ctx, "gimbal", rig, backend, out, yes, write, torque=torque, duration=duration)
+
+
+@identify_app.command("rotor")
+def identify_rotor_cmd(
+    ctx: typer.Context, rig: _IdRig = "rig", backend: _IdBackend = None,
+    current: Annotated[float | None, typer.Option(
+        help="Spin-up current, A (default and largest: identify.rotor_current_a).")] = None,
+    out: _IdOut = Path("logs"), yes: _IdYes = False, write: _IdWrite = True,
+) -> None:
+    """Spin-up at a known current and coast-downs: fit J_Ws and the rotor's friction."""
+    _identify(ctx, "rotor", rig, backend, out, yes, write, current=current)
 
 
 @app.command("logs")

@@ -27,10 +27,11 @@ from typing import Any, Literal
 
 import numpy as np
 
+from rig.bringup.commands import ProcedureAbortedError
 from rig.bringup.procedure import run_procedure
-from rig.config import RigProfile, load_rig
+from rig.config import RigProfile
 from rig.config.editing import ProfileEdit
-from rig.errors import ConfigError, RigError
+from rig.errors import ConfigError
 from rig.experiments.states import Phase
 from rig.identify.excitation import Chirp, check_budget
 from rig.identify.fit import (
@@ -46,12 +47,6 @@ from rig.telemetry.run_folder import Run, load_manifest, load_run, write_manifes
 from rig.terminal import Echo, Terminal
 
 What = Literal["gimbal", "rotor"]
-
-
-class RunStoppedError(RigError):
-    """The identification's run was stopped by a fault (exit code 3, as an aborted run)."""
-
-    exit_code = 3
 
 
 @dataclass
@@ -79,22 +74,6 @@ def _finite_positive(name: str, value: float | None, limit: float, unit: str) ->
                           f"{unit}")
 
 
-def load_profile(rig: str, backend: str | None) -> tuple[RigProfile, Path]:
-    """The rig profile (on ``--backend``'s backend) and its file.
-
-    Raises:
-        ConfigError: A bad option or profile.
-    """
-    from rig.experiments.request import CheckOptions
-
-    opts = CheckOptions.parse(rig=rig, backend=backend)
-    prof, path = load_rig(opts.rig)
-    if opts.backend is not None and opts.backend != prof.backend_kind:
-        kind: Literal["mock", "hardware"] = "mock" if opts.backend == "mock" else "hardware"
-        prof = prof.with_backend(kind, f"{path} with --backend {kind}")
-    return prof, path
-
-
 def identify(what: What, prof: RigProfile, path: Path, *, out: Path, echo: Echo | Terminal,
              torque: float | None = None, duration: float | None = None,
              current: float | None = None, write: bool = True, yes: bool = False,
@@ -120,7 +99,7 @@ def identify(what: What, prof: RigProfile, path: Path, *, out: Path, echo: Echo 
         ConfigError: Bad options, an excitation beyond its budget, a profile that cannot be
             written (before anything moved), a fit that cannot be trusted or a profile that
             cannot be written (after the run): one line, nothing written.
-        RunStoppedError: The run was stopped (nothing written).
+        ProcedureAbortedError: The run was stopped (nothing written; exit code 3).
     """
     term = echo if isinstance(echo, Terminal) else Terminal(echo)
     ident = prof.identify
@@ -146,7 +125,7 @@ def identify(what: What, prof: RigProfile, path: Path, *, out: Path, echo: Echo 
     edit = _open_edit(path) if write else None
     result = run_procedure(proc, prof, path, out=out, echo=term, lockstep=lockstep)
     if result.outcome != "completed":
-        raise RunStoppedError(f"identify {what}: the run was stopped: {result.reason}; nothing "
+        raise ProcedureAbortedError(f"identify {what}: the run was stopped: {result.reason}; nothing "
                               f"written (logs kept in {result.run_dir})")
     run = load_run(result.run_dir)
     try:

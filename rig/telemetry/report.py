@@ -530,8 +530,17 @@ def write_report(run_dirs: Sequence[Path], out_dir: Path | None = None, *,
     except OSError as err:
         raise RunFolderError(f"{out}: cannot create the report folder ({err})") from err
 
+    from rig.telemetry.identify_report import (
+        identification_figure,
+        identification_table,
+        is_identification,
+    )
+
+    idents = [r for r in runs if is_identification(r)]  # rig identify: measured vs model
     groups: dict[float | None, list[Run]] = {}
     for r in runs:
+        if r in idents:
+            continue
         a = r.start_angle_rad
         groups.setdefault(None if a is None else round(a, 6), []).append(r)
     order = sorted(groups, key=lambda a: (a is None, -(a or 0.0)))
@@ -556,11 +565,19 @@ def write_report(run_dirs: Sequence[Path], out_dir: Path | None = None, *,
         pngs.append(paths[0])
         written += paths
 
+    for r in idents:
+        with mpl.rc_context(cast(Any, FIGURE_RC)):
+            paths = save_figure(identification_figure(r), out / f"identify_{r.path.name}", fmts)
+        pngs.append(paths[0])
+        written += paths
+
     parts = ["# Run report", ""]
     parts += [f"![{p.stem}]({p.name})" for p in pngs]
     vectors = [p.name for p in written if p.suffix != ".png"]
     if vectors:
         parts += ["", "Vector figures: " + ", ".join(f"[{n}]({n})" for n in vectors)]
+    if idents:
+        parts += ["", "## Identification", ""] + [identification_table(r) for r in idents]
     parts += ["", "## Headline metrics", "", metrics_table(runs)]
     if notes:
         parts += ["## Runs left out or damaged", ""]
