@@ -31,8 +31,9 @@ app.add_typer(sim_app, name="sim")
 calibrate_app = typer.Typer(no_args_is_help=True,
                             help="Calibrate the rig (writes the rig profile).")
 app.add_typer(calibrate_app, name="calibrate")
-identify_app = typer.Typer(no_args_is_help=True,
-                           help="Identify the rig's gimbal or rotor (writes the profile's \\[identified]).")
+identify_app = typer.Typer(
+    no_args_is_help=True,
+    help="Identify the rig's gimbal or rotor (writes the profile's \\[identified]).")
 app.add_typer(identify_app, name="identify")
 
 @dataclass
@@ -330,7 +331,7 @@ def calibrate_encoder_cmd(
 
 
 def _identify(ctx: typer.Context, what: str, rig: str, backend: str | None, out: Path,
-              yes: bool, write: bool, **options: float | None) -> None:
+              yes: bool, write: bool, **options: Any) -> None:
     def go() -> None:
         from rig.bringup.commands import load
         from rig.identify.run import identify

@@ -1,5 +1,6 @@
-"""The identification's sections of a rig profile: its budget (``[identify]``) and its result
-(``[identified]``).
+"""The identification's sections of a rig profile: its budget and its result.
+
+``[identify]`` is the budget, ``[identified]`` the result.
 
 ``rig identify gimbal`` drives the gimbal in torque mode, the rotor at rest, with a chirp whose
 torque, frequencies, length and excursion the ``[identify]`` table bounds; ``rig identify

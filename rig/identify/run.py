@@ -125,8 +125,9 @@ def identify(what: What, prof: RigProfile, path: Path, *, out: Path, echo: Echo 
     edit = _open_edit(path) if write else None
     result = run_procedure(proc, prof, path, out=out, echo=term, lockstep=lockstep)
     if result.outcome != "completed":
-        raise ProcedureAbortedError(f"identify {what}: the run was stopped: {result.reason}; nothing "
-                              f"written (logs kept in {result.run_dir})")
+        why = (result.reason or "").removeprefix(f"identify {what}: ")
+        raise ProcedureAbortedError(f"identify {what}: the run was stopped: {why}; nothing "
+                                    f"written (logs kept in {result.run_dir})")
     run = load_run(result.run_dir)
     try:
         if isinstance(proc, IdentifyGimbal):
@@ -168,8 +169,10 @@ def identify(what: What, prof: RigProfile, path: Path, *, out: Path, echo: Echo 
 
 
 def _open_edit(path: Path) -> ProfileEdit:
-    """The profile opened for editing before anything moves; a file that cannot be written is
-    refused now (the check is repeated when it is written)."""
+    """The profile opened for editing before anything moves.
+
+    A file that cannot be written is refused now (the check is repeated when it is written).
+    """
     import os
 
     edit = ProfileEdit.open(path)
