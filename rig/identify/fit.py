@@ -18,7 +18,8 @@ Each estimate comes with its standard error, from the fit's covariance ``s² (X�
 the residual variance, X the regressors or the Jacobian), and the fit with its residual (RMS,
 and relative to the RMS of the right-hand side). A fit that cannot be trusted — too few rows,
 a regressor matrix that is (nearly) singular, an estimate that is not physical or not
-determined to better than :data:`MAX_RELATIVE_SE` — raises :class:`IdentificationError` (one line, exit code 2).
+determined to better than :data:`MAX_RELATIVE_SE` — raises :class:`IdentificationError` (one
+line, exit code 2).
 
 The backlash, where the drive's motor encoder and the gimbal encoder are both read: their
 difference ``γ_drive − γ`` is ``d₀ + (β/2) sign u + u / k`` (the play β, the gear's compliance

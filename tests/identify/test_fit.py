@@ -147,7 +147,8 @@ def test_rotor_fit_recovers_its_own_model() -> None:
 
 def test_a_rotor_that_never_spun_cannot_be_fitted() -> None:
     n = 300
-    d = RotorData(np.arange(n, dtype=np.float64) * 0.02, np.zeros(n), np.zeros(n), np.zeros(n, dtype=np.int64))
+    t = np.arange(n, dtype=np.float64) * 0.02
+    d = RotorData(t, np.zeros(n), np.zeros(n), np.zeros(n, dtype=np.int64))
     with pytest.raises(IdentificationError, match="too few samples of a spinning rotor"):
         fit_rotor(d, 0.035)
 
