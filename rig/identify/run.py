@@ -153,7 +153,8 @@ def identify(what: What, prof: RigProfile, path: Path, *, out: Path, echo: Echo 
         return IdentifyResult(what, result.run_dir, fit, "", False)
     stamp = dt.datetime.now(dt.UTC).strftime("%Y-%m-%d")
     for e in fit.estimates:
-        edit.set("identified", e.name, e.value,
+        # A friction within its noise of zero (check_physical let it through) is written as 0.
+        edit.set("identified", e.name, max(0.0, e.value),
                  comment=f"± {e.se:.2g} (1 σ), rig identify {what} {stamp}, "
                          f"run {result.run_dir.name}")
     diff = edit.diff()

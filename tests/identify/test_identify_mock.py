@@ -3,7 +3,7 @@
 Lockstep runs with fixed seeds (the profiles' seed 0). The mock's plant is the truth: its
 gimbal inertia as the drive sees it (``J_Tg + gear_ratio² · motor_inertia``), its friction, its
 rotor. The runs are short (a 6 s chirp, a 14 s rotor test): each is shared by the tests that
-need it (module fixtures).
+need it (module fixtures); the lab's identified gimbal also makes the twin.
 """
 
 from __future__ import annotations
@@ -88,9 +88,10 @@ def quiet_gimbal(folder: Path) -> tuple[Path, IdentifyResult]:
 
 
 @pytest.fixture(scope="module")
-def noisy_gimbal(folder: Path) -> tuple[Path, IdentifyResult]:
-    path = _profile(folder, "noisy", NOISY)
-    return path, _identify(path, "gimbal", folder / "logs", write=False)
+def lab_gimbal(folder: Path) -> tuple[Path, IdentifyResult]:
+    """The lab's gimbal identified, with the profile's sensor noise, and written (``--yes``)."""
+    path = _profile(folder, "lab", LAB)
+    return path, _identify(path, "gimbal", folder / "logs", write=True, yes=True)
 
 
 def test_gimbal_without_noise_within_5_percent(quiet_gimbal: tuple[Path, IdentifyResult]) -> None:
@@ -100,8 +101,8 @@ def test_gimbal_without_noise_within_5_percent(quiet_gimbal: tuple[Path, Identif
 
 
 def test_gimbal_with_the_profiles_noise_within_10_percent(
-        noisy_gimbal: tuple[Path, IdentifyResult]) -> None:
-    path, res = noisy_gimbal
+        lab_gimbal: tuple[Path, IdentifyResult]) -> None:
+    path, res = lab_gimbal
     truth = _gimbal_truth(path)
     errs = relative_errors(res.fit, truth)
     assert max(errs.values()) < 0.10, errs
@@ -112,8 +113,8 @@ def test_gimbal_with_the_profiles_noise_within_10_percent(
 
 
 def test_the_run_is_a_normal_run_folder_with_the_fit(
-        noisy_gimbal: tuple[Path, IdentifyResult]) -> None:
-    _, res = noisy_gimbal
+        lab_gimbal: tuple[Path, IdentifyResult]) -> None:
+    _, res = lab_gimbal
     names = {p.name for p in res.run_dir.iterdir()}
     assert {"manifest.json", "telemetry.parquet", "can.asc", "serial.log"} <= names
     m = json.loads((res.run_dir / "manifest.json").read_text(encoding="utf-8"))
@@ -126,11 +127,11 @@ def test_the_run_is_a_normal_run_folder_with_the_fit(
 
 
 def test_report_draws_measured_against_the_model(
-        noisy_gimbal: tuple[Path, IdentifyResult], folder: Path) -> None:
+        lab_gimbal: tuple[Path, IdentifyResult], folder: Path) -> None:
     from rig.telemetry.identify_report import gimbal_prediction
     from rig.telemetry.report import write_report
 
-    _, res = noisy_gimbal
+    _, res = lab_gimbal
     data = gimbal_prediction(load_run(res.run_dir))
     assert data is not None
     _, _, measured, predicted = data
@@ -142,6 +143,7 @@ def test_report_draws_measured_against_the_model(
     assert "## Identification" in md and "`J_Tg`" in md
 
 
+@pytest.mark.slow
 def test_rotor_within_5_percent_with_noise(folder: Path) -> None:
     path = _profile(folder, "rotor", 'name = "rotor"\n')
     res = _identify(path, "rotor", folder / "logs", write=False)
@@ -168,11 +170,12 @@ def _profile_gamma(run_dir: Path) -> FloatArray:
     return gamma
 
 
-def test_the_identified_twin_reproduces_a_pi_half_run(folder: Path) -> None:
+@pytest.mark.slow
+def test_the_identified_twin_reproduces_a_pi_half_run(
+        lab_gimbal: tuple[Path, IdentifyResult], folder: Path) -> None:
     from rig.experiments.runner import RunRequest, run_request
 
-    lab = _profile(folder, "lab", LAB)
-    res = _identify(lab, "gimbal", folder / "logs", write=True, yes=True)
+    lab, res = lab_gimbal
     assert res.written
     text = lab.read_text(encoding="utf-8")
     assert "[identified]" in text and "# ± " in text  # each value with its standard error
