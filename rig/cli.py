@@ -255,8 +255,8 @@ def jog_cmd(
     by: Annotated[float | None, typer.Option(
         "--by", help="Relative move on the drive's angle, degrees.")] = None,
     rate: Annotated[float | None, typer.Option(
-        "--rate", help="Rate, deg/s (with --for; or the peak rate of --to/--by; default 5 %% "
-                       "of limits.gimbal_rate_max_rad_s).")] = None,
+        "--rate", help="Rate, deg/s (with --for; or the peak rate of --to/--by; default 10, "
+                       "at most half of limits.gimbal_rate_max_rad_s).")] = None,
     for_s: Annotated[float | None, typer.Option(
         "--for", help="Duration of a rate jog, s.")] = None,
     rig: Annotated[str, typer.Option(help="Rig profile name or path.")] = "mock",
@@ -321,7 +321,8 @@ def calibrate_encoder_cmd(
 
         calibrate_encoder(rig, backend, step_deg=step, rate_deg_s=rate,
                           mark_reached=mark_reached, yes=yes, out=out,
-                          term=Terminal.for_stdout(typer.echo), ask=_ask)
+                          term=Terminal.for_stdout(typer.echo),
+                          ask=_ask if sys.stdin.isatty() else None)
 
     _guarded(ctx, go)
 

@@ -24,15 +24,19 @@ and the rig has already ended its run in the usual safe stop.
 from __future__ import annotations
 
 import math
+import queue
+import threading
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
+from rig.bringup.jog import default_rate_rad_s
 from rig.bringup.procedure import Average, GimbalSteps, MoveBy, Procedure, Settle, Step
 from rig.config import RigProfile
 from rig.errors import ConfigError, RigError
 from rig.experiments.guard import wrap_pi
 from rig.experiments.phases import PhaseHandler, RunContext
-from rig.experiments.states import Phase
+from rig.experiments.states import Fail, Phase
 
 #: The encoder's move over the drive's must be ±1 within this share.
 SCALE_TOLERANCE = 0.1
@@ -125,6 +129,110 @@ class _ToTrueMark(Step):
         return self.move.step(ctx, t)
 
 
+#: What the user answered: a move by so many rad, ``"mark"`` (on the mark) or ``"stop"``.
+Answer = float | str
+
+
+class GuidedMoves(Step):
+    """The guided part, inside the calibration's run: the user's jogs until the mark is reached.
+
+    The gimbal is held (armed, on the drive's angle) while the user decides; each answer is a
+    :class:`~rig.bringup.procedure.MoveBy` on the drive. The answers come from another thread
+    (:class:`Asker`) through a queue: in real time the loop only looks (``get_nowait``), in
+    lockstep it waits for the answer (virtual time stands still meanwhile, so the run stays
+    deterministic).
+
+    Args:
+        answers: The queue the asker fills.
+        idle: Set when the gimbal is still and the next answer may be asked for.
+        rate_rad_s: Peak rate of the moves.
+        wait: Block for an answer (lockstep) instead of polling (real time).
+    """
+
+    def __init__(self, answers: queue.Queue[Answer], idle: threading.Event, rate_rad_s: float,
+                 wait: bool) -> None:
+        self.answers = answers
+        self.idle = idle
+        self.rate = rate_rad_s
+        self.wait = wait
+        self._move: MoveBy | None = None
+        self._target = 0.0
+
+    def begin(self, ctx: RunContext, t: float, target_rad: float) -> float:
+        """See :class:`Step`."""
+        self._target = target_rad
+        self.idle.set()
+        return target_rad
+
+    def step(self, ctx: RunContext, t: float) -> tuple[float, float, bool]:
+        """See :class:`Step`."""
+        if self._move is not None:
+            g, r, done = self._move.step(ctx, t)
+            if done:
+                self._target, self._move = g, None
+                self.idle.set()
+            return g, r, False
+        try:
+            answer = self.answers.get(timeout=60.0) if self.wait else self.answers.get_nowait()
+        except queue.Empty:
+            if self.wait:
+                raise Fail("calibration: no answer from the user within 60 s") from None
+            return self._target, 0.0, False
+        if answer == "mark":
+            return self._target, 0.0, True
+        if isinstance(answer, str):
+            raise Fail("calibration: stopped by the user before the mark")
+        self._move = MoveBy(answer, self.rate)
+        self._move.begin(ctx, t, self._target)
+        return self._target, 0.0, False
+
+
+class Asker(threading.Thread):
+    """Asks the user for jogs (off the loop's thread) and hands the answers to the run.
+
+    Args:
+        ask: Asks a question; returns the answer, or None when there is nobody to ask.
+        say: Prints a line.
+        answers: Where the answers go (:class:`GuidedMoves` takes them).
+        idle: Set by :class:`GuidedMoves` when the next answer may be asked for.
+    """
+
+    PROMPT = "degrees to move (e.g. 5 or -2.5), 'y' when on the mark, 'q' to stop: "
+
+    def __init__(self, ask: Callable[[str], str | None], say: Callable[[str], None],
+                 answers: queue.Queue[Answer], idle: threading.Event) -> None:
+        super().__init__(name="calibration-asker", daemon=True)
+        self.ask, self.say, self.answers, self.idle = ask, say, answers, idle
+        self.done = threading.Event()
+
+    def run(self) -> None:
+        """Ask until the user confirms the mark or stops."""
+        while not self.done.is_set():
+            if not self.idle.wait(0.2):
+                continue
+            self.idle.clear()
+            text = self.ask(self.PROMPT)
+            answer = "stop" if text is None else text.strip().lower()
+            if answer in ("y", "yes"):
+                self.answers.put("mark")
+                return
+            if answer in ("q", "quit", "stop", ""):
+                self.answers.put("stop")
+                return
+            try:
+                deg = float(answer)
+            except ValueError:
+                self.say(f"not a number: {text!r}")
+                self.idle.set()
+                continue
+            if not (math.isfinite(deg) and abs(deg) <= STEP_MAX_DEG * 3):
+                self.say(f"{deg:g}: allowed: -{STEP_MAX_DEG * 3:g} to {STEP_MAX_DEG * 3:g} "
+                         "degrees per jog")
+                self.idle.set()
+                continue
+            self.answers.put(math.radians(deg))
+
+
 class EncoderCalibration(Procedure):
     """The measuring run of the guided calibration (see the module docstring).
 
@@ -132,6 +240,7 @@ class EncoderCalibration(Procedure):
         step_rad: The positive step, rad.
         rate_rad_s: Peak rate of the moves, rad/s.
         seek_true_mark: The mock only: first jog to the plant's true γ = 0 (two passes).
+        guided: The user's jogs to the mark first (:class:`GuidedMoves`), or None.
 
     Attributes:
         mark: The averages at the mark.
@@ -142,8 +251,10 @@ class EncoderCalibration(Procedure):
     phase_text = {Phase.MOVE: "calibrating: at the mark, a small positive step, back",  # noqa: RUF012
                   Phase.SPINDOWN: "calibration moves done: gimbal torque zero"}
 
-    def __init__(self, step_rad: float, rate_rad_s: float, seek_true_mark: bool = False) -> None:
+    def __init__(self, step_rad: float, rate_rad_s: float, seek_true_mark: bool = False,
+                 guided: GuidedMoves | None = None) -> None:
         super().__init__()
+        self.guided = guided
         self.step_rad = step_rad
         self.rate_rad_s = rate_rad_s
         self.seek_true_mark = seek_true_mark
@@ -152,7 +263,7 @@ class EncoderCalibration(Procedure):
 
     def handlers(self) -> dict[Phase, PhaseHandler]:
         """See :class:`Procedure`."""
-        seek: list[Step] = []
+        seek: list[Step] = [] if self.guided is None else [self.guided]
         if self.seek_true_mark:
             seek = [_ToTrueMark(self.rate_rad_s), Settle(0.3),
                     _ToTrueMark(self.rate_rad_s), Settle(0.3)]
@@ -190,7 +301,7 @@ def check_step(rig: RigProfile, step_deg: float, rate_deg_s: float | None) -> tu
         raise ConfigError(f"command line: --step = {step_deg:g}: allowed: 0.5 to "
                           f"{STEP_MAX_DEG:g} degrees")
     vmax = rig.limits.gimbal_rate_max_rad_s
-    rate = 0.05 * vmax if rate_deg_s is None else math.radians(rate_deg_s)
+    rate = default_rate_rad_s(rig) if rate_deg_s is None else math.radians(rate_deg_s)
     if not (math.isfinite(rate) and 0 < rate <= vmax):
         raise ConfigError(f"command line: --rate = {rate_deg_s:g}: allowed: 0 < rate <= "
                           f"{math.degrees(vmax):.4g} deg/s (limits.gimbal_rate_max_rad_s)")

@@ -9,12 +9,17 @@ reports. ``rig/cli.py`` only parses and calls these.
 from __future__ import annotations
 
 import math
+import queue
+import threading
 from collections.abc import Callable
 from pathlib import Path
 
 from rig.bringup.calibrate import (
+    Answer,
+    Asker,
     CalibrationError,
     EncoderCalibration,
+    GuidedMoves,
     check_step,
     solve,
 )
@@ -159,38 +164,9 @@ def spin(rig: str, backend: str | None, *, omega: float | None, hold_s: float, o
 # ---------------------------------------------------------------------------------- calibrate
 
 
-def _guided_jogs(prof: RigProfile, path: Path, rate_rad_s: float, out: Path, term: Terminal,
-                 ask: Ask) -> None:
-    """Jog by the user's answers until they say the spin axis is on the mark."""
-    term.line("jog the gimbal until the rotor's spin axis is on the γ = 0 mark (docs/hardware.md"
-              "); each answer is a jog by that many degrees on the drive")
-    while True:
-        answer = ask("degrees to move (e.g. 5 or -2.5), 'y' when on the mark, 'q' to stop: ")
-        if answer is None:
-            raise ConfigError("command line: rig calibrate encoder needs --mark-reached when it "
-                              "is not run at a terminal; nothing written")
-        text = answer.strip().lower()
-        if text in ("y", "yes"):
-            return
-        if text in ("q", "quit", ""):
-            raise ConfigError("calibration stopped by the user before the mark; nothing written")
-        try:
-            deg = float(text)
-        except ValueError:
-            term.line(f"not a number: {answer!r}", "warning")
-            continue
-        try:
-            plan = JogPlan.from_options(prof, to_deg=None, by_deg=deg,
-                                        rate_deg_s=math.degrees(rate_rad_s), for_s=None)
-        except ConfigError as err:
-            term.line(str(err), "warning")
-            continue
-        _ended(run_procedure(Jog(plan), prof, path, out=out, echo=term), "jog")
-
-
 def calibrate_encoder(rig: str, backend: str | None, *, step_deg: float,
                       rate_deg_s: float | None, mark_reached: bool, yes: bool, out: Path,
-                      term: Terminal, ask: Ask) -> ProfileEdit:
+                      term: Terminal, ask: Ask | None) -> ProfileEdit:
     """``rig calibrate encoder`` (:mod:`rig.bringup.calibrate`).
 
     Raises:
@@ -202,16 +178,38 @@ def calibrate_encoder(rig: str, backend: str | None, *, step_deg: float,
     edit = ProfileEdit.open(path)  # a shipped profile is refused before anything moves
     edit.check_writable()
     step_rad, rate = check_step(prof, step_deg, rate_deg_s)
+    if not mark_reached and ask is None:
+        raise ConfigError("command line: rig calibrate encoder needs --mark-reached when it is "
+                          "not run at a terminal (nobody to ask for the jogs); nothing written")
     mock = prof.backend_kind == "mock"
-    if not mark_reached:
-        _guided_jogs(prof, path, rate, out, term, ask)
+    guided: GuidedMoves | None = None
+    asker: Asker | None = None
+    if not mark_reached and ask is not None:
+        answers: queue.Queue[Answer] = queue.Queue()
+        idle = threading.Event()
+        guided = GuidedMoves(answers, idle, rate, wait=mock)
+        asker = Asker(ask, term.line, answers, idle)
+        term.line("calibrate: once the drive is armed, jog the gimbal until the rotor's spin axis "
+                  "is on the γ = 0 mark (docs/hardware.md): each answer is a jog by that many "
+                  "degrees on the drive, the gimbal held in between")
     elif mock:
         term.line("--mark-reached on the mock: the mock stands in for you and jogs to its own "
                   "true γ = 0 (the plant's), which the rig profile does not know")
-    term.line(f"calibrate: the gimbal is held at the mark, moved {step_deg:+g}° on the drive "
+    term.line(f"calibrate: at the mark the gimbal is held, moved {step_deg:+g}° on the drive "
               f"and back, at up to {math.degrees(rate):.3g}°/s; the rotor stays at rest")
-    proc = EncoderCalibration(step_rad, rate, seek_true_mark=mock and mark_reached)
-    result = run_procedure(proc, prof, path, out=out, echo=term)
+    proc = EncoderCalibration(step_rad, rate, seek_true_mark=mock and mark_reached,
+                              guided=guided)
+    if asker is not None:
+        asker.start()
+    try:
+        result = run_procedure(proc, prof, path, out=out, echo=term)
+    finally:
+        if asker is not None:
+            asker.done.set()
+    if result.outcome != "completed" and result.reason is not None and (
+            "stopped by the user" in result.reason):
+        raise ConfigError(f"{result.reason}; nothing written (the rig stopped safely; logs in "
+                          f"{result.run_dir})")
     if result.outcome != "completed":
         raise ProcedureAbortedError(f"calibration: stopped safely: {result.reason}; nothing "
                                     f"written; logs kept in {result.run_dir}")
@@ -229,7 +227,7 @@ def calibrate_encoder(rig: str, backend: str | None, *, step_deg: float,
     for line in diff.splitlines():
         term.line(line, "dim")
     if not yes:
-        answer = ask("write this change? [y/N] ")
+        answer = None if ask is None else ask("write this change? [y/N] ")
         if answer is None or answer.strip().lower() not in ("y", "yes"):
             raise ConfigError(f"{path}: not confirmed; nothing written (--yes writes without "
                               "asking)")

@@ -24,8 +24,13 @@ from rig.experiments.states import Phase
 ANGLE_MAX_DEG = 360.0
 #: Longest ``--for``, s.
 FOR_MAX_S = 120.0
-#: ``--rate`` when only an angle is given, as a share of the profile's gimbal rate limit.
-DEFAULT_RATE_SHARE = 0.05
+#: ``--rate`` when only an angle is given, deg/s (at most half the profile's rate limit).
+DEFAULT_RATE_DEG_S = 10.0
+
+
+def default_rate_rad_s(rig: RigProfile) -> float:
+    """The peak rate of a jog or calibration move when ``--rate`` is not given, rad/s."""
+    return min(math.radians(DEFAULT_RATE_DEG_S), 0.5 * rig.limits.gimbal_rate_max_rad_s)
 
 
 @dataclass(frozen=True)
@@ -76,7 +81,7 @@ class JogPlan:
                                   f"{FOR_MAX_S:g} s")
             return cls(None, None, math.radians(rate_deg_s), for_s)
         rate = (abs(math.radians(rate_deg_s)) if rate_deg_s is not None
-                else DEFAULT_RATE_SHARE * rig.limits.gimbal_rate_max_rad_s)
+                else default_rate_rad_s(rig))
         return cls(None if to_deg is None else math.radians(to_deg),
                    None if by_deg is None else math.radians(by_deg), rate, None)
 
