@@ -56,6 +56,7 @@ __all__ = [
     "Alive",
     "FaultCode",
     "FrameDecoder",
+    "FwVersion",
     "GetValues",
     "GetValuesSelective",
     "PacketId",
@@ -72,12 +73,14 @@ __all__ = [
     "crc16",
     "decode_command",
     "decode_frame",
+    "decode_fw_version_reply",
     "decode_get_values_reply",
     "decode_get_values_selective_reply",
     "decode_reply",
     "encode_alive",
     "encode_command",
     "encode_frame",
+    "encode_get_fw_version",
     "encode_get_values",
     "encode_get_values_reply",
     "encode_get_values_selective",
@@ -536,6 +539,44 @@ def encode_get_values() -> bytes:
     return _cmd_frame(PacketId.GET_VALUES)
 
 
+def encode_get_fw_version() -> bytes:
+    """Frame for COMM_FW_VERSION; golden: ``02 01 00 00 00 03``."""
+    return _cmd_frame(PacketId.FW_VERSION)
+
+
+@dataclass(frozen=True, slots=True)
+class FwVersion:
+    """The COMM_FW_VERSION reply (``commands.c``): firmware, hardware name, the MCU's UUID.
+
+    Attributes:
+        major: Firmware major version.
+        minor: Firmware minor version.
+        hw_name: The hardware's name (``HW_NAME``).
+        uuid: The STM32's 96-bit unique id (12 bytes): the controller's serial number.
+    """
+
+    major: int
+    minor: int
+    hw_name: str
+    uuid: bytes
+
+
+def decode_fw_version_reply(payload: bytes) -> FwVersion:
+    """Decode a COMM_FW_VERSION reply payload (id, major, minor, name NUL, 12-byte UUID, …).
+
+    Raises:
+        ProtocolError: Another packet id, or a reply too short for its fields.
+    """
+    if len(payload) < 4 or payload[0] != PacketId.FW_VERSION:
+        raise ProtocolError("VESC: not a FW_VERSION reply", payload[:16])
+    end = payload.find(0, 3)
+    if end < 0 or len(payload) < end + 13:
+        raise ProtocolError("VESC: FW_VERSION reply too short", payload[:16])
+    return FwVersion(major=payload[1], minor=payload[2],
+                     hw_name=payload[3:end].decode("ascii", "replace"),
+                     uuid=bytes(payload[end + 1:end + 13]))
+
+
 def encode_get_values_selective(mask: int) -> bytes:
     """Frame for COMM_GET_VALUES_SELECTIVE with a u32 ``mask`` of :class:`ValuesField` bits."""
     if not 0 <= mask <= 0xFFFFFFFF:
@@ -879,6 +920,7 @@ class VescUart(DeviceBase):
         self.stale_after_s = stale_after_s
         self.decoder = decoder
         self._values: Stamped[Values] | None = None
+        self._fw_version: FwVersion | None = None
         self._last_set_t: float | None = None
         self._keepalive_frame: bytes | None = None
         self._awaiting_reply = False
@@ -974,6 +1016,15 @@ class VescUart(DeviceBase):
         """Send GET_VALUES (79-byte reply; setup and diagnostics, not per tick)."""
         self._send(encode_get_values())
 
+    def request_fw_version(self) -> None:
+        """Send COMM_FW_VERSION; a later :meth:`poll` keeps the reply (:attr:`fw_version`)."""
+        self._send(encode_get_fw_version())
+
+    @property
+    def fw_version(self) -> FwVersion | None:
+        """The last COMM_FW_VERSION reply, or None."""
+        return self._fw_version
+
     def request_values_selective(self, mask: int) -> None:
         """Send GET_VALUES_SELECTIVE; a later :meth:`poll` picks up the reply."""
         self._send(encode_get_values_selective(mask))
@@ -1025,6 +1076,13 @@ class VescUart(DeviceBase):
         if payloads:
             now = self._time_fn()
             for p in payloads:
+                if p and p[0] == PacketId.FW_VERSION:
+                    try:
+                        self._fw_version = decode_fw_version_reply(p)
+                    except ProtocolError as err:
+                        self.bad_replies += 1
+                        _log.debug("%s: %s", self.name, err)
+                    continue
                 try:
                     values = decode_reply(p)
                 except ProtocolError as err:

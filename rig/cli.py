@@ -228,7 +228,7 @@ def check_cmd(
         prof, path = load(rig, backend)
         for line in describe_backend(prof, path):
             typer.echo(line)
-        rows = check_rig(prof)
+        rows = check_rig(prof, firmware=True)
         for line in check_lines(prof, rows):
             typer.echo(line)
         if not all(r.ok for r in rows):

@@ -581,8 +581,11 @@ def require_rig_answers(rig: RigProfile, rig_path: Path | str) -> None:
             f"{r.device} {r.check}: {r.detail}" for r in failed) + f"; {hint}")
 
 
-def check_rig(prof: RigProfile) -> list[CheckResult]:
+def check_rig(prof: RigProfile, firmware: bool = False) -> list[CheckResult]:
     """Open the profile's backend, run its preflight, close; the rows.
+
+    ``firmware``: then each device's firmware and serial too (``rig check``; the backend's
+    ``device_info``).
 
     Raises:
         HardwareError: A bus or port cannot be opened.
@@ -592,4 +595,8 @@ def check_rig(prof: RigProfile) -> list[CheckResult]:
         b = make_backend(prof, clock, None)
         stack.callback(b.close)
         b.open()
-        return b.preflight()
+        rows = b.preflight()
+        info = getattr(b, "device_info", None)
+        if firmware and callable(info):
+            rows += info()
+        return rows

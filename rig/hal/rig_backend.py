@@ -312,6 +312,38 @@ class DriverBackend(Backend):
                 rows.append(CheckResult(f"AMT21 {spec.name}", "position valid", False, str(err)))
         return rows
 
+    def device_info(self) -> list[CheckResult]:
+        """Each device's firmware and serial where its protocol reports them (``rig check``).
+
+        Beside the preflight's ODrive Get_Version (0.6 firmware): the VESC's COMM_FW_VERSION
+        (firmware, hardware name, the MCU's UUID as its serial number); the AMT21 protocol
+        reports neither, so its row says what answered (address, resolution). Not part of a
+        run's preflight.
+        """
+        _, vesc, enc = self._devices()
+        rows: list[CheckResult] = []
+        if self._fw is not Firmware.V0_6:  # the preflight reports 0.6's Get_Version
+            rows.append(CheckResult("ODrive", "firmware", True,
+                                    "0.5 line (CAN Simple 0.5 has no Get_Version)"))
+        try:
+            vesc.request_fw_version()
+            t_end = self.clock.now() + 0.1
+            while vesc.fw_version is None and self.clock.now() < t_end:
+                self.clock.sleep_until(min(t_end, self.clock.now() + 0.005))
+                vesc.poll()
+            fw = vesc.fw_version
+            rows.append(CheckResult("VESC", "firmware", fw is not None,
+                                    f"{fw.major}.{fw.minor}, hw '{fw.hw_name}', UUID "
+                                    f"{fw.uuid.hex()}" if fw is not None
+                                    else f"no COMM_FW_VERSION reply from {self.profile.esc.port}"))
+        except DriverError as err:
+            rows.append(CheckResult("VESC", "firmware", False, str(err)))
+        for spec in enc.encoders:
+            rows.append(CheckResult(f"AMT21 {spec.name}", "firmware", True,
+                                    f"0x{spec.address:02x}, {spec.bits}-bit (the AMT21 protocol "
+                                    "reports no firmware or serial)"))
+        return rows
+
     # ------------------------------------------------------------------------------ per tick
 
     def _gamma_from_count(self, rad_raw: float) -> float:

@@ -335,3 +335,17 @@ def test_decode_frame_strictness() -> None:
         v.decode_frame(v.encode_alive()[:-1])
     with pytest.raises(ValueError):
         v.encode_frame(b"")
+
+
+def test_fw_version_request_and_reply() -> None:
+    from drivers.vesc_uart import FwVersion, decode_fw_version_reply, encode_get_fw_version
+
+    assert encode_get_fw_version() == bytes.fromhex("02 01 00 00 00 03")
+    # COMM_FW_VERSION, 6.2, "60" NUL, a 12-byte UUID, pairing, test version, hw type, configs.
+    uuid = bytes(range(1, 13))
+    payload = bytes((0, 6, 2)) + b"60\x00" + uuid + bytes((0, 0, 0, 0))
+    assert decode_fw_version_reply(payload) == FwVersion(6, 2, "60", uuid)
+    with pytest.raises(ProtocolError):
+        decode_fw_version_reply(bytes((0, 6, 2)) + b"60\x00" + uuid[:5])
+    with pytest.raises(ProtocolError):
+        decode_fw_version_reply(bytes((4, 6, 2, 0)))
