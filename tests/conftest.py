@@ -4,18 +4,23 @@ Hypothesis runs derandomized (examples derived from each test, not from a random
 suite is deterministic: the same code gives the same examples on every run and every machine.
 Set ``HYPOTHESIS_PROFILE=explore`` to search with fresh random examples locally.
 
-Tests marked ``hardware`` drive a rig and are skipped unless asked for::
+Tests marked ``hardware`` are the acceptance checklist of a rig (tests/hardware)::
 
-    pytest --hardware --rig PROFILE tests/hardware
+    pytest --hardware --rig PROFILE tests/hardware          # at the rig: confirms each move
+    pytest --hardware --rig PROFILE --yes tests/hardware    # ... without asking
 
 ``--rig`` names the rig profile, a name in ``profiles/`` or a path, resolved by
-:func:`rig.config.load_rig` (default ``mock``, which runs them on the mock backend); the tests
-get it from the ``rig_profile`` fixture and open the backend it names.
+:func:`rig.config.load_rig` (default ``mock``); the tests get it from the ``rig_profile``
+fixture and open the backend it names. Without ``--hardware`` they run on the mock (CI runs
+them there, so they can fail) and are skipped for a profile whose backend is the hardware: a
+real rig moves only when asked with ``--hardware``. Before each move a test says what it is
+about to move (:func:`confirm`) and, on hardware without ``--yes``, waits for the operator.
 """
 
 from __future__ import annotations
 
 import os
+from collections.abc import Callable
 from typing import TYPE_CHECKING
 
 import pytest
@@ -33,7 +38,8 @@ settings.register_profile("deterministic", derandomize=True, deadline=None, prin
 settings.register_profile("explore", derandomize=False, deadline=None, max_examples=500)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "deterministic"))
 
-HARDWARE_SKIP_REASON = "needs the rig: pytest --hardware --rig PROFILE"
+HARDWARE_SKIP_REASON = ("a hardware rig profile moves a real rig only when asked: "
+                        "pytest --hardware --rig PROFILE")
 
 
 def pytest_addoption(parser: pytest.Parser) -> None:
@@ -43,15 +49,8 @@ def pytest_addoption(parser: pytest.Parser) -> None:
     group.addoption("--rig", default="mock", metavar="PROFILE",
                     help="rig profile for the hardware tests: a name in profiles/ or a path "
                          "(default: mock)")
-
-
-def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    if config.getoption("--hardware"):
-        return
-    skip = pytest.mark.skip(reason=HARDWARE_SKIP_REASON)
-    for item in items:
-        if "hardware" in item.keywords:
-            item.add_marker(skip)
+    group.addoption("--yes", action="store_true", default=False,
+                    help="hardware tests: do not wait for confirmation before each move")
 
 
 @pytest.fixture(scope="session")
@@ -65,4 +64,33 @@ def rig_profile(pytestconfig: pytest.Config) -> RigProfile:
         profile, _ = load_rig(name)
     except ConfigError as err:
         pytest.fail(f"--rig {name}: {err}", pytrace=False)
+    if profile.backend_kind == "hardware" and not pytestconfig.getoption("--hardware"):
+        pytest.skip(HARDWARE_SKIP_REASON)
     return profile
+
+
+@pytest.fixture(scope="session")
+def confirm(pytestconfig: pytest.Config, rig_profile: RigProfile) -> Callable[[str], None]:
+    """``confirm(what)``: say what is about to move; on hardware wait for the operator.
+
+    On the mock, or with ``--yes``, it only says it. On hardware it asks on the terminal
+    (output capture suspended) and an answer other than ``y`` skips the test.
+    """
+    capture = pytestconfig.pluginmanager.getplugin("capturemanager")
+    ask = rig_profile.backend_kind == "hardware" and not pytestconfig.getoption("--yes")
+
+    def say(what: str) -> None:
+        line = f"\n[{rig_profile.name}] about to move: {what}"
+        if capture is not None:
+            capture.suspend_global_capture(in_=True)
+        try:
+            print(line, flush=True)
+            if ask:
+                answer = input("go ahead? [y/N] ").strip().lower()
+                if answer not in ("y", "yes"):
+                    pytest.skip(f"not confirmed: {what}")
+        finally:
+            if capture is not None:
+                capture.resume_global_capture()
+
+    return say
