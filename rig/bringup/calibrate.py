@@ -31,7 +31,15 @@ from dataclasses import dataclass
 from typing import Any
 
 from rig.bringup.jog import default_rate_rad_s
-from rig.bringup.procedure import Average, GimbalSteps, MoveBy, Procedure, Settle, Step
+from rig.bringup.procedure import (
+    Average,
+    GimbalSteps,
+    HoldDrive,
+    MoveBy,
+    Procedure,
+    Settle,
+    Step,
+)
 from rig.config import RigProfile
 from rig.errors import ConfigError, RigError
 from rig.experiments.guard import wrap_pi
@@ -157,10 +165,16 @@ class GuidedMoves(Step):
         self.wait = wait
         self._move: MoveBy | None = None
         self._target = 0.0
+        #: ``(γ encoder, drive angle)`` when the gimbal last came to rest (for the prompt).
+        self.where = (math.nan, math.nan)
+        #: True while the gimbal is held waiting for the user's answer.
+        self.waiting = False
 
     def begin(self, ctx: RunContext, t: float, target_rad: float) -> float:
         """See :class:`Step`."""
         self._target = target_rad
+        self.where = (ctx.meas.gamma, ctx.meas.gamma_drive)
+        self.waiting = True
         self.idle.set()
         return target_rad
 
@@ -170,14 +184,19 @@ class GuidedMoves(Step):
             g, r, done = self._move.step(ctx, t)
             if done:
                 self._target, self._move = g, None
+                self.where = (ctx.meas.gamma, ctx.meas.gamma_drive)
+                self.waiting = True
                 self.idle.set()
             return g, r, False
+        if not self.wait and self.answers.empty():  # no exception raised every tick
+            return self._target, 0.0, False
         try:
             answer = self.answers.get(timeout=60.0) if self.wait else self.answers.get_nowait()
         except queue.Empty:
             if self.wait:
                 raise Fail("calibration: no answer from the user within 60 s") from None
             return self._target, 0.0, False
+        self.waiting = False
         if answer == "mark":
             return self._target, 0.0, True
         if isinstance(answer, str):
@@ -200,9 +219,10 @@ class Asker(threading.Thread):
     PROMPT = "degrees to move (e.g. 5 or -2.5), 'y' when on the mark, 'q' to stop: "
 
     def __init__(self, ask: Callable[[str], str | None], say: Callable[[str], None],
-                 answers: queue.Queue[Answer], idle: threading.Event) -> None:
+                 guided: GuidedMoves) -> None:
         super().__init__(name="calibration-asker", daemon=True)
-        self.ask, self.say, self.answers, self.idle = ask, say, answers, idle
+        self.ask, self.say, self.guided = ask, say, guided
+        self.answers, self.idle = guided.answers, guided.idle
         self.done = threading.Event()
 
     def run(self) -> None:
@@ -211,6 +231,9 @@ class Asker(threading.Thread):
             if not self.idle.wait(0.2):
                 continue
             self.idle.clear()
+            enc, drive = (math.degrees(v) for v in self.guided.where)
+            self.say(f"the gimbal is held: γ by the encoder {enc:+.3f}°, drive angle "
+                     f"{drive:+.3f}°")
             text = self.ask(self.PROMPT)
             answer = "stop" if text is None else text.strip().lower()
             if answer in ("y", "yes"):
@@ -270,7 +293,7 @@ class EncoderCalibration(Procedure):
         steps = [*seek, Settle(0.6, self.mark, average_s=0.4),
                  MoveBy(self.step_rad, self.rate_rad_s), Settle(0.6, self.stepped, average_s=0.4),
                  MoveBy(-self.step_rad, self.rate_rad_s), Settle(0.3)]
-        return {Phase.MOVE: GimbalSteps(steps, self)}
+        return {Phase.MOVE: GimbalSteps(steps, self), Phase.SPINDOWN: HoldDrive(self)}
 
     def duration_s(self, rig: RigProfile) -> float:
         """See :class:`Procedure`."""
@@ -282,7 +305,9 @@ class EncoderCalibration(Procedure):
                 "mock_seeks_its_mark": self.seek_true_mark}
 
     def reading(self, ctx: RunContext) -> tuple[float, ...] | None:
-        """``(γ encoder, γ drive)``, rad."""
+        """``(γ encoder, γ drive)``, rad (none while the user is asked for a jog)."""
+        if self.guided is not None and self.guided.waiting:
+            return None
         return (ctx.meas.gamma, ctx.meas.gamma_drive)
 
     def format_reading(self, values: tuple[float, ...]) -> str:

@@ -188,7 +188,7 @@ def calibrate_encoder(rig: str, backend: str | None, *, step_deg: float,
         answers: queue.Queue[Answer] = queue.Queue()
         idle = threading.Event()
         guided = GuidedMoves(answers, idle, rate, wait=mock)
-        asker = Asker(ask, term.line, answers, idle)
+        asker = Asker(ask, term.line, guided)
         term.line("calibrate: once the drive is armed, jog the gimbal until the rotor's spin axis "
                   "is on the γ = 0 mark (docs/hardware.md): each answer is a jog by that many "
                   "degrees on the drive, the gimbal held in between")

@@ -14,7 +14,15 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
-from rig.bringup.procedure import GimbalSteps, MoveAt, MoveBy, Procedure, Settle, Step
+from rig.bringup.procedure import (
+    GimbalSteps,
+    HoldDrive,
+    MoveAt,
+    MoveBy,
+    Procedure,
+    Settle,
+    Step,
+)
 from rig.config import RigProfile
 from rig.errors import ConfigError
 from rig.experiments.phases import PhaseHandler, RunContext
@@ -117,7 +125,8 @@ class Jog(Procedure):
             step = MoveBy(lambda ctx: to - ctx.meas.gamma, p.rate_rad_s)
         else:
             step = MoveBy(p.by_rad or 0.0, p.rate_rad_s)
-        return {Phase.MOVE: GimbalSteps([step, Settle(0.3), *self.extra_steps], self)}
+        return {Phase.MOVE: GimbalSteps([step, Settle(0.3), *self.extra_steps], self),
+                Phase.SPINDOWN: HoldDrive(self)}
 
     def duration_s(self, rig: RigProfile) -> float:
         """See :class:`Procedure`."""
