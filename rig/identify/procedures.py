@@ -88,6 +88,9 @@ class GimbalExcitation(PhaseHandler):
         m, ident, proc = ctx.meas, ctx.rig.identify, self.proc
         chirp = proc.chirp
         if math.isnan(self._t0):
+            if math.isfinite(m.Omega) and m.Omega >= ctx.rotor_stopped_rad_s():
+                raise Fail(f"identify gimbal: the rotor is spinning ({m.Omega:.0f} rad/s): the "
+                           "gimbal is identified with the rotor at rest")
             self._t0 = t
             self._g0 = m.gamma_drive
             proc.window = (t + SETTLE_S, t + SETTLE_S + chirp.T)

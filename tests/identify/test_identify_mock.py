@@ -282,3 +282,14 @@ def test_leaving_the_angle_budget_during_the_run_stops_it_safely(tmp_path: Path)
     assert m["outcome"] == "aborted" and "left its angle budget" in m["reason"]
     phases = [p["phase"] for p in m["phases"]]
     assert phases[-2:] == ["SAFE_STOP", "DONE"] and m["rotor_at_end"]["state"] == "stopped"
+
+
+def test_the_gimbal_is_not_identified_with_the_rotor_spinning(tmp_path: Path) -> None:
+    path = _profile(tmp_path, "spinning", NOISY + "[backend]\nkind = 'mock'\n"
+                    "[backend.plant.initial]\nomega_rad_s = 150.0\n")
+    code, errors = _cli(["identify", "gimbal", "--rig", str(path), "--no-write",
+                         "--out", str(tmp_path / "logs")])
+    assert code == 3 and len(errors) == 1 and "the rotor is spinning" in errors[0], errors
+    (run_dir,) = (tmp_path / "logs").iterdir()
+    m = json.loads((run_dir / "manifest.json").read_text(encoding="utf-8"))
+    assert m["outcome"] == "aborted" and m["rotor_at_end"]["state"] == "stopped"
