@@ -145,16 +145,22 @@ def identify(what: What, prof: RigProfile, path: Path, *, out: Path, echo: Echo 
     _record(result.run_dir, {**fit.to_json(), **extra})
     for e in fit.estimates:
         term.line(f"  {e.describe()}")
-    term.line(f"  fit: {fit.rows} windows, residual {fit.residual_rms:.3g} "
+    rows = "windows" if what == "gimbal" else "ESC samples"
+    term.line(f"  fit: {fit.rows} {rows}, residual {fit.residual_rms:.3g} "
               f"({fit.residual_rel:.1%} of the signal), condition {fit.condition:.3g}"
               + (f", drive latency {fit.extra['latency_ticks']:.0f} ticks"
                  if "latency_ticks" in fit.extra else ""))
     if edit is None:
         return IdentifyResult(what, result.run_dir, fit, "", False)
     stamp = dt.datetime.now(dt.UTC).strftime("%Y-%m-%d")
+    if "identified" not in edit.doc:  # a new table: say what it is above it
+        first = fit.estimates[0]
+        edit.set("identified", first.name, 0.0,
+                 comment="What rig identify found (docs/hardware.md); a mock profile adopts it "
+                         "([backend] plant_from)")
     for e in fit.estimates:
         # A friction within its noise of zero (check_physical let it through) is written as 0.
-        edit.set("identified", e.name, max(0.0, e.value),
+        edit.set("identified", e.name, round_to_se(max(0.0, e.value), e.se),
                  comment=f"± {e.se:.2g} (1 σ), rig identify {what} {stamp}, "
                          f"run {result.run_dir.name}")
     diff = edit.diff()
@@ -167,6 +173,13 @@ def identify(what: What, prof: RigProfile, path: Path, *, out: Path, echo: Echo 
     edit.write()
     term.line(f"wrote [identified] into {path}", "ok")
     return IdentifyResult(what, result.run_dir, fit, diff, True)
+
+
+def round_to_se(value: float, se: float) -> float:
+    """``value`` to two digits of its standard error (0.04172705 ± 2.7e-05: 0.041727)."""
+    if not (math.isfinite(se) and se > 0) or value == 0.0:
+        return value
+    return round(value, 1 - math.floor(math.log10(se)))
 
 
 def _open_edit(path: Path) -> ProfileEdit:
