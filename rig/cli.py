@@ -313,7 +313,7 @@ def calibrate_encoder_cmd(
     out: Annotated[Path, typer.Option(envvar="RIG_LOGS", help="Parent of the run folders.")]
     = Path("logs"),
 ) -> None:
-    """Find [encoder] angle_offset_rad and direction at the γ = 0 mark; write them (diff first)."""
+    """The encoder's angle_offset_rad and direction at the γ = 0 mark, written after a diff."""
 
     def go() -> None:
         from rig.bringup.commands import calibrate_encoder
