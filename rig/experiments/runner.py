@@ -19,7 +19,7 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import FrameType
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 from rig.clock import Clock, LockstepClock, RealtimeClock
 from rig.config import ExperimentProfile, RigProfile
@@ -56,6 +56,9 @@ from rig.telemetry.traffic import TrafficLog
 from rig.telemetry.writer import TelemetryWriter, WriterStats
 from rig.terminal import Echo, Terminal
 
+if TYPE_CHECKING:
+    from rig.bringup.procedure import Procedure
+
 __all__ = ["CheckOptions", "RunOptions", "RunRequest", "RunResult", "run_check", "run_one",
            "run_request"]
 
@@ -75,6 +78,8 @@ class RunResult:
     outcome: Literal["completed", "aborted"]
     reason: str | None
     metrics: dict[str, Any]
+    #: False when the run ended before its loop began (the rig did not answer or arm).
+    reached_loop: bool = True
 
 
 # ---------------------------------------------------------------------------------- signals
@@ -140,11 +145,14 @@ class _Teardown:
 
 def run_one(req: RunRequest, controller: str, echo: Echo | Terminal,
             stop: _StopFlag | None = None, live: Any = None,
-            bars: RequestBars | None = None) -> RunResult:
+            bars: RequestBars | None = None, procedure: Procedure | None = None) -> RunResult:
     """Run the experiment once with one law; always leaves a complete run folder.
 
     ``echo`` takes the console's lines (a :class:`~rig.terminal.Terminal`, or any callable for
-    plain lines); ``bars``, the request's progress bars on a terminal.
+    plain lines); ``bars``, the request's progress bars on a terminal. With ``procedure`` (a
+    jog, a calibration …: :mod:`rig.bringup.procedure`) the run is that procedure's: its
+    handlers replace the experiment's after ARM, the run folder is ``<stamp>_<name>_procedure``
+    and the manifest records it under ``procedure``.
 
     The run's resources are entered into one :class:`contextlib.ExitStack` in the order they
     are made, so they are released in the reverse order whatever fails: the emergency stop
@@ -154,12 +162,16 @@ def run_one(req: RunRequest, controller: str, echo: Echo | Terminal,
     """
     exp, rig = req.experiment, req.rig
     law = LawAdapter(controller, rig, exp)  # a law that cannot be built: before any run folder
-    run_dir = make_run_dir(req.out, exp.name, controller, utc_stamp())
+    label = controller if procedure is None else procedure.name
+    run_dir = make_run_dir(req.out, exp.name, controller if procedure is None else "procedure",
+                           utc_stamp())
     started = dt.datetime.now(dt.UTC)
     clock: Clock = (LockstepClock() if req.lockstep
                     else RealtimeClock.for_loop(rig.loop.rate_hz, spin_s=rig.loop.spin_s))
     stop = stop or _StopFlag()
     manifest = _manifest(req, controller, law, started)
+    if procedure is not None:
+        manifest["procedure"] = procedure.describe()
     write_start_manifest(run_dir, manifest)  # ConfigError (full disk ...): nothing started yet
     rate = rig.loop.rate_hz
     ring = TelemetryRing(NAMES, int((req.duration_s + 180.0) * rate))
@@ -190,7 +202,8 @@ def run_one(req: RunRequest, controller: str, echo: Echo | Terminal,
     end = _Teardown()
     progress: RunProgress | None = None
     term = as_terminal(echo)
-    lengths = phase_lengths_s(rig, exp, req.duration_s)
+    lengths = (phase_lengths_s(rig, exp, req.duration_s) if procedure is None
+               else procedure.lengths(rig))
 
     def t_now() -> float:
         # The run clock, read off the control thread. Only once a tick has run: before, the
@@ -237,11 +250,13 @@ def run_one(req: RunRequest, controller: str, echo: Echo | Terminal,
         try:
             writer.start()  # a disk without room for the telemetry files: a reason, not a crash
             backend = make_backend(rig, clock, traffic)
+            if procedure is not None:
+                procedure.prepare(backend)
             manifest["backend_details"] = dict(backend.info.details)
             term.line(f"run {run_dir}")
-            term.line(f"  [{controller}] backend: {backend.info.kind}; clock: "
+            term.line(f"  [{label}] backend: {backend.info.kind}; clock: "
                       f"{manifest['clock']}", "dim")
-            term.line(f"  [{controller}]   {backend.info.description}", "dim", shorten=True)
+            term.line(f"  [{label}]   {backend.info.description}", "dim", shorten=True)
             stack.callback(end.quietly("closing the backend", backend.close))
             stack.callback(end.quietly("disarming the drive", backend.disarm))
             stack.callback(end.quietly("the emergency stop", lambda: None if end.completed
@@ -251,16 +266,20 @@ def run_one(req: RunRequest, controller: str, echo: Echo | Terminal,
             backend.configure()
             backend.arm()
             session = Session(rig, exp, law, backend, ring.push, checks, loop.stats, clock.now,
-                              req.duration_s)
-            progress = RunProgress(session, term, controller, writer.event, t_now, lengths, bars)
+                              req.duration_s,
+                              handlers=None if procedure is None else procedure.handlers())
+            progress = RunProgress(session, term, label, writer.event, t_now, lengths, bars,
+                                   procedure=procedure)
             progress.start()
             with realtime_section(rig.loop.realtime_priority, rig.loop.cpu,
                                   enabled=not req.lockstep) as grant:
                 grant_notes = grant.notes
                 for note in grant.notes:
                     if "not granted" in note or "not available" in note:
-                        term.line(f"  [{controller}] note: {note}", "warning")
+                        term.line(f"  [{label}] note: {note}", "warning")
                 loop.run(session.tick)
+            if procedure is not None:
+                procedure.finish(session.ctx)
             if session.fault is None:
                 end.completed = True
             else:
@@ -294,18 +313,19 @@ def run_one(req: RunRequest, controller: str, echo: Echo | Terminal,
     # The full manifest, else (a full disk) a minimal one with the outcome; never raises.
     final = write_final_manifest(run_dir, manifest)
     if (final_note := final.message()) is not None:
-        term.line(f"  [{controller}] {final_note}", "warning")
+        term.line(f"  [{label}] {final_note}", "warning")
     for w in manifest["warnings"]:
-        term.line(f"  [{controller}] warning: {w}", "warning")
+        term.line(f"  [{label}] warning: {w}", "warning")
     spinning = ("; ROTOR STILL SPINNING" if manifest["rotor_at_end"]["state"] == "coasting"
                 else "")
     if outcome == "completed":
-        term.line(f"  [{controller}] completed{spinning}; logs in {run_dir}",
+        term.line(f"  [{label}] completed{spinning}; logs in {run_dir}",
                   "error" if spinning else "ok")
     else:
-        term.line(f"  [{controller}] ABORTED: {reason}{spinning}; logs kept in {run_dir}",
+        term.line(f"  [{label}] ABORTED: {reason}{spinning}; logs kept in {run_dir}",
                   "error")
-    return RunResult(controller, run_dir, outcome, reason, metrics)
+    return RunResult(controller, run_dir, outcome, reason, metrics,
+                     reached_loop=loop.stats.n > 0)
 
 
 def rotor_at_end(session: Session | None, rig: RigProfile) -> dict[str, Any]:
@@ -496,6 +516,7 @@ def run_request(req: RunRequest, echo: Echo | Terminal) -> list[RunResult]:
                   f"{'lockstep' if req.lockstep else 'real-time'} clock)")
     else:
         term.line(f"backend: hardware (rig profile '{req.rig.name}' from {req.rig_path})")
+    require_rig_answers(req.rig, req.rig_path)  # hardware: before any run folder
     stop = _StopFlag()
     results = []
     # The handlers stay installed until every run folder is written: a Ctrl-C (or a second
@@ -508,6 +529,13 @@ def run_request(req: RunRequest, echo: Echo | Terminal) -> list[RunResult]:
             bars = RequestBars(term, req.controllers, run_s) if not term.plain else None
             for c in req.controllers:
                 results.append(run_one(req, c, term, stop, live, bars))
+                r = results[-1]
+                if r.outcome == "aborted" and not r.reached_loop:
+                    left = req.controllers[len(results):]
+                    if left:
+                        term.line(f"the rig stopped answering before the run began; remaining "
+                                  f"runs skipped ({', '.join(left)})", "warning")
+                    break
                 if stop.reason is not None:
                     term.line(f"stopped by the operator ({stop.reason}); remaining runs "
                               "skipped", "warning")
@@ -529,10 +557,47 @@ def run_check(rig: str, backend: str | None) -> list[CheckResult]:
     Raises:
         ConfigError: A bad profile or option.
     """
-    prof = CheckOptions.parse(rig=rig, backend=backend).load_rig()
+    return check_rig(CheckOptions.parse(rig=rig, backend=backend).load_rig())
+
+
+def require_rig_answers(rig: RigProfile, rig_path: Path | str) -> None:
+    """On hardware, the first step of every run and procedure: every device must answer.
+
+    ``rig check`` itself, before any run folder is made; on the mock the run's own preflight
+    is enough (its simulators start with the run).
+
+    Raises:
+        HardwareError: One line: what did not answer, and that nothing was run.
+    """
+    if rig.backend_kind != "hardware":
+        return
+    hint = f"nothing was run and no run folder made (see: rig check --rig {rig_path})"
+    try:
+        rows = check_rig(rig)
+    except HardwareError as err:
+        raise HardwareError(f"the rig does not answer: {err}; {hint}") from err
+    failed = [r for r in rows if not r.ok]
+    if failed:
+        raise HardwareError("the rig does not answer: " + "; ".join(
+            f"{r.device} {r.check}: {r.detail}" for r in failed) + f"; {hint}")
+
+
+def check_rig(prof: RigProfile, firmware: bool = False) -> list[CheckResult]:
+    """Open the profile's backend, run its preflight, close; the rows.
+
+    ``firmware``: then each device's firmware and serial too (``rig check``; the backend's
+    ``device_info``).
+
+    Raises:
+        HardwareError: A bus or port cannot be opened.
+    """
     clock: Clock = LockstepClock() if prof.backend_kind == "mock" else RealtimeClock()
     with contextlib.ExitStack() as stack:
         b = make_backend(prof, clock, None)
         stack.callback(b.close)
         b.open()
-        return b.preflight()
+        rows = b.preflight()
+        info = getattr(b, "device_info", None)
+        if firmware and callable(info):
+            rows += info()
+        return rows

@@ -70,6 +70,10 @@ class Measurements:
         drive_link_ok: False once the CAN link failed (bus-off, adapter gone).
         esc_link_ok: False once the ESC's serial link failed.
         link_error: The last link failure, for the log (empty when none).
+        drive_fet_c: The drive's FET temperature, °C (NaN: not reported; 0.6 firmware only).
+        drive_motor_c: The gimbal motor's temperature from the drive, °C (NaN: none).
+        esc_fet_c: The ESC's MOSFET temperature, °C (NaN until a poll asked for it).
+        esc_motor_c: The rotor motor's temperature from the ESC, °C (NaN: as above).
         gamma_true: Mock only: the plant's gimbal angle, rad (NaN on hardware).
         gamma_dot_true: Mock only: the plant's gimbal rate, rad/s.
         Omega_true: Mock only: the plant's rotor speed, rad/s.
@@ -110,6 +114,10 @@ class Measurements:
     drive_link_ok: bool = True
     esc_link_ok: bool = True
     link_error: str = ""
+    drive_fet_c: float = NAN
+    drive_motor_c: float = NAN
+    esc_fet_c: float = NAN
+    esc_motor_c: float = NAN
     gamma_true: float = NAN
     gamma_dot_true: float = NAN
     Omega_true: float = NAN
@@ -118,7 +126,7 @@ class Measurements:
     theta_dot_true: float = NAN
 
 
-RotorMode = Literal["speed", "brake", "coast"]
+RotorMode = Literal["speed", "brake", "coast", "current"]
 
 
 @dataclass(slots=True)
@@ -131,8 +139,11 @@ class Command:
             feed-forward).
         gimbal_torque_nm: Gimbal torque setpoint (already within the limits).
         gimbal_velocity_rad_s: Gimbal velocity setpoint.
-        rotor_mode: ``speed`` (hold ``rotor_speed_rad_s``), ``brake`` (brake current) or ``coast``.
+        rotor_mode: ``speed`` (hold ``rotor_speed_rad_s``), ``brake`` (brake current),
+            ``coast``, or ``current`` (drive the rotor at ``rotor_current_a``: ``rig identify
+            rotor``).
         rotor_speed_rad_s: Rotor speed setpoint for ``speed`` mode.
+        rotor_current_a: Rotor motor current for ``current`` mode, A (negative: braking).
         drive_enabled: False idles the gimbal drive on this write (after a zero setpoint); the
             safe stop clears it once the zero torque has gone out. The drive stays idle for the
             rest of the run.
@@ -145,6 +156,7 @@ class Command:
     gimbal_velocity_rad_s: float = 0.0
     rotor_mode: RotorMode = "coast"
     rotor_speed_rad_s: float = 0.0
+    rotor_current_a: float = 0.0
     drive_enabled: bool = True
     pendulum_release: bool = False
 

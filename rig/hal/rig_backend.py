@@ -122,6 +122,8 @@ class DriverBackend(Backend):
         self._axis_error_text = ""
         self._esc_fault = 0
         self._esc_fault_text = ""
+        #: The fields of the ESC's poll (a procedure may add the temperatures: ``rig spin``).
+        self.esc_poll_mask = ESC_POLL_MASK
 
     # ------------------------------------------------------------------------------ lifecycle
 
@@ -310,6 +312,38 @@ class DriverBackend(Backend):
                 rows.append(CheckResult(f"AMT21 {spec.name}", "position valid", False, str(err)))
         return rows
 
+    def device_info(self) -> list[CheckResult]:
+        """Each device's firmware and serial where its protocol reports them (``rig check``).
+
+        Beside the preflight's ODrive Get_Version (0.6 firmware): the VESC's COMM_FW_VERSION
+        (firmware, hardware name, the MCU's UUID as its serial number); the AMT21 protocol
+        reports neither, so its row says what answered (address, resolution). Not part of a
+        run's preflight.
+        """
+        _, vesc, enc = self._devices()
+        rows: list[CheckResult] = []
+        if self._fw is not Firmware.V0_6:  # the preflight reports 0.6's Get_Version
+            rows.append(CheckResult("ODrive", "firmware", True,
+                                    "0.5 line (CAN Simple 0.5 has no Get_Version)"))
+        try:
+            vesc.request_fw_version()
+            t_end = self.clock.now() + 0.1
+            while vesc.fw_version is None and self.clock.now() < t_end:
+                self.clock.sleep_until(min(t_end, self.clock.now() + 0.005))
+                vesc.poll()
+            fw = vesc.fw_version
+            rows.append(CheckResult("VESC", "firmware", fw is not None,
+                                    f"{fw.major}.{fw.minor}, hw '{fw.hw_name}', UUID "
+                                    f"{fw.uuid.hex()}" if fw is not None
+                                    else f"no COMM_FW_VERSION reply from {self.profile.esc.port}"))
+        except DriverError as err:
+            rows.append(CheckResult("VESC", "firmware", False, str(err)))
+        for spec in enc.encoders:
+            rows.append(CheckResult(f"AMT21 {spec.name}", "firmware", True,
+                                    f"0x{spec.address:02x}, {spec.bits}-bit (the AMT21 protocol "
+                                    "reports no firmware or serial)"))
+        return rows
+
     # ------------------------------------------------------------------------------ per tick
 
     def _gamma_from_count(self, rad_raw: float) -> float:
@@ -373,6 +407,10 @@ class DriverBackend(Backend):
         if tq is not None:
             m.torque_meas = tq.value.torque_estimate_nm * g
             m.torque_target = tq.value.torque_target_nm * g
+        temp = od.latest_temperature() if self._fw is Firmware.V0_6 else None
+        if temp is not None:
+            m.drive_fet_c = temp.value.fet_temperature_c
+            m.drive_motor_c = temp.value.motor_temperature_c
         iq = od.latest_iq()
         if iq is not None:
             m.iq_a = iq.value.iq_measured_a
@@ -407,6 +445,10 @@ class DriverBackend(Backend):
                 m.esc_v = v.v_in_v
             if v.current_motor_a is not None:
                 m.esc_current_a = v.current_motor_a
+            if v.temp_fet_c is not None:
+                m.esc_fet_c = v.temp_fet_c
+            if v.temp_motor_c is not None:
+                m.esc_motor_c = v.temp_motor_c
             fault = v.fault or 0
             if fault != self._esc_fault:
                 self._esc_fault = fault
@@ -452,10 +494,13 @@ class DriverBackend(Backend):
         elif cmd.rotor_mode == "brake":
             frames.append(encode_set_current_brake(self.profile.esc.brake_current_a))
             self._rotor_released = False
+        elif cmd.rotor_mode == "current":
+            frames.append(encode_set_current(cmd.rotor_current_a))
+            self._rotor_released = False
         elif not self._rotor_released:
             frames.append(encode_set_current(0.0))
             self._rotor_released = True
-        frames.append(encode_get_values_selective(ESC_POLL_MASK))
+        frames.append(encode_get_values_selective(self.esc_poll_mask))
         try:
             vesc.send_frames(frames)
         except DriverError as err:
