@@ -348,7 +348,8 @@ def test_the_wheel_lists_checks_and_knows_its_version(installed, tmp_path) -> No
     assert re.search(r"pi +start at pi .*\[shipped\]", out)
     assert re.search(r"mock +backend=mock \(rig-mock\.toml\) \[shipped\]", out)
     assert str(installed) in out
-    assert "ok " in run(rig_exe, "check")
+    check = run(rig_exe, "check")
+    assert check.startswith("backend: MOCK (no hardware)") and "\nsim  " in check
     assert "Usage: rig " in run(str(installed / "bin" / "python"), "-m", "rig", "--help")
     # An installed package has no git revision, even run from inside some git repository.
     if shutil.which("git"):
