@@ -110,6 +110,10 @@ def run_experiment(
     serve: Annotated[bool, typer.Option(
         help="Serve rerun's web viewer and print its URL.")] = False,
     bind: Annotated[str, typer.Option(help="Address the served viewer listens on.")] = "127.0.0.1",
+    linger: Annotated[bool | None, typer.Option(
+        "--linger/--no-linger",
+        help="With --serve: keep serving the runs after they end, until Ctrl-C. Default: only "
+             "when stdin and stdout are a terminal (never in scripts, CI, pipes).")] = None,
     fault: Annotated[list[str] | None, typer.Option(
         help="Mock fault to inject, e.g. encoder-missing@2.0 (repeatable).")] = None,
     debug: Annotated[bool, typer.Option("--debug", help="Show tracebacks.")] = False,
@@ -125,7 +129,7 @@ def run_experiment(
         request = RunRequest.from_cli(
             experiment=name, controller=controller, rig=rig, backend=backend,
             lockstep=lockstep, duration=duration, seed=seed, out=out, view=view, serve=serve,
-            bind=bind, faults=fault or [],
+            bind=bind, faults=fault or [], linger=linger,
         )
         results = run_request(request, echo=Terminal.for_stdout(typer.echo))
         if any(r.outcome != "completed" for r in results):
@@ -235,7 +239,8 @@ def check_cmd(
 @app.command("logs")
 def logs_cmd(
     ctx: typer.Context,
-    out: Annotated[Path, typer.Option(help="Folder of the run folders.")] = Path("logs"),
+    out: Annotated[Path, typer.Option(
+        envvar="RIG_LOGS", help="Folder of the run folders (default: ./logs).")] = Path("logs"),
     last: Annotated[int, typer.Option(
         "-n", help="List at most N runs, the most recent (N >= 1).")] = 20,
 ) -> None:
@@ -265,16 +270,28 @@ def logs_cmd(
 @app.command("view")
 def view_cmd(
     ctx: typer.Context,
-    runs: Annotated[list[Path], typer.Argument(help="Run folders (or recording.rrd files).")],
+    runs: Annotated[list[Path], typer.Argument(
+        help="Run folders (or recording.rrd files); a bare run name is looked up in --out.")],
     serve: Annotated[bool, typer.Option(
         help="Serve the web viewer instead of opening a window (no display needed).")] = False,
     bind: Annotated[str, typer.Option(help="Address the served viewer listens on.")] = "127.0.0.1",
+    port: Annotated[int | None, typer.Option(
+        help="With --serve: the web viewer's port, 1-65535 (default: a free one).")] = None,
+    out: Annotated[Path, typer.Option(
+        envvar="RIG_LOGS", help="Folder of the run folders (default: ./logs).")] = Path("logs"),
 ) -> None:
-    """Open recorded runs in the rerun viewer (several: compare on one time axis)."""
+    """Open recorded runs in the rerun viewer (several: overlaid for comparison).
+
+    The plots open on the moment profile's window; several runs also get a comparison view
+    where each plot overlays them (one colour per run) on the time since their profile began.
+    """
 
     def go() -> None:
-        from rig.telemetry.viewer import open_runs, serve_runs
+        from rig.experiments.request import view_address
+        from rig.telemetry.viewer import find_run, open_runs, serve_runs
 
+        address = view_address(bind, port)
+        paths = [find_run(r, out) for r in runs]
         if serve:
             import signal
 
@@ -282,8 +299,8 @@ def view_cmd(
                 raise KeyboardInterrupt
 
             signal.signal(signal.SIGTERM, _term)  # stop the server on SIGTERM too
-            handle = serve_runs(runs, bind=bind)
-            typer.echo(f"web viewer: {handle.url}  (listening on {bind}; Ctrl-C to stop)")
+            handle = serve_runs(paths, bind=address, web_port=port)
+            typer.echo(f"web viewer: {handle.url}  (listening on {address}; Ctrl-C to stop)")
             try:
                 handle.wait()
             except KeyboardInterrupt:
@@ -291,7 +308,7 @@ def view_cmd(
             finally:
                 handle.stop()
         else:
-            open_runs(runs)
+            open_runs(paths, bind=address)
 
     _guarded(ctx, go)
 

@@ -27,6 +27,7 @@ from rig.config import (
     load_rig,
 )
 from rig.errors import ConfigError
+from rig.telemetry.linger import lingers
 
 BackendKind = Literal["hardware", "mock"]
 
@@ -71,6 +72,21 @@ def bind_address(value: str) -> str:
         raise _OptionError(f"--bind = {value!r}: not an address of this machine "
                            f"({err.strerror}); {BIND_ALLOWED}") from None
     return str(addr)
+
+
+def view_address(bind: str, port: int | None) -> str:
+    """``rig view``'s ``--bind`` and ``--port``, checked as ``rig run``'s ``--bind`` is.
+
+    Raises:
+        ConfigError: One line naming the option, its value and what is allowed (exit 2).
+    """
+    try:
+        address = bind_address(bind)
+    except _OptionError as err:
+        raise ConfigError(f"command line: {err}") from None
+    if port is not None and not 1 <= port <= 65535:
+        raise ConfigError(f"command line: --port = {port}: allowed: 1 <= port <= 65535")
+    return address
 
 
 def bind_warning(bind: str) -> str | None:
@@ -165,6 +181,8 @@ class RunOptions(_BackendOptions):
         serve: The served web viewer.
         bind: The address the live viewer listens on (see :func:`bind_address`).
         faults: Faults to inject on the mock (``kind@t[:value]``).
+        linger: ``--linger``/``--no-linger``: keep serving after the runs (None: only on a
+            terminal, :func:`rig.telemetry.linger.lingers`).
     """
 
     experiment: str
@@ -177,6 +195,7 @@ class RunOptions(_BackendOptions):
     serve: bool = False
     bind: str = "127.0.0.1"
     faults: tuple[str, ...] = ()
+    linger: bool | None = None
 
     @model_validator(mode="after")
     def _values(self) -> Self:
@@ -190,6 +209,9 @@ class RunOptions(_BackendOptions):
             raise _OptionError(f"--seed = {self.seed}: allowed: 0 <= seed < 2**32")
         if self.view and self.serve:
             raise _OptionError("--view and --serve: choose one")
+        if self.linger is not None and not self.serve:
+            raise _OptionError(f"--{'' if self.linger else 'no-'}linger: only with --serve (the "
+                               "native viewer of --view stays open by itself)")
         bind_address(self.bind)
         return self
 
@@ -221,6 +243,7 @@ class RunRequest:
         serve: Served web viewer.
         bind: Its address, an IP address (``localhost`` already 127.0.0.1).
         faults: The command line's faults (also in ``rig.backend.faults``).
+        linger: Keep the served viewer serving after the runs, until Ctrl-C.
     """
 
     experiment: ExperimentProfile
@@ -237,6 +260,7 @@ class RunRequest:
     serve: bool = False
     bind: str = "127.0.0.1"
     faults: tuple[str, ...] = ()
+    linger: bool = False
 
     @classmethod
     def from_options(cls, opts: RunOptions) -> RunRequest:
@@ -278,7 +302,7 @@ class RunRequest:
             duration_s=opts.duration if opts.duration is not None else exp.duration_s,
             seed=seed, out=opts.out, view=opts.view, serve=opts.serve,
             bind=bind_address(opts.bind),
-            faults=opts.faults,
+            faults=opts.faults, linger=lingers(opts.linger, serve=opts.serve),
         )
 
     @classmethod

@@ -170,7 +170,7 @@ def run_one(req: RunRequest, controller: str, echo: Echo | Terminal,
         "experiment": exp.name, "controller": controller, "rate_hz": rate,
         "gimbal_axes": [[0.0, 0.0, 1.0]], "spin_axes0": [[1.0, 0.0, 0.0]],
         "command_axis": list(exp.moment.direction), "J_Ws": rig.cmg.J_Ws,
-        "phases": phase_names(),
+        "phases": phase_names(), "profile_duration_s": req.duration_s,
     }
     if exp.balance is not None:  # the 3-D scene draws the free pendulum, tilted by θ
         meta["pendulum_length"] = 1.6
@@ -511,14 +511,23 @@ def run_request(req: RunRequest, echo: Echo | Terminal) -> list[RunResult]:
                     term.line(f"stopped by the operator ({stop.reason}); remaining runs "
                               "skipped", "warning")
                     break
-    finally:
+    except BaseException:
         if live is not None:
             live.close()
+        raise
     term.line("")
     if results:
         term.table(*summary_rows(req.experiment.name, req.lockstep,
                                  [(r.controller, r.outcome, r.metrics) for r in results],
                                  pendulum=req.experiment.balance is not None))
+    if live is not None:
+        try:
+            if req.linger:  # the browser keeps the runs until Ctrl-C (rig.telemetry.linger)
+                from rig.telemetry.linger import linger
+
+                term.line(f"viewer: {linger(live, term.line)}")
+        finally:
+            live.close()
     return results
 
 

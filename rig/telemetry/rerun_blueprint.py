@@ -7,13 +7,24 @@ Entities (one per telemetry column, ``t`` excepted): ``/<group>/<column>`` scala
 :mod:`rig.telemetry.rerun_scene`'s.
 
 Two timelines: ``time`` (a duration, from the ``t`` column) and ``tick`` (the row number).
+
+The plots open on the moment profile's window (:class:`ProfileWindow`: the ``PROFILE`` phase's
+rows, padded), not on the whole run (arm, move, spin-up, ... take most of a run's 25 s): the
+window is found in the ``phase`` column (:func:`profile_window`, :class:`WindowTracker`) and set
+as every plot's time axis range; zooming out shows the rest. A live run follows the time cursor
+until its profile is known. The ``tick`` column is the ``tick`` timeline and is left out of the
+plots (its thousands would set the scale of the seconds-sized signals beside it).
 """
 
 from __future__ import annotations
 
+import math
 from collections import defaultdict
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
 
+import numpy as np
 import rerun.blueprint as rrb
 
 from rig.telemetry.channels import GROUPS, channel
@@ -60,24 +71,156 @@ def series_color(column: str) -> tuple[int, int, int]:
     return TAB10[(TAB10.index(base) + ch.cmg - 1) % len(TAB10)] if base in TAB10 else base
 
 
+#: Columns logged but never plotted: ``t`` and ``tick`` are the two timelines.
+NOT_PLOTTED = frozenset({"t", "tick"})
+#: Name of the profile phase in the run meta's ``phases`` (code -> name).
+PROFILE_PHASE = "PROFILE"
+#: Padding of the profile window on each side, s.
+WINDOW_PAD_S = 0.5
+#: A live run's plots show this much before the time cursor until the profile is known, s.
+LIVE_SPAN_S = 10.0
+
+
+@dataclass(frozen=True)
+class ProfileWindow:
+    """The moment profile's span on the ``time`` timeline.
+
+    Attributes:
+        start_s: Run time of the profile's first tick, s.
+        end_s: Run time of its last tick (or where it is due to end), s.
+    """
+
+    start_s: float
+    end_s: float
+
+    def union(self, other: ProfileWindow | None) -> ProfileWindow:
+        """The span covering both."""
+        if other is None:
+            return self
+        return ProfileWindow(min(self.start_s, other.start_s), max(self.end_s, other.end_s))
+
+    def time_axis(self, pad_s: float = WINDOW_PAD_S) -> rrb.TimeAxis:
+        """A plot's time axis showing the window, ``pad_s`` on each side."""
+        return rrb.TimeAxis(view_range=rrb.TimeRange(
+            start=rrb.TimeRangeBoundary.absolute(seconds=self.start_s - pad_s),
+            end=rrb.TimeRangeBoundary.absolute(seconds=self.end_s + pad_s)))
+
+
+def profile_code(meta: Mapping[str, Any]) -> int | None:
+    """The ``phase`` code of the moment profile in a run's meta (``phases``), or None."""
+    phases = meta.get("phases")
+    if not isinstance(phases, Mapping):
+        return None
+    for code, name in phases.items():
+        if name == PROFILE_PHASE:
+            try:
+                return int(code)
+            except ValueError:
+                return None
+    return None
+
+
+def profile_window(
+    t: np.ndarray | None, phase: np.ndarray | None, meta: Mapping[str, Any]
+) -> ProfileWindow | None:
+    """The profile's window in a run's ``t`` and ``phase`` columns, or None (no profile ran)."""
+    code = profile_code(meta)
+    if t is None or phase is None or code is None or not len(t):
+        return None
+    sel = np.flatnonzero(phase == code)
+    if not sel.size:
+        return None
+    return ProfileWindow(float(t[sel[0]]), float(t[sel[-1]]))
+
+
+class WindowTracker:
+    """Finds the profile's window in a run's batches as they are written (file and live sinks).
+
+    Args:
+        columns: The run's columns.
+        meta: The run's meta (``phases``; ``profile_duration_s``, when set, gives the window's
+            end as soon as the profile begins).
+    """
+
+    def __init__(self, columns: Sequence[str], meta: Mapping[str, Any]) -> None:
+        idx = {c: j for j, c in enumerate(columns)}
+        self._t = idx.get("t")
+        self._phase = idx.get("phase")
+        self._code = profile_code(meta)
+        dur = meta.get("profile_duration_s")
+        self._duration = float(dur) if isinstance(dur, int | float) and math.isfinite(dur) else None
+        self.start_s: float | None = None
+        self.end_s: float | None = None
+
+    @property
+    def active(self) -> bool:
+        """True when the run's columns can show a profile at all."""
+        return self._t is not None and self._phase is not None and self._code is not None
+
+    def update(self, rows: np.ndarray) -> bool:
+        """Look at one batch; True when it held the profile's first tick."""
+        if not self.active or rows.shape[0] == 0:
+            return False
+        assert self._t is not None and self._phase is not None
+        sel = np.flatnonzero(rows[:, self._phase] == self._code)
+        if not sel.size:
+            return False
+        began = self.start_s is None
+        if began:
+            self.start_s = float(rows[sel[0], self._t])
+        self.end_s = float(rows[sel[-1], self._t])
+        return began
+
+    def window(self, *, planned: bool = False) -> ProfileWindow | None:
+        """The window seen so far (``planned``: to the profile's planned end, when known)."""
+        if self.start_s is None or self.end_s is None:
+            return None
+        end = self.end_s
+        if planned and self._duration is not None:
+            end = max(end, self.start_s + self._duration)
+        return ProfileWindow(self.start_s, end)
+
+
+def live_time_axis(span_s: float = LIVE_SPAN_S) -> rrb.TimeAxis:
+    """A live plot's time axis: the last ``span_s`` before the time cursor."""
+    return rrb.TimeAxis(view_range=rrb.TimeRange(
+        start=rrb.TimeRangeBoundary.cursor_relative(seconds=-span_s),
+        end=rrb.TimeRangeBoundary.cursor_relative(seconds=0.5)))
+
+
 def _grouped(columns: Sequence[str]) -> dict[str, list[str]]:
     groups: dict[str, list[str]] = defaultdict(list)
     for c in columns:
-        if c != "t":
+        if c not in NOT_PLOTTED:
             groups[channel(c).group].append(entity_path(c))
     return groups
 
 
-def make_blueprint(columns: Sequence[str], *, with_geometry: bool = True) -> rrb.Blueprint:
+def make_blueprint(
+    columns: Sequence[str],
+    *,
+    with_geometry: bool = True,
+    window: ProfileWindow | None = None,
+    time_axis: rrb.TimeAxis | None = None,
+) -> rrb.Blueprint:
     """The layout of the paper's Fig. 6/7 plus the 3D scene and the housekeeping plots.
 
     Left column, top to bottom: M (estimate vs reference), γ, γ̇_ref vs γ̇, u (û, command,
     drive), p, δ (δ_O, δ_sat, δ_uns, ...). Right column: the 3D CMG scene, Ω, tick lateness and
-    compute time, attitude (N = 2 sim) and any other channel. Views without data are left out.
+    compute time, attitude (N = 2 sim) and any other channel (``tick`` never: it is a timeline).
+    Views without data are left out.
+
+    Args:
+        columns: The run's columns.
+        with_geometry: Show the 3D scene.
+        window: The profile's window: every plot opens on it (see :class:`ProfileWindow`).
+        time_axis: Every plot's time axis instead (e.g. :func:`live_time_axis`); ``window``
+            wins when both are given. Neither: the whole run.
     """
     groups = _grouped(columns)
+    axis = window.time_axis() if window is not None else time_axis
     left: list[rrb.View] = [
-        rrb.TimeSeriesView(name=GROUPS[g], origin="/", contents=groups[g])
+        rrb.TimeSeriesView(name=GROUPS[g], origin="/", contents=groups[g], axis_x=axis)
         for g in PAPER_GROUPS
         if groups.get(g)
     ]
@@ -93,7 +236,7 @@ def make_blueprint(columns: Sequence[str], *, with_geometry: bool = True) -> rrb
             )
         )
     right += [
-        rrb.TimeSeriesView(name=GROUPS[g], origin="/", contents=groups[g])
+        rrb.TimeSeriesView(name=GROUPS[g], origin="/", contents=groups[g], axis_x=axis)
         for g in SIDE_GROUPS
         if groups.get(g)
     ]

@@ -2,7 +2,9 @@
 
 :class:`RerunFileSink` logs on the writer thread (:class:`~rig.telemetry.writer.TelemetryWriter`)
 with the same recording id as the live stream (:mod:`rig.telemetry.rerun_live`), so that the
-viewer treats both as one recording.
+viewer treats both as one recording. Its blueprint opens the plots on the moment profile's window
+once the run has ended (:class:`~rig.telemetry.rerun_blueprint.WindowTracker`; the one written at
+the start shows the whole run).
 """
 
 from __future__ import annotations
@@ -14,7 +16,7 @@ from typing import Any
 import rerun as rr
 
 from rig.telemetry.pacer import TickPacer
-from rig.telemetry.rerun_blueprint import APPLICATION_ID, make_blueprint
+from rig.telemetry.rerun_blueprint import APPLICATION_ID, WindowTracker, make_blueprint
 from rig.telemetry.rerun_logger import RerunLogger
 from rig.telemetry.ring import FloatArray
 
@@ -53,16 +55,22 @@ class RerunFileSink:
             default_blueprint=make_blueprint(columns, with_geometry=self.logger.has_geometry),
         )
         self.logger.log_static()
+        self.window = WindowTracker(columns, meta)
         self._closed = False
 
     def log_batch(self, rows: FloatArray, first_seq: int) -> None:
         """Log one batch (see :meth:`RerunLogger.log_batch`)."""
         self.logger.log_batch(rows, first_seq)
+        self.window.update(rows)
 
     def close(self) -> None:
-        """Flush everything and finish the file (footer); idempotent."""
+        """Write the profile window's blueprint (if a profile ran), finish the file; idempotent."""
         if self._closed:
             return
         self._closed = True
+        window = self.window.window()
+        if window is not None:
+            self.rec.send_blueprint(make_blueprint(
+                self.logger.columns, with_geometry=self.logger.has_geometry, window=window))
         self.rec.flush()
         self.rec.disconnect()

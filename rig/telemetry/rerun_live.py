@@ -5,6 +5,11 @@ the *same* recording id as the run's ``recording.rrd`` (:mod:`rig.telemetry.reru
 its own thread through a bounded queue: when the viewer falls behind (the queue is full, or a
 flush of the gRPC sink takes longer than ``LiveOptions.flush_timeout_s``), batches are dropped
 and counted (:class:`LiveStats`), and the writer thread never waits for it.
+
+The live plots follow the time cursor (the last
+:data:`~rig.telemetry.rerun_blueprint.LIVE_SPAN_S`) until the moment profile begins, then show
+its planned window; at the end of the run, its actual window (the blueprint is sent again). A
+served viewer can outlive the runs: :func:`rig.telemetry.linger.linger` keeps it serving.
 """
 
 from __future__ import annotations
@@ -34,7 +39,12 @@ from rig.telemetry._process import (
 )
 from rig.telemetry.errors import ViewerUnavailableError
 from rig.telemetry.pacer import TickPacer
-from rig.telemetry.rerun_blueprint import APPLICATION_ID, make_blueprint
+from rig.telemetry.rerun_blueprint import (
+    APPLICATION_ID,
+    WindowTracker,
+    live_time_axis,
+    make_blueprint,
+)
 from rig.telemetry.rerun_logger import RerunLogger
 from rig.telemetry.ring import FloatArray, TelemetryRing
 
@@ -157,6 +167,8 @@ class LiveSink:
         self._thread: threading.Thread | None = None
         self._pacer = TickPacer(None)
         self._stalled = False
+        self._window: WindowTracker | None = None
+        self._window_news = threading.Event()  # the writer saw the profile begin
 
     # --- constructors ---------------------------------------------------------------------
 
@@ -277,6 +289,8 @@ class LiveSink:
         """
         self.end_run()
         self._stalled = False
+        self._window = WindowTracker(columns, meta)
+        self._window_news.clear()
         self._queue = queue.Queue(maxsize=self._backlog)
         self._pacer = TickPacer(ring)
         self._thread = threading.Thread(
@@ -293,6 +307,8 @@ class LiveSink:
         self.stats.offered_batches += 1
         if q is None:
             return False
+        if self._window is not None and self._window.update(rows):
+            self._window_news.set()  # seen here, not on the live thread: a batch may be dropped
         try:
             q.put_nowait((rows, first_seq))
         except queue.Full:
@@ -342,9 +358,11 @@ class LiveSink:
             logger = RerunLogger(
                 rec, columns, meta, geometry_rate_hz=self._geometry_rate_hz, pacer=pacer
             )
+            geometry = logger.has_geometry
             rec.set_sinks(
                 rr.GrpcSink(self.url),
-                default_blueprint=make_blueprint(columns, with_geometry=logger.has_geometry),
+                default_blueprint=make_blueprint(
+                    columns, with_geometry=geometry, time_axis=live_time_axis()),
             )
             logger.log_static()
         except Exception as err:  # noqa: BLE001 - no live view for this run, the run goes on
@@ -372,7 +390,11 @@ class LiveSink:
             for rows, first_seq, n_batches in _consecutive(items):
                 pacer.wait_for_tick()
                 self._send(rec, logger, rows, first_seq, n_batches)
+            if self._window_news.is_set():
+                self._window_news.clear()
+                self._send_window(rec, columns, geometry, planned=True)
             last_send = time.monotonic()
+        self._send_window(rec, columns, geometry, planned=False)
         with contextlib.suppress(Exception):
             rec.flush(timeout_sec=1.0)
         with contextlib.suppress(Exception):
@@ -408,6 +430,18 @@ class LiveSink:
             self.stats.stalls += 1
             self.stats.last_error = f"{type(err).__name__}: {err}"
 
+    def _send_window(
+        self, rec: rr.RecordingStream, columns: Sequence[str], geometry: bool, *, planned: bool
+    ) -> None:
+        """Send the blueprint of the profile's window (planned, or as it ran), if one began."""
+        window = None if self._window is None else self._window.window(planned=planned)
+        if window is None:
+            return
+        try:
+            rec.send_blueprint(make_blueprint(columns, with_geometry=geometry, window=window))
+        except Exception as err:  # noqa: BLE001 - the live view must never stop a run
+            self.stats.last_error = f"blueprint: {type(err).__name__}: {err}"
+
     def _dead_run(self, q: _Queue) -> None:
         """Swallow (and count) the batches of a run whose live stream could not be opened."""
         while True:
@@ -423,6 +457,15 @@ class LiveSink:
     def viewer_pid(self) -> int | None:
         """Pid of the ``rerun`` process we started, if any."""
         return None if self.process is None else self.process.pid
+
+    def wait_server(self) -> int | None:
+        """Block until the server we started exits; its exit code (None: we started none).
+
+        Ctrl-C (``KeyboardInterrupt``) interrupts the wait.
+        """
+        if self.process is None or not self._own_process:
+            return None
+        return self.process.proc.wait()
 
     def describe(self) -> str:
         """One line for the user: where to look."""
