@@ -287,10 +287,13 @@ def view_cmd(
     """
 
     def go() -> None:
-        from rig.experiments.request import view_address
+        from rig.experiments.request import bind_warning, view_address
         from rig.telemetry.viewer import find_run, open_runs, serve_runs
 
         address = view_address(bind, port)
+        warning = bind_warning(address)
+        if warning is not None:
+            typer.echo(f"warning: {warning}", err=True)
         paths = [find_run(r, out) for r in runs]
         if serve:
             import signal

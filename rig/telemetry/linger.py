@@ -22,7 +22,8 @@ from typing import Protocol
 class _Served(Protocol):
     """What :func:`linger` needs of a :class:`~rig.telemetry.rerun_live.LiveSink`."""
 
-    web_url: str | None
+    @property
+    def web_url(self) -> str | None: ...
 
     def end_run(self, timeout_s: float | None = None) -> None: ...
 

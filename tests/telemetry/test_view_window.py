@@ -76,6 +76,10 @@ def _views(bp: rrb.Blueprint) -> list[Any]:
     return out
 
 
+def _series_views(bp: rrb.Blueprint) -> list[Any]:
+    return [v for v in _views(bp) if isinstance(v, rrb.TimeSeriesView)]
+
+
 def _view_range_s(view: Any) -> tuple[float, float] | None:
     axis = view.properties.get("TimeAxis")
     if axis is None or axis.view_range is None:
@@ -109,7 +113,7 @@ def test_the_tracker_finds_the_window_batch_by_batch_and_plans_its_end():
 
 def test_every_plot_opens_on_the_window_and_tick_is_never_plotted():
     bp = make_blueprint(COLUMNS, window=ProfileWindow(14.0, 17.0))
-    views = [v for v in _views(bp) if isinstance(v, rrb.TimeSeriesView)]
+    views = _series_views(bp)
     assert len(views) >= 4
     for v in views:
         assert _view_range_s(v) == pytest.approx((14.0 - WINDOW_PAD_S, 17.0 + WINDOW_PAD_S))
@@ -117,7 +121,7 @@ def test_every_plot_opens_on_the_window_and_tick_is_never_plotted():
     assert "/other/enc_age_s" in contents and "/timing/tick_late_s" in contents
     assert not [c for c in contents if c.endswith("/tick")]
     whole = make_blueprint(COLUMNS)  # no window: the whole run, as before
-    assert all(_view_range_s(v) is None for v in _views(whole) if isinstance(v, rrb.TimeSeriesView))
+    assert all(_view_range_s(v) is None for v in _series_views(whole))
 
 
 def test_the_recording_file_ends_with_the_windows_blueprint(tmp_path):
@@ -137,14 +141,14 @@ def test_prepare_gives_each_recording_its_own_ids_and_the_runs_window(tmp_path):
     cmp_rec, sw_rec, dsr_rec = opened.recordings
     assert cmp_rec.application_id == COMPARE_APPLICATION_ID and cmp_rec.path == opened.comparison
     for rec, run in ((sw_rec, sw), (dsr_rec, dsr)):
+        assert rec.path == run / "recording.rrd"
         (store,) = RrdReader(rec.path).recordings()
         assert (rec.application_id, rec.recording_id) == (store.application_id,
                                                            store.recording_id)  # fmt: skip
     assert RrdReader(cmp_rec.path).recordings()[0].recording_id == cmp_rec.recording_id
     assert opened.window == ProfileWindow(1.0, 2.2)  # both runs' profiles
     assert opened.blueprint is not None
-    ranges = [_view_range_s(v) for v in _views(opened.blueprint)
-              if isinstance(v, rrb.TimeSeriesView)]  # fmt: skip
+    ranges = [_view_range_s(v) for v in _series_views(opened.blueprint)]
     assert ranges and all(r == pytest.approx((1.0 - WINDOW_PAD_S, 2.2 + WINDOW_PAD_S))
                           for r in ranges)  # fmt: skip
 

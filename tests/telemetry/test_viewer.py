@@ -1,19 +1,21 @@
 from __future__ import annotations
 
 import hashlib
+import io
 import os
 import stat
 import tempfile
 import time
 from pathlib import Path
 
+import matplotlib.image as mpimg
 import numpy as np
 import pytest
 
 from rig.telemetry.errors import RunFolderError, ViewerUnavailableError
 from rig.telemetry.viewer import open_runs, recording_path, serve_runs, write_comparison_rrd
 
-from ._support import listening_sockets
+from ._support import CHROMIUM, HeadlessChromium, listening_sockets
 from .test_writer import rrd_columns
 
 
@@ -114,3 +116,41 @@ def test_writing_the_comparison_onto_a_link_replaces_the_link(runs_pi, tmp_path)
     assert dest.is_file() and not dest.is_symlink()
     assert "/runs/SW/moment/M_est" in rrd_columns(dest)
     assert not [p for p in os.listdir(tmp_path) if p.startswith(".compare-")]
+
+
+def test_the_served_recordings_are_pushed_not_given_to_the_server(runs_pi):
+    """rerun 0.41's server polls a file source from its command line at ~a core while idle
+    (benchmarks/bench_viewer.py): the recordings go over gRPC from us instead."""
+    handle = serve_runs(list(runs_pi), bind="127.0.0.1")
+    try:
+        args = handle.process.args
+        assert "--serve-web" in args and not [a for a in args if a.endswith(".rrd")]
+        assert handle.process.alive()
+    finally:
+        handle.stop()
+
+
+@pytest.mark.skipif(CHROMIUM is None, reason="needs Debian's chromium (/usr/bin/chromium)")
+def test_served_recorded_runs_render_in_headless_chromium(runs_pi, tmp_path):
+    handle = serve_runs(list(runs_pi), bind="127.0.0.1")
+    browser = HeadlessChromium(CHROMIUM or "")
+    try:
+        assert handle.url is not None
+        session = browser.open(handle.url)
+        # the loading screen is a flat dark page (std ≈ 0.01-0.03); the viewer with plots ≈ 0.1+
+        deadline = time.monotonic() + 90
+        spread = 0.0
+        while time.monotonic() < deadline:
+            time.sleep(1.0)
+            try:
+                png = browser.screenshot(session)
+            except TimeoutError:  # a loaded machine: chromium busy compiling the viewer
+                continue
+            spread = float(np.std(mpimg.imread(io.BytesIO(png), format="png")[..., :3]))
+            if spread > 0.06:
+                (tmp_path / "viewer.png").write_bytes(png)
+                break
+    finally:
+        browser.close()
+        handle.stop()
+    assert spread > 0.06, f"the web viewer did not render (pixel std {spread:.3f})"
