@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 from typing import Any
 
@@ -182,3 +183,36 @@ def test_a_bare_run_name_is_found_in_rig_logs(tmp_path, monkeypatch):
     assert find_run(Path("nothing")) == Path("nothing")  # left as given: the error names it
     (tmp_path / "20261217T093410Z_pi_sw").mkdir()
     assert find_run(Path("20261217T093410Z_pi_sw")) == Path("20261217T093410Z_pi_sw")
+
+
+def test_the_live_view_follows_the_cursor_then_shows_the_planned_and_the_actual_window(
+    tmp_path, monkeypatch
+):
+    import rig.telemetry.rerun_live as live_mod
+    from rig.telemetry.rerun_live import LiveSink
+
+    made: list[tuple[ProfileWindow | None, bool]] = []
+    real = make_blueprint
+
+    def recording(columns: Any, **kw: Any) -> rrb.Blueprint:
+        made.append((kw.get("window"), kw.get("time_axis") is not None))
+        return real(columns, **kw)
+
+    monkeypatch.setattr(live_mod, "make_blueprint", recording)
+    live = LiveSink.serve_web(bind="127.0.0.1")
+    try:
+        n = 1500
+        ring = TelemetryRing(COLUMNS, n + 10)
+        meta = {**META, "profile_duration_s": 1.5}  # planned 1.5 s, ran 1.0 s
+        with TelemetryWriter(ring, tmp_path / "run", meta=meta, flush_period_s=0.01,
+                             live=live) as w:  # fmt: skip
+            for k, r in enumerate(_rows(n, (1.0, 2.0))):
+                assert ring.push(r)
+                w.check()
+                if k % 100 == 99:
+                    time.sleep(0.02)
+    finally:
+        live.close()
+    assert live.stats.last_error is None and live.stats.dropped_batches == 0
+    assert made[0] == (None, True)  # the cursor-following axis first
+    assert made[1:] == [(ProfileWindow(1.0, 2.5), False), (ProfileWindow(1.0, 2.0), False)]
