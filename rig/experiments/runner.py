@@ -515,18 +515,19 @@ def run_request(req: RunRequest, echo: Echo | Terminal) -> list[RunResult]:
         if live is not None:
             live.close()
         raise
-    term.line("")
-    if results:
-        term.table(*summary_rows(req.experiment.name, req.lockstep,
-                                 [(r.controller, r.outcome, r.metrics) for r in results],
-                                 pendulum=req.experiment.balance is not None))
-    if live is not None:
-        try:
-            if req.linger:  # the browser keeps the runs until Ctrl-C (rig.telemetry.linger)
-                from rig.telemetry.linger import linger
+    try:
+        term.line("")
+        if results:
+            term.table(*summary_rows(req.experiment.name, req.lockstep,
+                                     [(r.controller, r.outcome, r.metrics) for r in results],
+                                     pendulum=req.experiment.balance is not None))
+        # the browser keeps the runs until Ctrl-C, unless a Ctrl-C already stopped them
+        if live is not None and req.linger and stop.reason is None:
+            from rig.telemetry.linger import linger
 
-                term.line(f"viewer: {linger(live, term.line)}")
-        finally:
+            term.line(f"viewer: {linger(live, term.line)}")
+    finally:
+        if live is not None:
             live.close()
     return results
 
