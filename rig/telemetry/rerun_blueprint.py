@@ -13,7 +13,9 @@ rows, padded), not on the whole run (arm, move, spin-up, ... take most of a run'
 window is found in the ``phase`` column (:func:`profile_window`, :class:`WindowTracker`) and set
 as every plot's time axis range; zooming out shows the rest. A live run follows the time cursor
 until its profile is known. The ``tick`` column is the ``tick`` timeline and is left out of the
-plots (its thousands would set the scale of the seconds-sized signals beside it).
+plots (its thousands would set the scale of the seconds-sized signals beside it), and the
+"other" group is plotted in two views, its seconds (sensor ages, ``t_profile``) apart from the
+rest (:func:`view_group`).
 """
 
 from __future__ import annotations
@@ -35,7 +37,9 @@ TICK_TIMELINE = "tick"
 
 #: The views of the paper's Fig. 6 and 7, top to bottom.
 PAPER_GROUPS = ("moment", "gimbal_angle", "gimbal_rate", "torque", "power", "singularity")
-SIDE_GROUPS = ("rotor", "timing", "attitude", "other")
+SIDE_GROUPS = ("rotor", "timing", "attitude", "other_s", "other")
+#: View titles: the groups', and "other" split by scale (its seconds apart from the rest).
+TITLES: dict[str, str] = {**GROUPS, "other_s": "Other: ages and clocks [s]"}
 
 #: matplotlib's tab10 palette (RGB), for the series and the 3D scene.
 TAB10 = [
@@ -188,11 +192,21 @@ def live_time_axis(span_s: float = LIVE_SPAN_S) -> rrb.TimeAxis:
         end=rrb.TimeRangeBoundary.cursor_relative(seconds=0.5)))
 
 
+def view_group(column: str) -> str:
+    """The view a column is plotted in: its group, with "other" split into seconds and the rest.
+
+    The entity path stays ``/<group>/<column>``; only the blueprint splits "other", so that
+    sensor ages of a few ms and clocks are not drawn on the scale of a bus voltage or a weight.
+    """
+    ch = channel(column)
+    return "other_s" if ch.group == "other" and ch.unit == "s" else ch.group
+
+
 def _grouped(columns: Sequence[str]) -> dict[str, list[str]]:
     groups: dict[str, list[str]] = defaultdict(list)
     for c in columns:
         if c not in NOT_PLOTTED:
-            groups[channel(c).group].append(entity_path(c))
+            groups[view_group(c)].append(entity_path(c))
     return groups
 
 
@@ -220,7 +234,7 @@ def make_blueprint(
     groups = _grouped(columns)
     axis = window.time_axis() if window is not None else time_axis
     left: list[rrb.View] = [
-        rrb.TimeSeriesView(name=GROUPS[g], origin="/", contents=groups[g], axis_x=axis)
+        rrb.TimeSeriesView(name=TITLES[g], origin="/", contents=groups[g], axis_x=axis)
         for g in PAPER_GROUPS
         if groups.get(g)
     ]
@@ -236,7 +250,7 @@ def make_blueprint(
             )
         )
     right += [
-        rrb.TimeSeriesView(name=GROUPS[g], origin="/", contents=groups[g], axis_x=axis)
+        rrb.TimeSeriesView(name=TITLES[g], origin="/", contents=groups[g], axis_x=axis)
         for g in SIDE_GROUPS
         if groups.get(g)
     ]

@@ -43,7 +43,7 @@ from rig.telemetry._process import (
     free_port,
     url_host,
 )
-from rig.telemetry.channels import GROUPS, channel
+from rig.telemetry.channels import channel
 from rig.telemetry.errors import RunFolderError, ViewerUnavailableError
 from rig.telemetry.files import RRD_NAME
 from rig.telemetry.rerun_blueprint import (
@@ -53,9 +53,11 @@ from rig.telemetry.rerun_blueprint import (
     SIDE_GROUPS,
     TICK_TIMELINE,
     TIMELINE,
+    TITLES,
     ProfileWindow,
     make_blueprint,
     profile_window,
+    view_group,
 )
 from rig.telemetry.rerun_scene import CmgScene
 from rig.telemetry.run_folder import Run, load_run
@@ -148,9 +150,9 @@ def comparison_blueprint(
     spans = [w.end_s - w.start_s for w in windows if w is not None]
     axis = ProfileWindow(0.0, max(spans)).time_axis() if spans else None
     timeline = PROFILE_TIMELINE if spans else TIMELINE
-    left = [rrb.TimeSeriesView(name=GROUPS[g], origin="/", contents=views[g], axis_x=axis)
+    left = [rrb.TimeSeriesView(name=TITLES[g], origin="/", contents=views[g], axis_x=axis)
             for g in PAPER_GROUPS if views.get(g)]  # fmt: skip
-    right = [rrb.TimeSeriesView(name=GROUPS[g], origin="/", contents=views[g], axis_x=axis)
+    right = [rrb.TimeSeriesView(name=TITLES[g], origin="/", contents=views[g], axis_x=axis)
              for g in SIDE_GROUPS if views.get(g)]  # fmt: skip
     root: rrb.Container = (
         rrb.Horizontal(rrb.Vertical(*left), rrb.Vertical(*right), column_shares=[3, 2])
@@ -191,7 +193,7 @@ def write_comparison_rrd(
                 continue
             ch = channel(col)
             ent = f"/runs/{label}/{ch.group}/{col}"
-            views[ch.group].append(ent)
+            views[view_group(col)].append(ent)
             entities.append(_Series(ent, col, run, rgb,
                                     window.start_s if window is not None else None))
     blueprint = comparison_blueprint(views, windows if every_window else [])

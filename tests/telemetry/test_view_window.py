@@ -121,6 +121,9 @@ def test_every_plot_opens_on_the_window_and_tick_is_never_plotted():
     contents = [c for v in views for c in v.contents]
     assert "/other/enc_age_s" in contents and "/timing/tick_late_s" in contents
     assert not [c for c in contents if c.endswith("/tick")]
+    by_name = {v.name: [str(c) for c in v.contents] for v in views}
+    assert by_name["Other: ages and clocks [s]"] == ["/other/t_profile", "/other/enc_age_s"]
+    assert "/other/phase" in by_name["Other"]  # the rest of "other", apart from the seconds
     whole = make_blueprint(COLUMNS)  # no window: the whole run, as before
     assert all(_view_range_s(v) is None for v in _series_views(whole))
 
