@@ -415,6 +415,129 @@ class Amt21SimParams(_Model):
 
 
 # ---------------------------------------------------------------------------------------------
+# The timing of the links (rig.mock.timing)
+
+#: The named timing presets (``[backend] timing = "typical"``); docs/hardware.md argues them.
+TIMING_PRESETS = ("ideal", "typical", "worst")
+
+
+class LinkTiming(_Model):
+    """The delivery time of one direction of one link (see :mod:`rig.mock.timing`).
+
+    A frame (or a serial reply) sent at ``t`` is delivered at ``t + latency_s + U(0, jitter_s)``,
+    then rounded up to the next boundary of the adapter's USB frames (``usb_frame_s``, at a phase
+    drawn once per run), or lost with probability ``loss``. All zero: delivered at once.
+
+    Attributes:
+        latency_s: The fixed part: wire time, the device's turnaround, the host stack.
+        jitter_s: The width of the uniformly distributed part (an FTDI latency timer's phase,
+            a loaded hub's scheduling).
+        usb_frame_s: The USB frame period the adapter delivers in (full speed: 0.001 s;
+            0: not quantised).
+        loss: Probability that one frame (one serial reply) is lost.
+    """
+
+    latency_s: float = Field(0.0, ge=0, le=1.0)
+    jitter_s: float = Field(0.0, ge=0, le=1.0)
+    usb_frame_s: float = Field(0.0, ge=0, le=0.1)
+    loss: float = Field(0.0, ge=0, le=0.5)
+
+    @property
+    def ideal(self) -> bool:
+        """True when the link delivers at once and never loses anything."""
+        return not (self.latency_s or self.jitter_s or self.usb_frame_s or self.loss)
+
+
+_CAN_WIRE_S = 130e-6  # one 8-byte frame at 1 Mbit/s with bit stuffing (111-135 bits)
+_VESC_REPLY_S = 0.5e-3 + 21 * 10 / 115200  # the VESC's turnaround + a 21-byte reply at 115200
+_AMT21_REPLY_S = 3e-6 + 3 * 10 / 2e6  # the AMT21's turnaround + request and 2-byte reply, 2 Mbd
+
+#: The presets' values (docs/hardware.md, "Timing of the links", argues each number).
+_PRESETS: dict[str, dict[str, Any]] = {
+    "ideal": {},
+    "typical": {  # a candleLight adapter, an FTDI at latency_timer 1 ms, a quiet USB port
+        "can_to_host": {"latency_s": _CAN_WIRE_S, "jitter_s": 100e-6, "usb_frame_s": 0.001,
+                        "loss": 1e-4},
+        "can_to_device": {"latency_s": _CAN_WIRE_S, "jitter_s": 50e-6, "usb_frame_s": 0.001},
+        "vesc_reply": {"latency_s": _VESC_REPLY_S, "jitter_s": 0.002, "usb_frame_s": 0.001},
+        "encoder_reply": {"latency_s": _AMT21_REPLY_S, "jitter_s": 0.001,
+                          "usb_frame_s": 0.001},
+        "odrive_clock_ppm": 20.0,
+    },
+    "worst": {  # FTDI latency_timer left at 16 ms, both adapters behind a loaded USB hub
+        "can_to_host": {"latency_s": _CAN_WIRE_S, "jitter_s": 0.003, "usb_frame_s": 0.001,
+                        "loss": 1e-3},
+        "can_to_device": {"latency_s": _CAN_WIRE_S, "jitter_s": 0.002, "usb_frame_s": 0.001,
+                          "loss": 1e-3},
+        "vesc_reply": {"latency_s": _VESC_REPLY_S, "jitter_s": 0.016, "usb_frame_s": 0.001,
+                       "loss": 1e-3},
+        "encoder_reply": {"latency_s": _AMT21_REPLY_S, "jitter_s": 0.016,
+                          "usb_frame_s": 0.001, "loss": 1e-3},
+        "odrive_clock_ppm": 50.0,
+    },
+}
+
+
+class TimingParams(_Model):
+    """The timing of the mock's links (``[backend] timing``: a preset's name, or a table).
+
+    ``timing = "typical"`` takes a preset; a ``[backend.timing]`` table starts from its
+    ``preset`` (default ``ideal``) and overrides what it names, link by link and field by field
+    (``can_to_host = { latency_s = 0.005 }`` keeps the preset's other fields of that link).
+    ``ideal`` (every link zero, no drift) is the mock as it was: every frame and reply delivered
+    at once, the ODrive's cyclic messages on the loop's clock, bit for bit.
+
+    Attributes:
+        preset: The preset the table starts from.
+        can_to_host: The ODrive's frames to the host (cyclic messages, RTR replies) through the
+            USB-CAN adapter.
+        can_to_device: The host's frames to the ODrive (setpoints, requests).
+        vesc_reply: From the host's write to the VESC's reply being readable (its turnaround,
+            the reply's wire time, the USB-serial adapter).
+        encoder_reply: From the host's request to the AMT21's reply being readable (the
+            turnaround, the wire, the RS-485 adapter's latency timer).
+        odrive_clock_ppm: How much faster the ODrive's crystal runs than the loop's clock
+            (parts per million; its cyclic messages are scheduled on its own clock).
+    """
+
+    preset: Literal["ideal", "typical", "worst"] = "ideal"
+    can_to_host: LinkTiming = LinkTiming()
+    can_to_device: LinkTiming = LinkTiming()
+    vesc_reply: LinkTiming = LinkTiming()
+    encoder_reply: LinkTiming = LinkTiming()
+    odrive_clock_ppm: float = Field(0.0, ge=-1000, le=1000)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _from_preset(cls, data: Any) -> Any:
+        if isinstance(data, str):
+            if data not in TIMING_PRESETS:
+                raise ValueError(f"allowed: {', '.join(TIMING_PRESETS)}, or a table")
+            data = {"preset": data}
+        if not isinstance(data, dict):
+            return data
+        name = data.get("preset", "ideal")
+        if name not in TIMING_PRESETS:
+            return data  # the Literal names the allowed values
+        base = _PRESETS[name]
+        merged: dict[str, Any] = {**base}
+        for key, value in data.items():
+            if isinstance(value, dict) and isinstance(base.get(key), dict):
+                merged[key] = {**base[key], **value}
+            else:
+                merged[key] = value
+        merged["preset"] = name
+        return merged
+
+    @property
+    def ideal(self) -> bool:
+        """True when no link delays or loses anything and the ODrive's clock does not drift."""
+        return (self.odrive_clock_ppm == 0.0 and self.can_to_host.ideal
+                and self.can_to_device.ideal and self.vesc_reply.ideal
+                and self.encoder_reply.ideal)
+
+
+# ---------------------------------------------------------------------------------------------
 # The mock rig (rig.mock.rig)
 
 
@@ -444,6 +567,8 @@ class MockRigParams(_Model):
             ``pty``, except in the mock backend's real-time runs, which use ``socket``.
         faults: Injected faults (CLI strings or tables, see :mod:`rig.mock.faults`), at most
             :data:`MAX_FAULTS`.
+        timing: The timing of the links (:class:`TimingParams`: ``ideal``, ``typical``,
+            ``worst`` or a table; :mod:`rig.mock.timing`).
     """
 
     plant: PlantParams = PlantParams()
@@ -457,6 +582,7 @@ class MockRigParams(_Model):
     settle_timeout_s: float = Field(1.0, gt=0, le=60)
     serial_link: Literal["auto", "pty", "socket"] = "auto"
     faults: tuple[FaultSpec, ...] = Field((), max_length=MAX_FAULTS)
+    timing: TimingParams = TimingParams()
 
     @model_validator(mode="before")
     @classmethod

@@ -85,6 +85,10 @@ class MockBackend(DriverBackend):
         self._truth: tuple[float, float, float, float] = (nan, nan, nan, nan)
         self._truth_theta: tuple[float, float] = (nan, nan)
         self._released = False
+        #: Real time: how late a read or write may be before the plant catches up (half a
+        #: period), and how often it did.
+        self._late_s = 0.5 / profile.loop.rate_hz
+        self.late_advances = 0
 
     @property
     def info(self) -> BackendInfo:
@@ -122,7 +126,9 @@ class MockBackend(DriverBackend):
                 # Handle what has arrived, then advance the plant; the replies have until the
                 # deadline.
                 mock.pump(budget, strict=False, replies=False)
-                mock.advance_to(t)
+                # A late hook integrates up to now: the time that passed is physics.
+                now = self.clock.now()
+                mock.advance_to(now if now > t else t)
             # The truth for this tick's telemetry row, computed here, before the deadline, so
             # that the mock's bookkeeping does not count as the control loop's compute time.
             tr = mock.truth()
@@ -136,11 +142,29 @@ class MockBackend(DriverBackend):
         enc = mock.open_port("encoder", baudrate=p.encoder.baudrate, timeout=0)
         return Transports(bus=bus, esc_port=esc, encoder_port=enc)
 
+    def _catch_up(self, mock: MockRig) -> None:
+        """Real time: a tick late by more than half a period first integrates up to now.
+
+        The plant was advanced (in the clock's hook) to the tick's deadline; a tick that starts
+        late, or a write that comes late, finds the world further on, with the previous
+        setpoint in force meanwhile, as on the rig (a late tick is physics, not a glitch).
+        Lockstep never gets here. On-time ticks do not pay for it.
+        """
+        now = self.clock.now()
+        if now - mock.t > self._late_s:
+            mock.advance_to(now)
+            self.late_advances += 1
+
     def read(self, m: Measurements) -> None:
-        """As on hardware, after checking the simulators; plus the plant's truth."""
+        """As on hardware, after checking the simulators; plus the plant's truth.
+
+        In real time, a late tick first integrates the plant up to now (:meth:`_catch_up`).
+        """
         mock = self.mock
         if mock is not None:
             mock.check()
+            if not self.lockstep:
+                self._catch_up(mock)
         super().read(m)
         m.gamma_true, m.gamma_dot_true, m.Omega_true, m.M_true = self._truth
         m.theta_true, m.theta_dot_true = self._truth_theta
@@ -150,6 +174,8 @@ class MockBackend(DriverBackend):
         if cmd.pendulum_release and not self._released and self.mock is not None:
             self._released = True
             self.mock.release_pendulum()
+        if not self.lockstep and self.mock is not None:
+            self._catch_up(self.mock)  # the previous setpoint was in force until now
         super().write(cmd)
 
     def _do_close(self) -> None:

@@ -29,11 +29,14 @@ from drivers.amt21 import Amt21Bus, EncoderSpec
 from drivers.errors import DriverError
 from drivers.odrive_can import (
     AxisState,
+    Cmd,
     ControlMode,
     Firmware,
     InputMode,
     OdriveCan,
     ODriveError,
+    Version,
+    encode_request,
     error_names,
 )
 from drivers.vesc_uart import (
@@ -91,6 +94,7 @@ class DriverBackend(Backend):
         self.odrive: OdriveCan | None = None
         self.vesc: VescUart | None = None
         self.encoders: Amt21Bus | None = None
+        self._encoder_port: serial.Serial | None = None
         fw = Firmware.V0_6 if profile.drive.firmware == "0.6" else Firmware.V0_5
         self._fw = fw
         self._gear = profile.drive.gear_ratio
@@ -165,6 +169,7 @@ class DriverBackend(Backend):
     def _do_open(self) -> None:
         p = self.profile
         links = self._open_transports()
+        self._encoder_port = links.encoder_port
         now = self.clock.now
         tr = self.traffic
         self.odrive = OdriveCan(
@@ -245,6 +250,13 @@ class DriverBackend(Backend):
             vesc.request_values()
         except DriverError as err:
             rows.append(CheckResult("VESC", "link", False, str(err)))
+        if self._fw is Firmware.V0_6:
+            # Asked now, answered while we listen: a reply that takes the link's time (the
+            # mock's timing model, a slow adapter) is there when it is looked for below.
+            try:
+                od.send(encode_request(p.drive.node_id, Cmd.GET_VERSION, fw=self._fw))
+            except DriverError as err:
+                rows.append(CheckResult("ODrive", "CAN link", False, str(err)))
         # Let cyclic messages and replies arrive (the lockstep clock advances the mock here).
         t_end = self.clock.now() + 0.25
         while self.clock.now() < t_end:
@@ -260,7 +272,9 @@ class DriverBackend(Backend):
             rows.append(CheckResult("VESC", "link", False, str(err)))
         if self._fw is Firmware.V0_6:
             try:
-                v = od.get_version(timeout_s=0.2)
+                got = od.latest(Cmd.GET_VERSION)
+                v = got.value if got is not None and isinstance(got.value, Version) \
+                    else od.get_version(timeout_s=0.2)
                 rows.append(CheckResult("ODrive", "firmware version", True,
                                         f"{v.fw_version_major}.{v.fw_version_minor}."
                                         f"{v.fw_version_revision}, hw {v.hw_version_major}."
@@ -301,6 +315,12 @@ class DriverBackend(Backend):
                 enc.send_position_request(spec.address)
                 # Wait on the run's clock (on the mock, its hook answers the request).
                 self.clock.sleep_until(self.clock.now() + 0.005)
+                # A slow adapter (an FTDI latency timer of 16 ms): wait on the clock for it.
+                port, waited = self._encoder_port, 0.005
+                want = 4 if p.encoder.echo else 2
+                while port is not None and waited < 0.05 and port.in_waiting < want:
+                    self.clock.sleep_until(self.clock.now() + 0.005)
+                    waited += 0.005
                 pos = enc.receive_position(spec.address,
                                            timeout_s=max(0.05, self._encoder_timeout_s))
                 rows.append(CheckResult(f"AMT21 {spec.name}", "position valid", True,

@@ -85,6 +85,12 @@ class Amt21Sim(PtySim):
         """
         self._latched = (self.plant.t, self.plant.x)
 
+    def request_times(self) -> tuple[float, float]:
+        """(The latched time, or the plant's, the plant's time) [s] (see :class:`PtySim`)."""
+        lt = self._latched
+        t = self.plant.t
+        return (t if lt is None else lt[0]), t
+
     def release(self) -> None:
         """Answer from the live plant again."""
         self._latched = None

@@ -53,6 +53,7 @@ from rig.mock.dynamics import GAMMA_M, GAMMA_M_DOT, TWO_PI
 from rig.mock.faults import FaultEdge, FaultSpec
 from rig.mock.noise import NoiseStream
 from rig.mock.plant import Plant
+from rig.mock.timing import DelayLine, LinkDelay
 from rig.mock.virtual_can import SimBus
 
 # ---------------------------------------------------------------------------------------------
@@ -87,12 +88,14 @@ def _decode_set_vel_gains(msg: can.Message) -> tuple[float, float]:
 class _Cyclic:
     """One cyclic message: its command id and period in µs (integer time: no drift)."""
 
-    __slots__ = ("cmd", "period_us", "next_us")
+    __slots__ = ("cmd", "period_us", "next_us", "next_dev_s")
 
     def __init__(self, cmd: int, period_ms: int) -> None:
         self.cmd = cmd
         self.period_us = period_ms * 1000
         self.next_us = self.period_us
+        #: With timed links: the next time it is due on the drive's own clock [s].
+        self.next_dev_s = self.period_us * 1e-6
 
 
 class OdriveSim:
@@ -158,6 +161,16 @@ class OdriveSim:
         self.rx_errors = 0
         self.last_rx_error: ProtocolError | None = None
         self._cyclic = self._make_cyclic(params)
+        # The link timing (set_timing; None: every frame delivered at once, on the loop's clock).
+        self._to_host: LinkDelay | None = None
+        self._to_device: LinkDelay | None = None
+        self._tx_line: DelayLine[can.Message] = DelayLine()
+        self._rx_line: DelayLine[can.Message] = DelayLine()
+        self._clock_rate = 1.0
+        self._clock_offset_s = 0.0
+        #: Frames the links lost (timing model), each way.
+        self.frames_lost_to_host = 0
+        self.frames_lost_to_device = 0
         self._arbitration_ids = {int(c): oc.make_arbitration_id(self.node_id, int(c))
                                  for c in oc.Cmd}
 
@@ -187,6 +200,56 @@ class OdriveSim:
             table += [(oc.Cmd.GET_TEMPERATURE, r.temperature_ms), (oc.Cmd.GET_ERROR, r.error_ms),
                       (oc.Cmd.GET_POWERS, r.powers_ms)]
         return [_Cyclic(int(cmd), ms) for cmd, ms in table if ms > 0]
+
+    def set_timing(self, to_host: LinkDelay, to_device: LinkDelay, clock_ppm: float,
+                   clock_phase: float) -> None:
+        """Deliver through timed links and send the cyclic messages on the drive's own clock.
+
+        Args:
+            to_host: The link of the drive's frames to the host.
+            to_device: The link of the host's frames to the drive.
+            clock_ppm: How much faster the drive's crystal runs than the loop's clock.
+            clock_phase: Where in its periods the drive's clock starts, as a fraction (0-1) of
+                the shortest cyclic period (the drive booted at some moment of the loop's).
+        """
+        self._to_host, self._to_device = to_host, to_device
+        self._clock_rate = 1.0 + clock_ppm * 1e-6
+        periods = [c.period_us for c in self._cyclic]
+        self._clock_offset_s = clock_phase * min(periods) * 1e-6 if periods else 0.0
+        for c in self._cyclic:
+            c.next_dev_s = c.period_us * 1e-6
+
+    @property
+    def timed(self) -> bool:
+        """True when the links are timed (:meth:`set_timing`)."""
+        return self._to_host is not None
+
+    def service(self, t: float) -> None:
+        """Timed links: what happens at ``t`` [s] on the drive and its link.
+
+        Apply the host's frames that have arrived, send the due cyclic messages (on the drive's
+        clock) and deliver the drive's frames that have arrived. The mock rig calls it at every
+        plant sub-step boundary and at the end of every advance.
+        """
+        rx = self._rx_line
+        if rx and rx.next_arrival() <= t + 1e-12:
+            for msg in rx.due(t):
+                self._handle(msg, t)
+        dev = t * self._clock_rate + self._clock_offset_s
+        for c in self._cyclic:
+            if dev >= c.next_dev_s - 1e-12:
+                self._send(self._device_message(c.cmd, t), t)
+                period = c.period_us * 1e-6
+                c.next_dev_s += period
+                if c.next_dev_s <= dev:  # fell behind (real time): skip, never burst
+                    c.next_dev_s = (math.floor(dev / period) + 1) * period
+        tx = self._tx_line
+        if tx and tx.next_arrival() <= t + 1e-12:
+            bus = self._bus
+            for msg in tx.due(t):
+                if bus is not None:
+                    bus.send(msg)
+                    self.frames_sent += 1
 
     # -- controller (per plant sub-step) -----------------------------------------------------
 
@@ -265,6 +328,9 @@ class OdriveSim:
             self._handle(self._delayed_rx.popleft()[1], t)
         while self._delayed_tx and self._delayed_tx[0][0] <= t + 1e-12:
             self._transmit(self._delayed_tx.popleft()[1])
+        if self._to_host is not None:
+            self.service(t)
+            return
         now_us = round(t * 1e6)
         for c in self._cyclic:
             if now_us >= c.next_us:
@@ -317,6 +383,16 @@ class OdriveSim:
             if self.delay_ticks:
                 self._delayed_rx.append((t + self.delay_ticks * self.tick_s, msg))
                 return
+            link = self._to_device
+            if link is not None:
+                arrival = link.arrival(t)
+                if arrival is None:
+                    self.frames_lost_to_device += 1
+                elif arrival > t + 1e-12:
+                    self._rx_line.put(arrival, msg)
+                else:
+                    self._handle(msg, t)
+                return
             self._handle(msg, t)
 
     def _send(self, msg: can.Message, t: float) -> None:
@@ -332,6 +408,14 @@ class OdriveSim:
     def _transmit(self, msg: can.Message) -> None:
         bus = self._bus
         if bus is None:
+            return
+        link = self._to_host
+        if link is not None:
+            arrival = link.arrival(msg.timestamp)
+            if arrival is None:
+                self.frames_lost_to_host += 1
+            else:
+                self._tx_line.put(arrival, msg)  # delivered by service() when it arrives
             return
         bus.send(msg)
         self.frames_sent += 1

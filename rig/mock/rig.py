@@ -51,6 +51,7 @@ from rig.mock.noise import child_generators
 from rig.mock.odrive_sim import OdriveSim
 from rig.mock.plant import Plant, Truth
 from rig.mock.serial_sim import CountingSerial, PtySim
+from rig.mock.timing import LinkDelay
 from rig.mock.vesc_sim import VescSim
 from rig.mock.virtual_can import DriverBus
 
@@ -100,7 +101,8 @@ class MockRig:
         self.schedule = FaultSchedule(specs)
         self.can_channel = f"cmg-mock-{uuid.uuid4().hex[:12]}"
         self.plant = Plant(self.params.plant)
-        rng_odrive, rng_vesc, rng_enc = child_generators(seed, 3)
+        # Children 0-2 are the noise's (as before the timing model existed), 3-7 the links'.
+        rng_odrive, rng_vesc, rng_enc, *rng_links = child_generators(seed, 8)
         p = self.params
         self.odrive = OdriveSim(p.odrive, self.plant, channel=self.can_channel, lock=self.lock,
                                 noise_rng=rng_odrive, tick_s=p.tick_s)
@@ -109,6 +111,15 @@ class MockRig:
         self.encoders = Amt21Sim(p.encoders, self.plant, lock=self.lock, noise_rng=rng_enc,
                                  link=self.serial_link)
         self._h_max = p.tick_s / p.substeps if p.substeps is not None else p.max_step_s
+        #: True unless the timing is ``ideal`` (:mod:`rig.mock.timing`).
+        self.timed = not p.timing.ideal
+        if self.timed:
+            tm = p.timing
+            self.odrive.set_timing(LinkDelay(tm.can_to_host, rng_links[0]),
+                                   LinkDelay(tm.can_to_device, rng_links[1]),
+                                   tm.odrive_clock_ppm, float(rng_links[4].random()))
+            self.vesc.timing = LinkDelay(tm.vesc_reply, rng_links[2])
+            self.encoders.timing = LinkDelay(tm.encoder_reply, rng_links[3])
         self._ports: dict[str, CountingSerial] = {}
         self._state: Literal["new", "started", "closed"] = "new"
         self._rt_thread: threading.Thread | None = None
@@ -359,8 +370,17 @@ class MockRig:
             h = dt / n
             od, ve = self.odrive, self.vesc
             step = plant.step
-            for _ in range(n):
-                step(h, od.motor_current(h), ve.rotor_current(h))
+            if self.timed:
+                # Timed links: the drive's frames arrive, and its cyclic messages fall due,
+                # between the sub-steps too.
+                service = od.service
+                for i in range(n):
+                    if i:
+                        service(plant.t)
+                    step(h, od.motor_current(h), ve.rotor_current(h))
+            else:
+                for _ in range(n):
+                    step(h, od.motor_current(h), ve.rotor_current(h))
             plant.t = t
             w1 = time.perf_counter()
             self.time_plant_s += w1 - w0
@@ -375,6 +395,9 @@ class MockRig:
             od.after_advance(t)
             ve.after_advance(t, dt)
             self.encoders.after_advance(t)
+            if self.timed:
+                ve.deliver_due(t)
+                self.encoders.deliver_due(t)
             self.ticks += 1
             self.time_devices_s += time.perf_counter() - w1
         for sim in disconnect:

@@ -42,6 +42,7 @@ import serial
 
 from drivers.base import yield_cpu
 from rig.errors import HardwareError
+from rig.mock.timing import DelayLine, LinkDelay
 
 #: The serial links a simulator can have (see the module docstring).
 LINKS = ("pty", "socket")
@@ -269,6 +270,11 @@ class PtySim:
         self._stop = False
         self._thread: threading.Thread | None = None
         self._closed = False
+        #: The link's timing (:mod:`rig.mock.timing`; None: every reply written at once).
+        self.timing: LinkDelay | None = None
+        self._held: DelayLine[bytes] = DelayLine()
+        #: Replies the link lost (timing model).
+        self.replies_lost = 0
 
     # -- lifecycle ---------------------------------------------------------------------------
 
@@ -457,14 +463,45 @@ class PtySim:
                 self._handled.notify_all()
 
     def _handle_chunk(self, data: bytes) -> None:
-        """Handle bytes read from the pty and write the reply (under the rig lock)."""
+        """Handle bytes read from the pty and write the reply (under the rig lock).
+
+        With a link timing (:attr:`timing`), a reply that arrives later than the simulated
+        present is held until :meth:`deliver_due` reaches its arrival, and a lost one is dropped.
+        """
         with self.lock:
             out = self.handle(data)
+            timing = self.timing
+            if out and timing is not None:
+                t_request, t_now = self.request_times()
+                arrival = timing.arrival(t_request)
+                if arrival is None:
+                    self.replies_lost += 1
+                    out = b""
+                elif arrival > t_now + 1e-12:
+                    self._held.put(arrival, out)
+                    out = b""
             # Count before writing: once the driver sees the reply, the counts are final.
             self.produced += len(out)
             self.consumed += len(data)
             if out:
                 self._write_all(out)
+
+    def request_times(self) -> tuple[float, float]:
+        """(When the requests being handled were written, the simulated present) [s].
+
+        The link timing counts a reply's delay from the first; a reply due by the second is
+        written at once. The simulators override this with their plant's time.
+        """
+        return 0.0, 0.0
+
+    def deliver_due(self, t: float) -> None:
+        """Write the held replies whose arrival is at or before ``t`` [s] (under the rig lock)."""
+        held = self._held
+        if not held or held.next_arrival() > t + 1e-12 or self._closed or self.disconnected:
+            return
+        out = b"".join(held.due(t))
+        self.produced += len(out)
+        self._write_all(out)
 
     def _settle_timeout(self, port: CountingSerial, timeout_s: float) -> SettleTimeoutError:
         return SettleTimeoutError(

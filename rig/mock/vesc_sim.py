@@ -188,6 +188,11 @@ class VescSim(PtySim):
 
     # -- commands (reader thread, rig lock held) ---------------------------------------------
 
+    def request_times(self) -> tuple[float, float]:
+        """The plant's time, twice (see :class:`~rig.mock.serial_sim.PtySim`)."""
+        t = self.plant.t
+        return t, t
+
     def handle(self, data: bytes) -> bytes:
         """Decode the frames in ``data``; return the replies."""
         out = b""

@@ -1,0 +1,203 @@
+"""The laws under realistic timing: SW and DSR in ``pi`` and ``pi-half`` under each timing preset.
+
+Issue 19, section 3. Every run is a lockstep ``rig run experiment`` on the shipped mock profile
+with one table added (``[backend.timing]``, and for the supply case ``[backend.plant.supply]``);
+the cases:
+
+* ``ideal``, ``typical``, ``worst``: the presets of :class:`rig.config.mock.TimingParams`;
+* ``age-2ms``, ``age-5ms``, ``age-10ms``: the ``ideal`` links except that the drive's frames
+  reach the host that much later (``can_to_host.latency_s``): the gimbal rate γ̇ the law gets
+  is 2, 5 or 10 ms old (the encoder's γ stays fresh);
+* ``supply``: the ``typical`` links with a weak bench supply (``current_limit_a``,
+  ``resistance_ohm`` below), so that the gimbal rate lags its reference as the paper says of its
+  Fig. 6.
+
+    python benchmarks/timing_laws.py [--seeds 0 1 2] [--cases ideal typical ...]
+                                     [--json out.json] [--figure docs/images/timing-laws.png]
+
+It prints one Markdown table (the one in docs/experiments.md, "The laws under realistic timing")
+and, with ``--figure``, draws DSR's escape time and π/2 overshoot and SW's swing against the
+rate's measurement age. Lockstep runs are deterministic: the same seeds give the same table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import statistics
+import sys
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+#: The weak supply of the ``supply`` case: 3 A through 0.5 Ω (the shipped mock: 20 A, 0.02 Ω).
+SUPPLY = {"current_limit_a": 3.0, "resistance_ohm": 0.5}
+
+#: Case name → the TOML appended to the mock profile.
+CASES: dict[str, str] = {
+    "ideal": '[backend.timing]\npreset = "ideal"\n',
+    "typical": '[backend.timing]\npreset = "typical"\n',
+    "worst": '[backend.timing]\npreset = "worst"\n',
+    "age-2ms": '[backend.timing]\ncan_to_host = { latency_s = 0.002 }\n',
+    "age-5ms": '[backend.timing]\ncan_to_host = { latency_s = 0.005 }\n',
+    "age-10ms": '[backend.timing]\ncan_to_host = { latency_s = 0.010 }\n',
+    "supply": ('[backend.timing]\npreset = "typical"\n[backend.plant.supply]\n'
+               + "".join(f"{k} = {v}\n" for k, v in SUPPLY.items())),
+}
+#: The rate's measurement age each case adds [s] (for the figure's axis).
+AGE_S = {"ideal": 0.0, "age-2ms": 0.002, "age-5ms": 0.005, "age-10ms": 0.010}
+RUNS = (("pi", "dsr"), ("pi", "sw"), ("pi-half", "dsr"), ("pi-half", "sw"))
+
+
+def profile_for(case: str, folder: Path) -> Path:
+    """The shipped mock profile with the case's tables appended, written to ``folder``."""
+    text = (ROOT / "profiles" / "rig-mock.toml").read_text(encoding="utf-8")
+    path = folder / f"rig-mock-{case}.toml"
+    path.write_text(text + "\n" + CASES[case], encoding="utf-8")
+    return path
+
+
+def run_case(case: str, experiment: str, controller: str, seed: int,
+             folder: Path) -> dict[str, Any]:
+    """One lockstep run; its metrics, outcome and the telemetry figures the table needs."""
+    from rig.experiments.runner import RunRequest, run_request
+    from rig.telemetry.run_folder import load_run
+
+    req = RunRequest.from_cli(
+        experiment=experiment, controller=controller, rig=str(profile_for(case, folder)),
+        backend=None, lockstep=True, duration=None, seed=seed, out=folder / "runs",
+        view=False, serve=False, bind="127.0.0.1", faults=[])
+    (result,) = run_request(req, echo=lambda s: None)
+    cols = load_run(result.run_dir).columns
+    tp = cols["t_profile"]
+    prof = np.isfinite(tp)
+    lag = cols["gamma_dot_ref"][prof] - cols["gamma_dot"][prof]
+    lag = lag[np.isfinite(lag)]
+    age_d = cols["age_drive_s"][prof]
+    age_e = cols["age_encoder_s"][prof]
+    return {
+        "case": case, "experiment": experiment, "controller": controller, "seed": seed,
+        "outcome": result.outcome, "reason": result.reason,
+        "escape_50_s": result.metrics.get("escape_time_50_s"),
+        "overshoot_rad": result.metrics.get("overshoot_rad"),
+        "sign_changes": result.metrics.get("gamma_dot_sign_changes_last_s"),
+        "m_p2p_nm": result.metrics.get("m_est_p2p_last_s"),
+        "rate_lag_rms": float(np.sqrt(np.mean(lag ** 2))) if lag.size else math.nan,
+        "age_drive_max_s": float(np.nanmax(age_d)) if age_d.size else math.nan,
+        "age_encoder_max_s": float(np.nanmax(age_e)) if age_e.size else math.nan,
+    }
+
+
+def _stat(values: list[Any], spec: str, scale: float = 1.0) -> str:
+    got = [float(v) * scale for v in values if v is not None and math.isfinite(float(v))]
+    if not got:
+        return "–"
+    if len(got) < len(values):
+        return f"{statistics.median(got):{spec}} ({len(got)}/{len(values)})"
+    lo, hi = min(got), max(got)
+    if f"{lo:{spec}}" == f"{hi:{spec}}":
+        return f"{lo:{spec}}"
+    return f"{lo:{spec}}–{hi:{spec}}"
+
+
+def table(rows: list[dict[str, Any]], cases: list[str]) -> str:
+    """The Markdown table: one line per case, ranges over the seeds."""
+    head = ("| timing | DSR `pi` escape 50 % [s] | DSR `pi-half` escape 50 % [s] | "
+            "DSR π/2 overshoot [rad] | SW `pi-half` γ̇ sign changes, last 1 s | "
+            "SW `pi-half` M̂ p-p, last 1 s [N m] | rms(γ̇_ref − γ̇), DSR `pi` [rad/s] | "
+            "largest drive age [ms] | largest encoder age [ms] | runs completed |\n"
+            "|---|---|---|---|---|---|---|---|---|---|\n")
+    lines = []
+    for case in cases:
+        mine = [r for r in rows if r["case"] == case]
+
+        def pick(exp: str, law: str, key: str, rs: list[dict[str, Any]] = mine) -> list[Any]:
+            return [r[key] for r in rs if r["experiment"] == exp and r["controller"] == law]
+
+        done = sum(r["outcome"] == "completed" for r in mine)
+        lines.append(
+            f"| `{case}` | {_stat(pick('pi', 'dsr', 'escape_50_s'), '.3f')} | "
+            f"{_stat(pick('pi-half', 'dsr', 'escape_50_s'), '.3f')} | "
+            f"{_stat(pick('pi-half', 'dsr', 'overshoot_rad'), '.3f')} | "
+            f"{_stat(pick('pi-half', 'sw', 'sign_changes'), '.0f')} | "
+            f"{_stat(pick('pi-half', 'sw', 'm_p2p_nm'), '.2f')} | "
+            f"{_stat(pick('pi', 'dsr', 'rate_lag_rms'), '.3f')} | "
+            f"{_stat([r['age_drive_max_s'] for r in mine], '.1f', 1e3)} | "
+            f"{_stat([r['age_encoder_max_s'] for r in mine], '.1f', 1e3)} | "
+            f"{done}/{len(mine)} |")
+    return head + "\n".join(lines) + "\n"
+
+
+def figure(rows: list[dict[str, Any]], path: Path) -> None:
+    """DSR's escape time and π/2 overshoot and SW's swing against the rate's measurement age."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 3, figsize=(12, 3.6))
+    panels = ((("pi", "dsr", "escape_50_s"), ("pi-half", "dsr", "escape_50_s")),
+              (("pi-half", "dsr", "overshoot_rad"),),
+              (("pi-half", "sw", "sign_changes"),))
+    titles = ("DSR: escape time (50 % of M_ref)", "DSR: overshoot past saturation, π/2",
+              "SW: γ̇ sign changes, last 1 s, π/2")
+    units = ("s", "rad", "")
+    for ax, series, title, unit in zip(axes, panels, titles, units, strict=True):
+        for exp, law, key in series:
+            xs, ys = [], []
+            for r in rows:
+                if (r["experiment"], r["controller"]) == (exp, law) and r["case"] in AGE_S \
+                        and r[key] is not None:
+                    xs.append(AGE_S[r["case"]] * 1e3)
+                    ys.append(float(r[key]))
+            ax.plot(xs, ys, "o", label=f"{law.upper()} {exp}", alpha=0.7)
+        ax.set_title(title, fontsize=9)
+        ax.set_xlabel("age of γ̇ added on the CAN link [ms]")
+        ax.set_ylabel(unit)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    ap.add_argument("--cases", nargs="+", default=list(CASES), choices=list(CASES))
+    ap.add_argument("--json", type=Path, default=None, help="write every run's figures here")
+    ap.add_argument("--figure", type=Path, default=None, help="draw the figure here (PNG)")
+    ap.add_argument("--load", type=Path, nargs="+", default=None,
+                    help="no runs: the table and figure of runs written before with --json")
+    args = ap.parse_args(argv)
+    rows: list[dict[str, Any]] = []
+    if args.load:
+        for path in args.load:
+            rows.extend(json.loads(path.read_text(encoding="utf-8")))
+        present = {r["case"] for r in rows}
+        args.cases = [c for c in CASES if c in present]
+    with tempfile.TemporaryDirectory(prefix="timing-laws-") as tmp:
+        folder = Path(tmp)
+        for case in [] if args.load else args.cases:
+            for seed in args.seeds:
+                for experiment, controller in RUNS:
+                    r = run_case(case, experiment, controller, seed, folder)
+                    print(f"{case:9s} seed {seed} {experiment:8s} {controller:4s} "
+                          f"{r['outcome']:9s} {r['reason'] or ''}", file=sys.stderr, flush=True)
+                    rows.append(r)
+    if args.json is not None:
+        args.json.write_text(json.dumps(rows, indent=1), encoding="utf-8")
+    print(table(rows, args.cases))
+    if args.figure is not None:
+        figure(rows, args.figure)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
