@@ -6,6 +6,7 @@ reply), send a zero torque; every 10 ticks (50 Hz) send a selective VESC poll, s
 the reply. Prints simulated seconds per wall second and the per-tick cost of each part.
 
     python benchmarks/bench_mock.py [--seconds 10] [--substeps 4] [--free] [--repeat 3] [--profile]
+                                     [--timing ideal|typical|worst]
     python benchmarks/bench_mock.py --baseline PATH [--repeat 6] [--seconds 10]
 
 Two modes, side by side: ``threads`` (each serial simulator answers on its own reader thread, the
@@ -44,6 +45,7 @@ from typing import Any
 
 import rig as rig_package
 from drivers.amt21 import Amt21Bus
+from drivers.errors import DriverError
 from drivers.odrive_can import AxisState, OdriveCan
 from drivers.vesc_uart import ValuesField, VescUart
 from rig.clock import LockstepClock
@@ -69,13 +71,18 @@ MASK = ValuesField.RPM | ValuesField.CURRENT_MOTOR | ValuesField.V_IN | ValuesFi
 
 
 def run(seconds: float, substeps: int | None, free: bool,
-        threads: bool = True) -> dict[str, float]:
+        threads: bool = True, timing: str = "ideal") -> dict[str, float]:
     tick = 0.002
+    extra: dict[str, Any] = {} if timing == "ideal" else {"timing": timing}
     params = MockRigParams(
         plant=PlantParams(initial=InitialState(omega_rad_s=419.0, gamma_rad=3.14159),
                           pendulum=PendulumParams(held=not free)),
-        substeps=substeps,
+        substeps=substeps, **extra,
     )
+    # Timed links: a reply arrives when the clock gets there, so the encoder is read one tick
+    # after its request in both modes (a late reply counts as a miss, as in rig run).
+    pipelined = not threads or timing != "ideal"
+    misses = 0
     clock = LockstepClock()
     if threads:
         rig = MockRig(params, seed=1, clock=clock).start()
@@ -119,11 +126,14 @@ def run(seconds: float, substeps: int | None, free: bool,
             odrive.poll()
             odrive.set_input_torque(0.0)
             w2 = pc()
-            if threads:
+            if not pipelined:
                 enc.read_position()
             else:  # request at the end of a tick, reply collected at the next (as the backend)
                 if k:
-                    enc.receive_position(timeout_s=1e-4)
+                    try:
+                        enc.receive_position(timeout_s=1e-4)
+                    except DriverError:
+                        misses += 1
                 enc.send_position_request()
             w3 = pc()
             if k % 10 == 0:
@@ -170,6 +180,7 @@ def run(seconds: float, substeps: int | None, free: bool,
             "vesc_us": t_vesc * us,
             "odrive_frames_per_tick": rig.odrive.frames_sent / n,
             "Omega_end": truth.Omega,
+            "encoder_misses": float(misses),
             "steal_ms": stolen * 1e3,
         }
     finally:
@@ -247,6 +258,8 @@ def main() -> None:
                     help="RK4 sub-steps per 2 ms tick (default: the mock's, steps of at most "
                          "max_step_s = 0.5 ms, i.e. 4)")
     ap.add_argument("--free", action="store_true", help="free pendulum (general RK4 path)")
+    ap.add_argument("--timing", default="ideal", choices=("ideal", "typical", "worst"),
+                    help="the links' timing preset (rig.mock.timing; default ideal)")
     ap.add_argument("--repeat", type=int, default=3, help="runs; the median run is shown")
     ap.add_argument("--profile", action="store_true", help="cProfile the run")
     ap.add_argument("--baseline", type=Path, metavar="PATH",
@@ -264,7 +277,7 @@ def main() -> None:
         prof.enable()
     results = {}
     for label, threads in MODES:
-        runs = [run(args.seconds, args.substeps, args.free, threads)
+        runs = [run(args.seconds, args.substeps, args.free, threads, args.timing)
                 for _ in range(max(1, args.repeat))]
         runs.sort(key=lambda x: x["realtime_factor"])
         results[label] = (runs[len(runs) // 2], runs)
@@ -274,7 +287,8 @@ def main() -> None:
     mode = "free pendulum" if args.free else "held pendulum"
     load = os.getloadavg()[0]
     substeps = args.substeps or math.ceil(0.002 / MockRigParams().max_step_s - 1e-9)
-    print(f"mock rig, lockstep, 500 Hz, {substeps} RK4 sub-steps/tick, {mode} "
+    print(f"mock rig, lockstep, 500 Hz, {substeps} RK4 sub-steps/tick, {mode}, "
+          f"timing {args.timing} "
           f"({os.cpu_count()} CPUs, load average {load:.1f} at the end); goal >= 10x real time")
     print(f"  {'':<28}{'threads':>12}{'pump (rig run)':>16}")
     rt, rp = results["threads"][0], results["pump"][0]
@@ -295,6 +309,9 @@ def main() -> None:
     for label in ("threads", "pump"):
         print(f"    host steal per run, {label} (ms, both vCPUs): "
               + ", ".join(f"{x['steal_ms']:.0f}" for x in results[label][1]))
+    if args.timing != "ideal":
+        print(f"  encoder replies missed (late): {rt['encoder_misses']:.0f} / "
+              f"{rp['encoder_misses']:.0f} of {round(args.seconds / 0.002)} ticks")
     print(f"  ratio pump/threads: {rp['realtime_factor'] / rt['realtime_factor']:.2f}; "
           f"Omega at the end {rt['Omega_end']:.1f} / {rp['Omega_end']:.1f} rad/s")
 

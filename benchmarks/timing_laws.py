@@ -7,7 +7,8 @@ the cases:
 * ``ideal``, ``typical``, ``worst``: the presets of :class:`rig.config.mock.TimingParams`;
 * ``age-2ms``, ``age-5ms``, ``age-10ms``: the ``ideal`` links except that the drive's frames
   reach the host that much later (``can_to_host.latency_s``): the gimbal rate γ̇ the law gets
-  is 2, 5 or 10 ms old (the encoder's γ stays fresh);
+  is 2, 5 or 10 ms old (the encoder's γ stays fresh); the drive's stale limit is raised by as
+  much (:func:`profile_for`);
 * ``supply``: the ``typical`` links with a weak bench supply (``current_limit_a``,
   ``resistance_ohm`` below), so that the gimbal rate lags its reference as the paper says of its
   Fig. 6.
@@ -55,9 +56,22 @@ AGE_S = {"ideal": 0.0, "age-2ms": 0.002, "age-5ms": 0.005, "age-10ms": 0.010}
 RUNS = (("pi", "dsr"), ("pi", "sw"), ("pi-half", "dsr"), ("pi-half", "sw"))
 
 
+#: The shipped drive stale limit (``[drive] stale_after_s``) and its line in rig-mock.toml.
+STALE_LINE = "stale_after_s = 0.006 "
+
+
 def profile_for(case: str, folder: Path) -> Path:
-    """The shipped mock profile with the case's tables appended, written to ``folder``."""
+    """The shipped mock profile with the case's tables appended, written to ``folder``.
+
+    The ``age-*`` cases also raise the drive's stale limit by the age they add (6 ms + age):
+    the timed links stamp each sample with when it was taken, so a rate 5 or 10 ms old is stale
+    by the shipped limit, and the run would stop at arming, before the laws could be measured.
+    """
     text = (ROOT / "profiles" / "rig-mock.toml").read_text(encoding="utf-8")
+    text = text.replace('\ntiming = "ideal"', '\n# timing = "ideal"', 1)  # the table replaces it
+    if case in AGE_S and AGE_S[case] > 0:
+        assert STALE_LINE in text, "the shipped [drive] stale_after_s changed"
+        text = text.replace(STALE_LINE, f"stale_after_s = {0.006 + AGE_S[case]:.3f} ", 1)
     path = folder / f"rig-mock-{case}.toml"
     path.write_text(text + "\n" + CASES[case], encoding="utf-8")
     return path

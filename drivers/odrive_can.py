@@ -1531,6 +1531,10 @@ class OdriveCan(DeviceBase):
         slow_stale_after_s: The same for every other message (heartbeat at 100 ms, ...) [s].
         send_timeout_s: Longest time :meth:`bus.send` may block on a full TX queue [s].
         name: Device name for error messages; default ``"odrive node <id>"``.
+        frame_timestamps: Stamp a sample with its frame's own ``timestamp`` instead of
+            ``time_fn()`` at the poll, so that its age counts from when the frame was on the bus:
+            for an interface whose timestamps are on ``time_fn``'s clock (the mock's timed
+            links; an adapter's hardware timestamps mapped to the host's clock).
 
     Raises:
         ValueError: ``node_id`` outside 0-63 (the bus is shut down: ownership starts with the
@@ -1549,6 +1553,7 @@ class OdriveCan(DeviceBase):
         slow_stale_after_s: float = 0.5,
         send_timeout_s: float = 0.001,
         name: str | None = None,
+        frame_timestamps: bool = False,
     ) -> None:
         try:
             make_arbitration_id(node_id, 0)  # validates node_id
@@ -1562,6 +1567,7 @@ class OdriveCan(DeviceBase):
         self.stale_after_s = stale_after_s
         self.slow_stale_after_s = slow_stale_after_s
         self._send_timeout_s = send_timeout_s
+        self._frame_timestamps = frame_timestamps
         self._decoders = {
             cmd: dec for cmd, dec in _DECODERS[firmware].items() if cmd in DEVICE_MESSAGES[firmware]
         }
@@ -1630,7 +1636,8 @@ class OdriveCan(DeviceBase):
             self.rx_error_count += 1
             self.last_rx_error = err
             return None
-        self._latest[cmd] = Stamped(record, self._time_fn())
+        self._latest[cmd] = Stamped(
+            record, msg.timestamp if self._frame_timestamps else self._time_fn())
         self._seq[cmd] = self._seq.get(cmd, 0) + 1
         return cmd
 

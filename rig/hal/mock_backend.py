@@ -70,6 +70,10 @@ class MockBackend(DriverBackend):
             # reply, e.g. an injected fault, costs no wall-clock time).
             self._encoder_timeout_s = 1e-4
         self.params = mock_params(profile)
+        # Timed links: the simulator stamps each frame with the time it sampled and sent it,
+        # on the loop's clock, as an adapter's hardware timestamps would; the drive's ages then
+        # count from then, so the links' delays show in them (and in the stale checks).
+        self._frame_timestamps = not self.params.timing.ideal
         self.seed = profile.backend.seed if isinstance(profile.backend, MockConfig) else 0
         self.lockstep = lockstep
         # The serial links (serial_link = "auto"): ptys in lockstep, where the drivers open a

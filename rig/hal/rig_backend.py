@@ -95,6 +95,8 @@ class DriverBackend(Backend):
         self.vesc: VescUart | None = None
         self.encoders: Amt21Bus | None = None
         self._encoder_port: serial.Serial | None = None
+        #: The drive's samples are stamped with their frames' timestamps (see OdriveCan).
+        self._frame_timestamps = False
         fw = Firmware.V0_6 if profile.drive.firmware == "0.6" else Firmware.V0_5
         self._fw = fw
         self._gear = profile.drive.gear_ratio
@@ -176,6 +178,7 @@ class DriverBackend(Backend):
             links.bus, p.drive.node_id, firmware=self._fw, time_fn=now,
             tap=tr.can_tap() if tr else None, stale_after_s=p.drive.stale_after_s,
             slow_stale_after_s=p.drive.heartbeat_lost_s,
+            frame_timestamps=self._frame_timestamps,
         )
         self.vesc = VescUart(
             links.esc_port, pole_pairs=p.esc.pole_pairs, time_fn=now,

@@ -168,6 +168,7 @@ class OdriveSim:
         self._rx_line: DelayLine[can.Message] = DelayLine()
         self._clock_rate = 1.0
         self._clock_offset_s = 0.0
+        self._next_cyclic_dev_s = math.inf
         #: Frames the links lost (timing model), each way.
         self.frames_lost_to_host = 0
         self.frames_lost_to_device = 0
@@ -218,6 +219,7 @@ class OdriveSim:
         self._clock_offset_s = clock_phase * min(periods) * 1e-6 if periods else 0.0
         for c in self._cyclic:
             c.next_dev_s = c.period_us * 1e-6
+        self._next_cyclic_dev_s = min((c.next_dev_s for c in self._cyclic), default=math.inf)
 
     @property
     def timed(self) -> bool:
@@ -236,13 +238,16 @@ class OdriveSim:
             for msg in rx.due(t):
                 self._handle(msg, t)
         dev = t * self._clock_rate + self._clock_offset_s
-        for c in self._cyclic:
-            if dev >= c.next_dev_s - 1e-12:
-                self._send(self._device_message(c.cmd, t), t)
-                period = c.period_us * 1e-6
-                c.next_dev_s += period
-                if c.next_dev_s <= dev:  # fell behind (real time): skip, never burst
-                    c.next_dev_s = (math.floor(dev / period) + 1) * period
+        if dev >= self._next_cyclic_dev_s - 1e-12:
+            for c in self._cyclic:
+                if dev >= c.next_dev_s - 1e-12:
+                    self._send(self._device_message(c.cmd, t), t)
+                    period = c.period_us * 1e-6
+                    c.next_dev_s += period
+                    if c.next_dev_s <= dev:  # fell behind (real time): skip, never burst
+                        c.next_dev_s = (math.floor(dev / period) + 1) * period
+            self._next_cyclic_dev_s = min((c.next_dev_s for c in self._cyclic),
+                                          default=math.inf)
         tx = self._tx_line
         if tx and tx.next_arrival() <= t + 1e-12:
             bus = self._bus

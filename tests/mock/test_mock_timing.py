@@ -58,7 +58,8 @@ def test_presets_and_a_table_that_overrides_one_field() -> None:
 def test_a_bad_timing_names_the_field(tmp_path: Path, line: str, message: str) -> None:
     text = (ROOT / "profiles" / "rig-mock.toml").read_text(encoding="utf-8")
     path = tmp_path / "rig-bad.toml"
-    path.write_text(text.replace("\nseed = 0", f"\n{line}\nseed = 0", 1), encoding="utf-8")
+    assert '\ntiming = "ideal"' in text
+    path.write_text(text.replace('\ntiming = "ideal"', f"\n{line}", 1), encoding="utf-8")
     with pytest.raises(ConfigError) as err:
         load_rig(str(path))
     assert message in str(err.value) and str(path) in str(err.value)
