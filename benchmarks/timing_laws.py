@@ -9,6 +9,8 @@ the cases:
   reach the host that much later (``can_to_host.latency_s``): the gimbal rate γ̇ the law gets
   is 2, 5 or 10 ms old (the encoder's γ stays fresh); the drive's stale limit is raised by as
   much (:func:`profile_for`);
+* ``age-5ms-vel``, ``age-10ms-vel``: as ``age-5ms``, ``age-10ms``, with the drive in velocity
+  control (``[drive] control_mode = "velocity"``: γ̇_ref to the ODrive's own velocity loop);
 * ``supply``: the ``typical`` links with a weak bench supply (``current_limit_a``,
   ``resistance_ohm`` below), so that the gimbal rate lags its reference as the paper says of its
   Fig. 6.
@@ -48,11 +50,20 @@ CASES: dict[str, str] = {
     "age-2ms": '[backend.timing]\ncan_to_host = { latency_s = 0.002 }\n',
     "age-5ms": '[backend.timing]\ncan_to_host = { latency_s = 0.005 }\n',
     "age-10ms": '[backend.timing]\ncan_to_host = { latency_s = 0.010 }\n',
+    "age-5ms-vel": '[backend.timing]\ncan_to_host = { latency_s = 0.005 }\n',
+    "age-10ms-vel": '[backend.timing]\ncan_to_host = { latency_s = 0.010 }\n',
     "supply": ('[backend.timing]\npreset = "typical"\n[backend.plant.supply]\n'
                + "".join(f"{k} = {v}\n" for k, v in SUPPLY.items())),
 }
 #: The rate's measurement age each case adds [s] (for the figure's axis).
-AGE_S = {"ideal": 0.0, "age-2ms": 0.002, "age-5ms": 0.005, "age-10ms": 0.010}
+AGE_S = {"ideal": 0.0, "age-2ms": 0.002, "age-5ms": 0.005, "age-10ms": 0.010,
+         "age-5ms-vel": 0.005, "age-10ms-vel": 0.010}
+#: The cases run with ``[drive] control_mode = "velocity"``: γ̇_ref to the drive's own velocity
+#: loop, which closes on the drive's encoder without the CAN link (the fix proposed in
+#: docs/experiments.md).
+VELOCITY = frozenset({"age-5ms-vel", "age-10ms-vel"})
+CONTROL_LINE = 'control_mode = "torque" '
+
 RUNS = (("pi", "dsr"), ("pi", "sw"), ("pi-half", "dsr"), ("pi-half", "sw"))
 
 
@@ -72,6 +83,9 @@ def profile_for(case: str, folder: Path) -> Path:
     if case in AGE_S and AGE_S[case] > 0:
         assert STALE_LINE in text, "the shipped [drive] stale_after_s changed"
         text = text.replace(STALE_LINE, f"stale_after_s = {0.006 + AGE_S[case]:.3f} ", 1)
+    if case in VELOCITY:
+        assert CONTROL_LINE in text, "the shipped [drive] control_mode changed"
+        text = text.replace(CONTROL_LINE, 'control_mode = "velocity" ', 1)
     path = folder / f"rig-mock-{case}.toml"
     path.write_text(text + "\n" + CASES[case], encoding="utf-8")
     return path
@@ -164,13 +178,17 @@ def figure(rows: list[dict[str, Any]], path: Path) -> None:
     units = ("s", "rad", "")
     for ax, series, title, unit in zip(axes, panels, titles, units, strict=True):
         for exp, law, key in series:
-            xs, ys = [], []
-            for r in rows:
-                if (r["experiment"], r["controller"]) == (exp, law) and r["case"] in AGE_S \
-                        and r[key] is not None:
-                    xs.append(AGE_S[r["case"]] * 1e3)
-                    ys.append(float(r[key]))
-            ax.plot(xs, ys, "o", label=f"{law.upper()} {exp}", alpha=0.7)
+            for vel in (False, True):
+                xs, ys = [], []
+                for r in rows:
+                    if ((r["experiment"], r["controller"]) == (exp, law) and r["case"] in AGE_S
+                            and (r["case"] in VELOCITY) == vel and r[key] is not None):
+                        xs.append(AGE_S[r["case"]] * 1e3)
+                        ys.append(float(r[key]))
+                if xs:
+                    mode = ", drive velocity loop" if vel else ""
+                    ax.plot(xs, ys, "s" if vel else "o", label=f"{law.upper()} {exp}{mode}",
+                            alpha=0.7)
         ax.set_title(title, fontsize=9)
         ax.set_xlabel("age of γ̇ added on the CAN link [ms]")
         ax.set_ylabel(unit)
@@ -205,6 +223,8 @@ def main(argv: list[str] | None = None) -> int:
                     print(f"{case:9s} seed {seed} {experiment:8s} {controller:4s} "
                           f"{r['outcome']:9s} {r['reason'] or ''}", file=sys.stderr, flush=True)
                     rows.append(r)
+                    if args.json is not None:  # after every run: a long sweep cut short keeps it
+                        args.json.write_text(json.dumps(rows, indent=1), encoding="utf-8")
     if args.json is not None:
         args.json.write_text(json.dumps(rows, indent=1), encoding="utf-8")
     print(table(rows, args.cases))
