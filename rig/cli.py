@@ -327,6 +327,11 @@ def report_cmd(
     _guarded(ctx, go)
 
 
+from rig.sweep.cli import sweep_cmd  # noqa: E402 - it imports _guarded from here, lazily
+
+app.command("sweep")(sweep_cmd)
+
+
 def main() -> None:
     """Console-script entry point (also ``python -m rig``)."""
     try:

@@ -74,10 +74,21 @@ class MockConfig(MockRigParams):
     Attributes:
         kind: The discriminator.
         seed: Seed of the simulators' noise (``--seed`` overrides it).
+        steady_start: The plant starts at the rotor's steady speed (``cmg.Omega_rad_s``) and
+            the experiment's start angle, so the run skips the spin-up (``rig sweep
+            --steady-start``; set by :meth:`RigProfile.with_steady_start`, recorded in the
+            manifest with the rest of the profile). Mock only.
+        steady_start_hold_s: With the steady start, how much longer than the experiment's
+            settle time the gimbal is held at the start angle before the profile. A full
+            spin-up holds it there for ~8 s, which lets it settle into its friction; SW at the
+            anti-saturation singularity stays locked after that, and after a 3 s hold, but
+            escapes after 0.3 s (the gimbal still creeping at 2e-4 rad/s).
     """
 
     kind: Literal["mock"] = "mock"
     seed: int = Field(0, ge=0, lt=2**32)
+    steady_start: bool = False
+    steady_start_hold_s: float = Field(3.0, ge=0, le=60)
 
     @model_validator(mode="before")
     @classmethod
@@ -208,6 +219,30 @@ class RigProfile(_Model):
         new.mock_rig_params(source)
         return new
 
+    def with_steady_start(self, start_angle_rad: float,
+                          source: str = "command line: --steady-start") -> RigProfile:
+        """This (mock) profile with the plant at the steady rotor speed and the start angle.
+
+        The mock's initial state becomes γ = ``start_angle_rad`` at rest and Ω =
+        ``cmg.Omega_rad_s``; the session then finds the rotor steady and skips the spin-up's
+        ramp (``backend.steady_start``, which the manifest records).
+
+        Raises:
+            ConfigError: The profile is not on the mock, or the merged parameters are invalid.
+        """
+        b = self.backend
+        if not isinstance(b, MockConfig):
+            raise ConfigError(f"{source}: the steady start is the mock's only (rig profile "
+                              f"{self.name!r} is on kind = {b.kind!r})")
+        data = b.model_dump(exclude_unset=True)
+        data["steady_start"] = True
+        initial = data.setdefault("plant", {}).setdefault("initial", {})
+        initial.update(gamma_rad=start_angle_rad, gamma_dot_rad_s=0.0,
+                       omega_rad_s=self.cmg.Omega_rad_s)
+        new = self.model_copy(update={"backend": validate(MockConfig, data, source)})
+        new.mock_rig_params(source)
+        return new
+
     def mock_rig_params(self, source: str = "rig profile") -> MockRigParams:
         """The mock rig's parameters: the ``[backend]`` table tied to the rest of the profile.
 
@@ -263,7 +298,8 @@ class RigProfile(_Model):
         # except that it cannot clamp a pendulum the rig profile says is free. (It may free the
         # mock's pendulum from t = 0 for the plant's own tests; the experiments on the free
         # pendulum go by [pendulum] free.)
-        extra = b.model_dump(exclude_unset=True, exclude={"kind", "seed"})
+        extra = b.model_dump(exclude_unset=True, exclude={"kind", "seed", "steady_start",
+                                                                "steady_start_hold_s"})
         held = extra.get("plant", {}).get("pendulum", {}).get("held")
         if held is True and p.pendulum.free:
             raise FieldError("backend.plant.pendulum.held", held,

@@ -172,7 +172,11 @@ class Move(PhaseHandler):
         r_ref = d * 0.5 * math.pi / self._T * math.sin(math.pi * tau) if tau < 1 else 0.0
         ctx.hold_gimbal(g_ref, r_ref)
         ctx.cmd.rotor_mode = "coast"
-        if tau >= 1.0 and (t - ctx.phase_t0) >= self._T + exp.settle_time_s:
+        settle = exp.settle_time_s
+        if getattr(ctx.rig.backend, "steady_start", False):
+            # The mock's steady start: held as long as a spin-up would let it settle (roughly).
+            settle += getattr(ctx.rig.backend, "steady_start_hold_s", 0.0)
+        if tau >= 1.0 and (t - ctx.phase_t0) >= self._T + settle:
             ctx.hold = self._to
             ctx.enter(Phase.SPINUP, t)
 
@@ -360,6 +364,15 @@ class SpinDown(PhaseHandler):
     def step(self, ctx: RunContext, t: float) -> None:
         """See the class."""
         m = ctx.meas
+        if getattr(ctx.rig.backend, "steady_start", False):
+            # The mock's steady start (rig sweep): the run ends with the rotor at speed, as it
+            # began; the spin-down changes no metric of the profile.
+            ctx.note(t, "steady start (mock only): spin-down skipped, the simulated rotor is "
+                        "left at speed")
+            ctx.cmd.rotor_mode = "coast"
+            ctx.set_gimbal(0.0, 0.0)
+            ctx.enter(Phase.DONE, t)
+            return
         ctx.hold_gimbal(ctx.hold, 0.0)
         ctx.spin_down_rotor()
         limit = ctx.rig.sequence.spin_down_timeout_s

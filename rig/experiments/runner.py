@@ -313,7 +313,9 @@ def rotor_at_end(session: Session | None, rig: RigProfile) -> dict[str, Any]:
 
     From the last measurement: below the rotor's stopped speed it is ``stopped``; above it
     ``coasting`` (nobody brakes it any more; ``coast_time_s`` estimates how long it spins, from
-    J_Ws and the rotor's friction in the rig profile); with no reading at all ``unknown``.
+    J_Ws and the rotor's friction in the rig profile), or ``simulated`` on the mock's steady
+    start (no spin-down: the simulated rotor is left at speed); with no reading at all
+    ``unknown``.
     ``age_s`` is how old that reading was at the end (a lost ESC link leaves it old).
     """
     out: dict[str, Any] = {"state": "unknown", "speed_rad_s": None, "age_s": None,
@@ -327,6 +329,8 @@ def rotor_at_end(session: Session | None, rig: RigProfile) -> dict[str, Any]:
     out["age_s"] = m.age_esc_s if math.isfinite(m.age_esc_s) else None
     if m.Omega < session.ctx.rotor_stopped_rad_s():
         out["state"] = "stopped"
+    elif getattr(rig.backend, "steady_start", False):
+        out["state"] = "simulated"  # the mock's steady start: left at speed on purpose
     else:
         out["state"] = "coasting"
         out["coast_time_s"] = coast_time_s(rig.cmg, m.Omega)

@@ -71,6 +71,10 @@ class Session:
             guard=Guard(rig.limits), meas=Measurements(),
             cmd=Command(gimbal_mode=rig.drive.control_mode), dt=dt, duration_s=duration_s,
             pendulum=exp.balance is not None)
+        if getattr(rig.backend, "steady_start", False):
+            # The mock's rotor starts at Ω (rig sweep --steady-start): SPINUP's ramp begins
+            # there, so STEADY follows at once and waits only for its band.
+            self.ctx.omega_ref = rig.cmg.Omega_rad_s
         self._handlers = make_handlers()
         self.row: FloatArray = np.full(len(COLUMNS), math.nan)
         self.fault: Fault | None = None

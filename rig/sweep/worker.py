@@ -1,0 +1,117 @@
+"""One run of a sweep, in a worker process: build it, run it, return its row.
+
+:func:`run_job` is what the executor calls (a local process pool's worker, reused for many
+runs, or a Dask worker). It never raises: whatever fails (a profile value, the run, the
+metrics) becomes the row's ``outcome = "failed"`` with the reason, so one bad point never
+stops a sweep. A run that aborts (its safe stop) is ``aborted``, as in ``rig logs``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+import signal
+import time
+import traceback
+from pathlib import Path
+from typing import Any
+
+from rig.sweep.spec import BackpackTarget, ExperimentTarget, Job
+
+#: What a run folder keeps with ``--keep metrics``.
+KEPT_WITH_METRICS = ("manifest.json", "events.jsonl")
+
+
+def init_worker() -> None:
+    """A local pool's worker: Ctrl-C is the parent's (it stops the sweep); import once."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    import rig.experiments.runner  # noqa: F401 - the run path, imported once per worker
+    import rig.hal.mock_backend  # noqa: F401
+
+
+def job_dir(sweep_dir: Path, index: int) -> Path:
+    """The folder of run ``index``'s run folder (emptied when the run starts again)."""
+    return sweep_dir / "runs" / f"{index:06d}"
+
+
+def run_job(job: Job, sweep_dir: Path, *, steady_start: bool, duration_s: float | None,
+            keep: str) -> dict[str, Any]:
+    """Run ``job``; its row for sweep.parquet (never raises).
+
+    Args:
+        job: The run.
+        sweep_dir: The sweep folder (the run folder goes under ``runs/<index>/``).
+        steady_start: The mock's steady start.
+        duration_s: The profile's duration (None: the profile's).
+        keep: ``all`` (the whole run folder) or ``metrics`` (:data:`KEPT_WITH_METRICS`).
+    """
+    t0 = time.perf_counter()
+    row: dict[str, Any] = {"index": job.index, "experiment": job.target.name,
+                           "controller": job.controller, "seed": job.seed, **job.values,
+                           "outcome": "failed", "reason": None, "run_dir": None}
+    metrics: dict[str, Any] = {}
+    try:
+        parent = job_dir(sweep_dir, job.index)
+        if parent.exists():  # an interrupted earlier attempt: its folder is not a result
+            shutil.rmtree(parent)
+        parent.mkdir(parents=True)
+        target = job.target
+        if isinstance(target, ExperimentTarget):
+            outcome, reason, run_dir, metrics = _run_experiment(
+                target, job, parent, steady_start, duration_s)
+        elif isinstance(target, BackpackTarget):
+            outcome, reason, run_dir, metrics = _run_backpack(target, job, parent, duration_s,
+                                                              keep)
+        else:  # pragma: no cover - the plan holds only these
+            raise TypeError(f"unknown target {target!r}")
+        row.update(outcome=outcome, reason=reason, run_dir=str(run_dir.relative_to(sweep_dir)))
+        if keep == "metrics":
+            for p in run_dir.iterdir():
+                if p.name not in KEPT_WITH_METRICS:
+                    shutil.rmtree(p) if p.is_dir() else p.unlink()
+    except Exception as err:  # noqa: BLE001 - recorded as the run's failure
+        row["reason"] = f"{type(err).__name__}: {err}"
+        row["traceback"] = traceback.format_exc(limit=6)
+    row["wall_s"] = time.perf_counter() - t0
+    for k, v in metrics.items():
+        if isinstance(v, bool) or not isinstance(v, int | float):
+            continue
+        row[k] = float(v) if math.isfinite(v) else None
+    return row
+
+
+def _run_experiment(target: ExperimentTarget, job: Job, parent: Path, steady_start: bool,
+                    duration_s: float | None) -> tuple[str, str | None, Path, dict[str, Any]]:
+    from rig.experiments.runner import run_one
+
+    req = target.build(job.values, job.controller, job.seed, steady_start=steady_start,
+                       duration_s=duration_s, out=parent, label=job.label())
+    res = run_one(req, job.controller, lambda _line: None)
+    return res.outcome, res.reason, res.run_dir, dict(res.metrics)
+
+
+def _run_backpack(target: BackpackTarget, job: Job, parent: Path, duration_s: float | None,
+                  keep: str) -> tuple[str, str | None, Path, dict[str, Any]]:
+    from rig.sim.backpack import result_metrics, run_backpack
+    from rig.sim.simulate import simulate
+    from rig.telemetry.run_folder import make_run_dir
+
+    cfg = target.build(job.values, job.controller, job.seed, steady_start=False,
+                       duration_s=duration_s, out=parent, label=job.label())
+    if keep == "all":
+        report = run_backpack([cfg.controller], seed=cfg.seed, out=parent, base=cfg)
+        run = report.runs[0]
+        if run.run_dir is None:  # pragma: no cover - run_backpack with out writes one
+            raise RuntimeError("the simulation wrote no run folder")
+        return "completed", None, run.run_dir, dict(run.metrics)
+    result = simulate(cfg)
+    metrics = result_metrics(result)
+    run_dir = make_run_dir(parent, target.name, job.controller)
+    manifest = {"experiment": target.name, "controller": job.controller,
+                "outcome": "completed", "reason": None, "seed": cfg.seed, "backend": "sim",
+                "config": cfg.model_dump(mode="json"), "metrics": metrics,
+                "sweep": {"index": job.index, "values": job.values}}
+    (run_dir / "manifest.json").write_text(json.dumps(manifest, indent=1, default=str),
+                                           encoding="utf-8")
+    return "completed", None, run_dir, dict(metrics)
