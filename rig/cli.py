@@ -299,7 +299,8 @@ def view_cmd(
 @app.command("report")
 def report_cmd(
     ctx: typer.Context,
-    runs: Annotated[list[Path], typer.Argument(help="Run folders to compare.")],
+    runs: Annotated[list[Path], typer.Argument(
+        help="Run folders to compare, or one sweep folder (rig sweep).")],
     out: Annotated[Path | None, typer.Option(
         help="The report's folder (default: next to the runs, in the folder they share, "
              "named after them: report_<stamps>_<experiments>_<controllers>).")] = None,
@@ -319,6 +320,13 @@ def report_cmd(
         from rig.telemetry.style import parse_formats
 
         formats = parse_formats(fmt)
+        from rig.telemetry.sweep_report import is_sweep_folder, write_sweep_report
+
+        if len(runs) == 1 and is_sweep_folder(runs[0]):  # a sweep folder: metrics vs values
+            paths = write_sweep_report(runs[0], formats=formats, force=force,
+                                       echo=lambda line: typer.echo(line, err=True))
+            typer.echo(f"sweep report in {runs[0]}/: " + ", ".join(p.name for p in paths))
+            return
         paths = write_report(runs, out, formats=formats, force=force,
                              echo=lambda line: typer.echo(line, err=True))
         folder = paths[-1].parent
