@@ -185,6 +185,15 @@ def list_cmd(ctx: typer.Context) -> None:
                 typer.echo(f"  {p.name:<10} (invalid: {err}) {origin(p)}")
         if not rigs:
             none_found("rig", "rig.toml, rig-NAME.toml")
+        from rig.sweep.profile import load_sweep_profile
+
+        typer.echo("sweep profiles (rig sweep NAME):")
+        for p in find_profiles("sweep"):
+            try:
+                typer.echo(f"  {p.name:<26} {load_sweep_profile(p.path).description} "
+                           f"{origin(p)}")
+            except ConfigError as err:
+                typer.echo(f"  {p.name:<26} (invalid: {err}) {origin(p)}")
 
     _guarded(ctx, go)
 

@@ -26,7 +26,7 @@ from typing import Literal
 
 from rig.errors import ConfigError
 
-ProfileKind = Literal["rig", "experiment"]
+ProfileKind = Literal["rig", "experiment", "sweep"]
 Source = Literal["cwd", "user", "shipped"]
 
 #: Environment variable naming the user's profile folder (instead of the platformdirs one).
@@ -111,7 +111,13 @@ def _same_dir(a: Path, b: Path) -> bool:
 
 
 def profile_kind(stem: str) -> ProfileKind:
-    """``rig`` for ``rig.toml`` and ``rig-*.toml``, ``experiment`` for every other file."""
+    """The kind of a profile by its file's name.
+
+    ``rig`` for ``rig.toml`` and ``rig-*.toml``, ``sweep`` for ``sweep-*.toml`` (``rig
+    sweep``), ``experiment`` for every other file.
+    """
+    if stem.startswith("sweep-"):
+        return "sweep"
     return "rig" if stem == "rig" or stem.startswith("rig-") else "experiment"
 
 

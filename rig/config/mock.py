@@ -440,8 +440,10 @@ class MockRigParams(_Model):
         settle_timeout_s: Default wall-clock limit of :meth:`MockRig.settle`.
         serial_link: How the serial simulators are connected to the drivers' ports: ``pty``
             (a raw pty pair each), ``socket`` (an ``AF_UNIX`` socket pair each: the same bytes
-            without the kernel's tty worker, see :mod:`rig.mock.serial_sim`), or ``auto``:
-            ``pty``, except in the mock backend's real-time runs, which use ``socket``.
+            without the kernel's tty worker, see :mod:`rig.mock.serial_sim`), ``memory`` (two
+            in-process buffers each: the same bytes without the kernel, thread-free mode
+            only), or ``auto``: ``pty`` for a :class:`~rig.mock.rig.MockRig` of its own; the
+            mock backend uses ``memory`` in lockstep and ``socket`` in real time.
         faults: Injected faults (CLI strings or tables, see :mod:`rig.mock.faults`), at most
             :data:`MAX_FAULTS`.
     """
@@ -455,7 +457,7 @@ class MockRigParams(_Model):
     substeps: int | None = Field(None, ge=1, le=1000)
     realtime_rate_hz: float = Field(2000.0, gt=0, le=20_000)
     settle_timeout_s: float = Field(1.0, gt=0, le=60)
-    serial_link: Literal["auto", "pty", "socket"] = "auto"
+    serial_link: Literal["auto", "pty", "socket", "memory"] = "auto"
     faults: tuple[FaultSpec, ...] = Field((), max_length=MAX_FAULTS)
 
     @model_validator(mode="before")

@@ -3,10 +3,10 @@
 Only the wire and the hardware are replaced. The ODrive driver gets a python-can ``virtual`` bus
 on the mock rig's unique channel; the VESC and AMT21 drivers get the driver ends of the
 simulators' serial links (as :class:`~rig.mock.serial_sim.CountingSerial`, so that a lockstep run
-can wait until every byte has been handled): pty pairs in lockstep, socket pairs in real time
-(``[backend] serial_link``). Behind the simulators the plant of :mod:`rig.mock.plant` is advanced
-by the run clock's hook, on the loop's thread, in both modes. :meth:`MockBackend.read` adds the
-plant's truth (γ, γ̇, Ω, M) to the measurements, which hardware leaves NaN.
+can wait until every byte has been handled): in-process buffers in lockstep, socket pairs in real
+time (``[backend] serial_link``). Behind the simulators the plant of :mod:`rig.mock.plant` is
+advanced by the run clock's hook, on the loop's thread, in both modes. :meth:`MockBackend.read`
+adds the plant's truth (γ, γ̇, Ω, M) to the measurements, which hardware leaves NaN.
 
 The mock's parameters come from the rig profile's ``[backend]`` table (``kind = "mock"``,
 :class:`~rig.config.MockConfig`); what the rig profile already says (Table I inertias, gear
@@ -72,14 +72,16 @@ class MockBackend(DriverBackend):
         self.params = mock_params(profile)
         self.seed = profile.backend.seed if isinstance(profile.backend, MockConfig) else 0
         self.lockstep = lockstep
-        # The serial links (serial_link = "auto"): ptys in lockstep, where the drivers open a
-        # real tty and the settling makes every byte deterministic; socket pairs in real time,
-        # where a pty's bytes wait for the kernel's tty worker, woken on the other CPU at every
-        # write (on a virtual machine up to a millisecond late: replies missed their tick).
+        # The serial links (serial_link = "auto"): in-process buffers in lockstep (the same
+        # bytes through the drivers' pyserial ports, without the kernel: on this virtual
+        # machine the pty's system calls were most of a lockstep tick, and the settling needs
+        # no waiting); socket pairs in real time, where a pty's bytes wait for the kernel's tty
+        # worker, woken on the other CPU at every write (on a virtual machine up to a
+        # millisecond late: replies missed their tick). "pty" keeps the real tty in lockstep.
         link = self.params.serial_link
-        #: ``pty`` or ``socket``: how the serial simulators reach the drivers' ports.
-        self.serial_link: Literal["pty", "socket"] = (
-            ("pty" if lockstep else "socket") if link == "auto" else link)
+        #: ``pty``, ``socket`` or ``memory``: how the serial simulators reach the drivers' ports.
+        self.serial_link: Literal["pty", "socket", "memory"] = (
+            ("memory" if lockstep else "socket") if link == "auto" else link)
         self.mock: MockRig | None = None
         nan = float("nan")
         self._truth: tuple[float, float, float, float] = (nan, nan, nan, nan)

@@ -71,8 +71,8 @@ class MockRig:
             traffic on the caller's thread (the mock backend calls it from the clock's hook),
             which keeps the interpreter lock for the control loop in real time and makes a
             lockstep tick cheaper.
-        serial_link: ``pty`` or ``socket``, overriding ``params.serial_link`` (whose ``auto``
-            means ``pty`` here; the mock backend resolves it by its clock).
+        serial_link: ``pty``, ``socket`` or ``memory``, overriding ``params.serial_link``
+            (whose ``auto`` means ``pty`` here; the mock backend resolves it by its clock).
 
     Raises:
         ConfigError: An invalid fault string.
@@ -86,11 +86,11 @@ class MockRig:
         clock: Clock | None = None,
         faults: Iterable[str | FaultSpec] = (),
         serial_threads: bool = True,
-        serial_link: Literal["pty", "socket"] | None = None,
+        serial_link: Literal["pty", "socket", "memory"] | None = None,
     ) -> None:
         self.params = params or MockRigParams()
         link = serial_link or self.params.serial_link
-        #: The serial link of both simulators (``pty`` or ``socket``).
+        #: The serial link of both simulators (``pty``, ``socket`` or ``memory``).
         self.serial_link = "pty" if link == "auto" else link
         self.serial_threads = serial_threads
         self.seed = seed

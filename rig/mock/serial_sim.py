@@ -15,6 +15,17 @@ within the writer's system call. On a virtual machine that worker's hops cost th
 at 2 kHz, 3,200 inter-processor interrupts a second to a vCPU that wakes from halt up to a
 millisecond late, and replies that miss their tick (docs/performance-notes.md).
 
+**Memory** (``link="memory"``; the mock backend's lockstep runs). The same bytes through two
+in-process buffers, without the kernel: the driver's end is a :class:`MemorySerial` (a
+:class:`CountingSerial` whose ``read``, ``write``, ``in_waiting`` and ``reset_input_buffer`` take
+and put bytes in the simulator's buffers, as python-can's ``virtual`` interface does for the CAN
+frames). A byte written is readable at once, so a link is always settled; it needs the
+thread-free mode (:meth:`PtySim.pump`), and a disconnect (fault injection) makes the driver's
+next read or write raise :class:`serial.SerialException`, as a closed pty master does. On this
+virtual machine a system call costs 20-700 µs when the host is busy (a pty's write and read
+about 750 µs at a load of 20): the four to six a tick of the pty link were most of a lockstep
+tick.
+
 **Settling (lockstep determinism).** Bytes through a pty arrive asynchronously (the kernel
 pushes them through a work queue) and the simulator answers on its own thread. Each simulator
 counts the bytes it consumed and produced; :class:`CountingSerial` counts what the driver wrote
@@ -44,7 +55,7 @@ from drivers.base import yield_cpu
 from rig.errors import HardwareError
 
 #: The serial links a simulator can have (see the module docstring).
-LINKS = ("pty", "socket")
+LINKS = ("pty", "socket", "memory")
 
 
 class SettleTimeoutError(HardwareError, TimeoutError):
@@ -221,6 +232,90 @@ class SocketSerial(CountingSerial):
             raise serial.PortNotOpenError()
 
 
+class MemorySerial(CountingSerial):
+    """The driver's end of a simulator's in-process link (``link="memory"``).
+
+    A :class:`serial.Serial` without a descriptor: :meth:`write` appends to the simulator's
+    input buffer, :meth:`read` takes from its output buffer (what is there: never waiting, as
+    everything the simulator wrote is there already), :attr:`in_waiting` is that buffer's
+    length. The counts are :class:`CountingSerial`'s.
+
+    Args:
+        sim: The simulator.
+        name: The port's name (``memory:<device>``), for messages.
+        **kwargs: As :class:`serial.Serial` (``baudrate``, ``timeout`` ...), except ``port``.
+    """
+
+    def __init__(self, sim: PtySim, name: str, **kwargs: Any) -> None:
+        self._sim = sim
+        super().__init__(None, **kwargs)
+        self.port = name
+        self.is_open = True
+
+    def open(self) -> None:
+        """Nothing to open (the buffers are the simulator's)."""
+        self.is_open = True
+
+    def close(self) -> None:
+        """Close the port (idempotent)."""
+        self.is_open = False
+
+    def _reconfigure_port(self, force_update: bool = False) -> None:
+        """No line settings (pyserial calls this when a setting changes)."""
+
+    def _check(self) -> None:
+        if not self.is_open:
+            raise serial.PortNotOpenError()
+        sim = self._sim
+        if sim.disconnected or sim.closed:
+            raise serial.SerialException(
+                "device reports readiness to read but returned no data (device disconnected "
+                "or multiple access on port?)")
+
+    @property
+    def in_waiting(self) -> int:
+        """Bytes readable now."""
+        self._check()
+        return len(self._sim._to_driver)
+
+    def read(self, size: int = 1) -> bytes:
+        """Up to ``size`` bytes of what the simulator wrote (counted)."""
+        self._check()
+        buf = self._sim._to_driver
+        data = bytes(buf[:size])
+        del buf[:size]
+        self.read_count += len(data)
+        return data
+
+    def write(self, data: bytes | bytearray | memoryview) -> int | None:
+        """Hand ``data`` to the simulator (counted); all of it, at once."""
+        self._check()
+        self._sim._to_sim += data
+        n = len(data)
+        self.write_count += n
+        return n
+
+    def reset_input_buffer(self) -> None:
+        """Discard what the simulator wrote and nobody read (counted)."""
+        self._check()
+        buf = self._sim._to_driver
+        self.discarded_count += len(buf)
+        buf.clear()
+
+    def flush(self) -> None:
+        """Nothing to wait for."""
+        if not self.is_open:
+            raise serial.PortNotOpenError()
+
+    def fileno(self) -> int:
+        """A memory link has no descriptor.
+
+        Raises:
+            serial.SerialException: Always.
+        """
+        raise serial.SerialException(f"{self.port}: an in-process link has no descriptor")
+
+
 class PtySim:
     """Base of a serial device simulator: a raw pty pair (or a socket pair) and a reader thread.
 
@@ -250,7 +345,13 @@ class PtySim:
         self.produced = 0
         self.error: BaseException | None = None
         self.disconnected = False
-        if link == "pty":
+        #: The memory link's buffers: what the driver wrote, what the simulator wrote.
+        self._to_sim = bytearray()
+        self._to_driver = bytearray()
+        if link == "memory":
+            self._master = self._slave = -1
+            self.path = f"memory:{name}"
+        elif link == "pty":
             self._master, self._slave = os.openpty()
             tty.setraw(self._master)
             tty.setraw(self._slave)
@@ -262,7 +363,8 @@ class PtySim:
         # Never block on a full pty or socket (a driver that stops reading): the bytes are lost,
         # as on a real UART whose receiver overflows, and counted in overflow_bytes. (A socket
         # buffers far more than a pty's 4 KiB before that happens.)
-        os.set_blocking(self._master, False)
+        if self._master >= 0:
+            os.set_blocking(self._master, False)
         self.overflow_bytes = 0
         self._wake_r, self._wake_w = os.pipe()
         self._handled = threading.Condition(threading.Lock())
@@ -273,7 +375,14 @@ class PtySim:
     # -- lifecycle ---------------------------------------------------------------------------
 
     def start(self) -> None:
-        """Start the reader thread (once)."""
+        """Start the reader thread (once).
+
+        Raises:
+            ValueError: A memory link (it has no descriptor to wait on: use :meth:`pump`).
+        """
+        if self.link == "memory":
+            raise ValueError(f"mock {self.name}: a memory link needs the thread-free mode "
+                             "(serial_threads=False)")
         if self._thread is None and not self._closed:
             self._thread = threading.Thread(target=self._run, name=f"mock-{self.name}",
                                             daemon=True)
@@ -287,6 +396,8 @@ class PtySim:
         """
         if self.link == "socket":
             return SocketSerial(self._slave, self.path, **serial_kwargs)
+        if self.link == "memory":
+            return MemorySerial(self, self.path, **serial_kwargs)
         return CountingSerial(self.path, **serial_kwargs)
 
     def _stop_thread(self) -> None:
@@ -355,6 +466,13 @@ class PtySim:
         if (port is not None and self.consumed == port.write_count
                 and (not replies or port.consumed_count == self.produced)):
             return  # settled, and nothing to read (the usual case of a port polled rarely)
+        if self.link == "memory":
+            # Every byte is where it is going at once: handle the requests, and it is settled.
+            while self._to_sim:
+                data = bytes(self._to_sim)
+                self._to_sim.clear()
+                self._handle_chunk(data)
+            return
         deadline = time.monotonic() + timeout_s
         master = self._master
         while True:
@@ -476,6 +594,9 @@ class PtySim:
 
     def _write_all(self, data: bytes) -> None:
         """Write without blocking; what does not fit is lost (and no longer counted)."""
+        if self.link == "memory":
+            self._to_driver += data
+            return
         try:
             n = os.write(self._master, data)
         except (BlockingIOError, BrokenPipeError, ConnectionResetError):
@@ -567,7 +688,12 @@ class PtySim:
 
 
 def _kernel_waiting(port: CountingSerial) -> int:
-    """The kernel's count of readable bytes (``TIOCINQ``), never the settled count."""
+    """The kernel's count of readable bytes (``TIOCINQ``), never the settled count.
+
+    A :class:`MemorySerial` has no kernel: its buffer's length.
+    """
+    if isinstance(port, MemorySerial):
+        return port.in_waiting
     return int(serial.Serial.in_waiting.fget(port))
 
 

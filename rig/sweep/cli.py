@@ -1,5 +1,8 @@
-"""``rig sweep``: the command (registered in :mod:`rig.cli`); parsing only, then the plan and
-the runs (:mod:`rig.sweep.spec`, :mod:`rig.sweep.execute`)."""
+"""``rig sweep``: the command, registered in :mod:`rig.cli`.
+
+It parses the options (and a sweep profile), then makes the plan and runs it
+(:mod:`rig.sweep.spec`, :mod:`rig.sweep.execute`).
+"""
 
 from __future__ import annotations
 

@@ -130,10 +130,10 @@ def _executor(workers: int, dask: str | None) -> tuple[cf.Executor, Any]:
         raise ConfigError("command line: --dask needs the dask extra: pip install "
                           "'cmg-rig[dask]'") from err
     try:
-        client = Client(dask, timeout=10)
+        client = Client(dask, timeout=10)  # type: ignore[no-untyped-call]
     except (OSError, TimeoutError) as err:
         raise RigError(f"--dask {dask}: cannot reach the scheduler ({err})") from err
-    return client.get_executor(), client
+    return client.get_executor(), client  # type: ignore[no-untyped-call]
 
 
 def _kill(executor: cf.Executor) -> None:
@@ -214,7 +214,12 @@ def _run_pending(plan: Plan, pending: list[Any], folder: Path, term: Terminal,
     queue = list(pending)
     running: dict[cf.Future[dict[str, Any]], Any] = {}
     t0 = time.perf_counter()
-    log = (folder / "rows.jsonl").open("a", encoding="utf-8")
+    log_path = folder / "rows.jsonl"
+    cut = log_path.is_file() and log_path.stat().st_size > 0 and \
+        not log_path.read_bytes().endswith(b"\n")
+    log = log_path.open("a", encoding="utf-8")
+    if cut:  # a line cut short by a kill: end it, so that the next row starts a line
+        log.write("\n")
 
     def submit() -> None:
         while queue and len(running) < in_flight_max:

@@ -551,7 +551,9 @@ def make_plan(spec: SweepSpec, check: Callable[[Job], None] | None = None) -> Pl
     for name, t in targets.items():
         for c in laws[name]:
             for a in spec.axes:  # each value on its own: the error names its --set
-                for v in (a.values or ((a.low, a.high) if a.low is not None else ())):
+                ends: tuple[Value, ...] = (() if a.low is None or a.high is None
+                                           else (a.low, a.high))
+                for v in a.values or ends:
                     one = Job(0, t, c, seed0, {a.key: v})
                     t.build(one.values, c, seed0, steady_start=spec.steady_start,
                             duration_s=spec.duration_s, out=tmp,

@@ -29,6 +29,10 @@ def test_every_shipped_profile_validates(path: Path) -> None:
     data = read_toml(path)
     if path.stem.startswith("rig"):
         validate(RigProfile, data, str(path))
+    elif path.stem.startswith("sweep-"):  # rig sweep's profiles (tests/app/test_sweep.py)
+        from rig.sweep.profile import SweepProfile
+
+        validate(SweepProfile, data, str(path))
     else:
         data.setdefault("name", path.stem)
         validate(ExperimentProfile, data, str(path))

@@ -31,7 +31,8 @@ from rig.telemetry.run_folder import git_revision
 
 ROOT = Path(__file__).resolve().parents[2]
 SHIPPED = ("balance.toml", "fall.toml", "pi-half.toml", "pi.toml", "rig-mock-free.toml",
-           "rig-mock.toml", "rig.toml")
+           "rig-mock.toml", "rig.toml", "sweep-backpack-asymmetry.toml",
+           "sweep-rig-friction-noise.toml")
 
 
 def _write_experiment(folder: Path, name: str, description: str) -> Path:

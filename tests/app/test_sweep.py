@@ -23,6 +23,11 @@ from rig.sweep.worker import run_job
 from rig.terminal import Terminal
 
 
+def _drop(_line: str) -> None:
+    """A console that prints nothing."""
+
+
+
 def _spec(*sets: str, experiment: str = "pi", controller: str = "dsr",
           seeds: str | None = None, max_runs: int | None = None) -> SweepSpec:
     spec, _, _ = build_spec(experiment, controller=controller, sets=list(sets), seeds=seeds,
@@ -148,7 +153,7 @@ def test_a_failing_run_is_recorded_and_the_sweep_goes_on(tmp_path: Path) -> None
     # The drive arms after 5 s, the run's arming limit is 2 s: that run aborts (its safe
     # stop); the other point completes.
     spec = _spec("mock.odrive.arm_delay_s=0.01,5")
-    res = run_sweep(make_plan(spec), tmp_path, Terminal([].append), workers=2)
+    res = run_sweep(make_plan(spec), tmp_path, Terminal(_drop), workers=2)
     rows = pq.read_table(res.folder / "sweep.parquet").to_pylist()
     assert [r["outcome"] for r in rows] == ["completed", "aborted"]
     assert "not armed" in rows[1]["reason"]
@@ -165,7 +170,7 @@ def test_sweep_on_a_dask_local_cluster(tmp_path: Path) -> None:
     spec = _spec("control.k_uns_tau=1,5")
     with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True,
                                   dashboard_address=None) as cluster:
-        res = run_sweep(make_plan(spec), tmp_path, Terminal([].append),
+        res = run_sweep(make_plan(spec), tmp_path, Terminal(_drop),
                         dask=cluster.scheduler_address)
     rows = pq.read_table(res.folder / "sweep.parquet").to_pylist()
     assert [r["outcome"] for r in rows] == ["completed", "completed"]
@@ -175,7 +180,7 @@ def test_sweep_on_a_dask_local_cluster(tmp_path: Path) -> None:
 
 def test_sweep_report_draws_each_key(tmp_path: Path) -> None:
     spec = _spec("control.k_uns_tau=1,5", controller="dsr,sw")
-    res = run_sweep(make_plan(spec), tmp_path, Terminal([].append), workers=2, keep="metrics")
+    res = run_sweep(make_plan(spec), tmp_path, Terminal(_drop), workers=2, keep="metrics")
     result = CliRunner().invoke(app, ["report", str(res.folder)])
     assert result.exit_code == 0, result.output
     assert (res.folder / "sweep_control.k_uns_tau.png").stat().st_size > 10_000
@@ -190,7 +195,7 @@ def test_backpack_target(tmp_path: Path) -> None:
                             sets=["sim.asymmetry_rad=0,1e-6"], seeds=None, random_n=None,
                             random_seed=None, steady_start=None, duration=0.05, rig=None,
                             max_runs=None, keep="metrics")
-    res = run_sweep(make_plan(spec), tmp_path, Terminal([].append), workers=1, keep="metrics")
+    res = run_sweep(make_plan(spec), tmp_path, Terminal(_drop), workers=1, keep="metrics")
     rows = pq.read_table(res.folder / "sweep.parquet").to_pylist()
     assert [(r["controller"], r["sim.asymmetry_rad"]) for r in rows] == [
         ("sw-wie", 0.0), ("dsr", 0.0), ("sw-wie", 1e-6), ("dsr", 1e-6)]

@@ -1,0 +1,170 @@
+"""Benchmark: a whole lockstep ``rig run experiment pi`` beside the mock alone, and ``rig sweep``.
+
+Three parts (``--part``, default all):
+
+* ``run``: one whole lockstep run of ``pi`` per law (preflight, arming, move, spin-up, profile,
+  arrest, spin-down, the run folder and its metrics), in this process, on the serial link the
+  mock backend uses in lockstep (``memory``) and on ``pty`` pairs; beside it
+  ``benchmarks/bench_mock.py``'s run of the mock alone (its ``pump`` mode, a do-nothing
+  controller, ptys), so that the share of the mock's protocol path shows. Prints simulated
+  seconds per wall second (the goal: 12×) and µs per tick.
+* ``sweep``: a sweep of ``pi`` from the steady start, ``--points`` values of the gimbal's
+  Coulomb friction × SW and DSR (100 runs by default), with ``-j 2``; the goal: ≤ 60 s.
+* ``speedup``: the same sweep of ``--speedup-points`` points with ``-j 1`` and ``-j 2`` (the
+  goal: ≥ 1.7×), and the sweep's overhead per run: the sweep's wall time × workers / runs
+  against one warm run of the same kind in this process (goal: ≤ 10 %).
+
+    python benchmarks/bench_sweep.py [--part run|sweep|speedup] [--points 50] [--repeat 1]
+
+Wall-clock figures depend on the machine's load (the vCPU time the host took away is printed
+as ``steal``); the load average is printed at the start and the end.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+import shutil
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import bench_mock  # noqa: E402
+from machine import steal_s  # noqa: E402
+
+from rig.experiments.runner import RunRequest, run_one  # noqa: E402
+from rig.sweep.cli import build_spec  # noqa: E402
+from rig.sweep.execute import run_sweep  # noqa: E402
+from rig.sweep.spec import make_plan  # noqa: E402
+from rig.terminal import Terminal  # noqa: E402
+
+
+def _drop(_line: str) -> None:
+    """A console that prints nothing."""
+
+
+
+def _load() -> str:
+    try:
+        return " ".join(f"{x:.2f}" for x in os.getloadavg())
+    except OSError:
+        return "?"
+
+
+def whole_run(out: Path, controller: str, link: str | None, steady: bool = False
+              ) -> dict[str, float]:
+    """One whole lockstep run of ``pi``; simulated s per wall s and µs per tick."""
+    req = RunRequest.from_cli(experiment="pi", controller=controller, rig="mock", out=out)
+    rig = req.rig
+    if link is not None:
+        b = rig.backend
+        rig = rig.model_copy(update={"backend": b.model_copy(update={"serial_link": link})})
+    if steady:
+        rig = rig.with_steady_start(req.experiment.start_angle_rad)
+    req = dataclasses.replace(req, rig=rig)
+    stolen = steal_s()
+    t0 = time.perf_counter()
+    res = run_one(req, controller, _drop)
+    wall = time.perf_counter() - t0
+    import json
+
+    m = json.loads((res.run_dir / "manifest.json").read_text())
+    sim_s = m["phases"][-1]["t"]
+    ticks = m["telemetry"]["rows"]
+    return {"sim_s": sim_s, "wall_s": wall, "factor": sim_s / wall,
+            "us_per_tick": wall / ticks * 1e6, "steal_s": steal_s() - stolen,
+            "outcome": 1.0 if res.outcome == "completed" else 0.0}
+
+
+def part_run(repeat: int) -> None:
+    print("== a whole lockstep run of pi (run_one in this process), beside bench_mock.py ==")
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp)
+        whole_run(out, "dsr", None, steady=True)  # warm-up: imports, first allocations
+        rows: list[tuple[str, dict[str, float]]] = []
+        for _ in range(repeat):
+            for link in ("memory", "pty"):
+                for c in ("dsr", "sw"):
+                    rows.append((f"rig run pi --controller {c} [{link}]",
+                                 whole_run(out, c, link)))
+            mock = bench_mock.run(10.0, None, False, threads=False)
+            rows.append(("bench_mock.py pump mode, 10 s [pty]",
+                         {"sim_s": mock["sim_s"], "wall_s": mock["wall_s"],
+                          "factor": mock["realtime_factor"], "us_per_tick": mock["tick_us_mean"],
+                          "steal_s": mock["steal_ms"] / 1e3, "outcome": 1.0}))
+    print(f"{'':44} {'sim s':>7} {'wall s':>7} {'x real':>7} {'us/tick':>8} {'steal s':>8}")
+    for name, r in rows:
+        print(f"{name:44} {r['sim_s']:7.2f} {r['wall_s']:7.2f} {r['factor']:7.2f} "
+              f"{r['us_per_tick']:8.1f} {r['steal_s']:8.2f}")
+
+
+def _sweep(points: int, workers: int, out: Path) -> tuple[float, list[dict[str, Any]]]:
+    spec, _, _ = build_spec("pi", controller="dsr,sw",
+                            sets=[f"mock.plant.gimbal.coulomb_nm=0:0.3:{points}"], seeds=None,
+                            random_n=None, random_seed=None, steady_start=True, duration=None,
+                            rig=None, max_runs=None, keep="metrics")
+    plan = make_plan(spec)
+    t0 = time.perf_counter()
+    res = run_sweep(plan, out, Terminal(_drop), workers=workers, keep="metrics")
+    wall = time.perf_counter() - t0
+    return wall, res.rows
+
+
+def part_sweep(points: int) -> None:
+    print(f"== rig sweep pi: {points} points x 2 laws, steady start, -j 2 ==")
+    with tempfile.TemporaryDirectory() as tmp:
+        stolen = steal_s()
+        wall, rows = _sweep(points, 2, Path(tmp))
+        ok = sum(r["outcome"] == "completed" for r in rows)
+        print(f"{len(rows)} runs ({ok} completed) in {wall:.1f} s (goal <= 60 s for 100); "
+              f"median run {statistics.median(r['wall_s'] for r in rows):.2f} s; steal "
+              f"{steal_s() - stolen:.1f} s")
+
+
+def part_speedup(points: int) -> None:
+    print(f"== -j 1 against -j 2: {points} points x 2 laws, steady start ==")
+    walls: dict[int, float] = {}
+    per_run: dict[int, float] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for j in (1, 2):
+            out = Path(tmp) / f"j{j}"
+            wall, rows = _sweep(points, j, out)
+            walls[j] = wall
+            per_run[j] = statistics.mean(r["wall_s"] for r in rows)
+            shutil.rmtree(out)
+        bare = statistics.mean(whole_run(Path(tmp), c, None, steady=True)["wall_s"]
+                               for c in ("dsr", "sw"))
+    n = 2 * points
+    print(f"-j 1: {walls[1]:.1f} s; -j 2: {walls[2]:.1f} s; speed-up {walls[1] / walls[2]:.2f}x "
+          "(goal >= 1.7x)")
+    for j in (1, 2):
+        share = walls[j] * j / n / bare - 1.0
+        print(f"-j {j}: {walls[j] * j / n:.2f} s of a worker per run, against {bare:.2f} s for "
+              f"a warm run here (mean run inside the worker {per_run[j]:.2f} s): overhead "
+              f"{share:+.0%} (goal <= 10 %)")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--part", choices=("run", "sweep", "speedup", "all"), default="all")
+    ap.add_argument("--points", type=int, default=50, help="sweep points (x 2 laws)")
+    ap.add_argument("--speedup-points", type=int, default=10, help="points of the -j 1/-j 2 test")
+    ap.add_argument("--repeat", type=int, default=1, help="repeats of the run part")
+    args = ap.parse_args()
+    print(f"load average at start: {_load()} ({os.cpu_count()} CPUs)")
+    if args.part in ("run", "all"):
+        part_run(args.repeat)
+    if args.part in ("sweep", "all"):
+        part_sweep(args.points)
+    if args.part in ("speedup", "all"):
+        part_speedup(args.speedup_points)
+    print(f"load average at the end: {_load()}")
+
+
+if __name__ == "__main__":
+    main()
