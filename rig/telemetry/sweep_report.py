@@ -25,7 +25,7 @@ from rig.telemetry.errors import RunFolderError
 from rig.telemetry.metric_defs import metric_info
 
 #: The table's metrics, in this order, where a sweep has them (rig runs, then the simulation).
-HEADLINE = ("escape_time_10_s", "escape_time_50_s", "escape_delay_50_s", "rms_error_nm",
+HEADLINE = ("escape_time_10_s", "escape_time_50_s", "escape_delay_10_s", "rms_error_nm",
             "peak_u_nm", "peak_p_w", "energy_j", "overshoot_rad", "theta2_max_deg",
             "t_arrest_s")
 #: Columns of sweep.parquet that are not metrics.
