@@ -23,7 +23,7 @@ import serial
 from can.interfaces.virtual import VirtualBus
 
 from rig.mock import MockRig, MockRigParams
-from rig.mock.serial_sim import CountingSerial, SocketSerial
+from rig.mock.serial_sim import CountingSerial, MemorySerial, SocketSerial
 from rig.mock.virtual_can import DriverBus, SimBus, _FrameQueue, _replace_queue
 
 FIELDS = ("arbitration_id", "is_extended_id", "is_remote_frame", "is_error_frame", "dlc",
@@ -342,13 +342,16 @@ def test_a_closed_simulator_end_fails_reads_and_writes_as_on_a_pty(
         os.close(null)
 
 
-@pytest.mark.parametrize("link", ["pty", "socket"])
+_PORT_TYPES = {"pty": CountingSerial, "socket": SocketSerial, "memory": MemorySerial}
+
+
+@pytest.mark.parametrize("link", ["pty", "socket", "memory"])
 def test_mock_rig_opens_the_drivers_port_on_its_link(link: str) -> None:
     with MockRig(MockRigParams(serial_link=link), seed=1, serial_threads=False) as rig:
         assert rig.serial_link == link
         port = rig.open_port("encoder", baudrate=2_000_000, timeout=0)
         try:
-            assert type(port) is (SocketSerial if link == "socket" else CountingSerial)
+            assert type(port) is _PORT_TYPES[link]
             assert port.port == rig.encoder_port_path
             port.write(b"\x54")  # the gimbal encoder's position request
             rig.pump(1.0, strict=True)
@@ -359,3 +362,31 @@ def test_mock_rig_opens_the_drivers_port_on_its_link(link: str) -> None:
         assert rig.serial_link == "socket"  # the argument overrides the parameters' auto
     with MockRig(MockRigParams(), seed=1) as rig:
         assert rig.serial_link == "pty"  # auto, outside the mock backend
+
+
+def test_the_memory_link_counts_settles_and_fails_as_a_pty_does() -> None:
+    with MockRig(MockRigParams(serial_link="memory"), seed=1, serial_threads=False) as rig:
+        sim = rig.encoders
+        port = rig.open_port("encoder", baudrate=2_000_000, timeout=0)
+        assert port.in_waiting == 0 and port.read(4) == b""
+        port.write(b"\x54\x54")  # two requests in one write: one chunk for the simulator
+        assert sim.consumed == 0  # handled only when the rig pumps (thread-free mode)
+        rig.pump(1.0, strict=True)
+        assert (sim.consumed, sim.produced, port.write_count) == (2, 4, 2)
+        assert sim.settled_with(port)
+        assert port.in_waiting == 4
+        assert len(port.read(3)) == 3
+        port.reset_input_buffer()
+        assert (port.read_count, port.discarded_count, port.in_waiting) == (3, 1, 0)
+        with pytest.raises(ValueError, match="thread-free"):
+            sim.start()
+        with pytest.raises(serial.SerialException):
+            port.fileno()
+        sim.disconnect()  # fault injection: the next read and write fail, as on a closed pty
+        with pytest.raises(serial.SerialException, match="returned no data"):
+            port.read(1)
+        with pytest.raises(serial.SerialException):
+            port.write(b"\x54")
+        port.close()
+        with pytest.raises(serial.PortNotOpenError):
+            port.flush()
