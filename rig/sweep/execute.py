@@ -299,7 +299,10 @@ def _closing(executor: cf.Executor, client: Any) -> Iterator[None]:
     try:
         yield
     finally:
-        executor.shutdown(wait=False, cancel_futures=True)
+        if client is None:
+            executor.shutdown(wait=False, cancel_futures=True)
+        else:  # Dask's ClientExecutor.shutdown takes no cancel_futures
+            executor.shutdown(wait=False)
         if client is not None:
             client.close()
 
