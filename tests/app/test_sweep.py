@@ -174,8 +174,10 @@ def test_sweep_on_a_dask_local_cluster(tmp_path: Path) -> None:
                         dask=cluster.scheduler_address)
     rows = pq.read_table(res.folder / "sweep.parquet").to_pylist()
     assert [r["outcome"] for r in rows] == ["completed", "completed"]
-    # DSR's escape term: a larger k_uns_tau escapes sooner.
-    assert rows[1]["escape_time_50_s"] < rows[0]["escape_time_50_s"]
+    # DSR's escape term: with k_uns_tau = 5 it escapes (10 %) at 0.14 s, within the 0.2 s
+    # profile; with 1 it takes 0.6 s.
+    assert rows[1]["escape_time_10_s"] is not None and rows[1]["escape_time_10_s"] < 0.2
+    assert rows[0]["escape_time_10_s"] is None
 
 
 def test_sweep_report_draws_each_key(tmp_path: Path) -> None:
