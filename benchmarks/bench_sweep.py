@@ -68,20 +68,22 @@ def whole_run(out: Path, controller: str, link: str | None, steady: bool = False
         rig = rig.with_steady_start(req.experiment.start_angle_rad)
     req = dataclasses.replace(req, rig=rig)
     stolen = steal_s()
+    c0 = time.process_time()
     t0 = time.perf_counter()
     res = run_one(req, controller, _drop)
     wall = time.perf_counter() - t0
+    cpu = time.process_time() - c0
     import json
 
     m = json.loads((res.run_dir / "manifest.json").read_text())
     sim_s = m["phases"][-1]["t"]
     ticks = m["telemetry"]["rows"]
-    return {"sim_s": sim_s, "wall_s": wall, "factor": sim_s / wall,
+    return {"sim_s": sim_s, "wall_s": wall, "factor": sim_s / wall, "cpu_factor": sim_s / cpu,
             "us_per_tick": wall / ticks * 1e6, "steal_s": steal_s() - stolen,
             "outcome": 1.0 if res.outcome == "completed" else 0.0}
 
 
-def part_run(repeat: int) -> None:
+def part_run(repeat: int, controllers: tuple[str, ...] = ("dsr", "sw")) -> None:
     print("== a whole lockstep run of pi (run_one in this process), beside bench_mock.py ==")
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp)
@@ -89,18 +91,22 @@ def part_run(repeat: int) -> None:
         rows: list[tuple[str, dict[str, float]]] = []
         for _ in range(repeat):
             for link in ("memory", "pty"):
-                for c in ("dsr", "sw"):
+                for c in controllers:
                     rows.append((f"rig run pi --controller {c} [{link}]",
                                  whole_run(out, c, link)))
             mock = bench_mock.run(10.0, None, False, threads=False)
             rows.append(("bench_mock.py pump mode, 10 s [pty]",
                          {"sim_s": mock["sim_s"], "wall_s": mock["wall_s"],
-                          "factor": mock["realtime_factor"], "us_per_tick": mock["tick_us_mean"],
+                          "factor": mock["realtime_factor"], "cpu_factor": mock["cpu_factor"],
+                          "us_per_tick": mock["tick_us_mean"],
                           "steal_s": mock["steal_ms"] / 1e3, "outcome": 1.0}))
-    print(f"{'':44} {'sim s':>7} {'wall s':>7} {'x real':>7} {'us/tick':>8} {'steal s':>8}")
+    print(f"{'':44} {'sim s':>7} {'wall s':>7} {'x real':>7} {'x CPU':>7} {'us/tick':>8} "
+          f"{'steal s':>8}")
     for name, r in rows:
         print(f"{name:44} {r['sim_s']:7.2f} {r['wall_s']:7.2f} {r['factor']:7.2f} "
-              f"{r['us_per_tick']:8.1f} {r['steal_s']:8.2f}")
+              f"{r['cpu_factor']:7.2f} {r['us_per_tick']:8.1f} {r['steal_s']:8.2f}")
+    print("x CPU: simulated s per s of this process's CPU time (less sensitive to the host's "
+          "load than x real)")
 
 
 def _sweep(points: int, workers: int, out: Path) -> tuple[float, list[dict[str, Any]]]:
@@ -155,10 +161,11 @@ def main() -> None:
     ap.add_argument("--points", type=int, default=50, help="sweep points (x 2 laws)")
     ap.add_argument("--speedup-points", type=int, default=10, help="points of the -j 1/-j 2 test")
     ap.add_argument("--repeat", type=int, default=1, help="repeats of the run part")
+    ap.add_argument("--controller", default="dsr,sw", help="laws of the run part")
     args = ap.parse_args()
     print(f"load average at start: {_load()} ({os.cpu_count()} CPUs)")
     if args.part in ("run", "all"):
-        part_run(args.repeat)
+        part_run(args.repeat, tuple(args.controller.split(",")))
     if args.part in ("sweep", "all"):
         part_sweep(args.points)
     if args.part in ("speedup", "all"):
