@@ -201,6 +201,15 @@ def list_cmd(ctx: typer.Context) -> None:
                 typer.echo(f"  {p.name:<10} (invalid: {err}) {origin(p)}")
         if not rigs:
             none_found("rig", "rig.toml, rig-NAME.toml")
+        from rig.sweep.profile import load_sweep_profile
+
+        typer.echo("sweep profiles (rig sweep NAME):")
+        for p in find_profiles("sweep"):
+            try:
+                typer.echo(f"  {p.name:<26} {load_sweep_profile(p.path).description} "
+                           f"{origin(p)}")
+            except ConfigError as err:
+                typer.echo(f"  {p.name:<26} (invalid: {err}) {origin(p)}")
 
     _guarded(ctx, go)
 
@@ -472,7 +481,8 @@ def view_cmd(
 @app.command("report")
 def report_cmd(
     ctx: typer.Context,
-    runs: Annotated[list[Path], typer.Argument(help="Run folders to compare.")],
+    runs: Annotated[list[Path], typer.Argument(
+        help="Run folders to compare, or one sweep folder (rig sweep).")],
     out: Annotated[Path | None, typer.Option(
         help="The report's folder (default: next to the runs, in the folder they share, "
              "named after them: report_<stamps>_<experiments>_<controllers>).")] = None,
@@ -492,12 +502,24 @@ def report_cmd(
         from rig.telemetry.style import parse_formats
 
         formats = parse_formats(fmt)
+        from rig.telemetry.sweep_report import is_sweep_folder, write_sweep_report
+
+        if len(runs) == 1 and is_sweep_folder(runs[0]):  # a sweep folder: metrics vs values
+            paths = write_sweep_report(runs[0], formats=formats, force=force,
+                                       echo=lambda line: typer.echo(line, err=True))
+            typer.echo(f"sweep report in {runs[0]}/: " + ", ".join(p.name for p in paths))
+            return
         paths = write_report(runs, out, formats=formats, force=force,
                              echo=lambda line: typer.echo(line, err=True))
         folder = paths[-1].parent
         typer.echo(f"report in {folder}/: " + ", ".join(p.name for p in paths))
 
     _guarded(ctx, go)
+
+
+from rig.sweep.cli import sweep_cmd  # noqa: E402 - it imports _guarded from here, lazily
+
+app.command("sweep")(sweep_cmd)
 
 
 def main() -> None:
