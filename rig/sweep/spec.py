@@ -254,12 +254,22 @@ class ExperimentTarget:
         return list(validate(ExperimentProfile, self.exp_data, str(self.exp_path)).controllers)
 
     def check_controller(self, name: str) -> None:
-        """Raises ConfigError when ``name`` is not a law the run path knows."""
+        """Raises ConfigError when ``name`` is not a law the run path knows.
+
+        A built-in, or a plugin law (an entry point of ``cmg_rig.laws`` or ``module:Class``,
+        :func:`rig.control.plugins.resolve_law`), loaded here once so that a plugin that does
+        not load stops the sweep before any run; the workers resolve it again by name.
+        """
         from rig.config import CONTROLLERS
 
-        if name not in CONTROLLERS:
-            raise ConfigError(f"command line: --controller = {name!r}: allowed: "
-                              f"{', '.join(CONTROLLERS)}")
+        if name in CONTROLLERS:
+            return
+        from rig.control.plugins import resolve_law
+
+        try:
+            resolve_law(name)
+        except ConfigError as err:
+            raise ConfigError(f"command line: --controller = {name!r}: {err}") from err
 
     def build(self, values: dict[str, Value], controller: str, seed: int | None, *,
               steady_start: bool, duration_s: float | None, out: Path, label: str) -> Any:

@@ -76,6 +76,8 @@ def test_plan_is_the_product_in_a_stable_order() -> None:
     (["--set", "control.k_uns_tau=1,2,3", "--seeds", "10", "--max-runs", "20"],
      "30 runs"),
     (["--controller", "nope"], "--controller = 'nope'"),
+    (["--controller", "tests.app.no_such_module:Law"], "tests.app.no_such_module"),
+    (["--controller", "tests.app.plugin_laws:NoStep"], "NoStep"),
     (["--seeds", "0"], "no seeds"),
     (["--keep", "some"], "--keep = 'some'"),
     (["--set", "sim.asymmetry_rad=1"], "not for experiment 'pi'"),
@@ -220,3 +222,9 @@ def test_shipped_sweep_profiles_plan(path: Path) -> None:
 def test_the_plan_refuses_a_hardware_rig(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="runs on the mock"):
         make_plan(SweepSpec(targets=("pi",), rig="rig", controllers=("dsr",)))
+
+
+def test_a_plugin_law_is_swept_like_a_built_in() -> None:
+    spec = _spec("mock.plant.gimbal.coulomb_nm=0,0.15",
+                 controller="dsr,tests.app.plugin_laws:GreedyLaw")
+    assert spec.controllers == ("dsr", "tests.app.plugin_laws:GreedyLaw")
