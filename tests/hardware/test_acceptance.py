@@ -9,7 +9,8 @@ mock and the loop's real-time clock otherwise.
 The checklist: the preflight passes and every sample is fresh (nothing armed); each device
 answers with its firmware; the ODrive's watchdog idles the axis when setpoints stop; the VESC's
 timeout releases the rotor to coast; the encoder and the drive agree on a jog; a safe stop from
-every phase of a procedure ends with the gimbal torque zero and the rotor spun down.
+every phase of a procedure, and from the moment profile of the `pi` experiment, ends with the
+gimbal torque zero and the rotor spun down.
 """
 
 from __future__ import annotations
@@ -316,5 +317,43 @@ def test_a_safe_stop_from_every_phase(
     cols = load_run(result.run_dir).columns
     after = cols["phase"] >= float(Phase.SAFE_STOP)
     after &= cols["phase"] != float(Phase.LOWER)
+    assert after.any()
+    assert float(abs(cols["u_cmd"][after]).max()) == 0.0  # torque zero from the stop's tick
+
+
+def test_a_safe_stop_in_the_profile(rig_profile: RigProfile, confirm: Callable[[str], None],
+                                    tmp_path: Path, pytestconfig: pytest.Config) -> None:
+    """The phase that moves most: the ``pi`` experiment with DSR, stopped 0.1 s into its
+    moment profile (the rotor at speed, the gimbal leaving π)."""
+    from rig.bringup.procedure import Procedure
+    from rig.experiments.phases import make_handlers
+    from rig.experiments.runner import RunRequest, run_one
+    from rig.telemetry.run_folder import load_manifest, load_run
+
+    class StopInProfile(Procedure):
+        name = "stop-in-profile"
+        gimbal_mode = None
+
+        def handlers(self) -> dict[Phase, PhaseHandler]:
+            return {Phase.PROFILE: _StopIn(make_handlers()[Phase.PROFILE],  # type: ignore[dict-item]
+                                           Phase.PROFILE, 0.1)}
+
+    confirm("the pi experiment with DSR (rotor to speed, gimbal from π), stopped 0.1 s into the "
+            "profile: gimbal torque zero, drive idle, rotor spun down")
+    req = RunRequest.from_cli(
+        experiment="pi", controller="dsr", rig=str(_rig_path(pytestconfig)), backend=None,
+        lockstep=rig_profile.backend_kind == "mock", duration=None, seed=0, out=tmp_path,
+        view=False, serve=False, bind="127.0.0.1", faults=[])
+    result = run_one(req, "dsr", lambda line: None, procedure=StopInProfile())
+    assert result.outcome == "aborted"
+    assert result.reason == "acceptance: a stop in PROFILE"
+    manifest = load_manifest(result.run_dir)
+    phases = [p["phase"] for p in manifest["phases"]]
+    assert phases[-3:] == ["PROFILE", "SAFE_STOP", "DONE"], phases
+    assert manifest["rotor_at_end"]["state"] == "stopped"
+    cols = load_run(result.run_dir).columns
+    profile = cols["phase"] == float(Phase.PROFILE)
+    assert float(abs(cols["gamma_dot"][profile]).max()) > 0.3  # it was moving when stopped
+    after = cols["phase"] >= float(Phase.SAFE_STOP)
     assert after.any()
     assert float(abs(cols["u_cmd"][after]).max()) == 0.0  # torque zero from the stop's tick
