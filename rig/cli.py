@@ -323,15 +323,33 @@ def calibrate_encoder_cmd(
     yes: Annotated[bool, typer.Option("--yes", help="Write the change without asking.")] = False,
     step: Annotated[float, typer.Option(help="The positive test step, degrees.")] = 5.0,
     rate: Annotated[float | None, typer.Option(help="Peak rate of the moves, deg/s.")] = None,
+    measured: Annotated[bool, typer.Option(
+        "--measured", help="No mark: the offset from the pendulum's response to a gimbal sweep "
+        "with the rotor spinning (needs [encoder] pendulum_address and a pendulum free to "
+        "swing a little).")] = False,
+    amplitude: Annotated[float, typer.Option(help="--measured: sweep amplitude, degrees.")]
+    = 10.0,
+    period: Annotated[float, typer.Option(help="--measured: sweep period, s.")] = 4.0,
+    cycles: Annotated[int, typer.Option(help="--measured: sweep periods.")] = 3,
     out: Annotated[Path, typer.Option(envvar="RIG_LOGS", help="Parent of the run folders.")]
     = Path("logs"),
 ) -> None:
-    """The encoder's angle_offset_rad and direction at the γ = 0 mark, written after a diff."""
+    """The encoder's angle_offset_rad and direction (at the γ = 0 mark, or --measured)."""
 
     def go() -> None:
-        from rig.bringup.commands import calibrate_encoder
+        from rig.bringup.commands import calibrate_encoder, calibrate_encoder_measured
+        from rig.errors import ConfigError
         from rig.terminal import Terminal
 
+        if measured and mark_reached:
+            raise ConfigError("command line: --mark-reached is for the guided calibration; "
+                              "--measured needs no mark")
+        if measured:
+            calibrate_encoder_measured(rig, backend, amplitude_deg=amplitude, period_s=period,
+                                       cycles=cycles, yes=yes, out=out,
+                                       term=Terminal.for_stdout(typer.echo),
+                                       ask=_ask if sys.stdin.isatty() else None)
+            return
         calibrate_encoder(rig, backend, step_deg=step, rate_deg_s=rate,
                           mark_reached=mark_reached, yes=yes, out=out,
                           term=Terminal.for_stdout(typer.echo),

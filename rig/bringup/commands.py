@@ -17,6 +17,7 @@ from pathlib import Path
 from rig.bringup.calibrate import (
     Answer,
     Asker,
+    Calibration,
     CalibrationError,
     EncoderCalibration,
     GuidedMoves,
@@ -217,6 +218,63 @@ def calibrate_encoder(rig: str, backend: str | None, *, step_deg: float,
     sign = "agree" if cal.ratio > 0 else "DISAGREE (the direction is flipped)"
     term.line(f"at the mark the encoder read γ = {math.degrees(cal.at_mark_rad):+.3f}° (it should "
               f"read 0); on the step encoder and drive {sign} (ratio {cal.ratio:+.4f})")
+    return write_calibration(edit, path, cal, yes=yes, term=term, ask=ask)
+
+
+def calibrate_encoder_measured(rig: str, backend: str | None, *, amplitude_deg: float,
+                               period_s: float, cycles: int, yes: bool, out: Path,
+                               term: Terminal, ask: Ask | None) -> ProfileEdit:
+    """``rig calibrate encoder --measured`` (:mod:`rig.bringup.measured`).
+
+    Raises:
+        ConfigError: A bad option, no pendulum encoder, a shipped, read-only or changed profile
+            (nothing written).
+        CalibrationError: The fit cannot converge (nothing written).
+        ProcedureAbortedError: The run ended in a safe stop (nothing written).
+    """
+    import json
+
+    from rig.bringup.measured import MeasuredCalibration, SweepPlan, fit_offset
+    from rig.bringup.measured import solve as solve_measured
+    from rig.telemetry.run_folder import load_run
+
+    prof, path = load(rig, backend)
+    edit = ProfileEdit.open(path)  # a shipped profile is refused before anything moves
+    edit.check_writable()
+    plan = SweepPlan.from_options(prof, amplitude_deg=amplitude_deg, period_s=period_s,
+                                  cycles=cycles)
+    term.line(f"calibrate (measured): the rotor spins up to {plan.omega_rad_s:g} rad/s, the "
+              f"gimbal sweeps ±{amplitude_deg:g}° about where it stands ({cycles} periods of "
+              f"{period_s:g} s, up to {math.degrees(plan.peak_rate_rad_s):.3g}°/s) and the "
+              "pendulum's response gives the offset; the pendulum must be free to swing a little")
+    proc = MeasuredCalibration(plan)
+    result = run_procedure(proc, prof, path, out=out, echo=term)
+    if result.outcome != "completed":
+        raise ProcedureAbortedError(f"calibration: stopped safely: {result.reason}; nothing "
+                                    f"written; logs kept in {result.run_dir}")
+    try:
+        fit = fit_offset(load_run(result.run_dir), proc.sweep_window, plan.omega_rad_s)
+    except CalibrationError as err:
+        raise CalibrationError(f"{err} (logs in {result.run_dir})") from err
+    (result.run_dir / "calibration.json").write_text(
+        json.dumps(fit.to_json(), indent=2) + "\n", encoding="utf-8")
+    cal = solve_measured(prof, fit)
+    sign = "agree" if fit.sign > 0 else "DISAGREE (the direction is flipped)"
+    term.line(f"the pendulum's response puts the true γ = 0 at γ = "
+              f"{math.degrees(fit.delta_rad):+.3f}° ± {math.degrees(fit.delta_se_rad):.3f}° "
+              f"(1 σ) by the present calibration (pendulum swing "
+              f"{math.degrees(fit.theta_swing_rad):.2f}°, {fit.response_snr:.0f} σ); on the sweep "
+              f"encoder and drive {sign} (slope {fit.ratio:+.4f})")
+    return write_calibration(edit, path, cal, yes=yes, term=term, ask=ask)
+
+
+def write_calibration(edit: ProfileEdit, path: Path, cal: Calibration, *, yes: bool,
+                      term: Terminal, ask: Ask | None) -> ProfileEdit:
+    """Show the change to ``[encoder]`` as a diff and write it (after ``--yes`` or a yes).
+
+    Raises:
+        ConfigError: Not confirmed, or the profile changed on disk or cannot be written.
+    """
     edit.set("encoder", "angle_offset_rad", round(cal.angle_offset_rad, 6))
     edit.set("encoder", "direction", cal.direction)
     diff = edit.diff()
@@ -238,4 +296,5 @@ def calibrate_encoder(rig: str, backend: str | None, *, step_deg: float,
 
 
 __all__ = ["Ask", "CalibrationError", "ProcedureAbortedError", "calibrate_encoder",
+           "calibrate_encoder_measured", "write_calibration",
            "check_lines", "describe_backend", "jog", "load", "spin"]
