@@ -290,8 +290,7 @@ def fit_offset(run: Run, window: tuple[float, float], omega_rad_s: float) -> Off
     om = cols["Omega"][sel]
     th = np.unwrap(cols["theta"][sel])  # a hanging pendulum reads about ±π
     ok = np.isfinite(t) & np.isfinite(g) & np.isfinite(gd) & np.isfinite(om) & np.isfinite(th)
-    if int(ok.sum()) < 200 or not bool(ok.all()):
-        t, g, gd, om, th = t[ok], g[ok], gd[ok], om[ok], th[ok]
+    t, g, gd, om, th = t[ok], g[ok], gd[ok], om[ok], th[ok]
     n = len(t)
     if n < 200:
         raise CalibrationError(f"calibration cannot converge: only {n} complete samples in the "

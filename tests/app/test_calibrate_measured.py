@@ -168,3 +168,14 @@ def test_the_fit_finds_the_offset_of_a_synthetic_response() -> None:
     cols["theta"] = np.full_like(t, math.pi)
     with pytest.raises(CalibrationError, match="did not move"):
         fit_offset(_run(cols), (0.0, 12.0), omega0)
+
+
+def test_measured_and_mark_reached_together_are_one_line(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.chdir(tmp_path)
+    path = _profile(tmp_path, 0.0, 1)
+    code, lines = _cli(["calibrate", "encoder", "--measured", "--mark-reached", "--rig",
+                        str(path), "--yes"])
+    assert code == 2 and len(lines) == 1, lines
+    assert "--mark-reached is for the guided calibration" in lines[0]
+    assert not (tmp_path / "logs").exists()
