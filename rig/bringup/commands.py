@@ -262,7 +262,8 @@ def calibrate_encoder_measured(rig: str, backend: str | None, *, amplitude_deg: 
     sign = "agree" if fit.sign > 0 else "DISAGREE (the direction is flipped)"
     term.line(f"the pendulum's response puts the true γ = 0 at γ = "
               f"{math.degrees(fit.delta_rad):+.3f}° ± {math.degrees(fit.delta_se_rad):.3f}° "
-              f"(1 σ) by the present calibration (pendulum swing "
+              f"(1 σ; the window's halves agree within {math.degrees(fit.halves_rad):.2f}°) "
+              f"by the present calibration (pendulum swing "
               f"{math.degrees(fit.theta_swing_rad):.2f}°, {fit.response_snr:.0f} σ); on the sweep "
               f"encoder and drive {sign} (slope {fit.ratio:+.4f})")
     return write_calibration(edit, path, cal, yes=yes, term=term, ask=ask)

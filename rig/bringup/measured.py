@@ -23,7 +23,9 @@ the restoring torque's rest angle, c the pivot friction and k the restoring stif
 linearised, or a spring: small swings); Ω is the ESC's measured speed (its speed loop lets it
 move by a few tenths of a rad/s as the pendulum swings, which matters at this precision). Then
 ``δ = atan2(b, a)``, with its standard error from the fit's covariance widened by the AR(1)
-factor of the residuals (they are correlated, as in any integrated fit).
+factor of the residuals (they are correlated, as in any integrated fit). That error counts the
+noise only; the difference between the estimates of the window's two halves is reported with
+it, for what the model leaves out.
 
 The direction s is not in the pendulum's response at all (cos is even: a mirrored encoder gives
 the same response), so it comes from the check of the guided calibration, done on the same
@@ -252,6 +254,8 @@ class OffsetFit:
         response_snr: It over its standard error.
         theta_swing_rad: The pendulum's swing over the window (largest minus smallest θ).
         residual_rms_rad: RMS of the fit's residual (in θ), rad.
+        halves_rad: |δ of the first half − δ of the second half| of the window (NaN: a half
+            could not be fitted): the model's errors, which the standard error does not count.
         rows: Samples fitted.
     """
 
@@ -263,6 +267,7 @@ class OffsetFit:
     response_snr: float
     theta_swing_rad: float
     residual_rms_rad: float
+    halves_rad: float
     rows: int
 
     def to_json(self) -> dict[str, Any]:
@@ -310,12 +315,59 @@ def fit_offset(run: Run, window: tuple[float, float], omega_rad_s: float) -> Off
             f"the sweep (allowed ±1 within {SCALE_TOLERANCE:.0%}): check encoder.bits and "
             "drive.gear_ratio, and the encoder's coupling; nothing written")
     sign = 1 if ratio > 0 else -1
+    if float(np.ptp(th)) == 0.0:
+        raise CalibrationError("calibration cannot converge: the pendulum did not move at all "
+                               "(is it clamped?); nothing written")
+    scale = om / omega_rad_s
+    x, y, c, s2 = _balance_fit(t, g, scale, th)
+    r2 = x * x + y * y
+    resp = math.sqrt(r2)
+    grad_r = np.array([x, y]) / max(resp, 1e-300)
+    resp_se = math.sqrt(max(float(grad_r @ c @ grad_r), 0.0))
+    snr = resp / resp_se if resp_se > 0 else math.inf
+    swing = float(th.max() - th.min())
+    if not (snr >= RESPONSE_SNR_MIN):
+        raise CalibrationError(
+            f"calibration cannot converge: too little pendulum response (gyroscopic term "
+            f"{resp:.3g} ± {resp_se:.2g}, {snr:.1f} σ, allowed ≥ {RESPONSE_SNR_MIN:g} σ; the "
+            f"pendulum swung {math.degrees(swing):.3f}°): is it free to swing, the rotor at "
+            "speed? A larger --amplitude or more --cycles; nothing written")
+    delta = math.atan2(y, x)
+    grad = np.array([-y, x]) / r2
+    se = math.sqrt(max(float(grad @ c @ grad), 0.0))
+    # The covariance counts the noise only; what the model leaves out (on the mock: the ESC's
+    # Ω against the rotor's) shows as a difference between the estimates of the window's two
+    # halves (each less certain than the whole: an upper bound rather than an estimate).
+    half = n // 2
+    try:
+        x1, y1, _, _ = _balance_fit(t[:half], g[:half], scale[:half], th[:half])
+        x2, y2, _, _ = _balance_fit(t[half:], g[half:], scale[half:], th[half:])
+        halves = abs(wrap_pi(math.atan2(y1, x1) - math.atan2(y2, x2)))
+    except CalibrationError:
+        halves = math.nan
+    if not se <= OFFSET_SE_MAX_RAD:
+        raise CalibrationError(
+            f"calibration cannot converge: the offset is {math.degrees(delta):+.2f}° ± "
+            f"{math.degrees(se):.2f}° (allowed ± {math.degrees(OFFSET_SE_MAX_RAD):g}°): a larger "
+            "--amplitude or more --cycles; nothing written")
+    return OffsetFit(delta_rad=delta, delta_se_rad=se, sign=sign, ratio=ratio,
+                     response_rad_s=resp, response_snr=snr, theta_swing_rad=swing,
+                     residual_rms_rad=math.sqrt(s2), halves_rad=halves, rows=n)
+
+
+def _balance_fit(t: FloatArray, g: FloatArray, scale: FloatArray,
+                 th: FloatArray) -> tuple[float, float, FloatArray, float]:
+    """``(x, y, cov, s²)``: the gyroscopic coefficients ∝ (cos δ, sin δ), their covariance.
+
+    Raises:
+        CalibrationError: The fit is singular.
+    """
+    n = len(t)
     # The momentum balance integrated twice from the window's start (no θ̇, no θ̈): θ against
     # 1, τ, τ² (initial angle, momentum, rest angle), ∫θ, ∬θ (friction, stiffness) and
     # ∫(Ω/Ω₀)·cos γ_m, ∫(Ω/Ω₀)·sin γ_m (the gyroscopic term, Ω as the ESC measured it).
     tau = t - t[0]
     th_c = th - th.mean()
-    scale = om / omega_rad_s
 
     def cum(y: FloatArray) -> FloatArray:
         return np.concatenate(([0.0], np.cumsum(0.5 * (y[1:] + y[:-1]) * np.diff(tau))))
@@ -324,7 +376,7 @@ def fit_offset(run: Run, window: tuple[float, float], omega_rad_s: float) -> Off
     X = np.column_stack([np.ones(n), tau, tau * tau, i1, cum(i1), cum(scale * np.cos(g)),
                          cum(scale * np.sin(g))])
     norms = np.linalg.norm(X, axis=0)
-    if not bool(np.all(norms > 0)) or float(np.ptp(th)) == 0.0:
+    if not bool(np.all(norms > 0)):
         raise CalibrationError("calibration cannot converge: the pendulum did not move at all "
                                "(is it clamped?); nothing written")
     Xn = X / norms
@@ -343,30 +395,7 @@ def fit_offset(run: Run, window: tuple[float, float], omega_rad_s: float) -> Off
     beta = coef / norms
     # θ ∋ −(a/I)·∫cos γ_m − (b/I)·∫sin γ_m with I > 0: (x, y) ∝ (a, b) = J_Ws·Ω·(cos δ, sin δ).
     x, y = -float(beta[5]), -float(beta[6])
-    c = cov[5:7, 5:7]
-    r2 = x * x + y * y
-    resp = math.sqrt(r2)
-    grad_r = np.array([x, y]) / max(resp, 1e-300)
-    resp_se = math.sqrt(max(float(grad_r @ c @ grad_r), 0.0))
-    snr = resp / resp_se if resp_se > 0 else math.inf
-    swing = float(th.max() - th.min())
-    if not (snr >= RESPONSE_SNR_MIN):
-        raise CalibrationError(
-            f"calibration cannot converge: too little pendulum response (gyroscopic term "
-            f"{resp:.3g} ± {resp_se:.2g}, {snr:.1f} σ, allowed ≥ {RESPONSE_SNR_MIN:g} σ; the "
-            f"pendulum swung {math.degrees(swing):.3f}°): is it free to swing, the rotor at "
-            "speed? A larger --amplitude or more --cycles; nothing written")
-    delta = math.atan2(y, x)
-    grad = np.array([-y, x]) / r2
-    se = math.sqrt(max(float(grad @ c @ grad), 0.0))
-    if not se <= OFFSET_SE_MAX_RAD:
-        raise CalibrationError(
-            f"calibration cannot converge: the offset is {math.degrees(delta):+.2f}° ± "
-            f"{math.degrees(se):.2f}° (allowed ± {math.degrees(OFFSET_SE_MAX_RAD):g}°): a larger "
-            "--amplitude or more --cycles; nothing written")
-    return OffsetFit(delta_rad=delta, delta_se_rad=se, sign=sign, ratio=ratio,
-                     response_rad_s=resp, response_snr=snr, theta_swing_rad=swing,
-                     residual_rms_rad=math.sqrt(s2), rows=n)
+    return x, y, cov[5:7, 5:7], s2
 
 
 def solve(rig: RigProfile, fit: OffsetFit) -> Calibration:

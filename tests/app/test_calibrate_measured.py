@@ -93,6 +93,7 @@ def test_the_measured_calibration_recovers_the_mocks_mounting(
     assert fit["sign"] == direction
     assert math.radians(1.0) < fit["theta_swing_rad"] < math.radians(15.0)
     assert fit["delta_se_rad"] < math.radians(0.5)
+    assert fit["delta_se_rad"] < fit["halves_rad"] < math.radians(2.0)
     # The new calibration reads the plant's γ.
     new = load_rig(str(path))[0]
     assert new.encoder.direction == direction
