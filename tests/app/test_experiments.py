@@ -150,29 +150,35 @@ def test_lockstep_same_seed_same_log(tmp_path: Path, runs: dict[str, RunResult])
     assert not same(runs["pi/dsr"].run_dir, other.run_dir)  # the seed drives the noise
 
 
-def test_lockstep_logs_are_the_same_through_sockets_and_ptys(
+def test_lockstep_logs_are_the_same_through_memory_sockets_and_ptys(
         tmp_path: Path, runs: dict[str, RunResult]) -> None:
     """The serial link (``[backend] serial_link``) carries the same bytes: the same run, bit for
-    bit, with its serial log line for line; real-time runs use sockets (``auto``)."""
-    req = RunRequest.from_cli(
-        experiment="pi", controller="dsr", rig="mock", backend=None, lockstep=True,
-        duration=None, seed=0, out=tmp_path, view=False, serve=False, bind="127.0.0.1",
-        faults=[],
-    )
-    req.rig = req.rig.model_copy(
-        update={"backend": req.rig.backend.model_copy(update={"serial_link": "socket"})})
-    sock = run_request(req, echo=lambda s: None)[0]
-    pty = runs["pi/dsr"]
-    assert sock.outcome == "completed"
-    a = pq.read_table(pty.run_dir / "telemetry.parquet").to_pydict()
-    b = pq.read_table(sock.run_dir / "telemetry.parquet").to_pydict()
-    assert a.keys() == b.keys()
-    for k in a:
-        assert np.array_equal(np.asarray(a[k], float), np.asarray(b[k], float), equal_nan=True), k
-    assert (pty.run_dir / "serial.log").read_text() == (sock.run_dir / "serial.log").read_text()
-    links = [json.loads((r.run_dir / "manifest.json").read_text())["backend_details"]
-             ["serial_link"] for r in (pty, sock)]
-    assert links == ["pty", "socket"]
+    bit, with its serial log line for line, through the in-process buffers (``memory``, the
+    lockstep default of ``auto``), socket pairs (real time's) and ptys."""
+    memory = runs["pi/dsr"]
+    a = pq.read_table(memory.run_dir / "telemetry.parquet").to_pydict()
+    links = [json.loads((memory.run_dir / "manifest.json").read_text())["backend_details"]
+             ["serial_link"]]
+    for link in ("socket", "pty"):
+        req = RunRequest.from_cli(
+            experiment="pi", controller="dsr", rig="mock", backend=None, lockstep=True,
+            duration=None, seed=0, out=tmp_path / link, view=False, serve=False,
+            bind="127.0.0.1", faults=[],
+        )
+        req.rig = req.rig.model_copy(
+            update={"backend": req.rig.backend.model_copy(update={"serial_link": link})})
+        other = run_request(req, echo=lambda s: None)[0]
+        assert other.outcome == "completed"
+        b = pq.read_table(other.run_dir / "telemetry.parquet").to_pydict()
+        assert a.keys() == b.keys()
+        for k in a:
+            assert np.array_equal(np.asarray(a[k], float), np.asarray(b[k], float),
+                                  equal_nan=True), (link, k)
+        assert ((memory.run_dir / "serial.log").read_text()
+                == (other.run_dir / "serial.log").read_text()), link
+        links.append(json.loads((other.run_dir / "manifest.json").read_text())
+                     ["backend_details"]["serial_link"])
+    assert links == ["memory", "socket", "pty"]
 
 
 def test_cli_list_check_logs(runs: dict[str, RunResult]) -> None:
@@ -187,8 +193,10 @@ def test_cli_list_check_logs(runs: dict[str, RunResult]) -> None:
     r = CliRunner().invoke(app, ["check"])
     assert r.exit_code == 0, r.output
     lines = r.output.splitlines()
-    assert len(lines) >= 7 and all(ln.startswith("ok ") for ln in lines)
-    assert any("firmware version" in ln and "0.6.10" in ln for ln in lines)
+    assert lines[0].startswith("backend: MOCK (no hardware)")  # never reads as real hardware
+    rows = [ln for ln in lines[1:] if not ln.startswith("  ")]
+    assert len(rows) >= 7 and all(ln.startswith("sim  ") for ln in rows), rows
+    assert any("firmware version" in ln and "0.6.10" in ln for ln in rows)
     out = runs["pi/sw"].run_dir.parent
     r = CliRunner().invoke(app, ["logs", "--out", str(out)])
     assert r.exit_code == 0
