@@ -36,6 +36,14 @@ identify_app = typer.Typer(
     help="Identify the rig's gimbal or rotor (writes the profile's \\[identified]).")
 app.add_typer(identify_app, name="identify")
 
+
+#: Options of every command that runs on a rig (one definition, the same help everywhere).
+RigOption = Annotated[str, typer.Option(help="Rig profile name or path.")]
+BackendOption = Annotated[str | None, typer.Option(help="mock or hardware.")]
+RunsOutOption = Annotated[Path, typer.Option(envvar="RIG_LOGS",
+                                             help="Parent of the run folder.")]
+
+
 @dataclass
 class _Settings:
     """What the top-level options set, kept in the root click context's ``obj``."""
@@ -100,7 +108,7 @@ def run_experiment(
     controller: Annotated[str | None, typer.Option(
         help="sw, dsr, sr, sda, all (these four), an installed plugin law, or "
              "module:Class (default: the profile's list).")] = None,
-    rig: Annotated[str, typer.Option(help="Rig profile name or path.")] = "mock",
+    rig: RigOption = "mock",
     backend: Annotated[str | None, typer.Option(
         help="mock or hardware (overrides the rig profile).")] = None,
     lockstep: Annotated[bool | None, typer.Option(
@@ -238,8 +246,8 @@ def init_cmd(
 @app.command("check")
 def check_cmd(
     ctx: typer.Context,
-    rig: Annotated[str, typer.Option(help="Rig profile name or path.")] = "mock",
-    backend: Annotated[str | None, typer.Option(help="mock or hardware.")] = None,
+    rig: RigOption = "mock",
+    backend: BackendOption = None,
 ) -> None:
     """Preflight: which backend answered (the mock names its simulators), every device, firmware."""
 
@@ -281,10 +289,9 @@ def jog_cmd(
                        "at most half of limits.gimbal_rate_max_rad_s).")] = None,
     for_s: Annotated[float | None, typer.Option(
         "--for", help="Duration of a rate jog, s.")] = None,
-    rig: Annotated[str, typer.Option(help="Rig profile name or path.")] = "mock",
-    backend: Annotated[str | None, typer.Option(help="mock or hardware.")] = None,
-    out: Annotated[Path, typer.Option(envvar="RIG_LOGS", help="Parent of the run folder.")]
-    = Path("logs"),
+    rig: RigOption = "mock",
+    backend: BackendOption = None,
+    out: RunsOutOption = Path("logs"),
 ) -> None:
     """Jog the gimbal (rotor at rest): γ from the encoder and from the drive, side by side."""
 
@@ -304,10 +311,9 @@ def spin_cmd(
     omega: Annotated[float | None, typer.Option(
         help="Rotor speed, rad/s (default: the profile's cmg.Omega_rad_s).")] = None,
     hold: Annotated[float, typer.Option(help="How long Ω is held, s.")] = 5.0,
-    rig: Annotated[str, typer.Option(help="Rig profile name or path.")] = "mock",
-    backend: Annotated[str | None, typer.Option(help="mock or hardware.")] = None,
-    out: Annotated[Path, typer.Option(envvar="RIG_LOGS", help="Parent of the run folder.")]
-    = Path("logs"),
+    rig: RigOption = "mock",
+    backend: BackendOption = None,
+    out: RunsOutOption = Path("logs"),
 ) -> None:
     """Spin the rotor up, hold, spin down (gimbal held): Ω, current, voltage, temperatures."""
 
@@ -325,7 +331,7 @@ def spin_cmd(
 def calibrate_encoder_cmd(
     ctx: typer.Context,
     rig: Annotated[str, typer.Option(help="Rig profile (your own copy: rig init).")] = "rig",
-    backend: Annotated[str | None, typer.Option(help="mock or hardware.")] = None,
+    backend: BackendOption = None,
     mark_reached: Annotated[bool, typer.Option(
         "--mark-reached", help="The spin axis is on the γ = 0 mark already (on the mock: the "
         "mock jogs to its own true mark).")] = False,
