@@ -349,8 +349,12 @@ def test_guard_never_sends_beyond_limits() -> None:
 
 
 def _spawn(tmp_path: Path, *extra: str) -> subprocess.Popen[str]:
+    """A lockstep ``pi`` run in a child process, its profile 120 s long: the signal that a test
+    sends once the run has logged a few thousand rows lands long before the run could end on
+    its own (a lockstep run's pace is the machine's; the default 3 s profile can finish between
+    the test's look at the log and its signal)."""
     cmd = [sys.executable, "-c", "from rig.cli import main; main()", "run", "experiment", "pi",
-           "--controller", "dsr", "--out", str(tmp_path), *extra]
+           "--controller", "dsr", "--duration", "120", "--out", str(tmp_path), *extra]
     return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                             cwd=tmp_path)
 
