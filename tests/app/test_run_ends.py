@@ -43,14 +43,15 @@ def test_a_failure_that_repeats_does_not_stop_the_safe_stop(
     """The traffic log's disk fills up: its error is latched once, the stop runs to its end."""
     from rig.telemetry import traffic
 
-    calls = {"n": 0}
     original = traffic.TrafficFiles.write
 
-    def write(self: Any, *args: Any, **kwargs: Any) -> Any:
-        calls["n"] += 1
-        if calls["n"] > 40:
+    def write(self: Any, can_records: Any, serial_records: Any) -> Any:
+        # The disk is full from the records of t = 8 s on (the rotor spinning up): a point of
+        # the run, not a count of batches (how the records are batched is the machine's pace).
+        can_list, serial_list = list(can_records), list(serial_records)
+        if any(r[0] > 8.0 for r in can_list) or any(r[0] > 8.0 for r in serial_list):
             raise OSError(errno.ENOSPC, "No space left on device")
-        return original(self, *args, **kwargs)
+        return original(self, can_list, serial_list)
 
     monkeypatch.setattr(traffic.TrafficFiles, "write", write)
     lines: list[str] = []
@@ -58,6 +59,8 @@ def test_a_failure_that_repeats_does_not_stop_the_safe_stop(
     m = _manifest(r)
     assert m["outcome"] == "aborted" and "logging failed" in (m["reason"] or "")
     assert [p["phase"] for p in m["phases"]][-2:] == ["SAFE_STOP", "DONE"]
+    t_stop = next(p["t"] for p in m["phases"] if p["phase"] == "SAFE_STOP")
+    assert t_stop > 8.0  # not before the disk filled (how soon after is the machine's pace)
     assert m["rotor_at_end"]["state"] in ("stopped", "unknown")
     t = pq.read_table(r.run_dir / "telemetry.parquet").to_pydict()
     phase = np.asarray(t["phase"])
