@@ -95,47 +95,15 @@ def balance_step_us(n: int = 20000) -> float:
     return statistics.median(rounds)
 
 
-class _LoopPort:
-    """An in-memory port that answers every position request at once (no syscalls)."""
-
-    port = "loop"
-    timeout = 0.0
-    write_timeout = 0.0
-    is_open = True
-
-    def __init__(self, reply: bytes) -> None:
-        self.reply = reply
-        self.buf = b""
-
-    @property
-    def in_waiting(self) -> int:
-        return len(self.buf)
-
-    def read(self, n: int) -> bytes:
-        data, self.buf = self.buf[:n], self.buf[n:]
-        return data
-
-    def write(self, data: bytes) -> int:
-        self.buf += self.reply * len(data)
-        return len(data)
-
-    def reset_input_buffer(self) -> None:
-        self.buf = b""
-
-    def flush(self) -> None:
-        pass
-
-    def close(self) -> None:
-        self.is_open = False
-
-
 def driver_us(n: int = 20000) -> tuple[float, float]:
     """The drivers' own work per tick without a transport: one encoder, two (µs, median of 5)."""
     from drivers.amt21 import Amt21Bus, EncoderSpec, encode_position_reply
+    from rig.mock.answer_port import AnswerPort
 
     specs = [EncoderSpec(address=0x54, bits=14, name="gimbal"),
              EncoderSpec(address=0x58, bits=14, name="pendulum")]
-    bus = Amt21Bus(_LoopPort(encode_position_reply(1234)), encoders=specs,
+    reply = encode_position_reply(1234)
+    bus = Amt21Bus(AnswerPort({0x54: reply, 0x58: reply}), encoders=specs,
                    low_latency=False, timeout_s=1e-4)
     one, two = [], []
     for _ in range(5):

@@ -14,6 +14,7 @@ from hypothesis import strategies as st
 
 from drivers import DeviceTimeoutError, DriverError, LinkLostError, ProtocolError
 from drivers import amt21 as a
+from rig.mock.answer_port import AnswerPort
 
 from ._drivers_support import FUZZ, FakeAmt21, Resources, read_fd, wait_until
 
@@ -329,43 +330,8 @@ def test_writes_never_wait_and_a_short_write_is_link_lost(pty_port: PtyFactory) 
 # ------------------------------------------------------------------ two encoders in one tick
 
 
-class _Loop:
-    """A port whose every request is answered at once from a table (address -> reply bytes)."""
-
-    port = "loop"
-    timeout = 0.0
-    write_timeout = 0.0
-    is_open = True
-
-    def __init__(self, replies: dict[int, bytes]) -> None:
-        self.replies = replies
-        self.buf = b""
-
-    @property
-    def in_waiting(self) -> int:
-        return len(self.buf)
-
-    def read(self, n: int) -> bytes:
-        data, self.buf = self.buf[:n], self.buf[n:]
-        return data
-
-    def write(self, data: bytes) -> int:
-        for b in data:
-            self.buf += self.replies.get(b & 0xFC, b"")
-        return len(data)
-
-    def reset_input_buffer(self) -> None:
-        self.buf = b""
-
-    def flush(self) -> None:
-        pass
-
-    def close(self) -> None:
-        self.is_open = False
-
-
-def _two(replies: dict[int, bytes]) -> tuple[a.Amt21Bus, _Loop]:
-    port = _Loop(replies)
+def _two(replies: dict[int, bytes]) -> tuple[a.Amt21Bus, AnswerPort]:
+    port = AnswerPort(replies)
     specs = [a.EncoderSpec(address=0x54, bits=14, name="gimbal"),
              a.EncoderSpec(address=0x58, bits=14, name="pendulum")]
     bus = a.Amt21Bus(port, encoders=specs, low_latency=False,
