@@ -263,6 +263,14 @@ class RigProfile(_Model):
         new.mock_rig_params(source)
         return new
 
+    def drive_torque_constant_nm_a(self) -> float | None:
+        """The drive's motor torque constant: the profile's, else on the mock its motor's."""
+        if self.drive.torque_constant_nm_a is not None:
+            return self.drive.torque_constant_nm_a
+        if isinstance(self.backend, MockConfig):
+            return self._merged_mock().plant.gimbal.motor_kt_nm_a
+        return None
+
     def mock_rig_params(self, source: str = "rig profile") -> MockRigParams:
         """The mock rig's parameters: the ``[backend]`` table tied to the rest of the profile.
 
@@ -295,7 +303,9 @@ class RigProfile(_Model):
             "plant": {
                 "cmg": {"J_Ws": p.cmg.J_Ws, "J_Ts": p.cmg.J_Ts, "J_Tt": p.cmg.J_Tt,
                         "J_Tg": p.cmg.J_Tg},
-                "gimbal": {"gear_ratio": p.drive.gear_ratio},
+                "gimbal": {"gear_ratio": p.drive.gear_ratio} | (
+                    {} if p.drive.torque_constant_nm_a is None
+                    else {"motor_kt_nm_a": p.drive.torque_constant_nm_a}),
                 "rotor": {"pole_pairs": p.esc.pole_pairs, "coulomb_nm": p.cmg.rotor_coulomb_nm,
                           "viscous_nm_s_rad": p.cmg.rotor_viscous_nm_s_rad,
                           "kt_nm_a": p.identify.rotor_kt_nm_a},
@@ -356,6 +366,12 @@ class RigProfile(_Model):
                 f"is above what the drive allows: gear_ratio × motor_torque_max_nm = "
                 f"{drive_max:g} N m",
             )
+        if (self.drive.control_mode == "velocity" and self.drive.torque_constant_nm_a is None
+                and self.backend.kind == "hardware"):
+            raise _field_error(
+                "drive.torque_constant_nm_a", None,
+                "must be set (N m/A, as configured on the drive) with control_mode = "
+                "\"velocity\": the drive's current limit is what holds limits.u_max_nm there")
         ticks = self.loop.rate_hz / self.esc.poll_rate_hz
         if abs(ticks - round(ticks)) > 1e-9:
             raise _field_error("esc.poll_rate_hz", self.esc.poll_rate_hz,

@@ -108,6 +108,12 @@ class DriveSection(_Model):
         control_mode: ``torque`` sends u/gear_ratio each tick (eq. 9 and 3); ``velocity`` sends
             γ̇_ref to the drive's velocity loop (PAPER-NOTES point 11).
         current_limit_a: The motor current limit the run sets on the drive (Set_Limits).
+        torque_constant_nm_a: The motor's torque constant as configured on the drive (ODrive:
+            ``motor.config.torque_constant``, about 8.27 / KV). Needed in velocity mode: the run
+            then sets the drive's current limit to at most u_max / (gear_ratio × this), so that
+            the drive's own velocity loop cannot exceed ``limits.u_max_nm`` either. On the
+            mock, unset means the mock motor's (``plant.gimbal.motor_kt_nm_a``), and a value
+            set here is the mock motor's too.
         watchdog_timeout_s: The ODrive watchdog timeout the rig expects to be configured.
         stale_after_s: A drive sample older than this is a fault, never silently reused.
         heartbeat_lost_s: No heartbeat for this long is a fault.
@@ -122,6 +128,7 @@ class DriveSection(_Model):
     motor_torque_max_nm: float = Field(1.2, gt=0, le=50)
     control_mode: Literal["torque", "velocity"] = "torque"
     current_limit_a: float = Field(60.0, gt=0, le=300)
+    torque_constant_nm_a: float | None = Field(None, gt=0, le=10)
     watchdog_timeout_s: float = Field(0.1, ge=0.005, le=2.0)
     stale_after_s: float = Field(0.006, gt=0, le=1.0)
     heartbeat_lost_s: float = Field(0.35, gt=0, le=5.0)

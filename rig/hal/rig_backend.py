@@ -211,10 +211,23 @@ class DriverBackend(Backend):
                     else ControlMode.TORQUE_CONTROL)
             od.set_controller_mode(mode, InputMode.PASSTHROUGH)
             vel_limit_rev_s = 1.5 * p.limits.gimbal_rate_max_rad_s * self._gear / TWO_PI
-            od.set_limits(vel_limit_rev_s, p.drive.current_limit_a)
+            od.set_limits(vel_limit_rev_s, self.drive_current_limit_a())
             vesc.release()
         except DriverError as err:
             raise HardwareError(f"configure: {err}") from err
+
+    def drive_current_limit_a(self) -> float:
+        """The motor current limit the run sets on the drive (Set_Limits).
+
+        In torque mode the profile's ``drive.current_limit_a``: the guard clips every torque
+        setpoint to u_max. In velocity mode the drive's own loop makes the torque, so the limit
+        is also at most u_max / (gear_ratio × torque_constant_nm_a), which holds u_max there.
+        """
+        d = self.profile.drive
+        kt = self.profile.drive_torque_constant_nm_a()
+        if d.control_mode != "velocity" or kt is None:
+            return d.current_limit_a
+        return min(d.current_limit_a, self.profile.limits.u_max_nm / (d.gear_ratio * kt))
 
     def _do_arm(self) -> None:
         od, _, _ = self._devices()

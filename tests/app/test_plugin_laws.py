@@ -277,11 +277,27 @@ def test_velocity_mode_holds_the_rate_limit(tmp_path: Path) -> None:
     assert law_ran.sum() > 200 and np.all(t["gamma_dot_ref"][law_ran] == 1000.0)
     rate_max = 12.0  # [limits] gimbal_rate_max_rad_s of the shipped mock
     assert m["metrics"]["rate_clipped_ticks"] >= law_ran.sum() - 1
-    # The drive's velocity loop overshoots its setpoint by a few per cent (12.6 rad/s here),
-    # well inside the 1.25 × trip. (Its torque is that loop's, bounded by the drive's current
-    # limit, not by u_max: docs/control.md, "Your own law".)
+    # The drive's velocity loop overshoots its setpoint by a few per cent, well inside the
+    # 1.25 × trip.
     assert np.nanmax(np.abs(t["gamma_dot_true"])) <= 1.1 * rate_max
     assert m["outcome"] == "completed", m["reason"]
+    # Its torque is that loop's: the run set the drive's current limit to u_max / (gear ×
+    # Kt) = 10 / (10 × 0.08) = 12.5 A (Kt: the mock motor's, the profile giving none), so the drive's own torque reaches u_max and no more
+    # (with the profile's 60 A it reached the drive's 1.2 N m motor limit, 12 N m).
+    u_meas = np.abs(t["u_meas"][np.isfinite(t["u_meas"])])
+    assert 9.5 <= u_meas.max() <= 10.0 + 1e-6
+
+
+def test_velocity_mode_on_hardware_needs_the_torque_constant(tmp_path: Path) -> None:
+    rig = tmp_path / "rig-velocity.toml"
+    rig.write_text('[backend]\nkind = "hardware"\n[drive]\ncontrol_mode = "velocity"\n')
+    result = CliRunner().invoke(app, ["run", "experiment", "pi", "--rig", str(rig),
+                                      "--out", str(tmp_path / "logs")])
+    assert result.exit_code == 2
+    line = result.output.strip()
+    assert "\n" not in line and "Traceback" not in line
+    assert "drive.torque_constant_nm_a" in line and "velocity" in line
+    assert not (tmp_path / "logs").exists()
 
 
 def test_a_law_that_raises_ends_in_the_safe_stop_and_its_params_are_recorded(

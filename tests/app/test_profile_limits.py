@@ -436,3 +436,17 @@ def test_an_explicit_bad_name_says_how_to_fix_it(tmp_path: Path) -> None:
     _one_line_exit_2(_run(str(path), tmp_path / "logs"),
                      "key name = 'with space': letters, digits, '-', '_' and '.' only (it names "
                      "the run folders), e.g. 'with-space'", path)
+
+
+def test_the_drive_torque_constant_is_the_mock_motors(tmp_path: Path) -> None:
+    # Unset: the mock motor's; set: the mock motor gets it (the profile and the mock agree).
+    shipped, _ = load_rig("mock")
+    assert shipped.drive.torque_constant_nm_a is None
+    assert shipped.drive_torque_constant_nm_a() == shipped.mock_rig_params().plant.gimbal.\
+        motor_kt_nm_a == 0.08
+    prof, _ = load_rig(str(_write(tmp_path, "[drive]\ntorque_constant_nm_a = 0.1\n",
+                                  "rig-kt.toml")))
+    assert prof.drive_torque_constant_nm_a() == prof.mock_rig_params().plant.gimbal.\
+        motor_kt_nm_a == 0.1
+    hw, _ = load_rig("rig")
+    assert hw.drive_torque_constant_nm_a() is None  # torque mode on hardware: not needed
