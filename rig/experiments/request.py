@@ -253,6 +253,9 @@ class RunRequest:
         bind: Its address, an IP address (``localhost`` already 127.0.0.1).
         faults: The command line's faults (also in ``rig.backend.faults``).
         linger: Keep the served viewer serving after the runs, until Ctrl-C.
+        keep: ``metrics``: the run folder gets only what its metrics and manifest need
+            (``telemetry.parquet``, ``events.jsonl``): no ``recording.rrd`` and no traffic logs
+            (a sweep's ``--keep metrics``, which deletes the rest; lockstep only).
     """
 
     experiment: ExperimentProfile
@@ -270,6 +273,7 @@ class RunRequest:
     bind: str = "127.0.0.1"
     faults: tuple[str, ...] = ()
     linger: bool = False
+    keep: Literal["all", "metrics"] = "all"
 
     @classmethod
     def from_options(cls, opts: RunOptions) -> RunRequest:

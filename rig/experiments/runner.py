@@ -177,7 +177,10 @@ def run_one(req: RunRequest, controller: str, echo: Echo | Terminal,
     ring = TelemetryRing(NAMES, int((req.duration_s + 180.0) * rate))
     # Lockstep: a thread writes the traffic logs. Real time: the writer's child process does
     # (a thread here formatting ASC lines competed with the loop for the interpreter).
-    traffic = TrafficLog(run_dir, clock, files=req.lockstep)
+    # ``keep = "metrics"`` (a sweep's lockstep runs): no traffic logs and no rerun recording,
+    # which the sweep would delete; their threads' work was a fifth of such a run's CPU time.
+    full = req.keep == "all" or not req.lockstep
+    traffic = TrafficLog(run_dir, clock, files=req.lockstep) if full else None
     meta = {
         "experiment": exp.name, "controller": controller, "rate_hz": rate,
         "gimbal_axes": [[0.0, 0.0, 1.0]], "spin_axes0": [[1.0, 0.0, 0.0]],
@@ -192,7 +195,7 @@ def run_one(req: RunRequest, controller: str, echo: Echo | Terminal,
     # keep the thread (it starts at once).
     writer_kind = "thread" if req.lockstep else "process"
     writer: TelemetryWriter | ProcessTelemetryWriter = (
-        TelemetryWriter(ring, run_dir, meta=meta, live=live) if req.lockstep
+        TelemetryWriter(ring, run_dir, meta=meta, live=live, recording=full) if req.lockstep
         else ProcessTelemetryWriter(ring, run_dir, meta=meta, live=live, traffic=traffic))
     reason: str | None = None
     fault_tick: int | None = None
@@ -234,7 +237,8 @@ def run_one(req: RunRequest, controller: str, echo: Echo | Terminal,
     def checks() -> None:
         try:
             writer.check()
-            traffic.check()
+            if traffic is not None:
+                traffic.check()
         except Exception as err:  # disk full, a dead writer thread, a full ring
             cause = err.__cause__ or err
             raise Fail(f"logging failed: {type(cause).__name__}: {cause}") from err
@@ -242,7 +246,8 @@ def run_one(req: RunRequest, controller: str, echo: Echo | Terminal,
             session.stop_request = stop.reason
 
     with contextlib.ExitStack() as stack:
-        stack.callback(end.quietly("closing the traffic logs", traffic.close))
+        if traffic is not None:
+            stack.callback(end.quietly("closing the traffic logs", traffic.close))
         stack.callback(end.quietly("closing the telemetry", close_writer))
         stack.callback(end.quietly("stopping the console thread", finish_progress))
         if bars is not None:
@@ -383,6 +388,7 @@ def _manifest(req: RunRequest, controller: str, law: LawAdapter,
         "clock": "lockstep" if req.lockstep else "realtime",
         "seed": req.seed,
         "faults": list(req.faults),
+        "keep": req.keep,
         "outcome": "running",
         "reason": None,
         "fault_tick": None,

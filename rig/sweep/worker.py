@@ -8,6 +8,7 @@ stops a sweep. A run that aborts (its safe stop) is ``aborted``, as in ``rig log
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import shutil
@@ -59,7 +60,7 @@ def run_job(job: Job, sweep_dir: Path, *, steady_start: bool, duration_s: float 
         target = job.target
         if isinstance(target, ExperimentTarget):
             outcome, reason, run_dir, metrics = _run_experiment(
-                target, job, parent, steady_start, duration_s)
+                target, job, parent, steady_start, duration_s, keep)
         elif isinstance(target, BackpackTarget):
             outcome, reason, run_dir, metrics = _run_backpack(target, job, parent, duration_s,
                                                               keep)
@@ -82,11 +83,14 @@ def run_job(job: Job, sweep_dir: Path, *, steady_start: bool, duration_s: float 
 
 
 def _run_experiment(target: ExperimentTarget, job: Job, parent: Path, steady_start: bool,
-                    duration_s: float | None) -> tuple[str, str | None, Path, dict[str, Any]]:
+                    duration_s: float | None, keep: str
+                    ) -> tuple[str, str | None, Path, dict[str, Any]]:
     from rig.experiments.runner import run_one
 
     req = target.build(job.values, job.controller, job.seed, steady_start=steady_start,
                        duration_s=duration_s, out=parent, label=job.label())
+    if keep == "metrics":  # the files the sweep would delete are not written at all
+        req = dataclasses.replace(req, keep="metrics")
     res = run_one(req, job.controller, lambda _line: None)
     return res.outcome, res.reason, res.run_dir, dict(res.metrics)
 

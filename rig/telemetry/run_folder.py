@@ -14,6 +14,7 @@ from __future__ import annotations
 import contextlib
 import datetime as dt
 import errno
+import functools
 import importlib.metadata
 import json
 import math
@@ -84,7 +85,14 @@ def package_versions() -> dict[str, str]:
 
     ``cmg-rig`` is always the running package's own version (``rig.__version__``, which the
     build's metadata takes too), also when it runs from a source tree that is not installed.
+    Looked up once per process (the imported packages do not change under it; 30-140 ms on the
+    development VM, for each run of a sweep before).
     """
+    return dict(_package_versions())
+
+
+@functools.cache
+def _package_versions() -> dict[str, str]:
     from rig import __version__
 
     out: dict[str, str] = {"cmg-rig": __version__}
@@ -103,9 +111,18 @@ def git_revision() -> str | None:
     the tree's top (a ``.git`` there). An installed package has none, even inside some other
     repository (a venv in a project folder) and whatever the working folder's repository is.
 
+    Asked once per process: the code that runs is the code imported at its start, whatever
+    is edited later (``git describe`` took 60-270 ms on the development VM, for each run of a
+    sweep before).
+
     Returns:
         ``git describe --always --dirty`` of that tree, or None.
     """
+    return _git_revision()
+
+
+@functools.cache
+def _git_revision() -> str | None:
     root = Path(__file__).resolve().parent.parent.parent
     if not (root / ".git").exists():
         return None

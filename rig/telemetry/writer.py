@@ -6,7 +6,7 @@ Files of a run folder written here:
   ``flush_period_s``), handed to the OS at once: a SIGKILL loses at most what was still in the
   ring. Readable even if never closed (:func:`rig.telemetry.ipc.read_arrow_stream`).
 - ``recording.rrd``: the rerun recording, every row (batched every ``rrd_period_s`` so that its
-  chunks stay compact), with the blueprint.
+  chunks stay compact), with the blueprint (not with ``recording=False``).
 - ``telemetry.parquet``: the whole table, written on :meth:`TelemetryWriter.close` from the IPC
   stream (missing after a kill; :func:`rig.telemetry.run_folder.load_run` then reads the stream).
 - ``events.jsonl``: the events passed to :meth:`TelemetryWriter.event` (one JSON object a line),
@@ -174,6 +174,9 @@ class TelemetryWriter(WriterFrontEnd):
         pace: Do the background work in slices right after the control loop's ticks
             (:class:`~rig.telemetry.pacer.TickPacer`), so that it rarely holds the GIL when
             the control thread wakes up. Off for offline use (no loop pushing).
+        recording: Write ``recording.rrd`` (and send the events to it). False for runs whose
+            folder keeps only the table's metrics (``rig sweep --keep metrics``): the rerun
+            conversion is most of the writer's work, and the sweep would delete the file.
 
     Raises:
         ValueError: ``flush_period_s`` is out of range.
@@ -192,6 +195,7 @@ class TelemetryWriter(WriterFrontEnd):
         fsync_period_s: float | None = 1.0,
         geometry_rate_hz: float = 50.0,
         pace: bool = True,
+        recording: bool = True,
     ) -> None:
         if not 0.005 <= flush_period_s <= 1.0:
             raise ValueError(f"flush_period_s={flush_period_s} outside [0.005, 1] s")
@@ -205,12 +209,15 @@ class TelemetryWriter(WriterFrontEnd):
         self._fsync_period_s = fsync_period_s
         self._geometry_rate_hz = geometry_rate_hz
         self._pacer = TickPacer(ring if pace else None)
+        self._recording = recording
         self.paths = {
             "arrows": self.run_dir / ARROWS_NAME,
             "parquet": self.run_dir / PARQUET_NAME,
             "rrd": self.run_dir / RRD_NAME,
             "events": self.run_dir / EVENTS_NAME,
         }
+        if not recording:
+            del self.paths["rrd"]
         self._stats = WriterStats(files=dict(self.paths))
         self._ipc: ArrowStreamWriter | None = None
         self._rrd: RerunFileSink | None = None
@@ -247,14 +254,15 @@ class TelemetryWriter(WriterFrontEnd):
                 make_schema(columns, self.meta),
                 fsync_period_s=self._fsync_period_s,
             )
-            self._rrd = RerunFileSink(
-                self.paths["rrd"],
-                columns,
-                self.meta,
-                recording_id=self.recording_id,
-                geometry_rate_hz=self._geometry_rate_hz,
-                pacer=self._pacer,
-            )
+            if self._recording:
+                self._rrd = RerunFileSink(
+                    self.paths["rrd"],
+                    columns,
+                    self.meta,
+                    recording_id=self.recording_id,
+                    geometry_rate_hz=self._geometry_rate_hz,
+                    pacer=self._pacer,
+                )
             self._events_file = self.paths["events"].open("w", encoding="utf-8")
         except (OSError, TypeError, ValueError) as err:
             raise TelemetryWriterError(
@@ -346,7 +354,7 @@ class TelemetryWriter(WriterFrontEnd):
             self._error = err
 
     def _flush_once(self, *, final: bool) -> None:
-        if self._ipc is None or self._rrd is None:
+        if self._ipc is None:
             return  # never started
         while True:
             rows = self.ring.drain()
@@ -359,16 +367,19 @@ class TelemetryWriter(WriterFrontEnd):
                 self._pacer.checkpoint()
                 self._stats.rows_written = self._ipc.rows_written
                 self._stats.batches_written = self._ipc.batches_written
-                if not self._rrd_pending:
-                    self._rrd_pending_seq = seq0
-                self._rrd_pending.append(rows)
+                if self._rrd is not None:
+                    if not self._rrd_pending:
+                        self._rrd_pending_seq = seq0
+                    self._rrd_pending.append(rows)
                 if self.live is not None:
                     self.live.offer(rows, seq0)
             # at the end, drain until the producer has nothing left
             if not final or self.ring.pending_rows == 0:
                 break
         now = time.monotonic()
-        if self._rrd_pending and (final or now - self._last_rrd >= self.rrd_period_s):
+        if self._rrd is not None and self._rrd_pending and (
+            final or now - self._last_rrd >= self.rrd_period_s
+        ):
             batch = self._rrd_pending[0] if len(self._rrd_pending) == 1 else np.concatenate(
                 self._rrd_pending
             )
@@ -379,12 +390,14 @@ class TelemetryWriter(WriterFrontEnd):
             self._write_events()
 
     def _write_events(self) -> None:
-        if self._rrd is None or self._events_file is None:
+        if self._events_file is None:
             return
         while self._events:
             t_s, level, text = self._events.popleft()
             self._events_file.write(json.dumps({"t": t_s, "level": level, "text": text}) + "\n")
             self._stats.events += 1
+            if self._rrd is None:
+                continue
             self._rrd.rec.send_columns(
                 "/events",
                 indexes=[rr.TimeColumn(TIMELINE, duration=np.array([t_s]))],

@@ -6,9 +6,11 @@ values are deterministic; no test asserts a time.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
+import numpy as np
 import pyarrow.parquet as pq
 import pytest
 from typer.testing import CliRunner
@@ -228,3 +230,31 @@ def test_a_plugin_law_is_swept_like_a_built_in() -> None:
     spec = _spec("mock.plant.gimbal.coulomb_nm=0,0.15",
                  controller="dsr,tests.app.plugin_laws:GreedyLaw")
     assert spec.controllers == ("dsr", "tests.app.plugin_laws:GreedyLaw")
+
+
+def test_keep_metrics_writes_only_what_the_metrics_need(tmp_path: Path) -> None:
+    # --keep metrics: the run writes no rerun recording and no traffic logs (the sweep would
+    # delete them); its table and metrics are a full run's, value for value.
+    from rig.experiments.runner import run_one
+
+    job = make_plan(_spec("mock.plant.gimbal.coulomb_nm=0.15")).jobs[0]
+    tables, metrics = [], []
+    for keep in ("all", "metrics"):
+        req = job.target.build(job.values, job.controller, job.seed, steady_start=True,
+                               duration_s=0.2, out=tmp_path / keep, label=job.label())
+        req = dataclasses.replace(req, keep=keep)
+        res = run_one(req, job.controller, _drop)
+        assert res.outcome == "completed"
+        names = {p.name for p in res.run_dir.iterdir()}
+        if keep == "all":
+            assert {"recording.rrd", "can.asc", "serial.log"} <= names
+        else:
+            assert names == {"manifest.json", "events.jsonl", "telemetry.arrows",
+                             "telemetry.parquet"}
+        assert json.loads((res.run_dir / "manifest.json").read_text())["keep"] == keep
+        tables.append(pq.read_table(res.run_dir / "telemetry.parquet"))
+        metrics.append(res.metrics)
+    assert tables[0].column_names == tables[1].column_names
+    for name in tables[0].column_names:  # bit for bit (NaN where NaN)
+        np.testing.assert_array_equal(tables[0][name].to_numpy(), tables[1][name].to_numpy())
+    assert json.dumps(metrics[0]) == json.dumps(metrics[1])
