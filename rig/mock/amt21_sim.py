@@ -28,7 +28,7 @@ from drivers.errors import ProtocolError
 from rig.config.mock import Amt21EncoderParams, Amt21SimParams
 from rig.mock.dynamics import GAMMA, THETA, TWO_PI, State
 from rig.mock.faults import FaultEdge, FaultSpec
-from rig.mock.noise import NoiseStream
+from rig.mock.noise import NoiseSource, NoiseStream
 from rig.mock.plant import Plant
 from rig.mock.serial_sim import PtySim
 
@@ -66,7 +66,8 @@ class Amt21Sim(PtySim):
         super().__init__("amt21", lock, link)
         self.params = params
         self.plant = plant
-        self.encoders = {e.address: _Encoder(e, NoiseStream(noise_rng, e.noise_counts))
+        noise = NoiseSource(noise_rng)  # the encoders share the generator
+        self.encoders = {e.address: _Encoder(e, NoiseStream(noise, e.noise_counts))
                          for e in params.encoders}
         #: Encoders by their position-request byte (address | POSITION), for :meth:`handle`.
         self._by_position_request = {a | am.Command.POSITION: e for a, e in self.encoders.items()}

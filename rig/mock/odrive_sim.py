@@ -51,7 +51,7 @@ from drivers.errors import ProtocolError
 from rig.config.mock import OdriveSimParams
 from rig.mock.dynamics import GAMMA_M, GAMMA_M_DOT, TWO_PI
 from rig.mock.faults import FaultEdge, FaultSpec
-from rig.mock.noise import NoiseStream
+from rig.mock.noise import NoiseSource, NoiseStream
 from rig.mock.plant import Plant
 from rig.mock.timing import DelayLine, LinkDelay
 from rig.mock.virtual_can import SimBus
@@ -125,8 +125,9 @@ class OdriveSim:
         self.tick_s = tick_s
         self.fw = oc.Firmware(params.firmware)
         self.node_id = params.node_id
-        self._vel_noise = NoiseStream(noise_rng, params.vel_noise_rev_s)
-        self._iq_noise = NoiseStream(noise_rng, params.iq_noise_a)
+        noise = NoiseSource(noise_rng)  # both streams share the generator
+        self._vel_noise = NoiseStream(noise, params.vel_noise_rev_s)
+        self._iq_noise = NoiseStream(noise, params.iq_noise_a)
         self._bus: SimBus | None = None
         self._kt = plant.k.kt_m
         self._turns_per_rad = plant.k.N / TWO_PI

@@ -38,7 +38,7 @@ from drivers.errors import ProtocolError
 from rig.config.mock import VescSimParams
 from rig.mock.dynamics import OMEGA, PHI, TWO_PI
 from rig.mock.faults import FaultEdge, FaultSpec
-from rig.mock.noise import NoiseStream
+from rig.mock.noise import NoiseSource, NoiseStream
 from rig.mock.plant import Plant
 from rig.mock.serial_sim import PtySim
 
@@ -68,8 +68,9 @@ class VescSim(PtySim):
         self.decoder = vu.FrameDecoder()
         self._pp = plant.k.pole_pairs
         self._erpm_per_rad_s = 60.0 / TWO_PI * self._pp
-        self._erpm_noise = NoiseStream(noise_rng, params.erpm_noise)
-        self._current_noise = NoiseStream(noise_rng, params.current_noise_a)
+        noise = NoiseSource(noise_rng)  # both streams share the generator
+        self._erpm_noise = NoiseStream(noise, params.erpm_noise)
+        self._current_noise = NoiseStream(noise, params.current_noise_a)
         self.mode: VescMode = "released"
         self.target_erpm = 0.0
         self.target_current_a = 0.0
