@@ -254,8 +254,9 @@ class RunRequest:
         faults: The command line's faults (also in ``rig.backend.faults``).
         linger: Keep the served viewer serving after the runs, until Ctrl-C.
         keep: ``metrics``: the run folder gets only what its metrics and manifest need
-            (``telemetry.parquet``, ``events.jsonl``): no ``recording.rrd`` and no traffic logs
-            (a sweep's ``--keep metrics``, which deletes the rest; lockstep only).
+            (``telemetry.arrows``, ``events.jsonl``): no ``recording.rrd``, no
+            ``telemetry.parquet`` and no traffic logs (a sweep's ``--keep metrics``, which
+            deletes the rest; lockstep only).
     """
 
     experiment: ExperimentProfile

@@ -177,8 +177,9 @@ def run_one(req: RunRequest, controller: str, echo: Echo | Terminal,
     ring = TelemetryRing(NAMES, int((req.duration_s + 180.0) * rate))
     # Lockstep: a thread writes the traffic logs. Real time: the writer's child process does
     # (a thread here formatting ASC lines competed with the loop for the interpreter).
-    # ``keep = "metrics"`` (a sweep's lockstep runs): no traffic logs and no rerun recording,
-    # which the sweep would delete; their threads' work was a fifth of such a run's CPU time.
+    # ``keep = "metrics"`` (a sweep's lockstep runs): no traffic logs, no rerun recording and no
+    # telemetry.parquet (the metrics are read from the Arrow stream), which the sweep would
+    # delete; the traffic and rerun threads' work was a fifth of such a run's CPU time.
     full = req.keep == "all" or not req.lockstep
     traffic = TrafficLog(run_dir, clock, files=req.lockstep) if full else None
     meta = {
@@ -195,7 +196,8 @@ def run_one(req: RunRequest, controller: str, echo: Echo | Terminal,
     # keep the thread (it starts at once).
     writer_kind = "thread" if req.lockstep else "process"
     writer: TelemetryWriter | ProcessTelemetryWriter = (
-        TelemetryWriter(ring, run_dir, meta=meta, live=live, recording=full) if req.lockstep
+        TelemetryWriter(ring, run_dir, meta=meta, live=live, recording=full, parquet=full)
+        if req.lockstep
         else ProcessTelemetryWriter(ring, run_dir, meta=meta, live=live, traffic=traffic))
     reason: str | None = None
     fault_tick: int | None = None

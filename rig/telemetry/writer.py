@@ -177,6 +177,9 @@ class TelemetryWriter(WriterFrontEnd):
         recording: Write ``recording.rrd`` (and send the events to it). False for runs whose
             folder keeps only the table's metrics (``rig sweep --keep metrics``): the rerun
             conversion is most of the writer's work, and the sweep would delete the file.
+        parquet: Write ``telemetry.parquet`` on :meth:`close`. False for the same runs: their
+            metrics are read from ``telemetry.arrows`` (:func:`~rig.telemetry.run_folder.load_run`
+            reads it when the table is missing), which saves the compression and the ``fsync``.
 
     Raises:
         ValueError: ``flush_period_s`` is out of range.
@@ -196,6 +199,7 @@ class TelemetryWriter(WriterFrontEnd):
         geometry_rate_hz: float = 50.0,
         pace: bool = True,
         recording: bool = True,
+        parquet: bool = True,
     ) -> None:
         if not 0.005 <= flush_period_s <= 1.0:
             raise ValueError(f"flush_period_s={flush_period_s} outside [0.005, 1] s")
@@ -218,6 +222,8 @@ class TelemetryWriter(WriterFrontEnd):
         }
         if not recording:
             del self.paths["rrd"]
+        if not parquet:
+            del self.paths["parquet"]
         self._stats = WriterStats(files=dict(self.paths))
         self._ipc: ArrowStreamWriter | None = None
         self._rrd: RerunFileSink | None = None
@@ -413,7 +419,8 @@ class TelemetryWriter(WriterFrontEnd):
             self._ipc.close()
 
     def _write_parquet(self) -> None:
-        write_parquet(self.paths["arrows"], self.paths["parquet"])
+        if "parquet" in self.paths:
+            write_parquet(self.paths["arrows"], self.paths["parquet"])
 
     def _close_rrd(self) -> None:
         if self._rrd is not None:

@@ -233,9 +233,11 @@ def test_a_plugin_law_is_swept_like_a_built_in() -> None:
 
 
 def test_keep_metrics_writes_only_what_the_metrics_need(tmp_path: Path) -> None:
-    # --keep metrics: the run writes no rerun recording and no traffic logs (the sweep would
-    # delete them); its table and metrics are a full run's, value for value.
+    # --keep metrics: the run writes no rerun recording, no traffic logs and no Parquet table
+    # (the sweep would delete them); its table (the Arrow stream) and metrics are a full run's,
+    # value for value.
     from rig.experiments.runner import run_one
+    from rig.telemetry.run_folder import load_run
 
     job = make_plan(_spec("mock.plant.gimbal.coulomb_nm=0.15")).jobs[0]
     tables, metrics = [], []
@@ -249,12 +251,11 @@ def test_keep_metrics_writes_only_what_the_metrics_need(tmp_path: Path) -> None:
         if keep == "all":
             assert {"recording.rrd", "can.asc", "serial.log"} <= names
         else:
-            assert names == {"manifest.json", "events.jsonl", "telemetry.arrows",
-                             "telemetry.parquet"}
+            assert names == {"manifest.json", "events.jsonl", "telemetry.arrows"}
         assert json.loads((res.run_dir / "manifest.json").read_text())["keep"] == keep
-        tables.append(pq.read_table(res.run_dir / "telemetry.parquet"))
+        tables.append(load_run(res.run_dir).columns)
         metrics.append(res.metrics)
-    assert tables[0].column_names == tables[1].column_names
-    for name in tables[0].column_names:  # bit for bit (NaN where NaN)
-        np.testing.assert_array_equal(tables[0][name].to_numpy(), tables[1][name].to_numpy())
+    assert list(tables[0]) == list(tables[1])
+    for name, col in tables[0].items():  # bit for bit (NaN where NaN)
+        np.testing.assert_array_equal(col, tables[1][name])
     assert json.dumps(metrics[0]) == json.dumps(metrics[1])
