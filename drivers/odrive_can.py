@@ -1712,6 +1712,15 @@ class OdriveCan(DeviceBase):
         age = self._time_fn() - stamped.t_rx_s
         return Sample(value, stamped.t_rx_s, age, age > limit)
 
+    def latest_stamped(self, cmd: int) -> Stamped[Record] | None:
+        """The latest value of device message ``cmd`` and when it arrived, or None.
+
+        The driver's own entry (replaced, never changed, when a frame arrives; do not modify
+        it): no :class:`~drivers.base.Sample` is built and no age worked out, for a caller that
+        reads every message each tick and works out the ages itself.
+        """
+        return self._latest.get(cmd)
+
     def latest(self, cmd: int) -> Sample[Record] | None:
         """Return the latest sample of device message ``cmd`` (any type), or None."""
         return self._sample(cmd, object)  # type: ignore[arg-type]

@@ -29,12 +29,18 @@ from drivers.amt21 import Amt21Bus, EncoderSpec
 from drivers.errors import DriverError
 from drivers.odrive_can import (
     AxisState,
+    BusVoltageCurrent,
     Cmd,
     ControlMode,
+    EncoderEstimates,
     Firmware,
+    Heartbeat,
     InputMode,
+    Iq,
     OdriveCan,
     ODriveError,
+    Temperature,
+    Torques,
     Version,
     encode_request,
     error_names,
@@ -57,6 +63,11 @@ from rig.hal.base import Backend, BackendInfo, CheckResult, Command, Measurement
 from rig.telemetry.traffic import TrafficLog
 
 TWO_PI = 2.0 * math.pi
+#: The drive's device messages read every tick, as the driver's store keys them.
+_ENCODER_ESTIMATES, _TORQUES, _TEMPERATURE = (int(Cmd.GET_ENCODER_ESTIMATES),
+                                              int(Cmd.GET_TORQUES), int(Cmd.GET_TEMPERATURE))
+_IQ, _BUS_VOLTAGE_CURRENT, _HEARTBEAT = (int(Cmd.GET_IQ), int(Cmd.GET_BUS_VOLTAGE_CURRENT),
+                                         int(Cmd.HEARTBEAT))
 
 #: Fields of the ESC's fast selective poll (22-byte reply).
 ESC_POLL_MASK = int(ValuesField.CURRENT_MOTOR | ValuesField.RPM | ValuesField.V_IN
@@ -421,30 +432,34 @@ class DriverBackend(Backend):
             m.age_encoder_s = math.inf if s is None else now - s.t_rx_s
         m.encoder_errors = self._encoder_errors
         g = self._gear
-        es = od.latest_encoder()
-        if es is not None:
-            m.gamma_drive = es.value.pos_rev * TWO_PI / g
-            m.gamma_dot = es.value.vel_rev_s * TWO_PI / g
+        # The drive's entries as stored (od.latest_encoder() & co. would build a Sample each,
+        # with an age this does not use: six a tick).
+        latest = od.latest_stamped
+        es = latest(_ENCODER_ESTIMATES)
+        if es is not None and isinstance(enc_v := es.value, EncoderEstimates):
+            m.gamma_drive = enc_v.pos_rev * TWO_PI / g
+            m.gamma_dot = enc_v.vel_rev_s * TWO_PI / g
             m.age_drive_s = now - es.t_rx_s
-        tq = od.latest_torques() if self._fw is Firmware.V0_6 else None
-        if tq is not None:
-            m.torque_meas = tq.value.torque_estimate_nm * g
-            m.torque_target = tq.value.torque_target_nm * g
-        temp = od.latest_temperature() if self._fw is Firmware.V0_6 else None
-        if temp is not None:
-            m.drive_fet_c = temp.value.fet_temperature_c
-            m.drive_motor_c = temp.value.motor_temperature_c
-        iq = od.latest_iq()
-        if iq is not None:
-            m.iq_a = iq.value.iq_measured_a
-        bus = od.latest_bus()
-        if bus is not None:
-            m.bus_v = bus.value.bus_voltage_v
-            m.bus_a = bus.value.bus_current_a
-        hb = od.latest_heartbeat()
-        if hb is not None:
-            m.age_heartbeat_s = now - hb.t_rx_s
-            state = hb.value.axis_state
+        if self._fw is Firmware.V0_6:
+            tq = latest(_TORQUES)
+            if tq is not None and isinstance(tq_v := tq.value, Torques):
+                m.torque_meas = tq_v.torque_estimate_nm * g
+                m.torque_target = tq_v.torque_target_nm * g
+            temp = latest(_TEMPERATURE)
+            if temp is not None and isinstance(temp_v := temp.value, Temperature):
+                m.drive_fet_c = temp_v.fet_temperature_c
+                m.drive_motor_c = temp_v.motor_temperature_c
+        iq = latest(_IQ)
+        if iq is not None and isinstance(iq_v := iq.value, Iq):
+            m.iq_a = iq_v.iq_measured_a
+        bus = latest(_BUS_VOLTAGE_CURRENT)
+        if bus is not None and isinstance(bus_v := bus.value, BusVoltageCurrent):
+            m.bus_v = bus_v.bus_voltage_v
+            m.bus_a = bus_v.bus_current_a
+        hb_st = latest(_HEARTBEAT)
+        if hb_st is not None and isinstance(hb := hb_st.value, Heartbeat):
+            m.age_heartbeat_s = now - hb_st.t_rx_s
+            state = hb.axis_state
             if state != self._axis_state:
                 self._axis_state = state
                 try:
@@ -453,7 +468,7 @@ class DriverBackend(Backend):
                     self._axis_state_name = f"UNKNOWN_STATE_{state}"
             m.drive_armed = state == AxisState.CLOSED_LOOP_CONTROL
             m.drive_state = self._axis_state_name
-            error = hb.value.axis_error
+            error = hb.axis_error
             if error != self._axis_error:
                 self._axis_error = error
                 self._axis_error_text = "|".join(error_names(error, ODriveError))

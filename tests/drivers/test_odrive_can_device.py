@@ -70,6 +70,10 @@ def test_poll_keeps_latest_with_age_and_staleness(
         assert s is not None and s.stale
         torques = odrv.latest_torques()
         assert torques is not None and torques.value.torque_estimate_nm == pytest.approx(0.2)
+        # The stored entry without a Sample: the same value and arrival time.
+        st = odrv.latest_stamped(od.Cmd.GET_ENCODER_ESTIMATES)
+        assert st is not None and (st.value, st.t_rx_s) == (s.value, s.t_rx_s)
+        assert odrv.latest_stamped(od.Cmd.GET_IQ) is None
         assert odrv.poll() == 0
 
 
