@@ -17,7 +17,9 @@ Three parts (``--part``, default all):
     python benchmarks/bench_sweep.py [--part run|sweep|speedup] [--points 50] [--repeat 1]
 
 Wall-clock figures depend on the machine's load (the vCPU time the host took away is printed
-as ``steal``); the load average is printed at the start and the end.
+as ``steal``); the load average is printed at the start and the end. The CPU time of the sweep's
+worker processes (``getrusage`` of the finished children) and of the warm runs is printed too:
+on a machine shared with other jobs it is the steadier figure.
 """
 
 from __future__ import annotations
@@ -25,13 +27,14 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import os
+import resource
 import shutil
 import statistics
 import sys
 import tempfile
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import bench_mock  # noqa: E402
@@ -56,9 +59,13 @@ def _load() -> str:
         return "?"
 
 
-def whole_run(out: Path, controller: str, link: str | None, steady: bool = False
-              ) -> dict[str, float]:
-    """One whole lockstep run of ``pi``; simulated s per wall s and µs per tick."""
+def whole_run(out: Path, controller: str, link: str | None, steady: bool = False,
+              keep: Literal["all", "metrics"] = "all") -> dict[str, float]:
+    """One whole lockstep run of ``pi``; simulated s per wall s and µs per tick.
+
+    ``keep = "metrics"``: the files of a sweep's ``--keep metrics`` run only (where the
+    checkout knows it; else a whole run folder).
+    """
     req = RunRequest.from_cli(experiment="pi", controller=controller, rig="mock", out=out)
     rig = req.rig
     if link is not None:
@@ -67,6 +74,8 @@ def whole_run(out: Path, controller: str, link: str | None, steady: bool = False
     if steady:
         rig = rig.with_steady_start(req.experiment.start_angle_rad)
     req = dataclasses.replace(req, rig=rig)
+    if keep != "all" and "keep" in {f.name for f in dataclasses.fields(req)}:
+        req = dataclasses.replace(req, keep=keep)
     stolen = steal_s()
     c0 = time.process_time()
     t0 = time.perf_counter()
@@ -109,42 +118,54 @@ def part_run(repeat: int, controllers: tuple[str, ...] = ("dsr", "sw")) -> None:
           "load than x real)")
 
 
-def _sweep(points: int, workers: int, out: Path) -> tuple[float, list[dict[str, Any]]]:
+def _children_cpu_s() -> float:
+    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return ru.ru_utime + ru.ru_stime
+
+
+def _sweep(points: int, workers: int, out: Path) -> tuple[float, list[dict[str, Any]], float]:
+    """The sweep's wall time, its rows, and its workers' CPU time (the pool has ended)."""
     spec, _, _ = build_spec("pi", controller="dsr,sw",
                             sets=[f"mock.plant.gimbal.coulomb_nm=0:0.3:{points}"], seeds=None,
                             random_n=None, random_seed=None, steady_start=True, duration=None,
                             rig=None, max_runs=None, keep="metrics")
     plan = make_plan(spec)
+    c0 = _children_cpu_s()
     t0 = time.perf_counter()
     res = run_sweep(plan, out, Terminal(_drop), workers=workers, keep="metrics")
     wall = time.perf_counter() - t0
-    return wall, res.rows
+    return wall, res.rows, _children_cpu_s() - c0
 
 
 def part_sweep(points: int) -> None:
     print(f"== rig sweep pi: {points} points x 2 laws, steady start, -j 2 ==")
     with tempfile.TemporaryDirectory() as tmp:
         stolen = steal_s()
-        wall, rows = _sweep(points, 2, Path(tmp))
+        wall, rows, cpu = _sweep(points, 2, Path(tmp))
         ok = sum(r["outcome"] == "completed" for r in rows)
         print(f"{len(rows)} runs ({ok} completed) in {wall:.1f} s (goal <= 60 s for 100); "
               f"median run {statistics.median(r['wall_s'] for r in rows):.2f} s; steal "
-              f"{steal_s() - stolen:.1f} s")
+              f"{steal_s() - stolen:.1f} s; workers' CPU {cpu:.1f} s "
+              f"({cpu / len(rows):.2f} s a run: the wall time two free vCPUs would give is "
+              f"{cpu / 2:.1f} s)")
 
 
 def part_speedup(points: int) -> None:
     print(f"== -j 1 against -j 2: {points} points x 2 laws, steady start ==")
     walls: dict[int, float] = {}
+    cpus: dict[int, float] = {}
     per_run: dict[int, float] = {}
     with tempfile.TemporaryDirectory() as tmp:
         for j in (1, 2):
             out = Path(tmp) / f"j{j}"
-            wall, rows = _sweep(points, j, out)
+            wall, rows, cpus[j] = _sweep(points, j, out)
             walls[j] = wall
             per_run[j] = statistics.mean(r["wall_s"] for r in rows)
             shutil.rmtree(out)
-        bare = statistics.mean(whole_run(Path(tmp), c, None, steady=True)["wall_s"]
-                               for c in ("dsr", "sw"))
+        c0 = time.process_time()
+        bare = statistics.mean(whole_run(Path(tmp), c, None, steady=True,
+                                         keep="metrics")["wall_s"] for c in ("dsr", "sw"))
+        bare_cpu = (time.process_time() - c0) / 2
     n = 2 * points
     print(f"-j 1: {walls[1]:.1f} s; -j 2: {walls[2]:.1f} s; speed-up {walls[1] / walls[2]:.2f}x "
           "(goal >= 1.7x)")
@@ -152,7 +173,9 @@ def part_speedup(points: int) -> None:
         share = walls[j] * j / n / bare - 1.0
         print(f"-j {j}: {walls[j] * j / n:.2f} s of a worker per run, against {bare:.2f} s for "
               f"a warm run here (mean run inside the worker {per_run[j]:.2f} s): overhead "
-              f"{share:+.0%} (goal <= 10 %)")
+              f"{share:+.0%} (goal <= 10 %); CPU {cpus[j] / n:.2f} s a run against "
+              f"{bare_cpu:.2f} s here: "
+              f"{cpus[j] / n / bare_cpu - 1.0:+.0%}")
 
 
 def main() -> None:
