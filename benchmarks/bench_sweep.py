@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import multiprocessing
 import os
 import resource
 import shutil
@@ -119,6 +120,10 @@ def part_run(repeat: int, controllers: tuple[str, ...] = ("dsr", "sw")) -> None:
 
 
 def _children_cpu_s() -> float:
+    # The pool's workers count once they are reaped (run_sweep does not wait for them).
+    t_end = time.monotonic() + 60.0
+    while multiprocessing.active_children() and time.monotonic() < t_end:
+        time.sleep(0.05)
     ru = resource.getrusage(resource.RUSAGE_CHILDREN)
     return ru.ru_utime + ru.ru_stime
 
