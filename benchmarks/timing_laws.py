@@ -13,7 +13,12 @@ the cases:
   control (``[drive] control_mode = "velocity"``: γ̇_ref to the ODrive's own velocity loop);
 * ``supply``: the ``typical`` links with a weak bench supply (``current_limit_a``,
   ``resistance_ohm`` below), so that the gimbal rate lags its reference as the paper says of its
-  Fig. 6.
+  Fig. 6;
+* ``supply-bench``, ``supply-weak``, ``supply-weak-20a``: the ``ideal`` links with a supply
+  that has dynamics (:mod:`rig.mock.supply`: a regulation loop and the DC link capacitor,
+  :data:`SUPPLY_DYNAMIC`): a lab supply, a weak one (slow, soft, long leads), and the weak one
+  at the shipped 20 A limit. ``--supply-figure`` draws the bus and γ̇_ref − γ̇ of DSR ``pi``
+  (seed 0) on the static supply and on ``supply-weak``.
 
     python benchmarks/timing_laws.py [--seeds 0 1 2] [--cases ideal typical ...]
                                      [--json out.json] [--figure docs/images/timing-laws.png]
@@ -42,6 +47,16 @@ sys.path.insert(0, str(ROOT))
 #: The weak supply of the ``supply`` case: 3 A through 0.5 Ω (the shipped mock: 20 A, 0.02 Ω).
 SUPPLY = {"current_limit_a": 3.0, "resistance_ohm": 0.5}
 
+#: The supplies with dynamics (docs/hardware.md, "The bench supply's dynamics", argues them).
+SUPPLY_DYNAMIC: dict[str, dict[str, float]] = {
+    "supply-bench": {"response_s": 0.0002, "transient_resistance_ohm": 0.05,
+                     "capacitance_f": 0.001, "current_limit_a": 30.0},
+    "supply-weak": {"response_s": 0.005, "transient_resistance_ohm": 0.5,
+                    "capacitance_f": 0.00047, "current_limit_a": 30.0},
+    "supply-weak-20a": {"response_s": 0.005, "transient_resistance_ohm": 0.5,
+                        "capacitance_f": 0.00047, "current_limit_a": 20.0},
+}
+
 #: Case name → the TOML appended to the mock profile.
 CASES: dict[str, str] = {
     "ideal": '[backend.timing]\npreset = "ideal"\n',
@@ -54,6 +69,9 @@ CASES: dict[str, str] = {
     "age-10ms-vel": '[backend.timing]\ncan_to_host = { latency_s = 0.010 }\n',
     "supply": ('[backend.timing]\npreset = "typical"\n[backend.plant.supply]\n'
                + "".join(f"{k} = {v}\n" for k, v in SUPPLY.items())),
+    **{name: ('[backend.timing]\npreset = "ideal"\n[backend.plant.supply]\n'
+              + "".join(f"{k} = {v}\n" for k, v in values.items()))
+       for name, values in SUPPLY_DYNAMIC.items()},
 }
 #: The rate's measurement age each case adds [s] (for the figure's axis).
 AGE_S = {"ideal": 0.0, "age-2ms": 0.002, "age-5ms": 0.005, "age-10ms": 0.010,
@@ -109,6 +127,8 @@ def run_case(case: str, experiment: str, controller: str, seed: int,
     lag = lag[np.isfinite(lag)]
     age_d = cols["age_drive_s"][prof]
     age_e = cols["age_encoder_s"][prof]
+    bus = cols["bus_v"][np.isfinite(cols["bus_v"])]
+    delay = rate_delay_s(cols["gamma_dot_ref"][prof], cols["gamma_dot"][prof], cols["t"][prof])
     return {
         "case": case, "experiment": experiment, "controller": controller, "seed": seed,
         "outcome": result.outcome, "reason": result.reason,
@@ -119,7 +139,24 @@ def run_case(case: str, experiment: str, controller: str, seed: int,
         "rate_lag_rms": float(np.sqrt(np.mean(lag ** 2))) if lag.size else math.nan,
         "age_drive_max_s": float(np.nanmax(age_d)) if age_d.size else math.nan,
         "age_encoder_max_s": float(np.nanmax(age_e)) if age_e.size else math.nan,
+        "bus_min_v": float(bus.min()) if bus.size else math.nan,
+        "bus_max_v": float(bus.max()) if bus.size else math.nan,
+        "rate_delay_s": delay,
     }
+
+
+def rate_delay_s(ref: np.ndarray, rate: np.ndarray, t: np.ndarray) -> float:
+    """The lag of γ̇ behind γ̇_ref from their cross-correlation (0 to 50 ms), s; NaN if flat."""
+    ok = np.isfinite(ref) & np.isfinite(rate)
+    if ok.sum() < 50:
+        return math.nan
+    a, b = ref[ok] - ref[ok].mean(), rate[ok] - rate[ok].mean()
+    dt = float(np.median(np.diff(t[ok])))
+    if not (np.any(a) and np.any(b)) or dt <= 0:
+        return math.nan
+    lags = range(0, max(1, round(0.05 / dt)) + 1)
+    score = [float(np.dot(a[: a.size - k], b[k:])) for k in lags]
+    return float(np.argmax(score)) * dt
 
 
 def _stat(values: list[Any], spec: str, scale: float = 1.0) -> str:
@@ -199,12 +236,80 @@ def figure(rows: list[dict[str, Any]], path: Path) -> None:
     fig.savefig(path, dpi=110)
 
 
+def supply_table(rows: list[dict[str, Any]], cases: list[str]) -> str:
+    """The supply cases' table: the bus's range and the rate lag of every law and experiment."""
+    head = ("| supply | bus min–max [V] | rms(γ̇_ref − γ̇) [rad/s]: DSR `pi` | SW `pi` | "
+            "DSR `pi-half` | SW `pi-half` | γ̇ behind γ̇_ref, DSR `pi` [ms] | runs completed |\n"
+            "|---|---|---|---|---|---|---|---|\n")
+    lines = []
+    for case in cases:
+        mine = [r for r in rows if r["case"] == case]
+        if not mine:
+            continue
+
+        def pick(exp: str, law: str, key: str, rs: list[dict[str, Any]] = mine) -> list[Any]:
+            return [r[key] for r in rs if r["experiment"] == exp and r["controller"] == law]
+
+        lo = [r.get("bus_min_v") for r in mine]
+        hi = [r.get("bus_max_v") for r in mine]
+        done = sum(r["outcome"] == "completed" for r in mine)
+        lines.append(
+            f"| `{case}` | {_stat(lo, '.1f')} – {_stat(hi, '.1f')} | "
+            + " | ".join(_stat(pick(e, law, "rate_lag_rms"), ".4f")
+                         for e, law in (("pi", "dsr"), ("pi", "sw"), ("pi-half", "dsr"),
+                                        ("pi-half", "sw")))
+            + f" | {_stat(pick('pi', 'dsr', 'rate_delay_s'), '.0f', 1e3)} | "
+            f"{done}/{len(mine)} |")
+    return head + "\n".join(lines) + "\n"
+
+
+def supply_figure(path: Path, folder: Path, seed: int = 0) -> None:
+    """Bus voltage and γ̇_ref − γ̇ of DSR ``pi`` on the static supply and on ``supply-weak``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from rig.experiments.runner import RunRequest, run_request
+    from rig.telemetry.run_folder import load_run
+
+    fig, axes = plt.subplots(1, 2, figsize=(11, 3.4))
+    for case, style in (("ideal", "-"), ("supply-weak", "--")):
+        req = RunRequest.from_cli(
+            experiment="pi", controller="dsr", rig=str(profile_for(case, folder)),
+            backend=None, lockstep=True, duration=None, seed=seed, out=folder / "fig-runs",
+            view=False, serve=False, bind="127.0.0.1", faults=[])
+        (result,) = run_request(req, echo=lambda s: None)
+        cols = load_run(result.run_dir).columns
+        t, bus = cols["t"], cols["bus_v"]
+        ok = np.isfinite(bus)
+        axes[0].plot(t[ok], bus[ok], style, lw=0.8, label=case)
+        prof = np.isfinite(cols["t_profile"])
+        axes[1].plot(cols["t_profile"][prof],
+                     (cols["gamma_dot_ref"] - cols["gamma_dot"])[prof], style, lw=0.8,
+                     label=case)
+    axes[0].set_title("bus voltage (the drive's report), whole run", fontsize=9)
+    axes[0].set_xlabel("t [s]")
+    axes[0].set_ylabel("V")
+    axes[1].set_title("DSR pi: γ̇_ref − γ̇ during the profile", fontsize=9)
+    axes[1].set_xlabel("t_profile [s]")
+    axes[1].set_ylabel("rad/s")
+    for ax in axes:
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--cases", nargs="+", default=list(CASES), choices=list(CASES))
     ap.add_argument("--json", type=Path, default=None, help="write every run's figures here")
     ap.add_argument("--figure", type=Path, default=None, help="draw the figure here (PNG)")
+    ap.add_argument("--supply-figure", type=Path, default=None,
+                    help="draw the supply figure here (PNG; runs DSR pi twice)")
     ap.add_argument("--load", type=Path, nargs="+", default=None,
                     help="no runs: the table and figure of runs written before with --json")
     args = ap.parse_args(argv)
@@ -228,8 +333,14 @@ def main(argv: list[str] | None = None) -> int:
     if args.json is not None:
         args.json.write_text(json.dumps(rows, indent=1), encoding="utf-8")
     print(table(rows, args.cases))
+    supplies = [c for c in args.cases if c == "ideal" or c in SUPPLY_DYNAMIC]
+    if any(c in SUPPLY_DYNAMIC for c in supplies):
+        print(supply_table(rows, supplies))
     if args.figure is not None:
         figure(rows, args.figure)
+    if args.supply_figure is not None:
+        with tempfile.TemporaryDirectory(prefix="timing-laws-") as tmp:
+            supply_figure(args.supply_figure, Path(tmp), min(args.seeds))
     return 0
 
 

@@ -30,6 +30,11 @@ _U8 = Annotated[int, Field(ge=0, le=255)]
 #: Most faults one profile or command line may inject.
 MAX_FAULTS = 1000
 
+#: The smallest DC link capacitance [F] and supply time constant [s] of a dynamic supply: they
+#: bound the sub-steps :mod:`rig.mock.supply` takes (0.5 µs: 1000 per 0.5 ms plant step at most).
+MIN_CAPACITANCE_F = 1e-6
+MIN_SUPPLY_TIME_S = 2e-6
+
 class _Model(ProfileModel):
     """Base of this module's models (:class:`~rig.config.fields.ProfileModel`)."""
 
@@ -187,6 +192,13 @@ class SupplyParams(_Model):
         resistance_ohm: Series resistance (wires, connectors, source).
         current_limit_a: Current limit; above it both drives are scaled back together.
         max_duty: Largest modulation the drives reach: |R·i + Kt·ω| ≤ max_duty × V_bus.
+        response_s: Time constant of the supply's regulation loop (its load-transient recovery);
+            0: no dynamics, the static source above, as before bit for bit. Above 0 the
+            supply and the drives' DC link capacitance are integrated with the plant
+            (:mod:`rig.mock.supply`, docs/hardware.md "The bench supply's dynamics").
+        transient_resistance_ohm: The supply's output impedance before its loop reacts: a load
+            step ΔI sags its terminals by this × ΔI, recovered within ``response_s``.
+        capacitance_f: The DC link capacitance at the drives (both boards' bulk capacitors).
     """
 
     enabled: bool = True
@@ -194,6 +206,34 @@ class SupplyParams(_Model):
     resistance_ohm: float = Field(0.02, ge=0, le=100)
     current_limit_a: float = Field(20.0, gt=0, le=1000)
     max_duty: float = Field(0.95, gt=0, le=1.0)
+    response_s: float = Field(0.0, ge=0, le=1.0)
+    transient_resistance_ohm: float = Field(0.0, ge=0, le=100)
+    capacitance_f: float = Field(0.0, ge=0, le=1.0)
+
+    @property
+    def dynamic(self) -> bool:
+        """True when the supply has dynamics (:mod:`rig.mock.supply` integrates it)."""
+        return self.enabled and self.response_s > 0
+
+    @model_validator(mode="after")
+    def _dynamics(self) -> Self:
+        if not self.dynamic:
+            return self
+        if self.capacitance_f < MIN_CAPACITANCE_F:
+            raise FieldError("capacitance_f", self.capacitance_f,
+                             f"allowed: {MIN_CAPACITANCE_F:g} to 1 F when response_s > 0 (the "
+                             "drives' DC link holds the bus between the supply's reactions)")
+        r_out = self.resistance_ohm + self.transient_resistance_ohm
+        if r_out * self.capacitance_f < MIN_SUPPLY_TIME_S:
+            raise FieldError("capacitance_f", self.capacitance_f,
+                             f"allowed: at least {MIN_SUPPLY_TIME_S / max(r_out, 1e-12):.3g} F "
+                             f"with resistance_ohm + transient_resistance_ohm = {r_out:g} ohm "
+                             f"(the time constant (R + R_t)·C must be at least "
+                             f"{MIN_SUPPLY_TIME_S * 1e6:g} µs when response_s > 0)")
+        if self.response_s < MIN_SUPPLY_TIME_S:
+            raise FieldError("response_s", self.response_s,
+                             f"allowed: 0 (no dynamics) or {MIN_SUPPLY_TIME_S:g} to 1 s")
+        return self
 
 
 class InitialState(_Model):

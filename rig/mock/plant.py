@@ -4,7 +4,8 @@ Each :meth:`Plant.step` evaluates :func:`~rig.mock.dynamics.electrical` once (ze
 the sub-step, like the drives' own discrete current loops), then takes one classical RK4 step with
 the resulting torques held: :func:`rk4_step` in general, or, with a rigid gear, a step specialised
 on scalars to the held pendulum (the default rig) or to the free one. :class:`Truth` is the plant's
-snapshot for logging and tests.
+snapshot for logging and tests. A supply with dynamics (:mod:`rig.mock.supply`) is integrated
+after the mechanical step, over the same sub-step, with the drives' power held.
 """
 
 from __future__ import annotations
@@ -35,6 +36,7 @@ from rig.mock.dynamics import (
     rotor_friction,
     stop_torque,
 )
+from rig.mock.supply import SupplyDynamics
 
 
 @dataclass(slots=True)
@@ -246,6 +248,9 @@ class Plant:
         self.pendulum_torque_nm = 0.0
         self._tau = (0.0, 0.0)
         self.elec = electrical(self.x, 0.0, 0.0, self.k)
+        #: The supply's dynamics (None: the static supply of :func:`electrical`).
+        self.supply: SupplyDynamics | None = (SupplyDynamics(self.params.supply)
+                                              if self.params.supply.dynamic else None)
         pe = self.params.pendulum
         #: When the latch let the pendulum go (None: latched, clamped or never latched).
         self.released_at: float | None = None
@@ -300,7 +305,11 @@ class Plant:
         """
         k = self.k
         locked = self.rotor_locked
-        e = electrical(self.x, motor_current_a, rotor_current_a, k, locked)
+        sup = self.supply
+        if sup is None:
+            e = electrical(self.x, motor_current_a, rotor_current_a, k, locked)
+        else:  # the bus as the supply's states left it; their power held over the step
+            e = sup.electrical(self.x, motor_current_a, rotor_current_a, k, locked)
         self.elec = e
         tau_m = k.kt_m * e.motor_current_a
         tau_r = k.kt_r * e.rotor_current_a
@@ -319,6 +328,8 @@ class Plant:
                 x = list(self.x)
                 x[OMEGA] = 0.0
                 self.x = tuple(x)  # type: ignore[assignment]
+        if sup is not None:
+            sup.advance(h)
         self.t += h
 
     @property
