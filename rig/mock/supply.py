@@ -87,7 +87,7 @@ class SupplyDynamics:
     """
 
     __slots__ = ("V_set", "R_t", "R_out", "I_lim", "C", "tau", "duty", "_h_max",
-                 "_p", "_v_knee", "e", "v", "supply_current_a", "limited")
+                 "_p", "_v_knee", "_hit", "e", "v", "supply_current_a", "limited")
 
     def __init__(self, p: SupplyParams) -> None:
         if not p.dynamic:
@@ -104,6 +104,7 @@ class SupplyDynamics:
         self.e = self.v = p.voltage_v  # at rest: no load, the capacitor charged
         self.supply_current_a = 0.0
         self.limited = False
+        self._hit = False
 
     def load(self, power_w: float, v_needed: float = 0.0) -> None:
         """Hold the drives' power demand for the next :meth:`advance`.
@@ -120,15 +121,24 @@ class SupplyDynamics:
     def _current(self, e: float, v: float) -> float:
         i = (e - v) / self.R_out
         if i > self.I_lim:
-            self.limited = True
             return self.I_lim
         return i if i > 0.0 else 0.0
 
-    def _deriv(self, e: float, v: float, i_extra: float) -> tuple[float, float]:
-        i_s = self._current(e, v)
-        vk = v if v > self._v_knee else self._v_knee
-        i_load = (self._p / vk if vk > 1e-6 else 0.0) + i_extra
-        return ((self.V_set - e + self.R_t * i_s) / self.tau, (i_s - i_load) / self.C)
+    def _f(self, e: float, v: float, p: float, knee: float, i_extra: float, v_set: float,
+           r_t: float, g: float, i_lim: float, k_tau: float, k_c: float) -> tuple[float, float]:
+        """(ė, v̇) at one RK4 stage (module docstring); the constants passed in, for speed.
+
+        ``g`` is R_t + R_s, ``k_tau`` τ and ``k_c`` C.
+        """
+        i_s = (e - v) / g
+        if i_s > i_lim:
+            i_s = i_lim
+            self._hit = True
+        elif i_s < 0.0:
+            i_s = 0.0
+        vk = v if v > knee else knee
+        return ((v_set - e + r_t * i_s) / k_tau,
+                (i_s - ((p / vk if vk > 1e-6 else 0.0) + i_extra)) / k_c)
 
     def advance(self, h: float, i_extra_a: float = 0.0) -> None:
         """Integrate both states over ``h`` with the held load (and a constant extra current).
@@ -142,18 +152,26 @@ class SupplyDynamics:
         dt = h / n
         hh, h6 = 0.5 * dt, dt / 6.0
         e, v = self.e, self.v
-        f = self._deriv
-        self.limited = False
+        v_set, r_t, g, i_lim = self.V_set, self.R_t, self.R_out, self.I_lim
+        k_tau, k_c = self.tau, self.C
+        p, knee = self._p, self._v_knee
+        self._hit = False
+        f = self._f
         for _ in range(n):
-            a1, b1 = f(e, v, i_extra_a)
-            a2, b2 = f(e + hh * a1, v + hh * b1, i_extra_a)
-            a3, b3 = f(e + hh * a2, v + hh * b2, i_extra_a)
-            a4, b4 = f(e + dt * a3, v + dt * b3, i_extra_a)
+            a1, b1 = f(e, v, p, knee, i_extra_a, v_set, r_t, g, i_lim, k_tau, k_c)
+            a2, b2 = f(e + hh * a1, v + hh * b1, p, knee, i_extra_a, v_set, r_t, g, i_lim,
+                       k_tau, k_c)
+            a3, b3 = f(e + hh * a2, v + hh * b2, p, knee, i_extra_a, v_set, r_t, g, i_lim,
+                       k_tau, k_c)
+            a4, b4 = f(e + dt * a3, v + dt * b3, p, knee, i_extra_a, v_set, r_t, g, i_lim,
+                       k_tau, k_c)
             e += h6 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
             v += h6 * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
             if v < 0.0:
                 v = 0.0
+        limited = self._hit
         self.e, self.v = e, v
+        self.limited = limited
         self.supply_current_a = self._current(e, v)
 
     def electrical(
