@@ -2,6 +2,7 @@
 
 * :mod:`rig.mock.dynamics` — the plant's equations ``(t, x, u, params) -> ẋ`` and electrics.
 * :mod:`rig.mock.plant` — :class:`Plant`, their RK4 integrator, and its :class:`Truth`.
+* :mod:`rig.mock.supply` — the bench supply with dynamics (off by default).
 * :mod:`rig.mock.odrive_sim` — an ODrive on python-can's ``virtual`` bus (CAN Simple).
 * :mod:`rig.mock.virtual_can` — the simulator's and the drivers' ends of that bus.
 * :mod:`rig.mock.vesc_sim` — a VESC on a pty or a socket pair (VESC UART).
