@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import difflib
 import re
+import time
 from typing import Any
 
 import numpy as np
@@ -191,6 +192,10 @@ def check_gains(exp: ExperimentProfile, rig: RigProfile, source: str,
             raise ConfigError(f"{where}: {err}") from err
 
 
+#: How many of the law's latest step times a run keeps (a power of two: 131 s at 500 Hz).
+STEP_TIMES = 1 << 16
+
+
 class LawAdapter:
     """One allocation law on the rig (N = 1, tracked axis +x), fed with scalars.
 
@@ -219,7 +224,21 @@ class LawAdapter:
         self.source: MomentSource = make_moment_source(rig, exp, self.axis)
         self.M_ref_vec = np.zeros(3)
         self.k_gamma = self.params.k_gamma_dot
+        #: The wall time of the law's latest steps (its ``step`` alone), s; ring of
+        #: :data:`STEP_TIMES`. Lockstep does not wait for a slow law, so this is how a run
+        #: on virtual time tells a law that would not fit the period on the rig.
+        self.step_times_s = np.zeros(STEP_TIMES)
+        self.steps = 0
         self.reset()
+
+    def step_timing(self) -> dict[str, float | int] | None:
+        """The law's step times so far (p50, p99, max in s; the count), None before a step."""
+        n = min(self.steps, STEP_TIMES)
+        if n == 0:
+            return None
+        t = self.step_times_s[:n]
+        return {"steps": self.steps, "p50_s": float(np.percentile(t, 50)),
+                "p99_s": float(np.percentile(t, 99)), "max_s": float(t.max())}
 
     def params_dump(self) -> dict[str, Any]:
         """The resolved control parameters, for the manifest."""
@@ -265,7 +284,10 @@ class LawAdapter:
         ax, ay, az = self._ax
         self.M_ref = float(M[0]) * ax + float(M[1]) * ay + float(M[2]) * az  # before the law
         try:
+            t0 = time.perf_counter()
             r = self.law.step(st, M)
+            self.step_times_s[self.steps & (STEP_TIMES - 1)] = time.perf_counter() - t0
+            self.steps += 1
             self.gamma_dot_ref = float(r.gamma_dot_ref[0])
             self.u_cmd = float(r.u[0])
             self.delta_O = r.delta_O

@@ -313,6 +313,7 @@ def run_one(req: RunRequest, controller: str, echo: Echo | Terminal,
         notes=[{"t": t, "text": text} for t, text in (session.notes if session else [])],
         clock_t0_s=loop.t0 if loop.stats.n else None,
         rotor_at_end=rotor_at_end(session, rig),
+        law_step=None if session is None else session.ctx.law.step_timing(),
     )
     manifest["warnings"] = (manifest["warnings"] + _warnings(session, rig)
                             + ([end.telemetry_error] if end.telemetry_error else [])
@@ -436,6 +437,10 @@ def _preflight(rows: list[CheckResult], manifest: dict[str, Any]) -> None:
 #: Share of the profile's ticks with a hard limit active above which the run says so.
 LIMIT_SATURATION_WARN = 0.5
 
+#: Share of the loop's period above which a law's p99 step time gets a warning (the rest of a
+#: tick on the rig: the drivers, the estimator, the session, about 0.1-0.3 ms at 500 Hz).
+LAW_STEP_WARN = 0.5
+
 
 def _warnings(session: Session | None, rig: RigProfile) -> list[str]:
     out: list[str] = []
@@ -450,6 +455,13 @@ def _warnings(session: Session | None, rig: RigProfile) -> list[str]:
     if session.rate_clips:
         out.append(f"{session.rate_clips} gimbal rate setpoints clipped to "
                    f"{rig.limits.gimbal_rate_max_rad_s:g} rad/s")
+    law = session.ctx.law
+    timing = law.step_timing()
+    period = 1.0 / rig.loop.rate_hz
+    if timing is not None and timing["p99_s"] > LAW_STEP_WARN * period:
+        out.append(f"law {law.name}: its step took {timing['p99_s'] * 1e3:.2f} ms (p99) on this "
+                   f"machine, {timing['p99_s'] / period:.0%} of the {period * 1e3:g} ms period: "
+                   "in real time on the rig the tick would overrun (lockstep waits for it)")
     return out
 
 

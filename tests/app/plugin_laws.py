@@ -5,6 +5,8 @@ raises, and classes that are broken in every way a plugin can be.
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -55,6 +57,15 @@ class RaisingLaw(SwLaw):
              out: AllocationResult | None = None) -> AllocationResult:
         if state.t > self.raise_at_s:
             raise RuntimeError("the law broke")
+        return super().step(state, M_ref, out)
+
+
+class SlowLaw(SwLaw):
+    """SW, but every step takes at least 1.5 ms (three quarters of the 2 ms period)."""
+
+    def step(self, state: CmgState, M_ref: FloatArray,
+             out: AllocationResult | None = None) -> AllocationResult:
+        time.sleep(0.0015)
         return super().step(state, M_ref, out)
 
 

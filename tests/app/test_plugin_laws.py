@@ -282,8 +282,9 @@ def test_velocity_mode_holds_the_rate_limit(tmp_path: Path) -> None:
     assert np.nanmax(np.abs(t["gamma_dot_true"])) <= 1.1 * rate_max
     assert m["outcome"] == "completed", m["reason"]
     # Its torque is that loop's: the run set the drive's current limit to u_max / (gear ×
-    # Kt) = 10 / (10 × 0.08) = 12.5 A (Kt: the mock motor's, the profile giving none), so the drive's own torque reaches u_max and no more
-    # (with the profile's 60 A it reached the drive's 1.2 N m motor limit, 12 N m).
+    # Kt) = 10 / (10 × 0.08) = 12.5 A (Kt: the mock motor's, the profile giving none), so the
+    # drive's own torque reaches u_max and no more (with the profile's 60 A it reached the
+    # drive's 1.2 N m motor limit, 12 N m).
     u_meas = np.abs(t["u_meas"][np.isfinite(t["u_meas"])])
     assert 9.5 <= u_meas.max() <= 10.0 + 1e-6
 
@@ -319,3 +320,16 @@ def test_a_law_that_raises_ends_in_the_safe_stop_and_its_params_are_recorded(
     t = _telemetry(r)
     stop = t["phase"] == int(Phase.SAFE_STOP)
     assert np.all(t["u_cmd"][stop] == 0.0)
+
+
+def test_a_law_too_slow_for_the_period_is_named_in_lockstep(tmp_path: Path) -> None:
+    """Lockstep waits for any law: the run still times its steps and says when they would not
+    fit the rig's period (here each sleeps 1.5 ms of the 2 ms)."""
+    r = _run(tmp_path / "logs", f"{MOD}:SlowLaw", duration=0.2)
+    m = _manifest(r)
+    assert m["outcome"] == "completed", m["reason"]
+    timing = m["law_step"]
+    assert timing["steps"] >= 100 and timing["p50_s"] >= 0.0015
+    slow = [w for w in m["warnings"] if "would overrun" in w]
+    assert len(slow) == 1 and slow[0].startswith(f"law {MOD}:SlowLaw: its step took ")
+    assert "of the 2 ms period" in slow[0]
