@@ -18,6 +18,9 @@ import pytest
 from rig.experiments.runner import RunRequest, RunResult, run_request
 from rig.experiments.session import Phase
 
+#: One worker runs the reference runs of tests/app/conftest.py once (pytest-xdist).
+pytestmark = pytest.mark.xdist_group("reference-runs")
+
 U_MAX = 10.0
 P_MAX = 150.0
 
@@ -136,22 +139,44 @@ def test_can_log_replays(runs: dict[str, RunResult]) -> None:
     assert any(" esc tx 02 " in ln for ln in serial) and any(" encoder rx " in ln for ln in serial)
 
 
-def test_lockstep_same_seed_same_log(tmp_path: Path, runs: dict[str, RunResult]) -> None:
-    def same(x: Path, y: Path) -> bool:
-        a = pq.read_table(x / "telemetry.parquet").to_pydict()
-        b = pq.read_table(y / "telemetry.parquet").to_pydict()
-        return a.keys() == b.keys() and all(
-            np.array_equal(np.asarray(a[k], float), np.asarray(b[k], float), equal_nan=True)
-            for k in a)
+def _same(x: Path, y: Path) -> bool:
+    a = pq.read_table(x / "telemetry.parquet").to_pydict()
+    b = pq.read_table(y / "telemetry.parquet").to_pydict()
+    return a.keys() == b.keys() and all(
+        np.array_equal(np.asarray(a[k], float), np.asarray(b[k], float), equal_nan=True)
+        for k in a)
 
-    again = _run(tmp_path, "pi", "dsr", seed=0)[0]
-    assert same(runs["pi/dsr"].run_dir, again.run_dir)  # bit for bit, NaN where NaN
+
+@pytest.fixture(scope="module")
+def linked(tmp_path_factory: pytest.TempPathFactory) -> dict[str, RunResult]:
+    """The reference run of ``pi/dsr`` (seed 0) again, through socket pairs and through ptys
+    (``[backend] serial_link``); the reference run itself went through the in-process buffers."""
+    out = tmp_path_factory.mktemp("links")
+    runs = {}
+    for link in ("socket", "pty"):
+        req = RunRequest.from_cli(
+            experiment="pi", controller="dsr", rig="mock", backend=None, lockstep=True,
+            duration=None, seed=0, out=out / link, view=False, serve=False,
+            bind="127.0.0.1", faults=[],
+        )
+        req.rig = req.rig.model_copy(
+            update={"backend": req.rig.backend.model_copy(update={"serial_link": link})})
+        runs[link] = run_request(req, echo=lambda s: None)[0]
+    return runs
+
+
+def test_lockstep_same_seed_same_log(tmp_path: Path, runs: dict[str, RunResult],
+                                     linked: dict[str, RunResult]) -> None:
+    # The same request again: the run through socket pairs (the serial link carries the same
+    # bytes, next test), so the suite does not run pi/dsr a fourth time.
+    again = linked["socket"]
+    assert _same(runs["pi/dsr"].run_dir, again.run_dir)  # bit for bit, NaN where NaN
     other = _run(tmp_path, "pi", "dsr", seed=1)[0]
-    assert not same(runs["pi/dsr"].run_dir, other.run_dir)  # the seed drives the noise
+    assert not _same(runs["pi/dsr"].run_dir, other.run_dir)  # the seed drives the noise
 
 
 def test_lockstep_logs_are_the_same_through_memory_sockets_and_ptys(
-        tmp_path: Path, runs: dict[str, RunResult]) -> None:
+        runs: dict[str, RunResult], linked: dict[str, RunResult]) -> None:
     """The serial link (``[backend] serial_link``) carries the same bytes: the same run, bit for
     bit, with its serial log line for line, through the in-process buffers (``memory``, the
     lockstep default of ``auto``), socket pairs (real time's) and ptys."""
@@ -160,14 +185,7 @@ def test_lockstep_logs_are_the_same_through_memory_sockets_and_ptys(
     links = [json.loads((memory.run_dir / "manifest.json").read_text())["backend_details"]
              ["serial_link"]]
     for link in ("socket", "pty"):
-        req = RunRequest.from_cli(
-            experiment="pi", controller="dsr", rig="mock", backend=None, lockstep=True,
-            duration=None, seed=0, out=tmp_path / link, view=False, serve=False,
-            bind="127.0.0.1", faults=[],
-        )
-        req.rig = req.rig.model_copy(
-            update={"backend": req.rig.backend.model_copy(update={"serial_link": link})})
-        other = run_request(req, echo=lambda s: None)[0]
+        other = linked[link]
         assert other.outcome == "completed"
         b = pq.read_table(other.run_dir / "telemetry.parquet").to_pydict()
         assert a.keys() == b.keys()

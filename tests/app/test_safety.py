@@ -90,16 +90,40 @@ MATRIX = [
 ]
 
 
+#: A safe stop whose rotor coasts (the ESC in a fault of its own, its link still up) ends at
+#: the profile's ``sequence.safe_stop_timeout_s`` (60 s of coasting on the shipped mock, 30 000
+#: ticks of nothing new); the rows of such faults run with this shorter limit instead.
+COAST_LIMIT_S = 2.0
+
+
+def short_safe_stop(req: RunRequest) -> RunRequest:
+    """``req`` with the safe stop's time limit :data:`COAST_LIMIT_S`."""
+    seq = req.rig.sequence.model_copy(update={"safe_stop_timeout_s": COAST_LIMIT_S})
+    req.rig = req.rig.model_copy(update={"sequence": seq})
+    return req
+
+
+def assert_ended_at_the_coast_limit(m: dict[str, Any]) -> None:
+    """The safe stop ran until its time limit (the rotor coasting), then the run ended."""
+    t = {p["phase"]: float(p["t"]) for p in m["phases"]}
+    assert t["DONE"] - t["SAFE_STOP"] == pytest.approx(COAST_LIMIT_S, abs=0.005), m["phases"]
+
+
 @pytest.mark.parametrize(("fault", "reason", "bound", "braked"), MATRIX,
                          ids=[row[0] for row in MATRIX])
 def test_fault_matrix(tmp_path: Path, fault: str, reason: str, bound: int,
                       braked: bool) -> None:
     req = _request(tmp_path, [fault])
+    coasts = fault.startswith("vesc-fault")
+    if coasts:
+        req = short_safe_stop(req)
     r = run_one(req, "dsr", echo=lambda s: None)
     assert r.reason is not None and reason in r.reason, r.reason
     m = _assert_safe_stop(r)
     ticks = _detect_ticks(m)
     assert 0 <= ticks <= bound, (fault, ticks)
+    if coasts:
+        assert_ended_at_the_coast_limit(m)
     serial = (r.run_dir / "serial.log").read_text()
     # After the fault the rotor is braked (SET_CURRENT_BRAKE, packet 7) unless the ESC is the
     # device that failed: then it is left to coast (its own timeout releases it anyway).

@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -21,7 +22,8 @@ from rig.experiments.runner import RunRequest, RunResult, run_one
 from rig.experiments.states import Phase
 from rig.telemetry.run_folder import load_run
 
-pytestmark = pytest.mark.slow
+#: The full spin-ups are reference runs of tests/app/conftest.py: one worker runs them once.
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("reference-runs")]
 
 
 def _drop(_line: str) -> None:
@@ -29,19 +31,21 @@ def _drop(_line: str) -> None:
 
 
 
-def _run(out: Path, controller: str, steady: bool) -> RunResult:
+def _steady_run(out: Path, controller: str) -> RunResult:
     req = RunRequest.from_cli(experiment="pi", controller=controller, rig="mock", seed=0,
                               out=out)
-    if steady:
-        req = dataclasses.replace(
-            req, rig=req.rig.with_steady_start(req.experiment.start_angle_rad))
+    req = dataclasses.replace(req, rig=req.rig.with_steady_start(req.experiment.start_angle_rad))
     return run_one(req, controller, _drop)
 
 
 @pytest.fixture(scope="module")
-def runs(tmp_path_factory: pytest.TempPathFactory) -> dict[tuple[str, bool], RunResult]:
+def runs(tmp_path_factory: pytest.TempPathFactory,
+         reference_run: Callable[[str], RunResult]) -> dict[tuple[str, bool], RunResult]:
+    """The steady starts, and the full spin-ups: the same requests as the reference runs of
+    ``pi/dsr`` and ``pi/sw`` (the shipped mock, lockstep, seed 0), so those runs are used."""
     out = tmp_path_factory.mktemp("steady")
-    return {(c, s): _run(out, c, s) for c in ("dsr", "sw") for s in (True, False)}
+    full = {(c, False): reference_run(f"pi/{c}") for c in ("dsr", "sw")}
+    return {**{(c, True): _steady_run(out, c) for c in ("dsr", "sw")}, **full}
 
 
 def _profile(r: RunResult) -> dict[str, np.ndarray]:

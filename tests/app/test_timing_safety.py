@@ -16,7 +16,13 @@ import numpy as np
 import pytest
 
 from rig.experiments.runner import RunRequest, run_one
-from tests.app.test_safety import _assert_safe_stop, _detect_ticks, _table
+from tests.app.test_safety import (
+    _assert_safe_stop,
+    _detect_ticks,
+    _table,
+    assert_ended_at_the_coast_limit,
+    short_safe_stop,
+)
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -56,10 +62,16 @@ TYPICAL = [
 @pytest.mark.parametrize(("fault", "reason", "bound"), TYPICAL, ids=[r[0] for r in TYPICAL])
 def test_fault_matrix_at_typical_timing(tmp_path: Path, fault: str, reason: str,
                                         bound: int) -> None:
-    r = run_one(_request(tmp_path, "typical", [fault]), "dsr", echo=lambda s: None)
+    req = _request(tmp_path, "typical", [fault])
+    coasts = fault.startswith("vesc-fault")  # the rotor coasts: a shorter safe stop (test_safety)
+    if coasts:
+        req = short_safe_stop(req)
+    r = run_one(req, "dsr", echo=lambda s: None)
     assert r.reason is not None and reason in r.reason, r.reason
     m = _assert_safe_stop(r)
     assert 0 <= _detect_ticks(m) <= bound, (fault, _detect_ticks(m))
+    if coasts:
+        assert_ended_at_the_coast_limit(m)
 
 
 def test_a_typical_run_completes_and_its_ages_show_the_usb_frames(tmp_path: Path) -> None:
