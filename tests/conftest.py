@@ -15,6 +15,20 @@ fixture and open the backend it names. Without ``--hardware`` they run on the mo
 them there, so they can fail) and are skipped for a profile whose backend is the hardware: a
 real rig moves only when asked with ``--hardware``. Before each move a test says what it is
 about to move (:func:`confirm`) and, on hardware without ``--yes``, waits for the operator.
+
+The suite runs on every CPU (pytest-xdist: ``-n auto --dist loadgroup`` in pyproject.toml;
+``-n 0`` for one process, which ``--hardware`` always is: the operator answers on the terminal).
+Tests are spread one by one, except those marked ``xdist_group(NAME)``, which run on one worker:
+
+* ``reference-runs``: the tests that read the reference runs of tests/app/conftest.py (one
+  worker runs each once);
+* ``MODULE::FIXTURE``: the tests that share a module-scoped fixture (a run, a built wheel), so
+  that it is made once; both kinds are marked here (:func:`pytest_collection_modifyitems`),
+  a new test that uses such a fixture is grouped with the others by itself;
+* ``wall-clock`` (marked in the test files): the tests paced by the wall clock (real-time
+  runs, a signal or a kill sent to a child run at a moment, a browser rendering the viewer),
+  so that no two of them compete for the CPUs; each still runs beside the other worker's
+  lockstep tests, as on any busy machine.
 """
 
 from __future__ import annotations
@@ -51,6 +65,70 @@ def pytest_addoption(parser: pytest.Parser) -> None:
                          "(default: mock)")
     group.addoption("--yes", action="store_true", default=False,
                     help="hardware tests: do not wait for confirmation before each move")
+
+
+#: Session-scoped fixtures that are worth making once (a group of their own under xdist).
+SHARED_SESSION_FIXTURES = {"reference_run": "reference-runs", "reference_runs": "reference-runs"}
+
+
+def _shared_fixtures(item: pytest.Item) -> list[str]:
+    """The group keys of the shared fixtures ``item`` uses: ``MODULE::NAME`` for a module-scoped
+    one (one instance per module), the group of a :data:`SHARED_SESSION_FIXTURES` one."""
+    info = getattr(item, "_fixtureinfo", None)
+    if info is None:
+        return []
+    module = item.nodeid.split("::")[0]
+    keys = []
+    for name in info.names_closure:
+        defs = info.name2fixturedefs.get(name)
+        if not defs:
+            continue
+        if name in SHARED_SESSION_FIXTURES:
+            keys.append(SHARED_SESSION_FIXTURES[name])
+        elif defs[-1].scope == "module":
+            keys.append(f"{module}::{name}")
+    return keys
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Mark every test that shares a costly fixture with others ``xdist_group`` (see above).
+
+    Tests linked through any shared fixture form one group (test A uses f, B uses f and g, C
+    uses g: one group); a test with an ``xdist_group`` of its own keeps it and brings its
+    fixtures' other tests into that group.
+    """
+    parent: dict[str, str] = {}
+
+    def find(k: str) -> str:
+        while parent.setdefault(k, k) != k:
+            k = parent[k]
+        return k
+
+    plan = []
+    for item in items:
+        explicit = [str(m.args[0]) for m in item.iter_markers("xdist_group") if m.args]
+        keys = [*explicit, *_shared_fixtures(item)]
+        for k in keys[1:]:
+            a, b = find(keys[0]), find(k)
+            if a != b:
+                parent[max(a, b)] = min(a, b)
+        plan.append((item, bool(explicit), keys))
+    # Each group is named after an explicit group in it, else its smallest key.
+    named: dict[str, str] = {}
+    for _, has_own, keys in plan:
+        if has_own:
+            named[find(keys[0])] = keys[0]
+    for item, has_own, keys in plan:
+        if keys and not has_own:
+            root = find(keys[0])
+            item.add_marker(pytest.mark.xdist_group(named.get(root, root)))
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_cmdline_main(config: pytest.Config) -> None:
+    """``--hardware`` runs in one process: the operator confirms each move at the terminal."""
+    if config.getoption("--hardware") and getattr(config.option, "numprocesses", None):
+        config.option.numprocesses = 0  # pytest-xdist then runs no workers ("-n 0")
 
 
 @pytest.fixture(scope="session")

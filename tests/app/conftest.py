@@ -4,8 +4,8 @@
 ``tests/app/test_experiments.py`` checks the paper's behaviour on the same runs,
 ``tests/app/test_docs_numbers.py`` the documents' numbers and ``tests/app/test_steady_start.py``
 compares its steady starts with two of them (the suite would otherwise run the π and π/2
-experiments several times). Under pytest-xdist these modules are marked
-``xdist_group("reference-runs")``, so that one worker runs each case once.
+experiments several times). Under pytest-xdist the tests that use them are one group
+(tests/conftest.py), so that one worker runs each case once.
 """
 
 from __future__ import annotations

@@ -25,7 +25,8 @@ def test_the_checklist_finds_a_missing_watchdog_timeout_and_a_flipped_encoder(
                       "[backend.encoder_mount]\ndirection = -1\n", encoding="utf-8")
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     proc = subprocess.run(
-        [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "--rig", str(broken),
+        [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-n", "0",
+         "--rig", str(broken),
          "-k", "watchdog or coast or jog or firmware", str(ROOT / "tests" / "hardware")],
         capture_output=True, text=True, cwd=tmp_path, env=env, timeout=600, check=False)
     out = proc.stdout

@@ -19,9 +19,6 @@ import pytest
 
 from rig.experiments.runner import RunResult
 
-#: One worker runs the reference runs of tests/app/conftest.py once (pytest-xdist).
-pytestmark = pytest.mark.xdist_group("reference-runs")
-
 _SCRIPT = Path(__file__).resolve().parents[2] / "docs" / "regenerate.py"
 
 

@@ -18,9 +18,6 @@ import pytest
 from rig.experiments.runner import RunRequest, RunResult, run_request
 from rig.experiments.session import Phase
 
-#: One worker runs the reference runs of tests/app/conftest.py once (pytest-xdist).
-pytestmark = pytest.mark.xdist_group("reference-runs")
-
 U_MAX = 10.0
 P_MAX = 150.0
 

@@ -414,6 +414,7 @@ def _rows(run_dir: Path) -> int:
         return 0
 
 
+@pytest.mark.xdist_group("wall-clock")  # paced by the wall clock: tests/conftest.py
 @pytest.mark.parametrize(("sig", "times"), [(signal.SIGINT, 1), (signal.SIGINT, 2),
                                             (signal.SIGTERM, 1)], ids=["int", "int-twice", "term"])
 def test_signal_safe_stop(tmp_path: Path, sig: signal.Signals, times: int) -> None:
@@ -439,6 +440,7 @@ def test_signal_safe_stop(tmp_path: Path, sig: signal.Signals, times: int) -> No
     assert "Traceback" not in out
 
 
+@pytest.mark.xdist_group("wall-clock")  # paced by the wall clock: tests/conftest.py
 def test_sigkill_leaves_a_readable_log(tmp_path: Path) -> None:
     proc = _spawn(tmp_path)
     try:
@@ -460,6 +462,7 @@ def test_sigkill_leaves_a_readable_log(tmp_path: Path) -> None:
     np.testing.assert_array_equal(ticks, np.arange(ticks.size))  # every tick, in order
 
 
+@pytest.mark.xdist_group("wall-clock")  # paced by the wall clock: tests/conftest.py
 def test_realtime_run_stops_safely_with_the_writer_in_its_own_process(tmp_path: Path) -> None:
     """Real time (wall clock, the telemetry written by a child process): an ODrive fault during
     the spin-up ends in the same safe stop, and every row reaches the files. The outcome, not

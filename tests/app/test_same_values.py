@@ -28,9 +28,6 @@ from tests.app.golden.record import (
     digest,
 )
 
-#: One worker runs the reference runs of tests/app/conftest.py once (pytest-xdist).
-pytestmark = pytest.mark.xdist_group("reference-runs")
-
 _INDEX = json.loads(INDEX.read_text(encoding="utf-8"))
 
 

@@ -22,8 +22,7 @@ from rig.experiments.runner import RunRequest, RunResult, run_one
 from rig.experiments.states import Phase
 from rig.telemetry.run_folder import load_run
 
-#: The full spin-ups are reference runs of tests/app/conftest.py: one worker runs them once.
-pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("reference-runs")]
+pytestmark = pytest.mark.slow
 
 
 def _drop(_line: str) -> None:

@@ -141,6 +141,7 @@ def test_the_servers_log_is_private_and_removed_on_close(tmp_path, monkeypatch):
     live.close()  # idempotent
 
 
+@pytest.mark.xdist_group("wall-clock")  # paced by the wall clock: tests/conftest.py
 def test_a_served_run_leaves_no_rerun_log_and_warns_beyond_loopback(tmp_path, monkeypatch):
     """`rig run experiment pi --serve --bind 0.0.0.0`: the warning on the console and in the
     manifest, and nothing left in the temporary folder. The server itself listens on loopback
@@ -174,6 +175,7 @@ def test_a_served_run_leaves_no_rerun_log_and_warns_beyond_loopback(tmp_path, mo
     assert list(tmp.rglob("*")) == []  # no rerun-*.log, no folder of ours
 
 
+@pytest.mark.xdist_group("wall-clock")  # paced by the wall clock: tests/conftest.py
 @pytest.mark.skipif(CHROMIUM is None, reason="needs Debian's chromium (/usr/bin/chromium)")
 def test_served_web_viewer_renders_in_headless_chromium(tmp_path, served):
     _run_with_live(tmp_path / "run", served, n=1500)

@@ -28,6 +28,8 @@ from rig.telemetry.traffic import TrafficLog
 from ._support import COLUMNS_N1, META_N1, synthetic_rows
 
 REPO = Path(__file__).resolve().parents[2]
+#: A child process, killed or signalled at a moment, within wall-clock limits: tests/conftest.py.
+pytestmark = pytest.mark.xdist_group("wall-clock")
 
 
 def _wait(cond: Callable[[], object], timeout_s: float = 20.0) -> None:

@@ -130,6 +130,7 @@ def test_the_served_recordings_are_pushed_not_given_to_the_server(runs_pi):
         handle.stop()
 
 
+@pytest.mark.xdist_group("wall-clock")  # paced by the wall clock: tests/conftest.py
 @pytest.mark.skipif(CHROMIUM is None, reason="needs Debian's chromium (/usr/bin/chromium)")
 def test_served_recorded_runs_render_in_headless_chromium(runs_pi, tmp_path):
     handle = serve_runs(list(runs_pi), bind="127.0.0.1")
