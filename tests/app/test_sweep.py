@@ -17,7 +17,7 @@ from rig.cli import app
 from rig.config import PROFILES_DIR
 from rig.errors import ConfigError
 from rig.sweep.cli import build_spec
-from rig.sweep.execute import read_rows, run_sweep
+from rig.sweep.execute import SweepResult, read_rows, run_sweep
 from rig.sweep.spec import Job, SweepSpec, make_plan, parse_axis
 from rig.sweep.worker import run_job
 from rig.terminal import Terminal
@@ -105,11 +105,19 @@ def test_a_backpack_value_out_of_range_names_the_key(tmp_path: Path) -> None:
 # ------------------------------------------------------------------------------ the runs
 
 
-def test_sweep_runs_records_and_resumes(tmp_path: Path) -> None:
+@pytest.fixture(scope="module")
+def swept(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, SweepSpec, SweepResult]:
+    """A sweep of four runs (two friction values, DSR and SW; ``--keep metrics``): its parent
+    folder, its spec and its result; the resume test and the report test read the same one."""
+    out = tmp_path_factory.mktemp("swept")
     spec = _spec("mock.plant.gimbal.coulomb_nm=0,0.15", controller="dsr,sw")
-    plan = make_plan(spec)
+    return out, spec, run_sweep(make_plan(spec), out, Terminal(_drop), workers=2,
+                                keep="metrics")
+
+
+def test_sweep_runs_records_and_resumes(swept: tuple[Path, SweepSpec, SweepResult]) -> None:
+    out, spec, res = swept
     lines: list[str] = []
-    res = run_sweep(plan, tmp_path, Terminal(lines.append), workers=2, keep="metrics")
     assert res.ran == 4 and not res.interrupted
     table = pq.read_table(res.folder / "sweep.parquet")
     names = table.column_names
@@ -136,7 +144,7 @@ def test_sweep_runs_records_and_resumes(tmp_path: Path) -> None:
     kept = log.read_text().splitlines()
     lost = {json.loads(line)["index"] for line in kept[2:]}
     log.write_text("\n".join(kept[:2]) + '\n{"index": 3, "outc')
-    again = run_sweep(make_plan(spec), tmp_path, Terminal(lines.append), workers=2,
+    again = run_sweep(make_plan(spec), out, Terminal(lines.append), workers=2,
                       keep="metrics")
     assert again.folder == res.folder
     assert (again.resumed, again.ran) == (2, 2)
@@ -148,7 +156,7 @@ def test_sweep_runs_records_and_resumes(tmp_path: Path) -> None:
         assert rows2[i]["rms_error_nm"] == rows[i]["rms_error_nm"]
     assert any("resuming" in ln for ln in lines)
     # Once done, nothing runs.
-    assert run_sweep(make_plan(spec), tmp_path, Terminal(lines.append), workers=1).ran == 0
+    assert run_sweep(make_plan(spec), out, Terminal(lines.append), workers=1).ran == 0
 
 
 def test_a_failing_run_is_recorded_and_the_sweep_goes_on(tmp_path: Path) -> None:
@@ -182,14 +190,13 @@ def test_sweep_on_a_dask_local_cluster(tmp_path: Path) -> None:
     assert rows[0]["escape_time_10_s"] is None
 
 
-def test_sweep_report_draws_each_key(tmp_path: Path) -> None:
-    spec = _spec("control.k_uns_tau=1,5", controller="dsr,sw")
-    res = run_sweep(make_plan(spec), tmp_path, Terminal(_drop), workers=2, keep="metrics")
+def test_sweep_report_draws_each_key(swept: tuple[Path, SweepSpec, SweepResult]) -> None:
+    _, _, res = swept
     result = CliRunner().invoke(app, ["report", str(res.folder)])
     assert result.exit_code == 0, result.output
-    assert (res.folder / "sweep_control.k_uns_tau.png").stat().st_size > 10_000
+    assert (res.folder / "sweep_mock.plant.gimbal.coulomb_nm.png").stat().st_size > 10_000
     md = (res.folder / "sweep.md").read_text()
-    assert "| pi | 1 | dsr | 1 |" in md and "| pi | 5 | sw | 1 |" in md
+    assert "| pi | 0 | dsr | 1 |" in md and "| pi | 0.15 | sw | 1 |" in md
     again = CliRunner().invoke(app, ["report", str(res.folder)])
     assert again.exit_code != 0 and "--force" in again.output
 
