@@ -466,11 +466,13 @@ def test_sigkill_leaves_a_readable_log(tmp_path: Path) -> None:
 def test_realtime_run_stops_safely_with_the_writer_in_its_own_process(tmp_path: Path) -> None:
     """Real time (wall clock, the telemetry written by a child process): an ODrive fault during
     the spin-up ends in the same safe stop, and every row reaches the files. The outcome, not
-    the timing, is checked (a busy machine may stop the run for a reason of its own first)."""
+    the timing, is checked (a busy machine may stop the run for a reason of its own first). The
+    fault comes 8 s into the run: in real time a preflight that takes longer than the fault's
+    time on a loaded machine finds the fault already there, and no phase is run."""
     req = RunRequest.from_cli(
         experiment="pi", controller="dsr", rig="mock", backend=None, lockstep=False,
         duration=None, seed=0, out=tmp_path, view=False, serve=False, bind="127.0.0.1",
-        faults=["odrive-error@4"],
+        faults=["odrive-error@8"],
     )
     r = run_one(req, "dsr", echo=lambda s: None)
     assert r.outcome == "aborted" and r.reason is not None

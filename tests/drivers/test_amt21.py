@@ -223,6 +223,7 @@ def test_partial_reply_is_shown_and_late_bytes_are_flushed(pty_port: PtyFactory)
         bus.send_position_request()  # drops the leftovers first
         assert read_fd(master, 1) == b"\x54"
         os.write(master, a.encode_position_reply(42, 14))
+        wait_until(lambda: port.in_waiting == 2)  # through the pty at the kernel's pace first
         assert bus.receive_position().count == 42
 
 

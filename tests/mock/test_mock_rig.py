@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 import time
 from typing import Any
 
@@ -347,7 +348,9 @@ def _readings_thread_free(seed: int, hook: str, ticks: int = 150) -> list[object
                 try:
                     out.append(enc.receive_position().count)
                 except ProtocolError as err:
-                    out.append(str(err))
+                    # The pty's name is whichever the OS had free (other processes open ptys
+                    # too): compared without it.
+                    out.append(re.sub(r"/dev/pts/\d+", "/dev/pts/N", str(err)))
             enc.send_position_request()
             if k % 10 == 0:
                 if vesc.awaiting_reply:
