@@ -117,8 +117,11 @@ class Drivers:
                                    0, time_fn=clock.now)
         self.vesc = vu.VescUart(self.rig.open_port("vesc", baudrate=115200, timeout=0),
                                 pole_pairs=7, time_fn=clock.now)
+        # The reply's wait is on the wall clock (drivers/amt21.py polls in_waiting): on a pty
+        # the kernel's tty worker delivers it, late on a loaded machine, so the limit is wide
+        # (a missing reply just waits it out); no test here measures it.
         self.enc = am.Amt21Bus(self.rig.open_port("encoder", baudrate=2_000_000),
-                               time_fn=clock.now, timeout_s=0.02)
+                               time_fn=clock.now, timeout_s=0.5)
         for d in (self.odrive, self.vesc, self.enc):
             make_rig.close_later(d.close)
         self.odrive.set_axis_state(oc.AxisState.CLOSED_LOOP_CONTROL)
