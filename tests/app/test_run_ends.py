@@ -23,12 +23,16 @@ from rig.experiments.runner import RunRequest, RunResult, run_one
 from rig.experiments.session import Phase
 
 
-def _run(out: Path, faults: list[str], echo: Any = None) -> RunResult:
+def _run(out: Path, faults: list[str], echo: Any = None,
+         safe_stop_s: float | None = None) -> RunResult:
     req = RunRequest.from_cli(
         experiment="pi", controller="dsr", rig="mock", backend=None, lockstep=True,
         duration=None, seed=0, out=out, view=False, serve=False, bind="127.0.0.1",
         faults=faults,
     )
+    if safe_stop_s is not None:  # the safe stop's time limit (60 s on the shipped mock)
+        seq = req.rig.sequence.model_copy(update={"safe_stop_timeout_s": safe_stop_s})
+        req.rig = req.rig.model_copy(update={"sequence": seq})
     return run_one(req, "dsr", echo=echo or (lambda s: None))
 
 
@@ -81,7 +85,9 @@ def test_a_stalled_rotor_is_found_during_spin_up(tmp_path: Path) -> None:
 
 def test_a_brake_without_effect_is_said_and_the_rotor_reported(tmp_path: Path) -> None:
     lines: list[str] = []
-    r = _run(tmp_path, ["vesc-fault@15.5"], echo=lines.append)
+    # The faulted ESC's rotor coasts until the safe stop's limit: 5 s (two of the brake's
+    # 2 s checks, esc.brake_check_s) instead of the shipped 60 s of coasting.
+    r = _run(tmp_path, ["vesc-fault@15.5"], echo=lines.append, safe_stop_s=5.0)
     m = _manifest(r)
     assert any("the brake has no effect" in n["text"] for n in m["notes"])
     rotor = m["rotor_at_end"]
