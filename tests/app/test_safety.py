@@ -90,16 +90,40 @@ MATRIX = [
 ]
 
 
+#: A safe stop whose rotor coasts (the ESC in a fault of its own, its link still up) ends at
+#: the profile's ``sequence.safe_stop_timeout_s`` (60 s of coasting on the shipped mock, 30 000
+#: ticks of nothing new); the rows of such faults run with this shorter limit instead.
+COAST_LIMIT_S = 2.0
+
+
+def short_safe_stop(req: RunRequest) -> RunRequest:
+    """``req`` with the safe stop's time limit :data:`COAST_LIMIT_S`."""
+    seq = req.rig.sequence.model_copy(update={"safe_stop_timeout_s": COAST_LIMIT_S})
+    req.rig = req.rig.model_copy(update={"sequence": seq})
+    return req
+
+
+def assert_ended_at_the_coast_limit(m: dict[str, Any]) -> None:
+    """The safe stop ran until its time limit (the rotor coasting), then the run ended."""
+    t = {p["phase"]: float(p["t"]) for p in m["phases"]}
+    assert t["DONE"] - t["SAFE_STOP"] == pytest.approx(COAST_LIMIT_S, abs=0.005), m["phases"]
+
+
 @pytest.mark.parametrize(("fault", "reason", "bound", "braked"), MATRIX,
                          ids=[row[0] for row in MATRIX])
 def test_fault_matrix(tmp_path: Path, fault: str, reason: str, bound: int,
                       braked: bool) -> None:
     req = _request(tmp_path, [fault])
+    coasts = fault.startswith("vesc-fault")
+    if coasts:
+        req = short_safe_stop(req)
     r = run_one(req, "dsr", echo=lambda s: None)
     assert r.reason is not None and reason in r.reason, r.reason
     m = _assert_safe_stop(r)
     ticks = _detect_ticks(m)
     assert 0 <= ticks <= bound, (fault, ticks)
+    if coasts:
+        assert_ended_at_the_coast_limit(m)
     serial = (r.run_dir / "serial.log").read_text()
     # After the fault the rotor is braked (SET_CURRENT_BRAKE, packet 7) unless the ESC is the
     # device that failed: then it is left to coast (its own timeout releases it anyway).
@@ -390,6 +414,7 @@ def _rows(run_dir: Path) -> int:
         return 0
 
 
+@pytest.mark.xdist_group("wall-clock")  # paced by the wall clock: tests/conftest.py
 @pytest.mark.parametrize(("sig", "times"), [(signal.SIGINT, 1), (signal.SIGINT, 2),
                                             (signal.SIGTERM, 1)], ids=["int", "int-twice", "term"])
 def test_signal_safe_stop(tmp_path: Path, sig: signal.Signals, times: int) -> None:
@@ -415,6 +440,7 @@ def test_signal_safe_stop(tmp_path: Path, sig: signal.Signals, times: int) -> No
     assert "Traceback" not in out
 
 
+@pytest.mark.xdist_group("wall-clock")  # paced by the wall clock: tests/conftest.py
 def test_sigkill_leaves_a_readable_log(tmp_path: Path) -> None:
     proc = _spawn(tmp_path)
     try:
@@ -436,14 +462,17 @@ def test_sigkill_leaves_a_readable_log(tmp_path: Path) -> None:
     np.testing.assert_array_equal(ticks, np.arange(ticks.size))  # every tick, in order
 
 
+@pytest.mark.xdist_group("wall-clock")  # paced by the wall clock: tests/conftest.py
 def test_realtime_run_stops_safely_with_the_writer_in_its_own_process(tmp_path: Path) -> None:
     """Real time (wall clock, the telemetry written by a child process): an ODrive fault during
     the spin-up ends in the same safe stop, and every row reaches the files. The outcome, not
-    the timing, is checked (a busy machine may stop the run for a reason of its own first)."""
+    the timing, is checked (a busy machine may stop the run for a reason of its own first). The
+    fault comes 8 s into the run: in real time a preflight that takes longer than the fault's
+    time on a loaded machine finds the fault already there, and no phase is run."""
     req = RunRequest.from_cli(
         experiment="pi", controller="dsr", rig="mock", backend=None, lockstep=False,
         duration=None, seed=0, out=tmp_path, view=False, serve=False, bind="127.0.0.1",
-        faults=["odrive-error@4"],
+        faults=["odrive-error@8"],
     )
     r = run_one(req, "dsr", echo=lambda s: None)
     assert r.outcome == "aborted" and r.reason is not None
