@@ -132,6 +132,10 @@ def run_experiment(
              "when stdin and stdout are a terminal (never in scripts, CI, pipes).")] = None,
     fault: Annotated[list[str] | None, typer.Option(
         help="Mock fault to inject, e.g. encoder-missing@2.0 (repeatable).")] = None,
+    devices: Annotated[str | None, typer.Option(
+        help="Mock only: inprocess, or process (the simulators and the plant in a child "
+             "process; real time only, the default clock then). Default: the rig profile's "
+             "[backend] devices.")] = None,
     debug: Annotated[bool, typer.Option("--debug", help="Show tracebacks.")] = False,
 ) -> None:
     """Run an experiment: preflight, spin-up, the moment profile with each law, safe stop."""
@@ -145,7 +149,7 @@ def run_experiment(
         request = RunRequest.from_cli(
             experiment=name, controller=controller, rig=rig, backend=backend,
             lockstep=lockstep, duration=duration, seed=seed, out=out, view=view, serve=serve,
-            bind=bind, faults=fault or [], linger=linger,
+            bind=bind, faults=fault or [], linger=linger, devices=devices,
         )
         results = run_request(request, echo=Terminal.for_stdout(typer.echo))
         if any(r.outcome != "completed" for r in results):

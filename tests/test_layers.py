@@ -10,8 +10,8 @@ including the lazy ones inside functions (they count: they run on a real rig too
 * ``rig.config`` imports only ``rig.errors``, itself and the drivers' constants (profiles are
   plain data);
 * ``rig.hal`` does not import ``rig.experiments``;
-* ``rig.mock`` is imported only by ``rig.hal.mock_backend`` (and by itself); tests and
-  benchmarks aside.
+* ``rig.mock`` is imported only by ``rig.hal.mock_backend`` and ``rig.hal.mock_process`` (and
+  by itself); tests and benchmarks aside.
 """
 
 from __future__ import annotations
@@ -89,7 +89,7 @@ def test_layer(importer: str, forbidden: tuple[str, ...]) -> None:
 
 
 def test_only_the_mock_backend_imports_the_mock() -> None:
-    allowed = ("rig.mock", "rig.hal.mock_backend")
+    allowed = ("rig.mock", "rig.hal.mock_backend", "rig.hal.mock_process")
     bad = [f"{path}:{line} imports {mod}" for me, path, line, mod in IMPORTS
            if _within(mod, "rig.mock") and not any(_within(me, a) for a in allowed)]
     assert not bad, "\n".join(bad)

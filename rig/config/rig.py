@@ -97,6 +97,9 @@ class MockConfig(MockRigParams):
             spin-up holds it there for ~8 s, which lets it settle into its friction; SW at the
             anti-saturation singularity stays locked after that, and after a 3 s hold, but
             escapes after 0.3 s (the gimbal still creeping at 2e-4 rad/s).
+        devices: Where the simulators and the plant run: ``inprocess`` (in the control
+            process: the clock's hook advances them) or ``process`` (a child process of their
+            own, real time only: :mod:`rig.mock.process`; ``rig run --devices``).
     """
 
     kind: Literal["mock"] = "mock"
@@ -105,6 +108,7 @@ class MockConfig(MockRigParams):
     encoder_mount: EncoderMount = EncoderMount()
     steady_start: bool = False
     steady_start_hold_s: float = Field(3.0, ge=0, le=60)
+    devices: Literal["inprocess", "process"] = "inprocess"
 
     @model_validator(mode="before")
     @classmethod
@@ -324,7 +328,7 @@ class RigProfile(_Model):
         # pendulum go by [pendulum] free.)
         extra = b.model_dump(exclude_unset=True,
                              exclude={"kind", "seed", "plant_from", "encoder_mount",
-                                      "steady_start", "steady_start_hold_s"})
+                                      "steady_start", "steady_start_hold_s", "devices"})
         held = extra.get("plant", {}).get("pendulum", {}).get("held")
         if held is True and p.pendulum.free:
             raise FieldError("backend.plant.pendulum.held", held,

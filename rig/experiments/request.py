@@ -185,6 +185,8 @@ class RunOptions(_BackendOptions):
         faults: Faults to inject on the mock (``kind@t[:value]``).
         linger: ``--linger``/``--no-linger``: keep serving after the runs (None: only on a
             terminal, :func:`rig.telemetry.linger.lingers`).
+        devices: ``--devices``: the mock's devices in the control process or in their own
+            (None: the rig profile's ``[backend] devices``).
     """
 
     experiment: str
@@ -198,6 +200,7 @@ class RunOptions(_BackendOptions):
     bind: str = "127.0.0.1"
     faults: tuple[str, ...] = ()
     linger: bool | None = None
+    devices: Literal["inprocess", "process"] | None = None
 
     @model_validator(mode="after")
     def _values(self) -> Self:
@@ -231,6 +234,26 @@ class RunOptions(_BackendOptions):
         if self.controller == "all":
             return list(CONTROLLERS)
         return [self.controller]
+
+
+def _with_devices(prof: RigProfile, devices: str | None, lockstep: bool | None) -> RigProfile:
+    """The profile with ``--devices``; a process of their own only with a real-time clock.
+
+    Raises:
+        ConfigError: ``--devices`` on hardware, or devices in a process with ``--lockstep``.
+    """
+    b = prof.backend
+    if devices is not None:
+        if b.kind != "mock":
+            raise ConfigError(f"command line: --devices = {devices!r}: only the mock backend "
+                              "has simulated devices")
+        prof = prof.model_copy(update={"backend": b.model_copy(update={"devices": devices})})
+    if lockstep and getattr(prof.backend, "devices", "inprocess") == "process":
+        where = ("command line: --devices = 'process'" if devices is not None
+                 else f"rig profile {prof.name!r}: backend.devices = 'process'")
+        raise ConfigError(f"{where} with --lockstep: devices in their own process run in real "
+                          "time only; use --realtime, or --devices inprocess for lockstep")
+    return prof
 
 
 @dataclass
@@ -294,6 +317,7 @@ class RunRequest:
             except ValueError as err:
                 raise ConfigError(f"command line: --fault = {text!r}: {err}") from err
         rig_prof = rig_prof.with_mock_run(opts.seed, list(opts.faults))
+        rig_prof = _with_devices(rig_prof, opts.devices, opts.lockstep)
         # fall / balance: a free pendulum with its encoder, or one line and exit 2, here.
         rig_prof = rig_prof.with_pendulum_experiment(
             exp.balance, f"experiment {str(exp_path)!r}",
@@ -302,8 +326,9 @@ class RunRequest:
         from rig.experiments.law_adapter import check_gains
 
         check_gains(exp, rig_prof, str(exp_path), controllers)
+        process = getattr(rig_prof.backend, "devices", "inprocess") == "process"
         lockstep = kind == "mock" and (opts.lockstep if opts.lockstep is not None
-                                       else not (opts.view or opts.serve))
+                                       else not (opts.view or opts.serve or process))
         seed = getattr(rig_prof.backend, "seed", 0) if opts.seed is None else opts.seed
         return cls(
             experiment=exp, experiment_path=exp_path, rig=rig_prof, rig_path=rig_path,

@@ -605,7 +605,10 @@ def check_rig(prof: RigProfile, firmware: bool = False) -> list[CheckResult]:
     Raises:
         HardwareError: A bus or port cannot be opened.
     """
-    clock: Clock = LockstepClock() if prof.backend_kind == "mock" else RealtimeClock()
+    # The mock's devices in a process of their own answer in real time only.
+    lockstep = (prof.backend_kind == "mock"
+                and getattr(prof.backend, "devices", "inprocess") != "process")
+    clock: Clock = LockstepClock() if lockstep else RealtimeClock()
     with contextlib.ExitStack() as stack:
         b = make_backend(prof, clock, None)
         stack.callback(b.close)

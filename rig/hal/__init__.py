@@ -23,6 +23,9 @@ BACKENDS = {
     "mock": "rig.hal.mock_backend:MockBackend",
 }
 
+#: The mock with ``[backend] devices = "process"``.
+PROCESS_MOCK = "rig.hal.mock_process:ProcessMockBackend"
+
 #: What every backend class is: built from the profile, the run's clock and the traffic log.
 BackendFactory = Callable[[RigProfile, Clock, TrafficLog | None], Backend]
 
@@ -38,6 +41,8 @@ def make_backend(profile: RigProfile, clock: Clock, traffic: TrafficLog | None) 
     """
     kind = profile.backend.kind
     target = BACKENDS.get(kind)
+    if kind == "mock" and getattr(profile.backend, "devices", "inprocess") == "process":
+        target = PROCESS_MOCK  # the devices in a child process (rig.hal.mock_process)
     if target is None:
         raise ConfigError(f"backend {kind!r}: allowed: {', '.join(sorted(BACKENDS))}")
     module, cls_name = target.split(":")

@@ -1,0 +1,270 @@
+"""The mock's devices in their own process (``[backend] devices = "process"``).
+
+Real time by nature: these tests check outcomes, never timing. The profiles make the limits
+that a loaded machine could trip generous (the overrun policy, the drive's watchdog and stale
+limits, the encoder's missed readings), so that only a broken link or process can fail them.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import threading
+import time
+from collections.abc import Iterator
+from multiprocessing import resource_tracker
+from pathlib import Path
+from typing import Any
+
+import can
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from rig.bringup.jog import Jog, JogPlan
+from rig.bringup.procedure import run_procedure
+from rig.cli import app
+from rig.clock import LockstepClock, RealtimeClock
+from rig.config import MockConfig, RigProfile, load_rig
+from rig.errors import ConfigError
+from rig.experiments.runner import RunRequest, check_rig
+from rig.experiments.states import Phase
+from rig.hal import make_backend
+from rig.hal.mock_process import ProcessMockBackend
+from rig.mock import process as mock_process
+from rig.mock.process_can import LoopbackCanBus, link_addresses
+from rig.mock.serial_sim import SocketSerial
+from rig.telemetry.run_folder import load_run
+
+PROFILES = Path(__file__).resolve().parents[2] / "profiles"
+
+
+def _profile_text(**backend: str) -> str:
+    """rig-mock.toml with generous limits and ``[backend]`` keys added (TOML values)."""
+    text = (PROFILES / "rig-mock.toml").read_text(encoding="utf-8")
+    swaps = {
+        "stall_max_s = 0.02": "stall_max_s = 1.0",
+        "overrun_share_max = 0.1": "overrun_share_max = 1.0",
+        "watchdog_timeout_s = 0.1": "watchdog_timeout_s = 2.0",
+        "stale_after_s = 0.006": "stale_after_s = 0.5",
+        "heartbeat_lost_s = 0.35": "heartbeat_lost_s = 5.0",
+        "stale_after_s = 0.25": "stale_after_s = 5.0",  # the ESC's
+        "checkbit_errors_max = 10": "checkbit_errors_max = 100",
+        "arm_timeout_s = 2.0": "arm_timeout_s = 20.0",
+    }
+    for old, new in swaps.items():
+        assert old in text, old
+        text = text.replace(old, new, 1)
+    head, sep, tail = text.partition("\n[backend]")
+    lines = tail.split("\n")
+    for key, value in backend.items():
+        at = [i for i, ln in enumerate(lines) if ln.startswith(f"{key} = ")]
+        if at:
+            lines[at[0]] = f"{key} = {value}"
+        else:
+            lines.insert(1, f"{key} = {value}")
+    return head + sep + "\n".join(lines)
+
+
+def _profile(tmp_path: Path, name: str = "rig-proc.toml", **backend: str) -> tuple[RigProfile,
+                                                                                     Path]:
+    path = tmp_path / name
+    path.write_text(_profile_text(devices='"process"', **backend), encoding="utf-8")
+    prof, _ = load_rig(str(path))
+    return prof, path
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _resource_tracker() -> None:
+    """multiprocessing's resource tracker, started before any test's leak check looks.
+
+    *Spawn* starts it with the first child, once per session (a helper of this process's that
+    ends with it); the mock's leak check would take its pipe for a leak of that test.
+    """
+    resource_tracker.ensure_running()
+
+
+@pytest.fixture
+def children(monkeypatch: pytest.MonkeyPatch) -> Iterator[list[mock_process.DeviceProcess]]:
+    """Every :class:`DeviceProcess` started meanwhile (to find their pids)."""
+    started: list[mock_process.DeviceProcess] = []
+    real_start = mock_process.DeviceProcess.start
+
+    def start(self: mock_process.DeviceProcess) -> mock_process.DeviceProcess:
+        started.append(self)
+        return real_start(self)
+
+    monkeypatch.setattr(mock_process.DeviceProcess, "start", start)
+    yield started
+
+
+def _gone(pid: int | None) -> bool:
+    assert pid is not None
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return True
+    return False
+
+
+def test_every_device_answers_through_the_inter_process_links(tmp_path: Path) -> None:
+    prof, _ = _profile(tmp_path)
+    b = make_backend(prof, RealtimeClock.for_loop(500.0), None)
+    assert isinstance(b, ProcessMockBackend)
+    try:
+        b.open()
+        dev = b.devices
+        assert dev is not None and dev.pid is not None and dev.pid != os.getpid()
+        assert not _gone(dev.pid)
+        assert b.odrive is not None and isinstance(b.odrive._bus, LoopbackCanBus)
+        assert isinstance(b._encoder_port, SocketSerial)  # handed over, not opened by path
+        rows = b.preflight()
+        assert rows and all(r.ok for r in rows), rows
+        assert {r.device for r in rows} == {"ODrive", "VESC", "AMT21 gimbal"}
+        truth = dev.truth()
+        assert truth is not None and dev.advances > 0  # the child's plant comes back
+        assert truth[0] > 0 and truth[3] == 0.0  # its time, Ω at rest
+    finally:
+        b.close()
+    assert _gone(b.devices.pid if b.devices else None)
+
+
+def test_rig_check_runs_the_process_mode_in_real_time(tmp_path: Path,
+                                                      children: list[Any]) -> None:
+    prof, _ = _profile(tmp_path, serial_link='"pty"')
+    rows = check_rig(prof)  # a lockstep clock would be refused: the check picks real time
+    assert all(r.ok for r in rows), rows
+    assert len(children) == 1 and children[0].serial_link == "pty"
+    assert _gone(children[0].pid)
+
+
+def test_two_links_on_one_machine_do_not_hear_each_other() -> None:
+    (h1, d1, p1), (h2, d2, p2) = link_addresses(), link_addresses()
+    assert len({h1, d1, h2, d2}) == 4 or p1 != p2
+    a_host, a_dev = LoopbackCanBus(h1, d1, p1), LoopbackCanBus(d1, h1, p1)
+    b_host, b_dev = LoopbackCanBus(h2, d2, p2), LoopbackCanBus(d2, h2, p2)
+    try:
+        a_host.send(can.Message(arbitration_id=0x0C, data=b"\x01\x02", is_extended_id=False,
+                                timestamp=12.5))
+        got = a_dev.recv(2.0)
+        assert got is not None and bytes(got.data) == b"\x01\x02"
+        assert got.timestamp == 12.5  # the sender's stamp, not the kernel's receive time
+        assert a_host.recv(0.2) is None  # an end never hears itself
+        assert b_dev.recv(0.2) is None and b_host.recv(0) is None  # nor the other run
+    finally:
+        for bus in (a_host, a_dev, b_host, b_dev):
+            bus.shutdown()
+
+
+def _jog(prof: RigProfile, path: Path, out: Path, *, for_s: float) -> Any:
+    plan = JogPlan.from_options(prof, to_deg=None, by_deg=None, rate_deg_s=5.0, for_s=for_s)
+    return run_procedure(Jog(plan), prof, path, out=out, echo=lambda s: None, lockstep=False)
+
+
+def test_a_short_realtime_run_with_the_devices_in_a_process_completes(
+        tmp_path: Path, children: list[Any]) -> None:
+    prof, path = _profile(tmp_path)
+    r = _jog(prof, path, tmp_path / "logs", for_s=0.6)
+    assert r.outcome == "completed", r.reason
+    m = json.loads((r.run_dir / "manifest.json").read_text())
+    assert m["clock"] == "realtime" and m["backend_details"]["devices"] == "process"
+    run = load_run(r.run_dir)
+    ticks = run.columns["tick"]
+    assert ticks.size == m["telemetry"]["rows"] > 100
+    assert np.all(np.diff(ticks) >= 1)
+    # The truth columns come back from the child: the gimbal moved at the jog's rate.
+    g = run.columns["gamma_true"]
+    assert np.isfinite(g[-10:]).all()
+    assert abs(g[-1] - g[np.isfinite(g)][0]) > math.radians(1.0)
+    assert len(children) == 1 and _gone(children[0].pid)
+
+
+def test_a_fault_in_the_child_ends_in_the_safe_stop_with_its_reason(
+        tmp_path: Path, children: list[Any]) -> None:
+    # The fault's time is on the run's clock, counted from before the child starts: 15 s leaves
+    # the child time to start on a loaded machine, and the jog runs long enough to meet it.
+    prof, path = _profile(tmp_path, faults='["odrive-error@15"]')
+    r = _jog(prof, path, tmp_path / "logs", for_s=40.0)
+    assert r.outcome == "aborted"
+    assert r.reason is not None and r.reason.startswith("drive"), r.reason
+    m = json.loads((r.run_dir / "manifest.json").read_text())
+    assert [p["phase"] for p in m["phases"]][-2:] == ["SAFE_STOP", "DONE"], m["reason"]
+    assert 14.9 < m["phases"][-2]["t"] < 16.0  # stopped at the fault, not at the jog's end
+    cols = load_run(r.run_dir).columns
+    stop = cols["phase"] == float(Phase.SAFE_STOP)
+    assert stop.any() and np.all(cols["u_cmd"][stop] == 0.0)
+    assert _gone(children[0].pid)
+
+
+def test_a_child_that_dies_is_the_runs_failure_reason(
+        tmp_path: Path, children: list[Any], monkeypatch: pytest.MonkeyPatch) -> None:
+    prof, path = _profile(tmp_path)
+    armed = threading.Event()
+    real_arm = ProcessMockBackend.arm
+
+    def arm(self: ProcessMockBackend) -> None:
+        real_arm(self)
+        armed.set()
+
+    monkeypatch.setattr(ProcessMockBackend, "arm", arm)
+
+    def kill_when_running() -> None:
+        if armed.wait(120.0):  # the loop is about to run: kill the devices in the middle of it
+            time.sleep(1.0)
+            pid = children[0].pid
+            assert pid is not None
+            os.kill(pid, signal.SIGKILL)
+
+    killer = threading.Thread(target=kill_when_running, daemon=True)
+    killer.start()
+    r = _jog(prof, path, tmp_path / "logs", for_s=30.0)
+    killer.join(5.0)
+    assert r.outcome == "aborted"
+    assert r.reason is not None and "mock device process" in r.reason, r.reason
+    assert "ended during the run" in r.reason and "-9" in r.reason
+    assert _gone(children[0].pid)
+
+
+def test_process_devices_are_refused_with_a_lockstep_clock(tmp_path: Path) -> None:
+    prof, path = _profile(tmp_path)
+    with pytest.raises(ConfigError, match=r"backend.devices = 'process': needs a real-time clock"):
+        ProcessMockBackend(prof, LockstepClock(), None)
+    with pytest.raises(ConfigError, match=r"backend.devices = 'process' with --lockstep"):
+        RunRequest.from_cli(experiment="pi", rig=str(path), lockstep=True)
+    # Without a clock asked for, the devices' own process picks real time.
+    assert RunRequest.from_cli(experiment="pi", rig=str(path)).lockstep is False
+    assert RunRequest.from_cli(experiment="pi", devices="process").lockstep is False
+    with pytest.raises(ConfigError, match=r"--devices = 'process' with --lockstep"):
+        RunRequest.from_cli(experiment="pi", devices="process", lockstep=True)
+    # --devices inprocess puts a process profile back in one process, lockstep allowed.
+    req = RunRequest.from_cli(experiment="pi", rig=str(path), devices="inprocess", lockstep=True)
+    assert req.lockstep and isinstance(req.rig.backend, MockConfig)
+    assert req.rig.backend.devices == "inprocess"
+
+
+@pytest.mark.parametrize(
+    ("args", "expected"),
+    [
+        (["--devices", "process", "--lockstep"], "--devices = 'process' with --lockstep"),
+        (["--devices", "thread"], "--devices = 'thread'"),
+        (["--devices", "process", "--rig", "rig"],
+         "--devices = 'process': only the mock backend"),
+    ],
+)
+def test_cli_devices_errors_are_one_line_exit_2(args: list[str], expected: str) -> None:
+    result = CliRunner().invoke(app, ["run", "experiment", "pi", *args])
+    assert result.exit_code == 2, result.output
+    lines = [ln for ln in result.output.splitlines() if ln.strip()]
+    assert len(lines) == 1 and expected in lines[0], result.output
+
+
+def test_profile_devices_value_is_checked(tmp_path: Path) -> None:
+    path = tmp_path / "rig-bad.toml"
+    path.write_text(_profile_text(devices='"thread"'), encoding="utf-8")
+    with pytest.raises(ConfigError, match=r"backend.devices = 'thread'"):
+        load_rig(str(path))
+    prof, _ = _profile(tmp_path, serial_link='"memory"')
+    with pytest.raises(ConfigError, match=r"serial_link = 'memory' cannot cross processes"):
+        ProcessMockBackend(prof, RealtimeClock(), None)
