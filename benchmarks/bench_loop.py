@@ -28,12 +28,20 @@ calls cost about 1 µs a tick, in the full tick and in the floor alike.
     python benchmarks/bench_loop.py                 # both parts
     python benchmarks/bench_loop.py --part rates --seconds 5
     python benchmarks/bench_loop.py --part rates --priority 50   # ask for SCHED_FIFO 50
+    python benchmarks/bench_loop.py --devices both  # the devices in their own process too
+
+``--devices`` (``inprocess``, ``process`` or ``both``): where the mock's simulators and plant
+run (``[backend] devices``). In process, the loop's thread does only what it does on the rig
+(the drivers on a udp_multicast CAN bus and two socket pairs; :mod:`rig.mock.process`): the
+``mock µs`` column is then empty (none of the mock's work is on that thread) and ``child %``
+is the CPU the devices' process used meanwhile (user + system, of one core).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import resource
 import sys
@@ -50,6 +58,7 @@ from rig.experiments.law_adapter import LawAdapter
 from rig.experiments.runner import RunRequest, run_request
 from rig.hal.base import Command, Measurements
 from rig.hal.mock_backend import MockBackend
+from rig.hal.mock_process import ProcessMockBackend
 from rig.loop import FixedRateLoop, realtime_section
 from rig.telemetry.ring import TelemetryRing
 
@@ -114,19 +123,20 @@ def floor(rate: float, seconds: float, spin_s: float, priority: int) -> dict[str
     return out
 
 
-def part_run(duration_s: float) -> None:
+def part_run(duration_s: float, devices: str = "inprocess") -> None:
     out = Path(tempfile.mkdtemp(prefix="bench-loop-"))
     req = RunRequest.from_cli(
         experiment="pi", controller="dsr", rig="mock", backend=None, lockstep=False,
         duration=duration_s, seed=0, out=out, view=False, serve=False, bind="127.0.0.1",
-        faults=[],
+        faults=[], devices=devices,
     )
     stolen = steal_s()
     res = run_request(req, echo=lambda s: None)[0]
     stolen = steal_s() - stolen
     m = json.loads((res.run_dir / "manifest.json").read_text())["metrics"]
     period = 1.0 / req.rig.loop.rate_hz
-    print(f"real-time mock run, pi/dsr, profile {duration_s:g} s, {req.rig.loop.rate_hz:g} Hz "
+    print(f"real-time mock run, pi/dsr, devices {devices}, profile {duration_s:g} s, "
+          f"{req.rig.loop.rate_hz:g} Hz "
           f"(outcome: {res.outcome}{'' if res.reason is None else ', ' + res.reason})")
     print(f"  whole run ({m.get('late_p50_s') is not None and 'all phases'}):")
     print(f"  tick lateness  p50 {m['late_p50_s'] * 1e6:8.1f} µs   p99 {m['late_p99_s'] * 1e6:8.1f}"
@@ -146,7 +156,18 @@ def part_run(duration_s: float) -> None:
           f"{f['overruns']:.0f} overruns; host steal {stolen * 1e3:.0f} ms")
 
 
-def _one_rate(rate: float, seconds: float) -> dict[str, float]:
+def _child_cpu_s(pid: int | None) -> float:
+    """User + system CPU seconds of process ``pid`` so far (``/proc/PID/stat``; 0 if gone)."""
+    if pid is None:
+        return 0.0
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return 0.0
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def _one_rate(rate: float, seconds: float, devices: str = "inprocess") -> dict[str, float]:
     exp, _ = load_experiment("pi")
     rig, _ = load_rig("mock")
     # Only what the profile sets, plus the changes: a full dump would make the mock's defaults
@@ -169,9 +190,12 @@ def _one_rate(rate: float, seconds: float) -> dict[str, float]:
     data["backend"] = dict(data.get("backend") or {"kind": "mock"})
     data["backend"]["plant"] = dict(data["backend"].get("plant") or {})
     data["backend"]["plant"]["initial"] = {"gamma_rad": 3.0, "omega_rad_s": 419.0}
+    data["backend"]["devices"] = devices
     rig = type(rig).model_validate(data)
     clock = RealtimeClock.for_loop(rate, spin_s=rig.loop.spin_s)
-    backend = MockBackend(rig, clock, None)
+    backend: MockBackend | ProcessMockBackend = (
+        ProcessMockBackend(rig, clock, None) if devices == "process"
+        else MockBackend(rig, clock, None))
     backend.open()
     backend.configure()
     backend.arm()
@@ -206,13 +230,20 @@ def _one_rate(rate: float, seconds: float) -> dict[str, float]:
         with realtime_section(rig.loop.realtime_priority, None, enabled=True):
             loop.run(tick, max_ticks=warm)
             loop.stats = measured
+            pid = backend.devices.pid if isinstance(backend, ProcessMockBackend) \
+                and backend.devices is not None else None
+            child0 = _child_cpu_s(pid)
             stolen = steal_s()
             loop.run(tick, max_ticks=n_ticks)
             stolen = steal_s() - stolen
-        mock = backend.mock
-        assert mock is not None
-        mock_s = mock.time_plant_s + mock.time_devices_s + mock.time_settle_s
-        ticks0 = mock.ticks
+            child_s = _child_cpu_s(pid) - child0
+        if isinstance(backend, MockBackend):
+            mock = backend.mock
+            assert mock is not None
+            mock_s = mock.time_plant_s + mock.time_devices_s + mock.time_settle_s
+            ticks0 = mock.ticks
+        else:  # none of the mock's work is on the loop's thread
+            mock_s, ticks0 = math.nan, 1
     finally:
         backend.disarm()
         backend.close()
@@ -221,6 +252,7 @@ def _one_rate(rate: float, seconds: float) -> dict[str, float]:
     # The mock's own work per tick (plant, simulators, serial pump), on the loop's thread
     # before each deadline; not part of the tick's compute time.
     out["mock_s"] = mock_s / max(ticks0, 1)
+    out["child_share"] = child_s / seconds if devices == "process" else math.nan
     out["steal_s"] = stolen
     floor_stolen = steal_s()
     fl = floor(rate, seconds, rig.loop.spin_s, rig.loop.realtime_priority)
@@ -231,15 +263,17 @@ def _one_rate(rate: float, seconds: float) -> dict[str, float]:
     return out
 
 
-def part_rates(rates: list[float], seconds: float) -> None:
-    print(f"highest sustained rate: the full tick for {seconds:g} s per rate, rotor at speed")
+def part_rates(rates: list[float], seconds: float, devices: str = "inprocess") -> None:
+    print(f"highest sustained rate: the full tick for {seconds:g} s per rate, rotor at speed, "
+          f"devices {devices}")
     print(f"{'rate Hz':>8} {'overruns':>9} {'host':>5} {'own':>4} {'floor':>6} {'host':>5} "
-          f"{'late p99 µs':>12} {'floor':>6} {'compute p50 µs':>15} {'compute p99 µs':>15} "
-          f"{'mock µs':>8} {'busy/period':>12} {'steal ms':>9} {'floor':>6}")
+          f"{'late p50 µs':>12} {'late p99 µs':>12} {'max µs':>8} {'floor':>6} "
+          f"{'compute p50 µs':>15} {'compute p99 µs':>15} "
+          f"{'mock µs':>8} {'busy/period':>12} {'child %':>8} {'steal ms':>9} {'floor':>6}")
     clean: list[float] = []
     clean_own: list[float] = []
     for rate in rates:
-        s = _one_rate(rate, seconds)
+        s = _one_rate(rate, seconds, devices)
         own = s["overruns"] - s["host_overruns"]
         if s["overruns"] == 0:
             clean.append(rate)
@@ -247,9 +281,12 @@ def part_rates(rates: list[float], seconds: float) -> None:
             clean_own.append(rate)
         print(f"{rate:8.0f} {s['overruns']:9.0f} {s['host_overruns']:5.0f} {own:4.0f} "
               f"{s['floor_overruns']:6.0f} {s['floor_host_overruns']:5.0f} "
-              f"{s['late_p99_s'] * 1e6:12.1f} {s['floor_late_p99_s'] * 1e6:6.1f} "
+              f"{s['late_p50_s'] * 1e6:12.1f} {s['late_p99_s'] * 1e6:12.1f} "
+              f"{s['late_max_s'] * 1e6:8.0f} {s['floor_late_p99_s'] * 1e6:6.1f} "
               f"{s['compute_p50_s'] * 1e6:15.1f} {s['compute_p99_s'] * 1e6:15.1f} "
-              f"{s['mock_s'] * 1e6:8.1f} {(s['compute_p50_s'] + s['mock_s']) * rate:12.1%} "
+              f"{s['mock_s'] * 1e6:8.1f} "
+              f"{(s['compute_p50_s'] + np.nan_to_num(s['mock_s'])) * rate:12.1%} "
+              f"{s['child_share'] * 100:8.1f} "
               f"{s['steal_s'] * 1e3:9.0f} {s['floor_steal_s'] * 1e3:6.0f}")
     def hz(rs: list[float]) -> str:
         return ", ".join(f"{r:g}" for r in rs) + " Hz" if rs else "none"
@@ -273,16 +310,22 @@ def main() -> None:
                     help="loop.spin_s for part 2 (default: the rig profile's)")
     ap.add_argument("--priority", type=int, default=None,
                     help="loop.realtime_priority for part 2 (default: the rig profile's)")
+    ap.add_argument("--devices", choices=["inprocess", "process", "both"], default="inprocess",
+                    help="the mock's devices in the loop's process, in their own, or both "
+                         "one after the other")
     args = ap.parse_args()
     global SPIN_S, PRIORITY
     SPIN_S = args.spin
     PRIORITY = args.priority
     print(f"machine: {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f}; "
           f"python {sys.version.split()[0]}")
-    if args.part in ("run", "all"):
-        part_run(args.duration)
-    if args.part in ("rates", "all"):
-        part_rates([float(r) for r in args.rates.split(",")], args.seconds)
+    modes = ["inprocess", "process"] if args.devices == "both" else [args.devices]
+    for devices in modes:
+        if args.part in ("run", "all"):
+            part_run(args.duration, devices)
+    for devices in modes:
+        if args.part in ("rates", "all"):
+            part_rates([float(r) for r in args.rates.split(",")], args.seconds, devices)
 
 
 if __name__ == "__main__":

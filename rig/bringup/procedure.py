@@ -378,6 +378,12 @@ def procedure_rig(rig: RigProfile, proc: Procedure) -> RigProfile:
     return rig.model_copy(update={"drive": rig.drive.model_copy(update={"control_mode": mode})})
 
 
+def _lockstep(rig: RigProfile) -> bool:
+    """The default clock of a procedure: lockstep on the mock, unless its devices run in a
+    process of their own (real time only)."""
+    return rig.backend_kind == "mock" and getattr(rig.backend, "devices", "") != "process"
+
+
 def run_procedure(proc: Procedure, rig: RigProfile, rig_path: Path, *, out: Path,
                   echo: Echo | Terminal, lockstep: bool | None = None) -> ProcedureResult:
     """Run ``proc`` on the rig: check (hardware), one run folder, the loop, the usual end.
@@ -411,7 +417,7 @@ def run_procedure(proc: Procedure, rig: RigProfile, rig_path: Path, *, out: Path
     seed = int(getattr(prof.backend, "seed", 0))
     req = RunRequest(experiment=exp, experiment_path=Path(f"<procedure {proc.name}>"), rig=prof,
                      rig_path=Path(rig_path), controllers=["sw"], backend=kind,
-                     lockstep=(kind == "mock") if lockstep is None else lockstep and kind == "mock",
+                     lockstep=_lockstep(prof) if lockstep is None else lockstep and kind == "mock",
                      duration_s=duration, seed=seed, out=out)
     term = as_terminal(echo)
     stop = _StopFlag()
