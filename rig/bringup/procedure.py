@@ -379,8 +379,10 @@ def procedure_rig(rig: RigProfile, proc: Procedure) -> RigProfile:
 
 
 def _lockstep(rig: RigProfile) -> bool:
-    """The default clock of a procedure: lockstep on the mock, unless its devices run in a
-    process of their own (real time only)."""
+    """The default clock of a procedure: lockstep on the mock, real time on hardware.
+
+    Real time too for a mock whose devices run in a process of their own (real time only).
+    """
     return rig.backend_kind == "mock" and getattr(rig.backend, "devices", "") != "process"
 
 

@@ -11,6 +11,8 @@ import json
 import math
 import os
 import signal
+import subprocess
+import sys
 import threading
 import time
 from collections.abc import Iterator
@@ -101,12 +103,13 @@ def children(monkeypatch: pytest.MonkeyPatch) -> Iterator[list[mock_process.Devi
 
 
 def _gone(pid: int | None) -> bool:
+    """The process no longer runs (reaped, or a zombie waiting for its new parent to reap it)."""
     assert pid is not None
     try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
         return True
-    return False
+    return stat.rsplit(")", 1)[1].split()[0] in ("Z", "X")
 
 
 def test_every_device_answers_through_the_inter_process_links(tmp_path: Path) -> None:
@@ -268,3 +271,82 @@ def test_profile_devices_value_is_checked(tmp_path: Path) -> None:
     prof, _ = _profile(tmp_path, serial_link='"memory"')
     with pytest.raises(ConfigError, match=r"serial_link = 'memory' cannot cross processes"):
         ProcessMockBackend(prof, RealtimeClock(), None)
+
+
+def test_the_child_ends_when_its_parent_dies(tmp_path: Path) -> None:
+    _, path = _profile(tmp_path)
+    script = (
+        "import os\n"
+        "from rig.clock import RealtimeClock\n"
+        "from rig.config import load_rig\n"
+        "from rig.hal import make_backend\n"
+        "prof, _ = load_rig(" + repr(str(path)) + ")\n"
+        "b = make_backend(prof, RealtimeClock(), None)\n"
+        "b.open()\n"
+        "print(b.devices.pid, flush=True)\n"
+        "os.kill(os.getpid(), 9)\n"  # no close(), no atexit: as if the parent were killed
+    )
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                         timeout=120, check=False)
+    assert out.returncode == -signal.SIGKILL, out.stderr
+    pid = int(out.stdout.split()[0])
+    deadline = time.monotonic() + 20.0
+    while not _gone(pid) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert _gone(pid), f"device process {pid} outlived its parent"
+
+
+def _device_children(parent: int) -> list[int]:
+    """Pids of the processes ``parent`` started with multiprocessing's spawn."""
+    pids = []
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            stat = (d / "stat").read_text()
+            cmdline = (d / "cmdline").read_bytes()
+        except OSError:
+            continue
+        if int(stat.rsplit(")", 1)[1].split()[1]) == parent and b"spawn_main" in cmdline:
+            pids.append(int(d.name))
+    return pids
+
+
+def _telemetry_rows(out: Path) -> int:
+    from rig.telemetry.ipc import read_arrow_stream
+
+    for p in out.glob("*/telemetry.arrows"):
+        try:
+            return int(read_arrow_stream(p).table.num_rows)
+        except Exception:  # noqa: BLE001 - the stream may not have its first batch yet
+            return 0
+    return 0
+
+
+def test_ctrl_c_runs_the_safe_stop_with_the_devices_answering_and_ends_the_child(
+        tmp_path: Path) -> None:
+    """Ctrl-C at a terminal reaches the whole process group: the child ignores it, the run
+    stops safely (the devices still answer), and the child ends with the run."""
+    _, path = _profile(tmp_path)
+    out = tmp_path / "logs"
+    cmd = [sys.executable, "-c", "from rig.cli import main; main()", "jog", "--rig", str(path),
+           "--rate", "5", "--for", "60", "--out", str(out)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            cwd=tmp_path, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 120.0
+        while _telemetry_rows(out) < 500 and time.monotonic() < deadline:  # ~1 s of the loop
+            assert proc.poll() is None, proc.communicate()[0]
+            time.sleep(0.1)
+        children = _device_children(proc.pid)
+        assert len(children) == 1, children
+        os.killpg(proc.pid, signal.SIGINT)  # as a terminal's Ctrl-C: the whole group
+        text, _ = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert "Traceback" not in text, text
+    m = json.loads(next(out.glob("*/manifest.json")).read_text())
+    assert m["outcome"] == "aborted" and m["reason"] == "operator: SIGINT", m["reason"]
+    assert [p["phase"] for p in m["phases"]][-2:] == ["SAFE_STOP", "DONE"]
+    assert _gone(children[0])
