@@ -136,7 +136,8 @@ def test_every_device_answers_through_the_inter_process_links(tmp_path: Path) ->
 
 def test_rig_check_runs_the_process_mode_in_real_time(tmp_path: Path,
                                                       children: list[Any]) -> None:
-    prof, _ = _profile(tmp_path, serial_link='"pty"')
+    # With the ptys (opened by path) and timed links (the frames' own timestamps cross over).
+    prof, _ = _profile(tmp_path, serial_link='"pty"', timing='"typical"')
     rows = check_rig(prof)  # a lockstep clock would be refused: the check picks real time
     assert all(r.ok for r in rows), rows
     assert len(children) == 1 and children[0].serial_link == "pty"
