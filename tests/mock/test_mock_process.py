@@ -351,3 +351,34 @@ def test_ctrl_c_runs_the_safe_stop_with_the_devices_answering_and_ends_the_child
     assert m["outcome"] == "aborted" and m["reason"] == "operator: SIGINT", m["reason"]
     assert [p["phase"] for p in m["phases"]][-2:] == ["SAFE_STOP", "DONE"]
     assert _gone(children[0])
+
+
+def test_a_failure_on_a_child_thread_is_the_parents_reason() -> None:
+    """The protocol of a failure, both ends in this process: the child's status word and its
+    message on the pipe become the parent's HardwareError, at the first check, once."""
+    import multiprocessing
+
+    from rig.errors import HardwareError
+    from rig.hal.mock_backend import mock_params
+
+    ctx = multiprocessing.get_context("spawn")
+    parent_end, child_end = ctx.Pipe(duplex=True)
+    block = ctx.RawArray("d", mock_process._BLOCK_LEN)
+    prof, _ = load_rig("mock")
+    args = mock_process._ChildArgs(params=mock_params(prof), seed=0, serial_link="socket",
+                                   host_group="239.255.0.2", device_group="239.255.0.3", port=1,
+                                   epoch_s=0.0, parent_pid=os.getpid())
+    child = mock_process._Child(args, child_end, block)
+    dev = mock_process.DeviceProcess(mock_params(prof), seed=0, clock=RealtimeClock())
+    dev._block, dev._conn = block, parent_end
+    try:
+        dev.check()  # running: nothing to say
+        child.fail("advance thread: FloatingPointError: overflow")
+        child.fail("a second failure is not sent")
+        with pytest.raises(HardwareError, match="advance thread: FloatingPointError: overflow"):
+            dev.check()
+        with pytest.raises(HardwareError, match="advance thread"):  # latched
+            dev.check()
+    finally:
+        parent_end.close()
+        child_end.close()
