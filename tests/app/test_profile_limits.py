@@ -220,7 +220,7 @@ def test_motor_temperature_may_be_nan_and_nothing_else_non_finite(tmp_path: Path
         ("[backend]\nkind = 'mock'\n[backend.encoders]\nencoders = [{address = 0x55}]\n",
          "key backend.encoders.encoders.0.address = 85: 0x55 must have its two low bits clear"),
         ("[backend]\nkind = 'mock'\nseeed = 1\n",
-         "unknown key backend.seeed (allowed: encoder_mount, encoders"),
+         "unknown key backend.seeed (allowed: devices, encoder_mount, encoders"),
         ("[backend]\nkind = 'mock'\n[backend.odrive]\nhw_version = [300, 0, 0]\n",
          "key backend.odrive.hw_version.0 = 300: Input should be less than or equal to 255"),
         ("[backend]\nkind = 'mock'\n[backend.plant.pendulum]\nmass_kg = inf\n",
