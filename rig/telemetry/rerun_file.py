@@ -14,7 +14,6 @@ from pathlib import Path
 from typing import Any
 
 import rerun as rr
-import rerun_bindings
 
 from rig.telemetry.pacer import TickPacer
 from rig.telemetry.rerun_blueprint import APPLICATION_ID, WindowTracker, make_blueprint
@@ -75,9 +74,3 @@ class RerunFileSink:
                 self.logger.columns, with_geometry=self.logger.has_geometry, window=window))
         self.rec.flush()
         self.rec.disconnect()
-        # Let the stream go: rerun-sdk 0.41 keeps a dropped stream's threads (and those of the
-        # blueprint streams it made) until someone sweeps its orphaned recordings; a process
-        # making many runs (rig sweep's workers, --controller all) would collect them.
-        del self.logger.rec
-        del self.rec
-        rerun_bindings.flush_and_cleanup_orphaned_recordings()

@@ -429,7 +429,6 @@ class TelemetryWriter(WriterFrontEnd):
                 self._rrd_pending = []
                 self._rrd.log_batch(rows, self._rrd_pending_seq)
             self._rrd.close()
-            self._rrd = None
 
     def _close_events(self) -> None:
         if self._events_file is None:

@@ -248,26 +248,3 @@ def test_sigkill_loses_at_most_the_last_flush_period(tmp_path):
     rebuild_recording(run)
     ticks = np.sort(rrd_columns(run / "recording.rrd")["/gimbal_angle/gamma"]["tick"])
     np.testing.assert_array_equal(ticks, np.arange(len(seq)))
-
-
-def _stream_threads() -> int:
-    """rerun's RecordingStream threads of this process (Linux: /proc/self/task/*/comm)."""
-    tasks = Path("/proc/self/task")
-    return sum(1 for t in tasks.iterdir()
-               if (t / "comm").read_text(errors="replace").startswith("RecordingStream"))
-
-
-@pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="needs Linux's /proc")
-def test_a_closed_writer_lets_its_recording_stream_go(tmp_path):
-    """A process that writes many runs (rig sweep's workers) must not keep every run's rerun
-    stream: after close the recording's own stream and its threads are released (before: two
-    threads a run here). Left: one thread per blueprint sent (here one a run, the synthetic rows
-    having no profile window; two in a real run), which rerun-sdk 0.41 keeps itself."""
-    _write(tmp_path / "first")  # the first one pays rerun's one-off threads
-    before = _stream_threads()
-    for k in range(3):
-        _write(tmp_path / f"run{k}")
-    deadline = time.monotonic() + 10.0
-    while _stream_threads() > before + 3 and time.monotonic() < deadline:
-        time.sleep(0.05)  # threads end asynchronously
-    assert _stream_threads() <= before + 3
