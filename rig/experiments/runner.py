@@ -41,7 +41,8 @@ from rig.hal import make_backend
 from rig.hal.base import CheckResult
 from rig.loop import FixedRateLoop, realtime_section
 from rig.telemetry.errors import TelemetryWriterError
-from rig.telemetry.process_writer import ProcessTelemetryWriter
+from rig.telemetry.process_writer import WRITER_NICE, ProcessTelemetryWriter
+from rig.telemetry.process_writer import prestart as prestart_writer
 from rig.telemetry.ring import TelemetryRing
 from rig.telemetry.run_folder import (
     git_revision,
@@ -143,6 +144,14 @@ class _Teardown:
         return step
 
 
+def _writer_kind(req: RunRequest) -> Literal["thread", "process"]:
+    """Who writes a run's files: a child process, or a thread for the Arrow stream alone.
+
+    The thread serves a sweep's ``keep = "metrics"`` lockstep runs.
+    """
+    return "process" if req.keep == "all" or not req.lockstep else "thread"
+
+
 def run_one(req: RunRequest, controller: str, echo: Echo | Terminal,
             stop: _StopFlag | None = None, live: Any = None,
             bars: RequestBars | None = None, procedure: Procedure | None = None) -> RunResult:
@@ -161,6 +170,14 @@ def run_one(req: RunRequest, controller: str, echo: Echo | Terminal,
     after all of them.
     """
     exp, rig = req.experiment, req.rig
+    # A whole run's files are written by a child process (below); start it now, so that its
+    # imports overlap the run's start (a spare from an earlier run is used as it is).
+    full = req.keep == "all" or not req.lockstep
+    writer_kind = _writer_kind(req)
+    # Lockstep: at the loop's priority (nothing has a deadline, and the run's end waits for it).
+    writer_nice = 0 if req.lockstep else WRITER_NICE
+    if writer_kind == "process":
+        prestart_writer(writer_nice)
     law = LawAdapter(controller, rig, exp)  # a law that cannot be built: before any run folder
     label = controller if procedure is None else procedure.name
     run_dir = make_run_dir(req.out, exp.name, controller if procedure is None else "procedure",
@@ -175,13 +192,12 @@ def run_one(req: RunRequest, controller: str, echo: Echo | Terminal,
     write_start_manifest(run_dir, manifest)  # ConfigError (full disk ...): nothing started yet
     rate = rig.loop.rate_hz
     ring = TelemetryRing(NAMES, int((req.duration_s + 180.0) * rate))
-    # Lockstep: a thread writes the traffic logs. Real time: the writer's child process does
-    # (a thread here formatting ASC lines competed with the loop for the interpreter).
-    # ``keep = "metrics"`` (a sweep's lockstep runs): no traffic logs, no rerun recording and no
-    # telemetry.parquet (the metrics are read from the Arrow stream), which the sweep would
-    # delete; the traffic and rerun threads' work was a fifth of such a run's CPU time.
-    full = req.keep == "all" or not req.lockstep
-    traffic = TrafficLog(run_dir, clock, files=req.lockstep) if full else None
+    # The writer's child process writes the traffic logs with the telemetry (a thread here
+    # formatting ASC lines competed with the loop for the interpreter: late ticks in real time,
+    # a fifth of a lockstep run's wall time). ``keep = "metrics"`` (a sweep's lockstep runs): no
+    # traffic logs, no rerun recording and no telemetry.parquet (the metrics are read from the
+    # Arrow stream), which the sweep would delete, so a writer thread here does the rest.
+    traffic = TrafficLog(run_dir, clock, files=writer_kind == "thread") if full else None
     meta = {
         "experiment": exp.name, "controller": controller, "rate_hz": rate,
         "gimbal_axes": [[0.0, 0.0, 1.0]], "spin_axes0": [[1.0, 0.0, 0.0]],
@@ -191,14 +207,18 @@ def run_one(req: RunRequest, controller: str, echo: Echo | Terminal,
     if exp.balance is not None:  # the 3-D scene draws the free pendulum, tilted by θ
         meta["pendulum_length"] = 1.6
 
-    # In real time the files are written by a child process: a writer thread here would compete
-    # with the loop for the interpreter (late ticks). Lockstep runs have no deadlines to miss and
-    # keep the thread (it starts at once).
-    writer_kind = "thread" if req.lockstep else "process"
+    # A whole run's files are written by a child process: a writer thread here would compete
+    # with the loop for the interpreter (late ticks in real time; in lockstep the rerun
+    # conversion and the ASC lines held it for a quarter of the run). A real-time run waits
+    # until the child has opened them; a lockstep run starts at once (the child catches up on
+    # another core; a failure to open them stops the run at its next tick). ``keep = "metrics"``
+    # writes only the Arrow stream, from a thread.
     writer: TelemetryWriter | ProcessTelemetryWriter = (
-        TelemetryWriter(ring, run_dir, meta=meta, live=live, recording=full, parquet=full)
-        if req.lockstep
-        else ProcessTelemetryWriter(ring, run_dir, meta=meta, live=live, traffic=traffic))
+        ProcessTelemetryWriter(ring, run_dir, meta=meta, live=live, traffic=traffic,
+                               nice=writer_nice)
+        if writer_kind == "process"
+        else TelemetryWriter(ring, run_dir, meta=meta, live=live, recording=full,
+                             parquet=full))
     reason: str | None = None
     fault_tick: int | None = None
     session: Session | None = None
@@ -255,7 +275,11 @@ def run_one(req: RunRequest, controller: str, echo: Echo | Terminal,
         if bars is not None:
             bars.start(controller)
         try:
-            writer.start()  # a disk without room for the telemetry files: a reason, not a crash
+            # A disk without room for the telemetry files: a reason, not a crash.
+            if isinstance(writer, ProcessTelemetryWriter):
+                writer.start(wait=not req.lockstep)
+            else:
+                writer.start()
             backend = make_backend(rig, clock, traffic)
             if procedure is not None:
                 procedure.prepare(backend)
@@ -437,8 +461,11 @@ def _preflight(rows: list[CheckResult], manifest: dict[str, Any]) -> None:
 #: Share of the profile's ticks with a hard limit active above which the run says so.
 LIMIT_SATURATION_WARN = 0.5
 
-#: Share of the loop's period above which a law's p99 step time gets a warning (the rest of a
-#: tick on the rig: the drivers, the estimator, the session, about 0.1-0.3 ms at 500 Hz).
+#: Share of the loop's period above which a law's median step time gets a warning (the rest
+#: of a tick on the rig: the drivers, the estimator, the session, about 0.1-0.3 ms at 500 Hz).
+#: The median, not the p99: on a busy machine a lockstep run's p99 is the host's (a DSR step of
+#: tens of µs showed 3.85 ms at a load average of 9), and a law too slow for the rig is slow in
+#: most of its steps; its occasional long step is the real-time overrun policy's to judge.
 LAW_STEP_WARN = 0.5
 
 
@@ -458,10 +485,11 @@ def _warnings(session: Session | None, rig: RigProfile) -> list[str]:
     law = session.ctx.law
     timing = law.step_timing()
     period = 1.0 / rig.loop.rate_hz
-    if timing is not None and timing["p99_s"] > LAW_STEP_WARN * period:
-        out.append(f"law {law.name}: its step took {timing['p99_s'] * 1e3:.2f} ms (p99) on this "
-                   f"machine, {timing['p99_s'] / period:.0%} of the {period * 1e3:g} ms period: "
-                   "in real time on the rig the tick would overrun (lockstep waits for it)")
+    if timing is not None and timing["p50_s"] > LAW_STEP_WARN * period:
+        out.append(f"law {law.name}: its step took {timing['p50_s'] * 1e3:.2f} ms (median) on "
+                   f"this machine, {timing['p50_s'] / period:.0%} of the {period * 1e3:g} ms "
+                   "period: in real time on the rig the tick would overrun (lockstep waits for "
+                   "it)")
     return out
 
 

@@ -30,9 +30,19 @@ What happens when something goes wrong:
 - Ctrl-C: the child ignores SIGINT (the terminal sends it to the whole process group); the
   runner stops the rig and then closes the writer, which ends the child.
 
+One child writes one run after another: :meth:`ProcessTelemetryWriter.close` hands a child that
+finished its run cleanly back to this process's spare slot, and the next writer takes it instead of
+starting a new one (the child's imports, rerun's and pyarrow's, take about a second here).
+:func:`prestart` starts a spare ahead of a run. With ``start(wait=False)`` (lockstep runs) the
+forwarding starts at once and the child catches up on another core; a child that cannot open the
+files is then reported by :meth:`~ProcessTelemetryWriter.check`, like one that dies. A child
+ends when the pipe closes (this process exits), after a failure, or after
+:data:`RUNS_PER_CHILD` runs.
+
 Frames on the pipe (parent to child): a ``<BxxxI`` header (kind, payload length) and the
 payload; ``CONFIG`` (JSON, first), ``ROWS`` (float64, row-major), ``EVENT`` (JSON),
-``TRAFFIC`` (pickled CAN and serial records), ``CLOSE``.
+``TRAFFIC`` (pickled CAN and serial records), ``CLOSE`` (the run's end: the child finishes its
+files and waits for the next ``CONFIG``).
 The child answers with JSON lines: ``ready``, ``error`` (at most once for the telemetry and
 once for the traffic logs: a failure of one does not stop the other), ``closed`` (with the
 writer's statistics).
@@ -50,6 +60,7 @@ import signal
 import struct
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 import uuid
@@ -76,10 +87,162 @@ TRAFFIC_LEFT_SERIAL = "serial-after-writer-stopped.log"
 #: The child's niceness: it yields the CPU to the loop's process.
 WRITER_NICE = 10
 
+#: Runs one child writes before it is let go (rerun keeps a few idle threads per recording).
+RUNS_PER_CHILD = 32
+
 _HEADER = struct.Struct("<BxxxI")
 CONFIG, ROWS, EVENT, CLOSE, TRAFFIC = 1, 2, 3, 4, 5
 _F_SETPIPE_SZ = 1031  # Linux: fcntl.F_SETPIPE_SZ (named only from Python 3.10 on some builds)
 _PIPE_BYTES = 1 << 20
+
+
+class _Child:
+    """One writer child and the two pipes to it; it writes one run after another.
+
+    Its standard output and error go to a scratch file until its first run's ``CONFIG``
+    (then to that run's ``telemetry-writer.log``); :meth:`last_words` finds a crash's message in
+    either.
+    """
+
+    def __init__(self, proc: subprocess.Popen[bytes], data_w: int, results: _Results,
+                 boot_log: Path, nice: int) -> None:
+        self.proc = proc
+        self.nice = nice
+        self.data_w = data_w
+        self.results = results
+        self.boot_log = boot_log
+        self.runs = 0
+
+    @classmethod
+    def spawn(cls, nice: int) -> _Child:
+        """Start ``python -m rig.telemetry.process_writer`` with niceness ``nice`` added.
+
+        Raises:
+            OSError: The process or its pipes could not be made.
+        """
+        fd, name = tempfile.mkstemp(prefix="rig-telemetry-writer-", suffix=".log")
+        boot_log = Path(name)
+        data_r, data_w = os.pipe()
+        res_r, res_w = os.pipe()
+        with contextlib.suppress(OSError):
+            fcntl.fcntl(data_w, _F_SETPIPE_SZ, _PIPE_BYTES)
+        try:
+            proc = subprocess.Popen(
+                [sys.executable, "-m", "rig.telemetry.process_writer", str(data_r), str(res_w),
+                 str(boot_log), str(nice)],
+                pass_fds=(data_r, res_w), stdin=subprocess.DEVNULL, stdout=fd, stderr=fd,
+                env={**os.environ, "PYTHONUNBUFFERED": "1"},
+            )
+        except OSError:
+            for f in (data_r, data_w, res_r, res_w):
+                os.close(f)
+            with contextlib.suppress(OSError):
+                boot_log.unlink()
+            raise
+        finally:
+            os.close(fd)
+        os.close(data_r)
+        os.close(res_w)
+        return cls(proc, data_w, _Results(res_r), boot_log, nice)
+
+    def usable(self) -> bool:
+        """True while the child runs and its pipes are open."""
+        return self.proc.poll() is None and self.data_w >= 0 and not self.results.eof
+
+    def last_words(self, run_dir: Path) -> str:
+        """The last line the child printed (its run's log, else its scratch log), or ''."""
+        for path in (run_dir / LOG_NAME, self.boot_log):
+            with contextlib.suppress(OSError):
+                lines = path.read_text(errors="replace").strip().splitlines()
+                if lines:
+                    return f"{lines[-1]} (see {path})"
+        return ""
+
+    def end(self, *, kill: bool, wait_s: float = 5.0) -> None:
+        """Close the pipes (the child then finishes and exits) and reap it; ``kill`` first."""
+        if kill and self.proc.poll() is None:
+            self.proc.kill()
+        with contextlib.suppress(OSError):
+            if self.data_w >= 0:
+                os.close(self.data_w)
+        self.data_w = -1
+        try:
+            self.proc.wait(timeout=wait_s)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait()
+        self.results.close()
+        if self.proc.returncode == 0:  # a crash's words stay for the error message
+            with contextlib.suppress(OSError):
+                self.boot_log.unlink()
+
+
+_spare: _Child | None = None
+_spare_lock = threading.Lock()
+
+
+def _forget_spare_after_fork() -> None:
+    # A forked copy of this process must not write into (or hold open) this process's spare.
+    global _spare
+    child, _spare = _spare, None
+    if child is not None:
+        for fd in (child.data_w, child.results.fd):
+            with contextlib.suppress(OSError):
+                os.close(fd)
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_forget_spare_after_fork)
+
+
+def prestart(nice: int = WRITER_NICE) -> None:
+    """Start a writer child for the next run now, unless a usable one is waiting.
+
+    Its imports (about a second) then overlap whatever comes before the run's writer starts.
+    A child that cannot be started is not an error here: the writer's ``start`` says so.
+
+    Args:
+        nice: The niceness the child adds to its own (a process cannot lower it again, so
+            a spare serves only writers that ask for the same).
+    """
+    global _spare
+    with _spare_lock:
+        if _spare is not None and _spare.usable() and _spare.nice == nice:
+            return
+        old, _spare = _spare, None
+    if old is not None:
+        old.end(kill=True)
+    try:
+        child = _Child.spawn(nice)
+    except OSError:
+        return
+    with _spare_lock:
+        if _spare is None:
+            _spare = child
+            return
+    child.end(kill=True)
+
+
+def _take_child(nice: int) -> _Child:
+    global _spare
+    with _spare_lock:
+        child, _spare = _spare, None
+    if child is not None:
+        if child.usable() and child.nice == nice:
+            return child
+        child.end(kill=True)
+    return _Child.spawn(nice)
+
+
+def _give_back(child: _Child) -> None:
+    """Keep a child that finished its run cleanly for the next run (else let it go)."""
+    global _spare
+    if child.runs < RUNS_PER_CHILD and child.usable():
+        with _spare_lock:
+            if _spare is None:
+                _spare = child
+                return
+    child.end(kill=False)
 
 
 class ProcessTelemetryWriter(WriterFrontEnd):
@@ -103,6 +266,8 @@ class ProcessTelemetryWriter(WriterFrontEnd):
         start_timeout_s: Longest wait for the child to open the files.
         traffic: The run's traffic log, made with ``files=False``: the child writes its files
             (``can.asc``, ``serial.log``) from the records forwarded with the rows.
+        nice: The child's niceness (added to this process's): :data:`WRITER_NICE` yields the
+            CPU to a real-time loop; 0 for lockstep runs, which wait for nothing but the child.
 
     Raises:
         ValueError: ``flush_period_s`` is out of range.
@@ -122,6 +287,7 @@ class ProcessTelemetryWriter(WriterFrontEnd):
         geometry_rate_hz: float = 50.0,
         start_timeout_s: float = 60.0,
         traffic: TrafficLog | None = None,
+        nice: int = WRITER_NICE,
     ) -> None:
         if not 0.005 <= flush_period_s <= 1.0:
             raise ValueError(f"flush_period_s={flush_period_s} outside [0.005, 1] s")
@@ -139,7 +305,8 @@ class ProcessTelemetryWriter(WriterFrontEnd):
         }
         self._config = {
             "columns": list(ring.columns),
-            "run_dir": str(self.run_dir),
+            # Absolute: a spare child's working folder is the one it was started in.
+            "run_dir": os.path.abspath(self.run_dir),
             "meta": self.meta,
             "flush_period_s": self.flush_period_s,
             "rrd_period_s": float(rrd_period_s),
@@ -151,11 +318,13 @@ class ProcessTelemetryWriter(WriterFrontEnd):
             "traffic": traffic is not None,
         }
         self.traffic = traffic
+        self.nice = int(nice)
         self._traffic_unsent: list[tuple[list[CanRecord], list[SerialRecord]]] = []
         self._start_timeout_s = start_timeout_s
         self._stats = WriterStats(files=dict(self.paths))
         self._pacer = TickPacer(ring)
         self._events: collections.deque[tuple[float, str, str]] = collections.deque()
+        self._child: _Child | None = None
         self._proc: subprocess.Popen[bytes] | None = None
         self._data_w = -1
         self._results: _Results | None = None
@@ -175,46 +344,39 @@ class ProcessTelemetryWriter(WriterFrontEnd):
         """The child's process id (None before :meth:`start`)."""
         return None if self._proc is None else self._proc.pid
 
-    def start(self) -> None:
-        """Start the child, wait until it has opened the files, start the forwarding thread.
+    def start(self, *, wait: bool = True) -> None:
+        """Take a writer child (a spare, else a new one), hand it the run, start forwarding.
+
+        Args:
+            wait: Wait until the child has opened the files (real-time runs: nothing moves
+                before the files are open). False (lockstep runs): forward at once; a child
+                that cannot open them is reported by :meth:`check`.
 
         Raises:
-            TelemetryWriterError: The child could not start or open the files.
+            TelemetryWriterError: The child could not start or (``wait``) open the files.
         """
         if self._started:
             return
         self._started = True
         try:
             self.run_dir.mkdir(parents=True, exist_ok=True)
-            log = (self.run_dir / LOG_NAME).open("wb")
         except OSError as err:
             raise TelemetryWriterError(
                 f"{self.run_dir}: cannot open the telemetry files: {err}") from err
-        data_r, data_w = os.pipe()
-        res_r, res_w = os.pipe()
-        with contextlib.suppress(OSError):
-            fcntl.fcntl(data_w, _F_SETPIPE_SZ, _PIPE_BYTES)
         try:
-            self._proc = subprocess.Popen(
-                [sys.executable, "-m", "rig.telemetry.process_writer", str(data_r), str(res_w)],
-                pass_fds=(data_r, res_w), stdin=subprocess.DEVNULL, stdout=log, stderr=log,
-                env={**os.environ, "PYTHONUNBUFFERED": "1"},
-            )
+            child = _take_child(self.nice)
         except OSError as err:
-            for fd in (data_r, data_w, res_r, res_w):
-                os.close(fd)
-            log.close()
             raise TelemetryWriterError(f"cannot start the telemetry writer process: {err}") \
                 from err
-        finally:
-            log.close()
-        os.close(data_r)
-        os.close(res_w)
-        self._data_w = data_w
-        self._results = _Results(res_r)
+        self._child = child
+        child.runs += 1
+        self._proc = child.proc
+        self._data_w = child.data_w
+        self._results = child.results
         try:
             self._send(CONFIG, json.dumps(self._config, default=_json_default).encode())
-            first = self._results.wait_for(("ready", "error"), self._start_timeout_s)
+            first = (self._results.wait_for(("ready", "error"), self._start_timeout_s) if wait
+                     else {"kind": "ready"})
         except OSError as err:
             first = {"kind": "error", "text": f"the process ended at once ({err})"}
         if first is None or first["kind"] != "ready":
@@ -248,16 +410,12 @@ class ProcessTelemetryWriter(WriterFrontEnd):
                 self._thread.join(5.0)
         with contextlib.suppress(OSError):
             self._send(CLOSE, b"")
-        with contextlib.suppress(OSError):
-            os.close(self._data_w)
-        self._data_w = -1
         done = self._results.wait_for(("closed",), timeout_s)
-        try:
-            self._proc.wait(timeout=5.0 if done is not None else 1.0)
-        except subprocess.TimeoutExpired:
-            self._proc.kill()
-            self._proc.wait()
-        self._results.close()
+        child = self._child
+        clean = (done is not None and not done.get("error") and self._error is None
+                 and not self._results.errors)
+        if child is not None and not clean:  # gone, late or failed: not for another run
+            child.end(kill=done is None, wait_s=5.0 if done is not None else 1.0)
         problem: str | None = None
         if done is None:
             problem = self._child_gone(f"did not finish within {timeout_s} s")
@@ -271,6 +429,10 @@ class ProcessTelemetryWriter(WriterFrontEnd):
         if self._traffic_unsent or (self.traffic is not None and self.traffic.pending):
             problem = self._write_traffic_left(problem)
         self._remove_empty_log()
+        self._child = None
+        self._data_w = -1
+        if child is not None and clean:
+            _give_back(child)  # finished cleanly: the next run's writer
         if self._error is not None and not self._error_reported:
             self._error_reported = True
             problem = problem or str(self._error)
@@ -360,23 +522,16 @@ class ProcessTelemetryWriter(WriterFrontEnd):
 
     def _child_gone(self, what: str) -> str:
         code = None if self._proc is None else self._proc.poll()
-        tail = ""
-        with contextlib.suppress(OSError):
-            lines = (self.run_dir / LOG_NAME).read_text(errors="replace").strip().splitlines()
-            if lines:
-                tail = f"; last words: {lines[-1]} (see {self.run_dir / LOG_NAME})"
+        words = "" if self._child is None else self._child.last_words(self.run_dir)
+        tail = f"; last words: {words}" if words else ""
         status = "" if code is None else f" (exit code {code})"
         return f"the writer process {what}{status}{tail}"
 
     def _abandon(self) -> None:
-        if self._proc is not None and self._proc.poll() is None:
-            self._proc.kill()
-            self._proc.wait()
-        with contextlib.suppress(OSError):
-            os.close(self._data_w)
+        if self._child is not None:
+            self._child.end(kill=True)
+            self._child = None
         self._data_w = -1
-        if self._results is not None:
-            self._results.close()
         self._closed = True
 
     def _take_stats(self, d: Mapping[str, Any]) -> None:
@@ -406,6 +561,14 @@ class _Results:
         os.set_blocking(fd, False)
         self._buf = b""
         self._eof = False
+        #: The ``error`` messages :meth:`wait_for` passed over (a child that said one is not
+        #: reused).
+        self.errors: list[str] = []
+
+    @property
+    def eof(self) -> bool:
+        """True once the child closed its end (it ended)."""
+        return self._eof
 
     def poll(self) -> list[dict[str, Any]]:
         out: list[dict[str, Any]] = []
@@ -431,6 +594,8 @@ class _Results:
             for msg in self.poll():
                 if msg.get("kind") in kinds:
                     return msg
+                if msg.get("kind") == "error":
+                    self.errors.append(str(msg.get("text")))
             if self._eof or time.monotonic() >= deadline:
                 return None
             import select
@@ -459,29 +624,69 @@ def _read_exact(fd: int, n: int) -> bytes | None:
     return b"".join(parts)
 
 
-def _child(data_fd: int, res_fd: int) -> int:
+def _child(data_fd: int, res_fd: int, boot_log: str | None = None,
+           nice: int = WRITER_NICE) -> int:
     # Ctrl-C reaches the whole process group; the parent stops the run and then closes us.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    if hasattr(os, "nice"):
+    if hasattr(os, "nice") and nice:
         # Background work: on a machine with few cores, let the scheduler prefer the loop
         # (and the kernel workers it depends on) over this process and rerun's threads.
         with contextlib.suppress(OSError):
-            os.nice(WRITER_NICE)
+            os.nice(nice)
     res = os.fdopen(res_fd, "w", buffering=1, encoding="utf-8")
 
     def say(**msg: Any) -> None:
         with contextlib.suppress(OSError, ValueError):
             res.write(json.dumps(msg, default=_json_default) + "\n")
 
-    head = _read_exact(data_fd, _HEADER.size)
-    if head is None:
-        return 1
-    kind, n = _HEADER.unpack(head)
-    body = _read_exact(data_fd, n)
-    if kind != CONFIG or body is None:
-        say(kind="error", text="no configuration")
-        return 1
-    cfg = json.loads(body)
+    # What every run needs, imported before the first CONFIG arrives (a spare child).
+    from rig.telemetry.rerun_live import LiveOptions, LiveSink  # noqa: F401
+    from rig.telemetry.writer import TelemetryWriter  # noqa: F401
+
+    code = 0
+    while code == 0:
+        head = _read_exact(data_fd, _HEADER.size)
+        if head is None:
+            break  # the parent closed the pipe or died between runs
+        kind, n = _HEADER.unpack(head)
+        body = _read_exact(data_fd, n)
+        if kind != CONFIG or body is None:
+            say(kind="error", text="no configuration")
+            return 1
+        cfg = json.loads(body)
+        _output_to(Path(cfg["run_dir"]) / LOG_NAME)
+        if boot_log is not None:
+            with contextlib.suppress(OSError):
+                os.unlink(boot_log)
+            boot_log = None
+        code = _write_run(cfg, data_fd, say)
+        _output_to(None)
+    with contextlib.suppress(OSError, ValueError):
+        res.close()
+    return 0 if code in (0, _EOF) else code
+
+
+#: :func:`_write_run`'s answer when the pipe ended (the parent closed it or died).
+_EOF = -1
+
+
+def _output_to(path: Path | None) -> None:
+    """Point this process's stdout and stderr at ``path`` (None: /dev/null)."""
+    with contextlib.suppress(OSError):
+        sys.stdout.flush()
+        sys.stderr.flush()
+    try:
+        fd = (os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644) if path is not None
+              else os.open(os.devnull, os.O_WRONLY))
+    except OSError:
+        return  # e.g. the run folder cannot take it: the old target stays
+    os.dup2(fd, 1)
+    os.dup2(fd, 2)
+    os.close(fd)
+
+
+def _write_run(cfg: dict[str, Any], data_fd: int, say: Any) -> int:
+    """One run's files, from its CONFIG to its CLOSE: 0, 1 (could not open them) or _EOF."""
     from rig.telemetry.rerun_live import LiveOptions, LiveSink
     from rig.telemetry.writer import TelemetryWriter
 
@@ -514,15 +719,17 @@ def _child(data_fd: int, res_fd: int) -> int:
         return 1
     say(kind="ready")
     failed = traffic_failed = False
+    ended = _EOF
     while True:
         head = _read_exact(data_fd, _HEADER.size)
         if head is None:
-            break  # the parent closed the pipe or died: finish the files
+            break  # the parent closed the pipe or died: finish the files, then exit
         kind, n = _HEADER.unpack(head)
         body = _read_exact(data_fd, n) if n else b""
         if body is None:
             break
         if kind == CLOSE:
+            ended = 0  # the run's end: the next CONFIG may follow
             break
         if kind == ROWS and not failed:
             rows = np.frombuffer(body, dtype=np.float64).reshape(-1, ncols)
@@ -567,11 +774,12 @@ def _child(data_fd: int, res_fd: int) -> int:
             live.close()
     d = asdict(stats)
     d.pop("files", None)
+    _output_to(None)  # the parent may remove the empty log once it reads "closed"
     say(kind="closed", stats=d, error=error)
-    with contextlib.suppress(OSError, ValueError):
-        res.close()
-    return 0
+    return ended if error is None and not failed and not traffic_failed else 1
 
 
 if __name__ == "__main__":
-    sys.exit(_child(int(sys.argv[1]), int(sys.argv[2])))
+    sys.exit(_child(int(sys.argv[1]), int(sys.argv[2]),
+                    sys.argv[3] if len(sys.argv) > 3 else None,
+                    int(sys.argv[4]) if len(sys.argv) > 4 else WRITER_NICE))

@@ -58,6 +58,11 @@ def test_a_failure_that_repeats_does_not_stop_the_safe_stop(
         return original(self, can_list, serial_list)
 
     monkeypatch.setattr(traffic.TrafficFiles, "write", write)
+    # The traffic logs written by a thread here (a whole run's writer process writes them
+    # itself; its traffic failure: tests/telemetry/test_process_writer.py).
+    from rig.experiments import runner
+
+    monkeypatch.setattr(runner, "_writer_kind", lambda req: "thread")
     lines: list[str] = []
     r = _run(tmp_path, [], echo=lines.append)
     m = _manifest(r)

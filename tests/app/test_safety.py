@@ -230,12 +230,62 @@ def test_disk_full_stops_safely(tmp_path: Path, monkeypatch: pytest.MonkeyPatch)
 
     monkeypatch.setattr(ipc.ArrowStreamWriter, "write", write)
     monkeypatch.setattr(Session, "tick", tick)
+    _in_process_writer(monkeypatch)
     r = run_one(_request(tmp_path, []), "dsr", echo=lambda s: None)
     assert r.outcome == "aborted"
     assert r.reason is not None and "logging failed" in r.reason
     assert "No space left on device" in r.reason
     m = json.loads((r.run_dir / "manifest.json").read_text())
     assert m["outcome"] == "aborted"
+
+
+def _in_process_writer(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Write the run's files from threads of this process (as a sweep's ``--keep metrics`` runs
+    do), so that a failure can be injected into the writer's code here. A whole run's writer
+    process reports its failures the same way (``check``, ``close``): the test below and
+    tests/telemetry/test_process_writer.py."""
+    from rig.experiments import runner
+
+    monkeypatch.setattr(runner, "_writer_kind", lambda req: "thread")
+
+
+def test_a_writer_process_that_dies_mid_run_stops_a_lockstep_run_safely(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A whole lockstep run's files are written by a child process; killed at tick 1500, the
+    run stops safely, says why, and keeps the rows the child had written."""
+    from rig.telemetry.process_writer import ProcessTelemetryWriter
+
+    writers: list[ProcessTelemetryWriter] = []
+    original_start = ProcessTelemetryWriter.start
+    original_tick = Session.tick
+
+    def start(self: ProcessTelemetryWriter, *, wait: bool = True) -> None:
+        writers.append(self)
+        original_start(self, wait=wait)
+
+    def tick(self: Any, k: int, t_deadline: float, t_start: float) -> bool:
+        if k == 1500:
+            pid = writers[0].pid
+            assert pid is not None
+            os.kill(pid, signal.SIGKILL)
+            deadline = time.monotonic() + 30.0
+            while writers[0]._proc is not None and writers[0]._proc.poll() is None:
+                assert time.monotonic() < deadline
+                time.sleep(0.01)
+        return bool(original_tick(self, k, t_deadline, t_start))
+
+    monkeypatch.setattr(ProcessTelemetryWriter, "start", start)
+    monkeypatch.setattr(Session, "tick", tick)
+    r = run_one(_request(tmp_path, []), "dsr", echo=lambda s: None)
+    assert len(writers) == 1
+    assert r.outcome == "aborted"
+    assert r.reason is not None and "logging failed" in r.reason and "writer process" in r.reason
+    m = json.loads((r.run_dir / "manifest.json").read_text())
+    assert m["outcome"] == "aborted" and m["ended_utc"] is not None
+    assert m["telemetry"]["writer"] == "process"
+    assert [p["phase"] for p in m["phases"]][-1] == "DONE"
+    # The table from what reached the stream (written here: the child could not).
+    assert pq.read_table(r.run_dir / "telemetry.parquet").num_rows > 0
 
 
 # ----------------------------------------------------------------------------------- checks
@@ -505,6 +555,7 @@ def test_a_writer_that_fails_to_finish_still_leaves_a_finished_manifest(
         raise TelemetryWriterError("telemetry of the run may be incomplete: disk went away")
 
     monkeypatch.setattr(TelemetryWriter, "close", failing_close)
+    _in_process_writer(monkeypatch)
     r = run_one(_request(tmp_path, ["odrive-error@4"]), "dsr", echo=lambda s: None)
     m = json.loads((r.run_dir / "manifest.json").read_text())
     assert m["outcome"] == "aborted" and "DRV_FAULT" in m["reason"]

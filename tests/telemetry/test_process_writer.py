@@ -259,3 +259,80 @@ def test_a_traffic_log_failure_is_reported_and_the_telemetry_goes_on(tmp_path: P
     np.testing.assert_array_equal(np.column_stack([table.column(c).to_numpy()
                                                    for c in COLUMNS_N1]), rows)
     assert list(can.ASCReader(str(run / "can.asc")))  # the traffic logs are closed, readable
+
+
+def _one_run(run: Path, n: int, *, wait: bool = True) -> ProcessTelemetryWriter:
+    ring = TelemetryRing(COLUMNS_N1, 2 * n)
+    w = ProcessTelemetryWriter(ring, run, meta=META_N1, flush_period_s=0.01)
+    w.start(wait=wait)
+    for r in synthetic_rows(n):
+        assert ring.push(r)
+        w.check()
+    w.close()
+    return w
+
+
+def test_a_child_that_finished_cleanly_writes_the_next_run(tmp_path: Path) -> None:
+    first = _one_run(tmp_path / "a", 300)
+    second = _one_run(tmp_path / "b", 500, wait=False)
+    assert first.pid == second.pid  # the spare: no second start
+    assert first.recording_id != second.recording_id
+    for run, n, w in ((tmp_path / "a", 300, first), (tmp_path / "b", 500, second)):
+        table = pq.read_table(run / "telemetry.parquet")
+        np.testing.assert_array_equal(table.column("seq").to_numpy(), synthetic_rows(n)[:, 1])
+        assert load_run(run).meta["recording_id"] == w.recording_id
+        assert (run / "recording.rrd").stat().st_size > 0
+        assert not (run / LOG_NAME).exists()
+    assert second.pid is not None and _alive(second.pid)  # waiting for the next run
+
+
+def test_a_child_that_failed_is_not_reused(tmp_path: Path) -> None:
+    _one_run(tmp_path / "a", 100)  # a spare is waiting
+    run = tmp_path / "b"
+    (run / "telemetry.arrows").mkdir(parents=True)  # the stream cannot be opened
+    w = ProcessTelemetryWriter(TelemetryRing(COLUMNS_N1, 10), run, meta=META_N1)
+    with pytest.raises(TelemetryWriterError, match="cannot open the telemetry files"):
+        w.start()
+    w.close()
+    pid = w.pid
+    assert pid is not None
+    _wait(lambda: not _alive(pid))
+    after = _one_run(tmp_path / "c", 100)
+    assert after.pid != w.pid
+    assert pq.read_table(tmp_path / "c" / "telemetry.parquet").num_rows == 100
+
+
+def test_without_waiting_a_child_that_cannot_open_the_files_is_reported_by_check(
+        tmp_path: Path) -> None:
+    run = tmp_path / "run"
+    (run / "telemetry.arrows").mkdir(parents=True)
+    ring = TelemetryRing(COLUMNS_N1, 10_000)
+    w = ProcessTelemetryWriter(ring, run, meta=META_N1, flush_period_s=0.01)
+    w.start(wait=False)  # returns at once: a lockstep run goes on meanwhile
+    rows = synthetic_rows(2000)
+
+    def reported() -> bool:
+        ring.push(rows[0])
+        try:
+            w.check()
+        except TelemetryWriterError as err:
+            assert "cannot open the telemetry files" in str(err)
+            return True
+        return False
+
+    _wait(reported)
+    with pytest.raises(TelemetryWriterError):
+        w.close()
+
+
+def test_a_spare_child_writes_a_relative_run_folder_where_this_process_means_it(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The child keeps the working folder it started in; the run folder it is given is made
+    absolute here (a caller that changed folders between runs, as the tests do)."""
+    first = _one_run(tmp_path / "a", 50)
+    (tmp_path / "elsewhere").mkdir()
+    monkeypatch.chdir(tmp_path / "elsewhere")
+    second = _one_run(Path("logs") / "run", 80)
+    assert second.pid == first.pid
+    assert pq.read_table(tmp_path / "elsewhere" / "logs" / "run" / "telemetry.parquet"
+                         ).num_rows == 80
