@@ -235,11 +235,12 @@ class OdriveSim:
         plant sub-step boundary and at the end of every advance.
         """
         rx = self._rx_line
-        if rx and rx.next_arrival() <= t + 1e-12:
+        if rx.earliest <= t + 1e-12:
             for msg in rx.due(t):
                 self._handle(msg, t)
         dev = t * self._clock_rate + self._clock_offset_s
         if dev >= self._next_cyclic_dev_s - 1e-12:
+            earliest = math.inf
             for c in self._cyclic:
                 if dev >= c.next_dev_s - 1e-12:
                     self._send(self._device_message(c.cmd, t), t)
@@ -247,10 +248,11 @@ class OdriveSim:
                     c.next_dev_s += period
                     if c.next_dev_s <= dev:  # fell behind (real time): skip, never burst
                         c.next_dev_s = (math.floor(dev / period) + 1) * period
-            self._next_cyclic_dev_s = min((c.next_dev_s for c in self._cyclic),
-                                          default=math.inf)
+                if c.next_dev_s < earliest:
+                    earliest = c.next_dev_s
+            self._next_cyclic_dev_s = earliest
         tx = self._tx_line
-        if tx and tx.next_arrival() <= t + 1e-12:
+        if tx.earliest <= t + 1e-12:
             bus = self._bus
             for msg in tx.due(t):
                 if bus is not None:

@@ -615,7 +615,7 @@ class PtySim:
     def deliver_due(self, t: float) -> None:
         """Write the held replies whose arrival is at or before ``t`` [s] (under the rig lock)."""
         held = self._held
-        if not held or held.next_arrival() > t + 1e-12 or self._closed or self.disconnected:
+        if held.earliest > t + 1e-12 or self._closed or self.disconnected:
             return
         out = b"".join(held.due(t))
         self.produced += len(out)

@@ -68,12 +68,13 @@ class LinkDelay:
         self._last = -math.inf  # a link delivers in order (a UART, an adapter's queue)
 
     def _uniform(self) -> float:
-        if self._i >= len(self._u):
-            self._u = self._rng.random(_BLOCK).tolist()
-            self._i = 0
-        v = self._u[self._i]
-        self._i += 1
-        return v
+        i = self._i
+        u = self._u
+        if i >= len(u):
+            u = self._u = self._rng.random(_BLOCK).tolist()
+            i = 0
+        self._i = i + 1
+        return u[i]
 
     def arrival(self, t: float) -> float | None:
         """When a frame sent at ``t`` [s] arrives, or None when the link loses it.
@@ -86,12 +87,14 @@ class LinkDelay:
             self.lost += 1
             return None
         a = t + p.latency_s
-        if p.jitter_s:
-            a += p.jitter_s * self._uniform()
+        jitter = p.jitter_s
+        if jitter:
+            a += jitter * self._uniform()
         frame = p.usb_frame_s
         if frame > 0:
-            k = math.ceil((a - self.phase_s) / frame - 1e-9)
-            a = self.phase_s + k * frame
+            phase = self.phase_s
+            k = math.ceil((a - phase) / frame - 1e-9)
+            a = phase + k * frame
         if a < self._last:
             a = self._last
         self._last = a
@@ -99,11 +102,19 @@ class LinkDelay:
 
 
 class DelayLine(Generic[T]):
-    """Items in flight, released in order of arrival (ties in order of sending)."""
+    """Items in flight, released in order of arrival (ties in order of sending).
+
+    Attributes:
+        earliest: The earliest arrival in flight [s] (inf when none): what the simulators test
+            against the present at every plant sub-step, without a call.
+    """
+
+    __slots__ = ("_heap", "_n", "earliest")
 
     def __init__(self) -> None:
         self._heap: list[tuple[float, int, T]] = []
         self._n = 0
+        self.earliest = math.inf
 
     def __len__(self) -> int:
         return len(self._heap)
@@ -112,15 +123,19 @@ class DelayLine(Generic[T]):
         """Add ``item``, to be released at ``arrival`` [s]."""
         heapq.heappush(self._heap, (arrival, self._n, item))
         self._n += 1
+        if arrival < self.earliest:
+            self.earliest = arrival
 
     def next_arrival(self) -> float:
         """The earliest arrival in flight (inf when none)."""
-        return self._heap[0][0] if self._heap else math.inf
+        return self.earliest
 
     def due(self, t: float) -> list[T]:
         """Remove and return every item that has arrived by ``t`` [s], in order."""
         heap = self._heap
         out: list[T] = []
-        while heap and heap[0][0] <= t + 1e-12:
+        limit = t + 1e-12
+        while heap and heap[0][0] <= limit:
             out.append(heapq.heappop(heap)[2])
+        self.earliest = heap[0][0] if heap else math.inf
         return out
