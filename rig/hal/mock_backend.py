@@ -137,9 +137,9 @@ class MockBackend(DriverBackend):
                 mock.advance_to(now if now > t else t)
             # The truth for this tick's telemetry row, computed here, before the deadline, so
             # that the mock's bookkeeping does not count as the control loop's compute time.
-            tr = mock.truth()
-            self._truth = (tr.gamma, tr.gamma_dot, tr.Omega, float(tr.moment_nm[0]))
-            self._truth_theta = (tr.theta, tr.theta_dot)
+            theta, theta_dot, gamma, gamma_dot, omega, m_x = mock.row_truth()
+            self._truth = (gamma, gamma_dot, omega, float(m_x))
+            self._truth_theta = (theta, theta_dot)
 
         self.clock.add_hook(advance)
         p = self.profile

@@ -312,6 +312,11 @@ class Electrical(NamedTuple):
     limited: bool
 
 
+#: Builds an :class:`Electrical` from a tuple of its fields without the generated ``__new__``'s
+#: Python frame (the same object; :func:`electrical` runs once per plant sub-step).
+_new_electrical = tuple.__new__
+
+
 def electrical(
     x: State, motor_current_a: float, rotor_current_a: float, params: PlantConstants,
     rotor_locked: bool = False,
@@ -337,30 +342,33 @@ def electrical(
     """
     k = params
     i_m, i_r = motor_current_a, rotor_current_a
+    V_s = k.V_s
     if i_m == 0.0 and i_r == 0.0:
-        return Electrical(0.0, 0.0, k.V_s, 0.0, 0.0, 0.0, False)
+        return Electrical(0.0, 0.0, V_s, 0.0, 0.0, 0.0, False)
     emf_m = k.kt_m * k.N * x[GAMMA_M_DOT]
     emf_r = 0.0 if rotor_locked else k.kt_r * x[OMEGA]
     R_m, R_r = k.R_m, k.R_r
     limited = False
-    v_bus = k.V_s
+    v_bus = V_s
     if k.supply:
         a = R_m * i_m * i_m + R_r * i_r * i_r
         b = emf_m * i_m + emf_r * i_r
         p = a + b
-        if p > k.P_allow:
+        P_allow = k.P_allow
+        if p > P_allow:
             limited = True
             if a > 0:
-                sc = (-b + math.sqrt(b * b + 4.0 * a * k.P_allow)) / (2.0 * a)
+                sc = (-b + math.sqrt(b * b + 4.0 * a * P_allow)) / (2.0 * a)
             else:
-                sc = k.P_allow / b
+                sc = P_allow / b
             sc = 1.0 if sc > 1.0 else (0.0 if sc < 0.0 else sc)
             i_m *= sc
             i_r *= sc
-            p = k.P_allow
-        if p > 0 and k.R_s > 0:
-            disc = k.V_s * k.V_s - 4.0 * k.R_s * p
-            v_bus = 0.5 * (k.V_s + math.sqrt(disc if disc > 0 else 0.0))
+            p = P_allow
+        R_s = k.R_s
+        if p > 0 and R_s > 0:
+            disc = V_s * V_s - 4.0 * R_s * p
+            v_bus = 0.5 * (V_s + math.sqrt(disc if disc > 0 else 0.0))
     v_max = k.duty * v_bus
     # Voltage headroom, motor by motor.
     v_m = R_m * i_m + emf_m
@@ -384,7 +392,8 @@ def electrical(
     i_od = v_m * i_m / v_bus
     i_ve = v_r * i_r / v_bus
     i_bus = i_od + i_ve
-    return Electrical(i_m, i_r, v_bus, i_bus if i_bus > 0 else 0.0, i_od, i_ve, limited)
+    return _new_electrical(Electrical, (i_m, i_r, v_bus, i_bus if i_bus > 0 else 0.0, i_od, i_ve,
+                                        limited))
 
 
 def initial_state(p: PlantParams) -> State:

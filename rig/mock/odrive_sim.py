@@ -292,7 +292,10 @@ class OdriveSim:
                 vel_des = -vel_lim
             v_err = vel_des - vel
             torque += self.vel_gain * v_err + self.vel_integrator_nm
-            lim = self._torque_limit()
+            lim = self.current_limit_a * self._kt  # self._torque_limit(), inline
+            t_lim = self._torque_lim_param
+            if t_lim < lim:
+                lim = t_lim
             if torque > lim or torque < -lim:
                 torque = lim if torque > 0 else -lim
                 self.vel_integrator_nm *= 0.99
@@ -306,7 +309,10 @@ class OdriveSim:
                     torque = t_max
                 elif torque < t_min:
                     torque = t_min
-            lim = self._torque_limit()
+            lim = self.current_limit_a * self._kt  # self._torque_limit(), inline
+            t_lim = self._torque_lim_param
+            if t_lim < lim:
+                lim = t_lim
             if torque > lim:
                 torque = lim
             elif torque < -lim:

@@ -306,18 +306,19 @@ class Plant:
         k = self.k
         locked = self.rotor_locked
         sup = self.supply
+        x = self.x
         if sup is None:
-            e = electrical(self.x, motor_current_a, rotor_current_a, k, locked)
+            e = electrical(x, motor_current_a, rotor_current_a, k, locked)
         else:  # the bus as the supply's states left it; their power held over the step
-            e = sup.electrical(self.x, motor_current_a, rotor_current_a, k, locked)
+            e = sup.electrical(x, motor_current_a, rotor_current_a, k, locked)
         self.elec = e
-        tau_m = k.kt_m * e.motor_current_a
-        tau_r = k.kt_r * e.rotor_current_a
+        tau_m = k.kt_m * e[0]  # e.motor_current_a
+        tau_r = k.kt_r * e[1]  # e.rotor_current_a
         self._tau = (tau_m, tau_r)
         if self._pushes:
             self.pendulum_torque_nm = self._push_torque(self.t)
         if self._fast and self.pendulum_torque_nm == 0.0:
-            self.x = _rk4_held_rigid(self.x, tau_m, tau_r, locked, h, k)
+            self.x = _rk4_held_rigid(x, tau_m, tau_r, locked, h, k)
         else:
             u = PlantInput(tau_m, tau_r, locked, self.pendulum_torque_nm)
             if self._free_rigid:
@@ -358,6 +359,18 @@ class Plant:
             if name == "gamma_dot" and "gamma_motor_dot" not in values:
                 x[GAMMA_M_DOT] = float(v)
         self.x = tuple(x)  # type: ignore[assignment]
+
+    def row_truth(self) -> tuple[float, float, float, float, float, float]:
+        """(θ, θ̇, γ, γ̇, Ω, M_x) of :meth:`truth`, the same numbers, without the rest of it.
+
+        What the mock backend puts in every telemetry row: no energy, frictions or
+        :class:`Truth` to build for it.
+        """
+        k, x = self.k, self.x
+        xd = dynamics(self.t, x, self.last_input, k)
+        om = x[OMEGA]
+        moment = cmg_moment(x[GAMMA], x[GAMMA_DOT], xd[GAMMA_DOT], om, xd[OMEGA], x[THETA_DOT], k)
+        return x[THETA], x[THETA_DOT], x[GAMMA], x[GAMMA_DOT], om, moment[0]
 
     def truth(self) -> Truth:
         """Snapshot of the plant (accelerations from :func:`~rig.mock.dynamics.dynamics` here)."""

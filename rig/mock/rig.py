@@ -457,6 +457,11 @@ class MockRig:
         with self.lock:
             return self.plant.truth()
 
+    def row_truth(self) -> tuple[float, float, float, float, float, float]:
+        """(θ, θ̇, γ, γ̇, Ω, M_x) of :meth:`truth`, for a telemetry row (:meth:`Plant.row_truth`)."""
+        with self.lock:
+            return self.plant.row_truth()
+
     @property
     def fault_log(self) -> list[tuple[float, FaultSpec, FaultEdge]]:
         """Fault edges applied so far: (rig time, spec, start/end)."""

@@ -107,7 +107,8 @@ class VescSim(PtySim):
         if mode == "released":
             self.current_request_a = 0.0
             return 0.0
-        omega = self.plant.x[OMEGA]
+        plant = self.plant
+        omega = plant.x[OMEGA]
         i = 0.0
         if mode == "rpm":
             # The set point ramps towards the target (s_pid_ramp_erpms_s).
@@ -139,18 +140,21 @@ class VescSim(PtySim):
             # Brake towards standstill; fade out near zero speed so it never reverses.
             i = -math.copysign(brake, omega) * min(1.0, abs(omega) / 2.0)
         elif mode == "duty":
-            k = self.plant.k
-            v = self.target_duty * self.plant.elec.bus_voltage_v
+            k = plant.k
+            v = self.target_duty * plant.elec.bus_voltage_v
             i = (v - k.kt_r * omega) / k.R_r
-        if i > p.current_max_a:
-            i = p.current_max_a
-        elif i < p.current_min_a:
-            i = p.current_min_a
+        i_hi = p.current_max_a
+        if i > i_hi:
+            i = i_hi
+        else:
+            i_lo = p.current_min_a
+            if i < i_lo:
+                i = i_lo
         # Input current limit: i ≤ I_in,max·V / |R·i + Kt·ω| (one fixed-point step).
-        k = self.plant.k
+        k = plant.k
         v_motor = abs(k.R_r * i + k.kt_r * omega)
         if v_motor > 1e-9:
-            i_max = p.in_current_max_a * self.plant.elec.bus_voltage_v / v_motor
+            i_max = p.in_current_max_a * plant.elec.bus_voltage_v / v_motor
             if i > i_max:
                 i = i_max
             elif i < -i_max:
