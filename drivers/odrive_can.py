@@ -1508,6 +1508,16 @@ def _shutdown_quietly(bus: can.BusABC) -> None:
 
 _FAST_CMDS = frozenset({Cmd.GET_ENCODER_ESTIMATES, Cmd.GET_TORQUES, Cmd.GET_IQ})
 
+#: The decoders of the device messages of two float32 values, and their records.
+_F32_PAIR_RECORDS: dict[_Decoder, Callable[[float, float], Record]] = {
+    decode_encoder_estimates: EncoderEstimates,
+    decode_iq: Iq,
+    decode_bus_voltage_current: BusVoltageCurrent,
+    decode_torques: Torques,
+    decode_temperature: Temperature,
+    decode_powers: Powers,
+}
+
 
 class OdriveCan(DeviceBase):
     """One ODrive axis over CAN Simple.
@@ -1571,6 +1581,12 @@ class OdriveCan(DeviceBase):
         self._decoders = {
             cmd: dec for cmd, dec in _DECODERS[firmware].items() if cmd in DEVICE_MESSAGES[firmware]
         }
+        #: The device messages of two float32 values: decoded in :meth:`_ingest` straight into
+        #: their record, the same as their decoder does once ``_ingest`` has checked the frame.
+        self._f32_pairs: dict[int, Callable[[float, float], Record]] = {
+            cmd: _F32_PAIR_RECORDS[dec] for cmd, dec in self._decoders.items()
+            if dec in _F32_PAIR_RECORDS and not (firmware is Firmware.V0_5 and cmd in ONLY_V0_6)
+        }
         self._latest: dict[int, Stamped[Record]] = {}
         self._seq: dict[int, int] = {}
         self._control_mode: int = ControlMode.TORQUE_CONTROL
@@ -1627,15 +1643,21 @@ class OdriveCan(DeviceBase):
         if aid >> 5 != self.node_id:
             return None
         cmd = aid & CMD_ID_MAX
-        decoder = self._decoders.get(cmd)
-        if decoder is None:
-            return None
-        try:
-            record = decoder(msg, fw=self.firmware)
-        except ProtocolError as err:
-            self.rx_error_count += 1
-            self.last_rx_error = err
-            return None
+        pair = self._f32_pairs.get(cmd)
+        data = msg.data
+        if pair is not None and len(data) >= 8:
+            # The cyclic messages (the frame's kind and node are checked above; an 11-bit id).
+            record: Record = pair(*_F32X2.unpack_from(data))
+        else:
+            decoder = self._decoders.get(cmd)
+            if decoder is None:
+                return None
+            try:
+                record = decoder(msg, fw=self.firmware)
+            except ProtocolError as err:
+                self.rx_error_count += 1
+                self.last_rx_error = err
+                return None
         self._latest[cmd] = Stamped(
             record, msg.timestamp if self._frame_timestamps else self._time_fn())
         self._seq[cmd] = self._seq.get(cmd, 0) + 1
