@@ -141,11 +141,11 @@ def _rk4_held_rigid(
     """
     hh = 0.5 * h
     h6 = h / 6.0
+    theta, _, gamma, w1, _, _, phi, o1 = x  # (θ, θ̇, γ, γ̇, γ_m, γ̇_m, φ, Ω)
     # Gimbal: γ̈ = (N τ_m − b γ̇ − F tanh(γ̇/v)) / J_g.
     drive = k.N * motor_torque_nm
     b, F, v, J = k.b_g, k.F_g, k.v_g, k.J_g
     tanh = math.tanh
-    w1 = x[GAMMA_DOT]
     a1 = (drive - b * w1 - F * tanh(w1 / v)) / J
     w2 = w1 + hh * a1
     a2 = (drive - b * w2 - F * tanh(w2 / v)) / J
@@ -153,15 +153,14 @@ def _rk4_held_rigid(
     a3 = (drive - b * w3 - F * tanh(w3 / v)) / J
     w4 = w1 + h * a3
     a4 = (drive - b * w4 - F * tanh(w4 / v)) / J
-    g = x[GAMMA] + h6 * (w1 + 2.0 * w2 + 2.0 * w3 + w4)
+    g = gamma + h6 * (w1 + 2.0 * w2 + 2.0 * w3 + w4)
     gd = w1 + h6 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
     # Rotor: Ω̇ = (τ_r − b Ω − F tanh(Ω/v)) / J_Ws.
     if rotor_locked:
-        phi, om = x[PHI], 0.0
+        om = 0.0
     else:
         tr = rotor_torque_nm
         b, F, v, J = k.b_r, k.F_r, k.v_r, k.J_Ws
-        o1 = x[OMEGA]
         c1 = (tr - b * o1 - F * tanh(o1 / v)) / J
         o2 = o1 + hh * c1
         c2 = (tr - b * o2 - F * tanh(o2 / v)) / J
@@ -169,9 +168,9 @@ def _rk4_held_rigid(
         c3 = (tr - b * o3 - F * tanh(o3 / v)) / J
         o4 = o1 + h * c3
         c4 = (tr - b * o4 - F * tanh(o4 / v)) / J
-        phi = x[PHI] + h6 * (o1 + 2.0 * o2 + 2.0 * o3 + o4)
+        phi = phi + h6 * (o1 + 2.0 * o2 + 2.0 * o3 + o4)
         om = o1 + h6 * (c1 + 2.0 * c2 + 2.0 * c3 + c4)
-    return (x[THETA], 0.0, g, gd, g, gd, phi, om)
+    return (theta, 0.0, g, gd, g, gd, phi, om)
 
 
 def _rk4_free_rigid(
