@@ -262,6 +262,19 @@ def test_truth_as_dict_is_flat_floats() -> None:
     assert all(isinstance(v, float) for v in d.values())
 
 
+@pytest.mark.parametrize("held", [True, False])
+def test_row_truth_is_truth_bit_for_bit(held: bool) -> None:
+    """What the mock backend puts in every row is the full snapshot's numbers, exactly."""
+    pend = PendulumParams(held=held, theta0_rad=0.0 if held else 0.05)
+    plant = Plant(PlantParams(pendulum=pend, initial=InitialState(
+        gamma_rad=0.3, gamma_dot_rad_s=1.5, omega_rad_s=419.0)))
+    for i in range(40):
+        plant.step(H, 2.0 * math.sin(i / 5.0), 3.0)
+        tr = plant.truth()
+        assert plant.row_truth() == (tr.theta, tr.theta_dot, tr.gamma, tr.gamma_dot, tr.Omega,
+                                     tr.moment_nm[0])
+
+
 @pytest.mark.parametrize(
     ("model", "kwargs"),
     [
