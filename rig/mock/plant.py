@@ -325,9 +325,9 @@ class Plant:
             else:
                 self.x = rk4_step(self.x, u, h, k, self.t)
             if locked:
-                x = list(self.x)
-                x[OMEGA] = 0.0
-                self.x = tuple(x)  # type: ignore[assignment]
+                xs = list(self.x)
+                xs[OMEGA] = 0.0
+                self.x = tuple(xs)  # type: ignore[assignment]
         if sup is not None:
             sup.advance(h)
         self.t += h
