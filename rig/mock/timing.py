@@ -66,6 +66,11 @@ class LinkDelay:
         self.sent = 0
         self.lost = 0
         self._last = -math.inf  # a link delivers in order (a UART, an adapter's queue)
+        # The timing's figures, read once (``arrival`` runs for every frame).
+        self._loss = params.loss
+        self._latency_s = params.latency_s
+        self._jitter_s = params.jitter_s
+        self._frame_s = frame
 
     def _uniform(self) -> float:
         i = self._i
@@ -80,21 +85,22 @@ class LinkDelay:
         """When a frame sent at ``t`` [s] arrives, or None when the link loses it.
 
         Never before an earlier frame's arrival: the link keeps the order of what it carries.
+        The link's uniform draws are taken in turn: one for the loss (when it can lose), then one
+        for the jitter (when it has some).
         """
-        p = self.params
         self.sent += 1
-        if p.loss and self._uniform() < p.loss:
+        loss = self._loss
+        if loss and self._uniform() < loss:
             self.lost += 1
             return None
-        a = t + p.latency_s
-        jitter = p.jitter_s
+        a = t + self._latency_s
+        jitter = self._jitter_s
         if jitter:
             a += jitter * self._uniform()
-        frame = p.usb_frame_s
+        frame = self._frame_s
         if frame > 0:
             phase = self.phase_s
-            k = math.ceil((a - phase) / frame - 1e-9)
-            a = phase + k * frame
+            a = phase + math.ceil((a - phase) / frame - 1e-9) * frame
         if a < self._last:
             a = self._last
         self._last = a
