@@ -141,11 +141,11 @@ def _rk4_held_rigid(
     """
     hh = 0.5 * h
     h6 = h / 6.0
+    theta, _, gamma, w1, _, _, phi, o1 = x  # (θ, θ̇, γ, γ̇, γ_m, γ̇_m, φ, Ω)
     # Gimbal: γ̈ = (N τ_m − b γ̇ − F tanh(γ̇/v)) / J_g.
     drive = k.N * motor_torque_nm
     b, F, v, J = k.b_g, k.F_g, k.v_g, k.J_g
     tanh = math.tanh
-    w1 = x[GAMMA_DOT]
     a1 = (drive - b * w1 - F * tanh(w1 / v)) / J
     w2 = w1 + hh * a1
     a2 = (drive - b * w2 - F * tanh(w2 / v)) / J
@@ -153,15 +153,14 @@ def _rk4_held_rigid(
     a3 = (drive - b * w3 - F * tanh(w3 / v)) / J
     w4 = w1 + h * a3
     a4 = (drive - b * w4 - F * tanh(w4 / v)) / J
-    g = x[GAMMA] + h6 * (w1 + 2.0 * w2 + 2.0 * w3 + w4)
+    g = gamma + h6 * (w1 + 2.0 * w2 + 2.0 * w3 + w4)
     gd = w1 + h6 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
     # Rotor: Ω̇ = (τ_r − b Ω − F tanh(Ω/v)) / J_Ws.
     if rotor_locked:
-        phi, om = x[PHI], 0.0
+        om = 0.0
     else:
         tr = rotor_torque_nm
         b, F, v, J = k.b_r, k.F_r, k.v_r, k.J_Ws
-        o1 = x[OMEGA]
         c1 = (tr - b * o1 - F * tanh(o1 / v)) / J
         o2 = o1 + hh * c1
         c2 = (tr - b * o2 - F * tanh(o2 / v)) / J
@@ -169,9 +168,9 @@ def _rk4_held_rigid(
         c3 = (tr - b * o3 - F * tanh(o3 / v)) / J
         o4 = o1 + h * c3
         c4 = (tr - b * o4 - F * tanh(o4 / v)) / J
-        phi = x[PHI] + h6 * (o1 + 2.0 * o2 + 2.0 * o3 + o4)
+        phi = phi + h6 * (o1 + 2.0 * o2 + 2.0 * o3 + o4)
         om = o1 + h6 * (c1 + 2.0 * c2 + 2.0 * c3 + c4)
-    return (x[THETA], 0.0, g, gd, g, gd, phi, om)
+    return (theta, 0.0, g, gd, g, gd, phi, om)
 
 
 def _rk4_free_rigid(
@@ -306,18 +305,19 @@ class Plant:
         k = self.k
         locked = self.rotor_locked
         sup = self.supply
+        x = self.x
         if sup is None:
-            e = electrical(self.x, motor_current_a, rotor_current_a, k, locked)
+            e = electrical(x, motor_current_a, rotor_current_a, k, locked)
         else:  # the bus as the supply's states left it; their power held over the step
-            e = sup.electrical(self.x, motor_current_a, rotor_current_a, k, locked)
+            e = sup.electrical(x, motor_current_a, rotor_current_a, k, locked)
         self.elec = e
-        tau_m = k.kt_m * e.motor_current_a
-        tau_r = k.kt_r * e.rotor_current_a
+        tau_m = k.kt_m * e[0]  # e.motor_current_a
+        tau_r = k.kt_r * e[1]  # e.rotor_current_a
         self._tau = (tau_m, tau_r)
         if self._pushes:
             self.pendulum_torque_nm = self._push_torque(self.t)
         if self._fast and self.pendulum_torque_nm == 0.0:
-            self.x = _rk4_held_rigid(self.x, tau_m, tau_r, locked, h, k)
+            self.x = _rk4_held_rigid(x, tau_m, tau_r, locked, h, k)
         else:
             u = PlantInput(tau_m, tau_r, locked, self.pendulum_torque_nm)
             if self._free_rigid:
@@ -325,9 +325,9 @@ class Plant:
             else:
                 self.x = rk4_step(self.x, u, h, k, self.t)
             if locked:
-                x = list(self.x)
-                x[OMEGA] = 0.0
-                self.x = tuple(x)  # type: ignore[assignment]
+                xs = list(self.x)
+                xs[OMEGA] = 0.0
+                self.x = tuple(xs)  # type: ignore[assignment]
         if sup is not None:
             sup.advance(h)
         self.t += h
@@ -358,6 +358,18 @@ class Plant:
             if name == "gamma_dot" and "gamma_motor_dot" not in values:
                 x[GAMMA_M_DOT] = float(v)
         self.x = tuple(x)  # type: ignore[assignment]
+
+    def row_truth(self) -> tuple[float, float, float, float, float, float]:
+        """(θ, θ̇, γ, γ̇, Ω, M_x) of :meth:`truth`, the same numbers, without the rest of it.
+
+        What the mock backend puts in every telemetry row: no energy, frictions or
+        :class:`Truth` to build for it.
+        """
+        k, x = self.k, self.x
+        xd = dynamics(self.t, x, self.last_input, k)
+        om = x[OMEGA]
+        moment = cmg_moment(x[GAMMA], x[GAMMA_DOT], xd[GAMMA_DOT], om, xd[OMEGA], x[THETA_DOT], k)
+        return x[THETA], x[THETA_DOT], x[GAMMA], x[GAMMA_DOT], om, moment[0]
 
     def truth(self) -> Truth:
         """Snapshot of the plant (accelerations from :func:`~rig.mock.dynamics.dynamics` here)."""
