@@ -223,6 +223,19 @@ def prestart(nice: int = WRITER_NICE) -> None:
     child.end(kill=True)
 
 
+def release_spare() -> None:
+    """End the spare writer child, if one waits (its pipes closed, the process reaped).
+
+    For a caller that must leave no descriptor or process behind (a test's leak check, an
+    application embedding runs); the next writer starts a new child.
+    """
+    global _spare
+    with _spare_lock:
+        child, _spare = _spare, None
+    if child is not None:
+        child.end(kill=False)
+
+
 def _take_child(nice: int) -> _Child:
     global _spare
     with _spare_lock:

@@ -36,6 +36,10 @@ def no_leaks() -> Iterator[None]:
     """Fail the test if it leaked a pty, a socket, a pipe, a virtual channel or a thread."""
     fds = _open_fds()
     yield
+    # A run's writer child waits for the next run on two pipes (by design): end it here.
+    from rig.telemetry.process_writer import release_spare
+
+    release_spare()
     new = {fd: target for fd, target in _open_fds().items()
            if fd not in fds and ("pts" in target or "ptmx" in target or "pipe:" in target
                                       or "socket:" in target)}

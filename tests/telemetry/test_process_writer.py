@@ -336,3 +336,14 @@ def test_a_spare_child_writes_a_relative_run_folder_where_this_process_means_it(
     assert second.pid == first.pid
     assert pq.read_table(tmp_path / "elsewhere" / "logs" / "run" / "telemetry.parquet"
                          ).num_rows == 80
+
+
+def test_release_spare_ends_the_waiting_child(tmp_path: Path) -> None:
+    from rig.telemetry.process_writer import release_spare
+
+    w = _one_run(tmp_path / "a", 20)
+    pid = w.pid
+    assert pid is not None and _alive(pid)
+    release_spare()
+    _wait(lambda: not _alive(pid))
+    release_spare()  # nothing waits: nothing to do
