@@ -4,10 +4,11 @@ In the default mode the simulators answer inside the control thread's CAN send a
 and the plant is advanced in the run clock's hook, on the loop's thread: every sample is there
 exactly when the loop wants it, and most of a real-time tick is the mock's own work. With
 ``devices = "process"`` a :class:`DeviceProcess` starts a child (``multiprocessing``, *spawn*)
-that runs a :class:`~rig.mock.rig.MockRig` on its own: the plant advanced by its own thread at
-``realtime_rate_hz`` on the run's clock, the serial simulators answering on their reader
-threads, the ODrive simulator on a :class:`~rig.mock.process_can.LoopbackCanBus` (python-can's
-``udp_multicast`` on loopback) through a bridge. The control process keeps only what it keeps
+that runs a :class:`~rig.mock.rig.MockRig` on its own: one I/O thread advances the plant at
+``realtime_rate_hz`` on the run's clock and serves every link, the serial simulators (their
+thread-free mode) and the ODrive simulator on a :class:`~rig.mock.process_can.LoopbackCanBus`
+(python-can's ``udp_multicast`` on loopback) through a bridge, so that a tick of the host's
+costs one wake-up of the child (``_Child._io``). The control process keeps only what it keeps
 on the rig: the drivers, on a CAN bus and two serial ports.
 
 * **Time.** Both processes read the same clock: the child's :class:`SharedClock` is the run's
@@ -46,15 +47,18 @@ on the rig: the drivers, on a CAN bus and two serial ports.
 from __future__ import annotations
 
 import contextlib
+import errno
 import gc
 import multiprocessing
 import os
+import select
 import signal
 import sys
 import threading
 import time
 import traceback
 from dataclasses import dataclass
+from multiprocessing import resource_tracker
 from multiprocessing.connection import Connection
 from multiprocessing.reduction import recv_handle, send_handle
 from typing import Any, Literal
@@ -66,7 +70,7 @@ from rig.clock import Clock
 from rig.config.mock import MockRigParams
 from rig.errors import HardwareError
 from rig.mock.process_can import LoopbackCanBus, link_addresses
-from rig.mock.serial_sim import CountingSerial, SocketSerial
+from rig.mock.serial_sim import CountingSerial, PtySim, SocketSerial
 
 ProcessLink = Literal["socket", "pty"]
 
@@ -175,7 +179,7 @@ class DeviceProcess:
         proc = ctx.Process(target=child_main, args=(args, child_conn, self._block),
                            name="cmg-mock-devices", daemon=True)
         try:
-            proc.start()
+            _start_shielded(proc)
         finally:
             child_conn.close()
         self._proc = proc
@@ -371,6 +375,33 @@ class DeviceProcess:
             raise HardwareError(f"mock device process {self.pid}: {err}") from err
 
 
+def _start_shielded(proc: multiprocessing.process.BaseProcess) -> None:
+    """Start ``proc`` with SIGINT and SIGTERM ignored in it from its first instruction.
+
+    The child ignores both once :func:`child_main` runs, but a spawned interpreter first
+    imports for about a second, with Python's default handlers: a Ctrl-C at the terminal (sent
+    to the whole process group) would end it there, and the run with "ended before it was
+    ready" instead of the operator's stop. An ignored signal stays ignored across ``exec``, so
+    both are ignored here while the child is started (and blocked meanwhile: one that comes in
+    that window stays pending and reaches this process's own handler afterwards). The resource
+    tracker is started first: its start unblocks the two signals when it is done. Off the main
+    thread (no handlers can be set there) the child is started as it is.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        proc.start()
+        return
+    resource_tracker.ensure_running()
+    shield = (signal.SIGINT, signal.SIGTERM)
+    mask = signal.pthread_sigmask(signal.SIG_BLOCK, shield)
+    handlers = [signal.signal(s, signal.SIG_IGN) for s in shield]
+    try:
+        proc.start()
+    finally:
+        for s, h in zip(shield, handlers, strict=True):
+            signal.signal(s, signal.SIG_DFL if h is None else h)
+        signal.pthread_sigmask(signal.SIG_SETMASK, mask)
+
+
 # -------------------------------------------------------------------------------------------
 # The child
 
@@ -423,7 +454,8 @@ class _Child:
         from rig.mock.virtual_can import SimBus
 
         a = self.args
-        rig = MockRig(a.params, seed=a.seed, clock=None, serial_threads=True,
+        # No simulator threads: the I/O thread below serves every link (see _io).
+        rig = MockRig(a.params, seed=a.seed, clock=None, serial_threads=False,
                       serial_link=a.serial_link)
         self.rig = rig
         rig.start()
@@ -442,16 +474,15 @@ class _Child:
         # As the control loop does (rig.loop.realtime_section): no collector pauses (a
         # collection of the mock's objects held every thread here for hundreds of ms on a
         # loaded machine, long enough for the drive's watchdog), and the interpreter lock
-        # handed over every 100 µs, so a frame's thread does not wait for the advance thread.
+        # handed over every 100 µs, so the I/O thread does not wait for the pipe's.
         gc.collect()
         gc.freeze()
         gc.disable()
         sys.setswitchinterval(1e-4)
         self._control(wait_for_go=True)
-        for target, name in ((self._advance, "mock-advance"), (self._from_host, "mock-can-rx")):
-            t = threading.Thread(target=target, name=name, daemon=True)
-            self.threads.append(t)
-            t.start()
+        t = threading.Thread(target=self._io, name="mock-io", daemon=True)
+        self.threads.append(t)
+        t.start()
         self._control(wait_for_go=False)
 
     def _control(self, *, wait_for_go: bool) -> None:
@@ -486,51 +517,121 @@ class _Child:
         except can.CanError:
             self.frames_lost += 1  # a full socket buffer: lost, as on a bus nobody reads
 
-    def _from_host(self) -> None:
-        """The host's frames to the simulator, each at the present time.
+    def _serial_links(self, hung_up: set[int]) -> dict[int, PtySim]:
+        """The simulators' ends of the serial links to serve, by descriptor.
 
-        The plant is first advanced to now: a frame takes effect when it arrives, and the
-        drive's watchdog counts from then (fed at a plant time that lags, because the advance
-        thread was held up, the watchdog would expire at the next advance).
+        Not a link disconnected (a fault) or closed, nor one whose host end was closed
+        (``hung_up``: a socket at its end of file would be readable for ever). The encoder
+        first: its reply is what the host's next tick waits for.
         """
-        bus, sim_end, rig = self.bus, self.sim_end, self.rig
+        rig = self.rig
+        links: dict[int, PtySim] = {}
+        for sim in (rig.encoders, rig.vesc):
+            # The descriptor the simulator's own reader thread would wait on (PtySim._run).
+            fd = sim._master
+            if not (sim.disconnected or sim.closed) and fd >= 0 and fd not in hung_up:
+                links[fd] = sim
+        return links
+
+    def _io(self) -> None:
+        """Every link and the plant's advance, on one thread.
+
+        One ``select`` waits for the CAN socket, both serial links and the next advance (at
+        ``realtime_rate_hz``). The host writes a tick's traffic right after each other (the CAN
+        setpoint, the encoder request, every few ticks the ESC's frames): the first wakes this
+        thread and the rest are usually here by the time it looks, so a tick costs the host one
+        wake-up of this process, not one per link (each a hand-over to the other CPU, paid in the
+        host's system call), and no thread here waits for another's interpreter lock. After a
+        wake-up everything ready is handled, the serial requests first (the encoder's reply at
+        once, from the plant's last advance), then the host's frames, each at the present time:
+        the plant is first advanced to now, so a frame takes effect when it arrives and the
+        drive's watchdog counts from then (fed at a plant time that lags, the watchdog would
+        expire at the next advance). The serial bytes are handled as the simulators' reader
+        threads do (``PtySim._run``: one ``read``, then ``_handle_chunk`` under the rig lock).
+        ``select``, not ``poll``/``epoll``: their timeouts are whole milliseconds, the advance
+        period is 0.5 ms.
+        """
+        rig, block, bus, sim_end = self.rig, self.block, self.bus, self.sim_end
         assert bus is not None
         now = SharedClock(self.args.epoch_s).now
-        try:
-            while not self.stop.is_set():
-                msg = bus.recv(0.05)
-                if msg is not None:
-                    rig.advance_to(now())
-                    sim_end.send(msg)
-        except BaseException as err:  # noqa: BLE001
-            if not self.stop.is_set():
-                self.fail(f"CAN bridge failed: {type(err).__name__}: {err}", err)
-
-    def _advance(self) -> None:
-        rig, block = self.rig, self.block
-        clock = SharedClock(self.args.epoch_s)
         period = 1.0 / self.args.params.realtime_rate_hz
+        stop = self.stop
+        can_fd = bus.fileno()
+        recv = bus.recv
+        to_sim = sim_end.send
+        hung_up: set[int] = set()
+        serial = self._serial_links(hung_up)
+        fds = [*serial, can_fd]
         with rig.lock:
-            rig.plant.t = max(rig.plant.t, clock.now())
+            rig.plant.t = max(rig.plant.t, now())
         with self.lock:
             if block[_STATUS] == _STARTING:
                 block[_STATUS] = _RUNNING
+        next_advance = now()
+        what = "advance"
+        changed = False
         try:
-            while not self.stop.wait(period):
-                rig.advance_to(clock.now())
-                tr = rig.truth()
-                values = (tr.t, tr.gamma, tr.gamma_dot, tr.Omega, float(tr.moment_nm[0]),
-                          tr.theta, tr.theta_dot)
-                seq = block[_SEQ]
-                block[_SEQ] = seq + 1.0  # odd: being written
-                block[_T:_BLOCK_LEN] = values
-                block[_SEQ] = seq + 2.0
-                block[_ADVANCES] += 1.0
-                rig.check()  # the serial simulators' threads
+            while not stop.is_set():
+                t = now()
+                if t >= next_advance:
+                    what = "advance"
+                    self._advance(t)
+                    next_advance += period
+                    if next_advance <= t:  # held up: from now on, not a burst of catch-ups
+                        next_advance = t + period
+                else:
+                    ready, _, _ = select.select(fds, [], [], next_advance - t)
+                    for fd in ready:
+                        sim = serial.get(fd)
+                        if sim is None:
+                            continue
+                        what = f"{sim.name} simulator"
+                        try:
+                            data = os.read(fd, 4096)
+                        except BlockingIOError:
+                            continue
+                        except OSError as err:
+                            if err.errno != errno.EIO:  # EIO: a pty with no slave open
+                                raise
+                            data = b""
+                        if data:
+                            sim._handle_chunk(data)
+                        else:
+                            hung_up.add(fd)
+                            changed = True
+                    if can_fd in ready:
+                        what = "CAN bridge"
+                        msg = recv(0.0)
+                        if msg is not None:
+                            rig.advance_to(now())
+                            while msg is not None:
+                                to_sim(msg)
+                                msg = recv(0.0)
+                # A link disconnected by a fault (its descriptor closed by the advance) or hung
+                # up: never select on a descriptor that may be closed (or reused) by now.
+                if changed or any(s.disconnected for s in serial.values()):
+                    serial = self._serial_links(hung_up)
+                    fds = [*serial, can_fd]
+                    changed = False
         except BaseException as err:  # noqa: BLE001
-            if not self.stop.is_set():
-                self.fail(f"{type(err).__name__}: {err}" if not isinstance(err, HardwareError)
-                          else str(err), err)
+            if not stop.is_set():
+                self.fail(str(err) if isinstance(err, HardwareError)
+                          else f"{'' if what == 'advance' else what + ' failed: '}"
+                          f"{type(err).__name__}: {err}", err)
+
+    def _advance(self, t: float) -> None:
+        """Advance the plant to ``t`` and publish its truth (the seqlock of the block)."""
+        rig, block = self.rig, self.block
+        rig.advance_to(t)
+        tr = rig.truth()
+        values = (tr.t, tr.gamma, tr.gamma_dot, tr.Omega, float(tr.moment_nm[0]),
+                  tr.theta, tr.theta_dot)
+        seq = block[_SEQ]
+        block[_SEQ] = seq + 1.0  # odd: being written
+        block[_T:_BLOCK_LEN] = values
+        block[_SEQ] = seq + 2.0
+        block[_ADVANCES] += 1.0
+        rig.check()
 
     def close(self) -> None:
         self.stop.set()

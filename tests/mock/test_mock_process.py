@@ -382,3 +382,39 @@ def test_a_failure_on_a_child_thread_is_the_parents_reason() -> None:
     finally:
         parent_end.close()
         child_end.close()
+
+
+def test_a_ctrl_c_while_the_child_starts_does_not_end_it(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """A terminal's Ctrl-C reaches the child too, also while its interpreter still imports
+    (before :func:`child_main` ignores it): the child starts with SIGINT and SIGTERM ignored,
+    so the run ends as the operator asked (the parent's handler got the signal: the safe stop,
+    "operator: SIGINT"), not with "ended before it was ready"."""
+    from rig.hal.mock_backend import mock_params
+
+    real_wait = mock_process.DeviceProcess._wait_ready
+    sent: list[int] = []
+
+    def wait_ready(self: mock_process.DeviceProcess) -> dict[str, Any]:
+        assert self.pid is not None
+        for sig in (signal.SIGINT, signal.SIGTERM):  # right after the spawn: still importing
+            os.kill(self.pid, sig)
+            sent.append(sig)
+        return real_wait(self)
+
+    monkeypatch.setattr(mock_process.DeviceProcess, "_wait_ready", wait_ready)
+    got: list[int] = []
+    old = signal.signal(signal.SIGINT, lambda signum, frame: got.append(signum))
+    prof, _ = load_rig("mock")
+    dev = mock_process.DeviceProcess(mock_params(prof), seed=0, clock=RealtimeClock())
+    try:
+        dev.start()
+        assert sent == [signal.SIGINT, signal.SIGTERM]
+        dev.check_alive()  # still running
+        os.kill(os.getpid(), signal.SIGINT)  # this process's handler is its own again
+        assert got == [signal.SIGINT]
+        assert signal.getsignal(signal.SIGTERM) == signal.SIG_DFL
+    finally:
+        signal.signal(signal.SIGINT, old)
+        dev.close()
+    assert dev.exitcode == 0
