@@ -20,8 +20,8 @@ inter-process interface: every frame a msgpack datagram to a multicast group) wi
   time the simulator sent it on the run's clock (both processes share it), and the driver's
   ``frame_timestamps`` count the ages from that (:mod:`rig.mock.timing`).
 * **A poll does not wait.** ``recv(timeout=0)`` (the driver's poll, every tick) is one
-  non-blocking ``recv`` of the socket, without python-can's ``select`` first; with a timeout,
-  ``select`` as python-can does.
+  non-blocking ``recv`` of the socket, without python-can's ``select`` first (nor, when no
+  filters are set, its ``recv`` loop); with a timeout, ``select`` as python-can does.
 
 Per run the parent picks a fresh port and two fresh groups in 239.255.0.0/16 (the IPv4
 organisation-local scope, RFC 2365): two runs on one machine do not hear each other.
@@ -126,6 +126,21 @@ class LoopbackCanBus(UdpMulticastBus):
             raise can.CanOperationError("udp_multicast: send buffer full") from err
         except OSError as err:
             raise can.CanOperationError(f"udp_multicast: send failed ({err})") from err
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        """As :meth:`can.BusABC.recv`; a poll (``timeout=0``) without filters takes a shortcut.
+
+        The driver polls every tick until nothing is left: each frame and the last, empty, look
+        went through python-can's loop of clock reads, filter test and debug logging (about a
+        microsecond each here), which a poll with no filter to apply and no time to wait does not
+        need. With filters, or a timeout, python-can's own ``recv``.
+
+        Raises:
+            can.CanOperationError: The socket failed, or a datagram is not a frame.
+        """
+        if timeout == 0 and self._filters is None:
+            return self._recv_internal(0.0)[0]
+        return super().recv(timeout)
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         sock = self._sock

@@ -162,6 +162,34 @@ def test_two_links_on_one_machine_do_not_hear_each_other() -> None:
             bus.shutdown()
 
 
+
+def test_a_poll_takes_its_shortcut_only_without_filters() -> None:
+    """``recv(0)`` skips python-can's loop when no filter is set; a filter still applies."""
+    import select
+
+    host, dev, port = link_addresses()
+    filtered = LoopbackCanBus(host, dev, port, can_filters=[{"can_id": 0x10, "can_mask": 0x7FF}])
+    sender = LoopbackCanBus(dev, host, port)
+    try:
+        sender.send(can.Message(arbitration_id=0x11, data=b"\x01", is_extended_id=False))
+        assert select.select([filtered.fileno()], [], [], 5.0)[0]  # it is there ...
+        assert filtered.recv(0) is None  # ... and filtered out
+        for aid in (0x11, 0x10):
+            sender.send(can.Message(arbitration_id=aid, data=b"\x02", is_extended_id=False))
+        got = filtered.recv(2.0)
+        assert got is not None and got.arbitration_id == 0x10
+        filtered.set_filters(None)
+        sender.send(can.Message(arbitration_id=0x12, data=b"\x03", is_extended_id=False,
+                                timestamp=4.25))
+        assert select.select([filtered.fileno()], [], [], 5.0)[0]
+        got = filtered.recv(0)  # the shortcut: the frame as python-can's recv returns it
+        assert got is not None and (got.arbitration_id, bytes(got.data)) == (0x12, b"\x03")
+        assert got.timestamp == 4.25 and got.is_rx
+        assert filtered.recv(0) is None
+    finally:
+        filtered.shutdown()
+        sender.shutdown()
+
 def _jog(prof: RigProfile, path: Path, out: Path, *, for_s: float) -> Any:
     plan = JogPlan.from_options(prof, to_deg=None, by_deg=None, rate_deg_s=5.0, for_s=for_s)
     return run_procedure(Jog(plan), prof, path, out=out, echo=lambda s: None, lockstep=False)
