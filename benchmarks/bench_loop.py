@@ -28,6 +28,7 @@ calls cost about 1 µs a tick, in the full tick and in the floor alike.
     python benchmarks/bench_loop.py                 # both parts
     python benchmarks/bench_loop.py --part rates --seconds 5
     python benchmarks/bench_loop.py --part rates --priority 50   # ask for SCHED_FIFO 50
+    python benchmarks/bench_loop.py --part rates --devices process --cpu 0  # loop on CPU 0
     python benchmarks/bench_loop.py --devices both  # the devices in their own process too
 
 ``--devices`` (``inprocess``, ``process`` or ``both``): where the mock's simulators and plant
@@ -67,6 +68,7 @@ from machine import steal_s  # noqa: E402
 
 SPIN_S: float | None = None
 PRIORITY: int | None = None
+CPU: int | None = None
 
 
 class RunClock:
@@ -116,7 +118,7 @@ def floor(rate: float, seconds: float, spin_s: float, priority: int) -> dict[str
         marks.mark(t_start)
         return True
 
-    with realtime_section(priority, None, enabled=True):
+    with realtime_section(priority, CPU, enabled=True):
         loop.run(tick, max_ticks=n)
     out = loop.stats.summary()
     out["host_overruns"] = float(marks.host_overruns(loop.stats.late_s, 1.0 / rate))
@@ -183,6 +185,8 @@ def _one_rate(rate: float, seconds: float, devices: str = "inprocess") -> dict[s
     data["encoder"]["timeout_s"] = min(rig.encoder.timeout_s, 0.25 / rate)
     if PRIORITY is not None:
         data["loop"]["realtime_priority"] = PRIORITY
+    if CPU is not None:  # the loop pinned there; the devices' process keeps off it
+        data["loop"]["cpu"] = CPU
     # At most the whole period; 90 % of it under SCHED_FIFO (the profile's rule).
     priority = data["loop"].get("realtime_priority", rig.loop.realtime_priority)
     spin_max = (0.9 if priority > 0 else 1.0) / rate
@@ -227,7 +231,7 @@ def _one_rate(rate: float, seconds: float, devices: str = "inprocess") -> dict[s
         return True
 
     try:
-        with realtime_section(rig.loop.realtime_priority, None, enabled=True):
+        with realtime_section(rig.loop.realtime_priority, rig.loop.cpu, enabled=True):
             loop.run(tick, max_ticks=warm)
             loop.stats = measured
             pid = backend.devices.pid if isinstance(backend, ProcessMockBackend) \
@@ -310,13 +314,17 @@ def main() -> None:
                     help="loop.spin_s for part 2 (default: the rig profile's)")
     ap.add_argument("--priority", type=int, default=None,
                     help="loop.realtime_priority for part 2 (default: the rig profile's)")
+    ap.add_argument("--cpu", type=int, default=None,
+                    help="loop.cpu for part 2 and its floor: the loop pinned to that CPU (the "
+                         "devices' process then keeps off it); default: not pinned")
     ap.add_argument("--devices", choices=["inprocess", "process", "both"], default="inprocess",
                     help="the mock's devices in the loop's process, in their own, or both "
                          "one after the other")
     args = ap.parse_args()
-    global SPIN_S, PRIORITY
+    global SPIN_S, PRIORITY, CPU
     SPIN_S = args.spin
     PRIORITY = args.priority
+    CPU = args.cpu
     print(f"machine: {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f}; "
           f"python {sys.version.split()[0]}")
     modes = ["inprocess", "process"] if args.devices == "both" else [args.devices]

@@ -80,7 +80,7 @@ class ProcessMockBackend(DriverBackend):
 
     def _open_transports(self) -> Transports:
         dev = DeviceProcess(self.params, seed=self.seed, clock=self.clock,
-                            serial_link=self.serial_link)
+                            serial_link=self.serial_link, loop_cpu=self.profile.loop.cpu)
         self.devices = dev
         dev.start()
         p = self.profile

@@ -110,6 +110,7 @@ class _ChildArgs:
     port: int
     epoch_s: float
     parent_pid: int
+    loop_cpu: int | None = None
 
 
 class DeviceProcess:
@@ -122,13 +123,16 @@ class DeviceProcess:
         serial_link: ``socket`` (socket pairs handed over) or ``pty`` (opened by path).
         ready_timeout_s: Longest wait for the child to start (a spawned interpreter imports
             numpy and the mock: about a second here, longer on a loaded machine).
+        loop_cpu: The CPU the control loop is pinned to (``loop.cpu``), or None: the child then
+            runs on the other CPUs it may use (see :func:`_keep_off`).
 
     Raises:
         HardwareError: A virtual clock (lockstep stays in one process).
     """
 
     def __init__(self, params: MockRigParams, *, seed: int | None, clock: Clock,
-                 serial_link: ProcessLink = "socket", ready_timeout_s: float = 60.0) -> None:
+                 serial_link: ProcessLink = "socket", ready_timeout_s: float = 60.0,
+                 loop_cpu: int | None = None) -> None:
         if clock.virtual:
             raise HardwareError("mock device process: needs a real-time clock")
         self.params = params
@@ -136,6 +140,7 @@ class DeviceProcess:
         self.clock = clock
         self.serial_link: ProcessLink = serial_link
         self.ready_timeout_s = ready_timeout_s
+        self.loop_cpu = loop_cpu
         self._ctx = multiprocessing.get_context("spawn")
         self._block: Any = None
         self._conn: Connection | None = None
@@ -175,7 +180,7 @@ class DeviceProcess:
         args = _ChildArgs(params=self.params, seed=self.seed, serial_link=self.serial_link,
                           host_group=host, device_group=device, port=port,
                           epoch_s=time.perf_counter() - self.clock.now(),
-                          parent_pid=os.getpid())
+                          parent_pid=os.getpid(), loop_cpu=self.loop_cpu)
         proc = ctx.Process(target=child_main, args=(args, child_conn, self._block),
                            name="cmg-mock-devices", daemon=True)
         try:
@@ -406,10 +411,33 @@ def _start_shielded(proc: multiprocessing.process.BaseProcess) -> None:
 # The child
 
 
+def _keep_off(cpu: int | None) -> None:
+    """Keep this process (and the threads it starts) off the loop's CPU, if it has others.
+
+    A device is not on the control computer's CPU. A thread woken by the host's write is
+    otherwise often placed on the writer's CPU (the kernel expects a writer that waits for the
+    answer), where it preempts the loop inside its system call: measured at 500 Hz on this VM,
+    1.2 preemptions a tick and the tick's writes 224 µs median instead of about 100. Only with
+    ``loop.cpu`` set is the loop's CPU known; a CPU that is not ours, or the only one, is left.
+    """
+    if cpu is None or not hasattr(os, "sched_setaffinity"):
+        return
+    with contextlib.suppress(OSError):
+        allowed = os.sched_getaffinity(0)
+        if cpu not in allowed or len(allowed) == 1:
+            return
+        # Every thread there is already (numpy's BLAS pool, started by the imports), and this
+        # one, whose new threads inherit it.
+        for task in os.listdir("/proc/self/task"):
+            with contextlib.suppress(OSError, ValueError):
+                os.sched_setaffinity(int(task), allowed - {cpu})
+
+
 def child_main(args: _ChildArgs, conn: Connection, block: Any) -> None:
     """The child process: the mock rig, its links, until ``stop`` or the parent is gone."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent's Ctrl-C runs the safe stop
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    _keep_off(args.loop_cpu)
     child = _Child(args, conn, block)
     try:
         child.run()

@@ -446,3 +446,23 @@ def test_a_ctrl_c_while_the_child_starts_does_not_end_it(
         signal.signal(signal.SIGINT, old)
         dev.close()
     assert dev.exitcode == 0
+
+
+@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="needs two CPUs to choose from")
+def test_the_child_keeps_off_the_loops_cpu() -> None:
+    from rig.hal.mock_backend import mock_params
+
+    cpu = min(os.sched_getaffinity(0))
+    prof, _ = load_rig("mock")
+    dev = mock_process.DeviceProcess(mock_params(prof), seed=0, clock=RealtimeClock(),
+                                     loop_cpu=cpu)
+    try:
+        dev.start()
+        tasks = list(Path(f"/proc/{dev.pid}/task").iterdir())
+        assert len(tasks) >= 2  # its main thread and the I/O thread
+        for task in tasks:
+            allowed = os.sched_getaffinity(int(task.name))
+            assert cpu not in allowed and allowed == os.sched_getaffinity(0) - {cpu}
+    finally:
+        dev.close()
+    assert os.sched_getaffinity(0) >= {cpu}  # this process is left as it was
