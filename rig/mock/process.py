@@ -433,11 +433,33 @@ def _keep_off(cpu: int | None) -> None:
                 os.sched_setaffinity(int(task), allowed - {cpu})
 
 
+def _no_wakeup_preemption() -> None:
+    """Put this process's threads (and those it starts) under ``SCHED_BATCH``, where allowed.
+
+    The same share of the CPU as before (nice 0), but a woken thread of this process no longer
+    preempts the thread running on its CPU: Linux's fair scheduler lets only ``SCHED_NORMAL``
+    threads preempt on wake-up. Without it the I/O thread, woken by the host's write and often
+    placed on the host's CPU, preempted the loop inside that write for as long as it handled
+    the tick's traffic (500 Hz, this VM at a load of 8-9, two pairs: the loop preempted 1.2-1.3
+    times a tick against 0.33-0.37, the tick's writes 302-346 µs median against 125). A device
+    does not preempt the control computer; a thread queued behind the loop waits for the
+    scheduler's tick or another CPU instead. Without ``SCHED_BATCH`` (not Linux), nothing.
+    """
+    batch = getattr(os, "SCHED_BATCH", None)
+    if batch is None or not hasattr(os, "sched_setscheduler"):
+        return
+    with contextlib.suppress(OSError):
+        for task in os.listdir("/proc/self/task"):
+            with contextlib.suppress(OSError, ValueError):
+                os.sched_setscheduler(int(task), batch, os.sched_param(0))
+
+
 def child_main(args: _ChildArgs, conn: Connection, block: Any) -> None:
     """The child process: the mock rig, its links, until ``stop`` or the parent is gone."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent's Ctrl-C runs the safe stop
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
     _keep_off(args.loop_cpu)
+    _no_wakeup_preemption()
     child = _Child(args, conn, block)
     try:
         child.run()
@@ -572,12 +594,12 @@ class _Child:
         host's system call), and no thread here waits for another's interpreter lock. After a
         wake-up everything ready is handled, the serial requests first (the encoder's reply at
         once, from the plant's last advance), then the host's frames, each at the present time:
-        the plant is first advanced to now, so a frame takes effect when it arrives and the
-        drive's watchdog counts from then (fed at a plant time that lags, the watchdog would
-        expire at the next advance). The serial bytes are handled as the simulators' reader
-        threads do (``PtySim._run``: one ``read``, then ``_handle_chunk`` under the rig lock).
-        ``select``, not ``poll``/``epoll``: their timeouts are whole milliseconds, the advance
-        period is 0.5 ms.
+        the plant is first advanced to now (that advance counts as the next periodic one), so a
+        frame takes effect when it arrives and the drive's watchdog counts from then (fed at a
+        plant time that lags, the watchdog would expire at the next advance). The serial bytes
+        are handled as the simulators' reader threads do (``PtySim._run``: one ``read``, then
+        ``_handle_chunk`` under the rig lock). ``select``, not ``poll``/``epoll``: their
+        timeouts are whole milliseconds, the advance period is 0.5 ms.
         """
         rig, block, bus, sim_end = self.rig, self.block, self.bus, self.sim_end
         assert bus is not None
@@ -631,7 +653,12 @@ class _Child:
                         what = "CAN bridge"
                         msg = recv(0.0)
                         if msg is not None:
-                            rig.advance_to(now())
+                            # This advance stands for the next periodic one: an advance right
+                            # after it would integrate microseconds, and keep this thread
+                            # (woken by the host's write, perhaps on the host's CPU) busy.
+                            t = now()
+                            self._advance(t)
+                            next_advance = t + period
                             while msg is not None:
                                 to_sim(msg)
                                 msg = recv(0.0)

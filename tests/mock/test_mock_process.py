@@ -449,7 +449,7 @@ def test_a_ctrl_c_while_the_child_starts_does_not_end_it(
 
 
 @pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="needs two CPUs to choose from")
-def test_the_child_keeps_off_the_loops_cpu() -> None:
+def test_the_child_keeps_off_the_loops_cpu_and_never_preempts_on_wake_up() -> None:
     from rig.hal.mock_backend import mock_params
 
     cpu = min(os.sched_getaffinity(0))
@@ -463,6 +463,8 @@ def test_the_child_keeps_off_the_loops_cpu() -> None:
         for task in tasks:
             allowed = os.sched_getaffinity(int(task.name))
             assert cpu not in allowed and allowed == os.sched_getaffinity(0) - {cpu}
+            assert os.sched_getscheduler(int(task.name)) == os.SCHED_BATCH
     finally:
         dev.close()
     assert os.sched_getaffinity(0) >= {cpu}  # this process is left as it was
+    assert os.sched_getscheduler(0) != os.SCHED_BATCH
