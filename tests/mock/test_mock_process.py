@@ -162,6 +162,34 @@ def test_two_links_on_one_machine_do_not_hear_each_other() -> None:
             bus.shutdown()
 
 
+
+def test_a_poll_takes_its_shortcut_only_without_filters() -> None:
+    """``recv(0)`` skips python-can's loop when no filter is set; a filter still applies."""
+    import select
+
+    host, dev, port = link_addresses()
+    filtered = LoopbackCanBus(host, dev, port, can_filters=[{"can_id": 0x10, "can_mask": 0x7FF}])
+    sender = LoopbackCanBus(dev, host, port)
+    try:
+        sender.send(can.Message(arbitration_id=0x11, data=b"\x01", is_extended_id=False))
+        assert select.select([filtered.fileno()], [], [], 5.0)[0]  # it is there ...
+        assert filtered.recv(0) is None  # ... and filtered out
+        for aid in (0x11, 0x10):
+            sender.send(can.Message(arbitration_id=aid, data=b"\x02", is_extended_id=False))
+        got = filtered.recv(2.0)
+        assert got is not None and got.arbitration_id == 0x10
+        filtered.set_filters(None)
+        sender.send(can.Message(arbitration_id=0x12, data=b"\x03", is_extended_id=False,
+                                timestamp=4.25))
+        assert select.select([filtered.fileno()], [], [], 5.0)[0]
+        got = filtered.recv(0)  # the shortcut: the frame as python-can's recv returns it
+        assert got is not None and (got.arbitration_id, bytes(got.data)) == (0x12, b"\x03")
+        assert got.timestamp == 4.25 and got.is_rx
+        assert filtered.recv(0) is None
+    finally:
+        filtered.shutdown()
+        sender.shutdown()
+
 def _jog(prof: RigProfile, path: Path, out: Path, *, for_s: float) -> Any:
     plan = JogPlan.from_options(prof, to_deg=None, by_deg=None, rate_deg_s=5.0, for_s=for_s)
     return run_procedure(Jog(plan), prof, path, out=out, echo=lambda s: None, lockstep=False)
@@ -382,3 +410,61 @@ def test_a_failure_on_a_child_thread_is_the_parents_reason() -> None:
     finally:
         parent_end.close()
         child_end.close()
+
+
+def test_a_ctrl_c_while_the_child_starts_does_not_end_it(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """A terminal's Ctrl-C reaches the child too, also while its interpreter still imports
+    (before :func:`child_main` ignores it): the child starts with SIGINT and SIGTERM ignored,
+    so the run ends as the operator asked (the parent's handler got the signal: the safe stop,
+    "operator: SIGINT"), not with "ended before it was ready"."""
+    from rig.hal.mock_backend import mock_params
+
+    real_wait = mock_process.DeviceProcess._wait_ready
+    sent: list[int] = []
+
+    def wait_ready(self: mock_process.DeviceProcess) -> dict[str, Any]:
+        assert self.pid is not None
+        for sig in (signal.SIGINT, signal.SIGTERM):  # right after the spawn: still importing
+            os.kill(self.pid, sig)
+            sent.append(sig)
+        return real_wait(self)
+
+    monkeypatch.setattr(mock_process.DeviceProcess, "_wait_ready", wait_ready)
+    got: list[int] = []
+    old = signal.signal(signal.SIGINT, lambda signum, frame: got.append(signum))
+    prof, _ = load_rig("mock")
+    dev = mock_process.DeviceProcess(mock_params(prof), seed=0, clock=RealtimeClock())
+    try:
+        dev.start()
+        assert sent == [signal.SIGINT, signal.SIGTERM]
+        dev.check_alive()  # still running
+        os.kill(os.getpid(), signal.SIGINT)  # this process's handler is its own again
+        assert got == [signal.SIGINT]
+        assert signal.getsignal(signal.SIGTERM) == signal.SIG_DFL
+    finally:
+        signal.signal(signal.SIGINT, old)
+        dev.close()
+    assert dev.exitcode == 0
+
+
+@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="needs two CPUs to choose from")
+def test_the_child_keeps_off_the_loops_cpu_and_never_preempts_on_wake_up() -> None:
+    from rig.hal.mock_backend import mock_params
+
+    cpu = min(os.sched_getaffinity(0))
+    prof, _ = load_rig("mock")
+    dev = mock_process.DeviceProcess(mock_params(prof), seed=0, clock=RealtimeClock(),
+                                     loop_cpu=cpu)
+    try:
+        dev.start()
+        tasks = list(Path(f"/proc/{dev.pid}/task").iterdir())
+        assert len(tasks) >= 2  # its main thread and the I/O thread
+        for task in tasks:
+            allowed = os.sched_getaffinity(int(task.name))
+            assert cpu not in allowed and allowed == os.sched_getaffinity(0) - {cpu}
+            assert os.sched_getscheduler(int(task.name)) == os.SCHED_BATCH
+    finally:
+        dev.close()
+    assert os.sched_getaffinity(0) >= {cpu}  # this process is left as it was
+    assert os.sched_getscheduler(0) != os.SCHED_BATCH
