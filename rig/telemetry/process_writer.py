@@ -27,8 +27,9 @@ What happens when something goes wrong:
 - this process is killed (even by SIGKILL): the child reads the end of the pipe, finishes every
   file (Parquet and the rerun footer included) and exits. Rows still in this process's ring
   (at most one flush period) are lost, as with the thread;
-- Ctrl-C: the child ignores SIGINT (the terminal sends it to the whole process group); the
-  runner stops the rig and then closes the writer, which ends the child.
+- Ctrl-C: the terminal sends SIGINT to its foreground process group; the child runs in a
+  session of its own (and ignores SIGINT too), so even a Ctrl-C during its imports leaves it
+  running; the runner stops the rig and then closes the writer, which ends the child.
 
 One child writes one run after another: :meth:`ProcessTelemetryWriter.close` hands a child that
 finished its run cleanly back to this process's spare slot, and the next writer takes it instead of
@@ -132,6 +133,9 @@ class _Child:
                  str(boot_log), str(nice)],
                 pass_fds=(data_r, res_w), stdin=subprocess.DEVNULL, stdout=fd, stderr=fd,
                 env={**os.environ, "PYTHONUNBUFFERED": "1"},
+                # Its own session: the terminal's Ctrl-C (sent to the foreground group) must
+                # not reach it, not even during its imports, before it ignores SIGINT itself.
+                start_new_session=True,
             )
         except OSError:
             for f in (data_r, data_w, res_r, res_w):

@@ -347,3 +347,14 @@ def test_release_spare_ends_the_waiting_child(tmp_path: Path) -> None:
     release_spare()
     _wait(lambda: not _alive(pid))
     release_spare()  # nothing waits: nothing to do
+
+
+def test_the_child_is_out_of_reach_of_the_terminals_ctrl_c_from_its_start(
+        tmp_path: Path) -> None:
+    """Ctrl-C goes to the terminal's foreground process group: the child is in a session of its
+    own from its start (a spare started ahead of a run is still importing when a user may
+    press it)."""
+    w = _one_run(tmp_path / "a", 10)
+    pid = w.pid
+    assert pid is not None
+    assert os.getpgid(pid) != os.getpgid(0) and os.getsid(pid) == pid
