@@ -12,7 +12,8 @@ Three parts (``--part``, default all):
   Coulomb friction × SW and DSR (100 runs by default), with ``-j 2``; the goal: ≤ 60 s.
 * ``speedup``: the same sweep of ``--speedup-points`` points with ``-j 1`` and ``-j 2`` (the
   goal: ≥ 1.7×), and the sweep's overhead per run: the sweep's wall time × workers / runs
-  against one warm run of the same kind in this process (goal: ≤ 10 %).
+  against the same runs (the same jobs: values, seeds, ``--keep metrics``, steady start) run
+  one by one in this process after a warm-up run (goal: ≤ 10 %).
 
     python benchmarks/bench_sweep.py [--part run|sweep|speedup] [--points 50] [--repeat 1]
 
@@ -119,22 +120,48 @@ def part_run(repeat: int, controllers: tuple[str, ...] = ("dsr", "sw")) -> None:
           "load than x real)")
 
 
+def _forkserver_cpu_s() -> float:
+    """CPU time of the forkserver and of the workers it forked and reaped (0 without one).
+
+    A sweep's workers are the forkserver's children, not this process's (rig.sweep.warm), so
+    ``getrusage(RUSAGE_CHILDREN)`` here does not see them; ``/proc/<pid>/stat`` gives the
+    forkserver's own and its reaped children's CPU time (utime, stime, cutime, cstime).
+    """
+    from multiprocessing import forkserver
+
+    pid = getattr(forkserver._forkserver, "_forkserver_pid", None)
+    if pid is None:
+        return 0.0
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return 0.0
+    fields = stat.rsplit(")", 1)[1].split()
+    return sum(int(f) for f in fields[11:15]) / os.sysconf("SC_CLK_TCK")
+
+
 def _children_cpu_s() -> float:
+    """CPU time of this process's reaped children and of the forkserver's (the workers)."""
     # The pool's workers count once they are reaped (run_sweep does not wait for them).
     t_end = time.monotonic() + 60.0
     while multiprocessing.active_children() and time.monotonic() < t_end:
         time.sleep(0.05)
+    time.sleep(0.2)  # the forkserver reaps its children on SIGCHLD
     ru = resource.getrusage(resource.RUSAGE_CHILDREN)
-    return ru.ru_utime + ru.ru_stime
+    return ru.ru_utime + ru.ru_stime + _forkserver_cpu_s()
 
 
-def _sweep(points: int, workers: int, out: Path) -> tuple[float, list[dict[str, Any]], float]:
-    """The sweep's wall time, its rows, and its workers' CPU time (the pool has ended)."""
+def _sweep_spec(points: int) -> Any:
     spec, _, _ = build_spec("pi", controller="dsr,sw",
                             sets=[f"mock.plant.gimbal.coulomb_nm=0:0.3:{points}"], seeds=None,
                             random_n=None, random_seed=None, steady_start=True, duration=None,
                             rig=None, max_runs=None, keep="metrics")
-    plan = make_plan(spec)
+    return spec
+
+
+def _sweep(points: int, workers: int, out: Path) -> tuple[float, list[dict[str, Any]], float]:
+    """The sweep's wall time, its rows, and its workers' CPU time (the pool has ended)."""
+    plan = make_plan(_sweep_spec(points))
     c0 = _children_cpu_s()
     t0 = time.perf_counter()
     res = run_sweep(plan, out, Terminal(_drop), workers=workers, keep="metrics")
@@ -155,32 +182,56 @@ def part_sweep(points: int) -> None:
               f"{cpu / 2:.1f} s)")
 
 
+def _warm_runs(points: int, out: Path) -> list[dict[str, Any]]:
+    """The sweep's own jobs (same values, seeds, keep, steady start) run here, one by one.
+
+    After one run not counted (this process's first run pays its lazy imports, as a worker's
+    first run did before the forkserver). Each row has the run's ``wall_s`` and ``cpu_s``.
+    """
+    from rig.sweep.worker import run_job
+
+    plan = make_plan(_sweep_spec(points))
+    kw: dict[str, Any] = {"steady_start": True, "duration_s": None, "keep": "metrics"}
+    run_job(plan.jobs[0], out / "warm-up", **kw)
+    rows = []
+    for job in plan.jobs:
+        c0 = time.process_time()
+        row = run_job(job, out, **kw)
+        row.setdefault("cpu_s", time.process_time() - c0)  # a checkout without cpu_s
+        rows.append(row)
+    return rows
+
+
 def part_speedup(points: int) -> None:
     print(f"== -j 1 against -j 2: {points} points x 2 laws, steady start ==")
     walls: dict[int, float] = {}
     cpus: dict[int, float] = {}
-    per_run: dict[int, float] = {}
+    in_run: dict[int, tuple[float, float | None]] = {}
     with tempfile.TemporaryDirectory() as tmp:
         for j in (1, 2):
             out = Path(tmp) / f"j{j}"
             wall, rows, cpus[j] = _sweep(points, j, out)
             walls[j] = wall
-            per_run[j] = statistics.mean(r["wall_s"] for r in rows)
+            cpu_in = [r["cpu_s"] for r in rows if r.get("cpu_s") is not None]
+            in_run[j] = (statistics.mean(r["wall_s"] for r in rows),
+                         statistics.mean(cpu_in) if cpu_in else None)
             shutil.rmtree(out)
-        c0 = time.process_time()
-        bare = statistics.mean(whole_run(Path(tmp), c, None, steady=True,
-                                         keep="metrics")["wall_s"] for c in ("dsr", "sw"))
-        bare_cpu = (time.process_time() - c0) / 2
+        warm = _warm_runs(points, Path(tmp) / "here")
+    bare = statistics.mean(r["wall_s"] for r in warm)
+    bare_cpu = statistics.mean(r["cpu_s"] for r in warm)
     n = 2 * points
     print(f"-j 1: {walls[1]:.1f} s; -j 2: {walls[2]:.1f} s; speed-up {walls[1] / walls[2]:.2f}x "
           "(goal >= 1.7x)")
+    print(f"the same {n} runs here, one by one after a warm-up run: {bare:.2f} s a run, "
+          f"CPU {bare_cpu:.2f} s")
     for j in (1, 2):
         share = walls[j] * j / n / bare - 1.0
-        print(f"-j {j}: {walls[j] * j / n:.2f} s of a worker per run, against {bare:.2f} s for "
-              f"a warm run here (mean run inside the worker {per_run[j]:.2f} s): overhead "
-              f"{share:+.0%} (goal <= 10 %); CPU {cpus[j] / n:.2f} s a run against "
-              f"{bare_cpu:.2f} s here: "
-              f"{cpus[j] / n / bare_cpu - 1.0:+.0%}")
+        w_in, c_in = in_run[j]
+        inside = (f"{w_in:.2f} s" if c_in is None else f"{w_in:.2f} s, CPU {c_in:.2f} s")
+        print(f"-j {j}: {walls[j] * j / n:.2f} s of a worker per run against {bare:.2f} s "
+              f"here: overhead {share:+.0%} (goal <= 10 %); CPU {cpus[j] / n:.2f} s a run "
+              f"(workers and forkserver) against {bare_cpu:.2f} s here: "
+              f"{cpus[j] / n / bare_cpu - 1.0:+.0%}; the run inside the worker {inside}")
 
 
 def main() -> None:

@@ -6,16 +6,17 @@ that running the command again resumes it):
 * ``sweep.json``: what was asked for (:meth:`~rig.sweep.spec.SweepSpec.describe`);
 * ``rows.jsonl``: one line per finished run, appended as each run ends (the resume reads it);
 * ``sweep.parquet``: one row per run, in plan order: the swept values, the seed, the outcome
-  and its reason, the run folder, the wall time and every headline metric; written at the
+  and its reason, the run folder, the wall and CPU time and every headline metric; written at the
   end, also after Ctrl-C;
 * ``runs/<index>/<run folder>``: each run's folder (only its manifest and events with
   ``--keep metrics``).
 
 The executor is a :class:`concurrent.futures.ProcessPoolExecutor` (its worker processes are
-started once and reused for every run) or, with ``--dask ADDRESS``, a Dask cluster's
-(``distributed.Client(ADDRESS).get_executor()``). At most two runs per worker are in flight, so
-that Ctrl-C leaves little to cancel: the runs already going finish (a second Ctrl-C abandons
-them), and the next invocation runs only the points without a row.
+started once and reused for every run; they are forked from a ``forkserver`` that has imported
+the run path once for the whole sweep, :mod:`rig.sweep.warm`) or, with ``--dask ADDRESS``, a
+Dask cluster's (``distributed.Client(ADDRESS).get_executor()``). At most two runs per worker
+are in flight, so that Ctrl-C leaves little to cancel: the runs already going finish (a second
+Ctrl-C abandons them), and the next invocation runs only the points without a row.
 """
 
 from __future__ import annotations
@@ -23,7 +24,6 @@ from __future__ import annotations
 import concurrent.futures as cf
 import contextlib
 import json
-import multiprocessing
 import os
 import time
 from collections.abc import Iterator
@@ -33,6 +33,7 @@ from typing import Any, Literal
 
 from rig.errors import ConfigError, RigError
 from rig.sweep.spec import Plan
+from rig.sweep.warm import pool_context
 from rig.sweep.worker import init_worker, run_job
 from rig.terminal import Terminal
 
@@ -41,7 +42,7 @@ Keep = Literal["all", "metrics"]
 #: The leading columns of sweep.parquet (the swept keys follow ``seed``).
 LEAD = ("index", "experiment", "controller", "seed")
 #: The columns after the swept keys, before the metrics.
-TAIL = ("outcome", "reason", "run_dir", "wall_s")
+TAIL = ("outcome", "reason", "run_dir", "wall_s", "cpu_s")
 
 
 @dataclass
@@ -100,7 +101,7 @@ def write_parquet(folder: Path, rows: list[dict[str, Any]], keys: list[str]) -> 
     cols: dict[str, list[Any]] = {n: [r.get(n) for r in rows] for n in [*names, *metrics]}
     arrays = {}
     for n, values in cols.items():
-        if n in metrics or n == "wall_s":
+        if n in metrics or n in ("wall_s", "cpu_s"):
             arrays[n] = pa.array([None if v is None else float(v) for v in values],
                                  type=pa.float64())
         elif n == "seed" or n == "index":
@@ -121,8 +122,7 @@ def write_parquet(folder: Path, rows: list[dict[str, Any]], keys: list[str]) -> 
 def _executor(workers: int, dask: str | None) -> tuple[cf.Executor, Any]:
     """The executor, and the Dask client to close (None for the local pool)."""
     if dask is None:
-        ctx = multiprocessing.get_context("spawn")
-        return cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx,
+        return cf.ProcessPoolExecutor(max_workers=workers, mp_context=pool_context(),
                                       initializer=init_worker), None
     try:
         from distributed import Client
@@ -254,6 +254,7 @@ def _run_pending(plan: Plan, pending: list[Any], folder: Path, term: Terminal,
                         row = {"index": job.index, "experiment": job.target.name,
                                "controller": job.controller, "seed": job.seed, **job.values,
                                "outcome": "failed", "run_dir": None, "wall_s": None,
+                               "cpu_s": None,
                                "reason": f"worker: {type(err).__name__}: {err}"}
                     record(row)
                     _say(term, row, len(rows), total, eta())

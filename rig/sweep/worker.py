@@ -25,10 +25,15 @@ KEPT_WITH_METRICS = ("manifest.json", "events.jsonl")
 
 
 def init_worker() -> None:
-    """A local pool's worker: Ctrl-C is the parent's (it stops the sweep); import once."""
+    """A local pool's worker: Ctrl-C is the parent's (it stops the sweep); warm up once.
+
+    A worker forked from the sweep's forkserver has the run path imported already
+    (:mod:`rig.sweep.warm`); one started otherwise imports it here, before its first run.
+    """
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    import rig.experiments.runner  # noqa: F401 - the run path, imported once per worker
-    import rig.hal.mock_backend  # noqa: F401
+    from rig.sweep.warm import warm_up
+
+    warm_up()
 
 
 def job_dir(sweep_dir: Path, index: int) -> Path:
@@ -48,6 +53,7 @@ def run_job(job: Job, sweep_dir: Path, *, steady_start: bool, duration_s: float 
         keep: ``all`` (the whole run folder) or ``metrics`` (:data:`KEPT_WITH_METRICS`).
     """
     t0 = time.perf_counter()
+    c0 = time.process_time()
     row: dict[str, Any] = {"index": job.index, "experiment": job.target.name,
                            "controller": job.controller, "seed": job.seed, **job.values,
                            "outcome": "failed", "reason": None, "run_dir": None}
@@ -75,6 +81,7 @@ def run_job(job: Job, sweep_dir: Path, *, steady_start: bool, duration_s: float 
         row["reason"] = f"{type(err).__name__}: {err}"
         row["traceback"] = traceback.format_exc(limit=6)
     row["wall_s"] = time.perf_counter() - t0
+    row["cpu_s"] = time.process_time() - c0  # the worker's threads: steadier than wall_s
     for k, v in metrics.items():
         if isinstance(v, bool) or not isinstance(v, int | float):
             continue

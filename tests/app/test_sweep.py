@@ -8,7 +8,10 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
+import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pyarrow.parquet as pq
@@ -19,7 +22,7 @@ from rig.cli import app
 from rig.config import PROFILES_DIR
 from rig.errors import ConfigError
 from rig.sweep.cli import build_spec
-from rig.sweep.execute import SweepResult, read_rows, run_sweep
+from rig.sweep.execute import SweepResult, _executor, read_rows, run_sweep
 from rig.sweep.spec import Job, SweepSpec, make_plan, parse_axis
 from rig.sweep.worker import run_job
 from rig.terminal import Terminal
@@ -125,9 +128,11 @@ def test_sweep_runs_records_and_resumes(swept: tuple[Path, SweepSpec, SweepResul
     names = table.column_names
     assert names[:5] == ["index", "experiment", "controller", "seed",
                          "mock.plant.gimbal.coulomb_nm"]
-    for col in ("outcome", "reason", "run_dir", "wall_s", "escape_time_50_s", "rms_error_nm"):
+    for col in ("outcome", "reason", "run_dir", "wall_s", "cpu_s", "escape_time_50_s",
+                "rms_error_nm"):
         assert col in names
     rows = table.to_pylist()
+    assert all(r["cpu_s"] > 0 for r in rows)
     assert [r["outcome"] for r in rows] == ["completed"] * 4
     assert [r["controller"] for r in rows] == ["dsr", "sw", "dsr", "sw"]
     assert [r["mock.plant.gimbal.coulomb_nm"] for r in rows] == [0.0, 0.0, 0.15, 0.15]
@@ -159,6 +164,24 @@ def test_sweep_runs_records_and_resumes(swept: tuple[Path, SweepSpec, SweepResul
     assert any("resuming" in ln for ln in lines)
     # Once done, nothing runs.
     assert run_sweep(make_plan(spec), out, Terminal(lines.append), workers=1).ran == 0
+
+
+def _worker_state() -> dict[str, Any]:
+    """What a pool worker had before its first job (run in the worker)."""
+    return {"preloaded": "rig.sweep.preload" in sys.modules,
+            "runner": "rig.experiments.runner" in sys.modules, "ppid": os.getppid()}
+
+
+def test_the_local_pool_forks_warm_workers_from_one_forkserver() -> None:
+    # The workers are forked from a forkserver that imported the run path once (it ran
+    # rig.sweep.preload), not spawned to import it each: they are not this process's children.
+    executor, client = _executor(2, None)
+    assert client is None
+    with executor:
+        states = [f.result() for f in [executor.submit(_worker_state) for _ in range(4)]]
+    assert all(s["preloaded"] and s["runner"] for s in states)
+    assert {s["ppid"] for s in states} != {os.getpid()}
+    assert len({s["ppid"] for s in states}) == 1  # one forkserver for every worker
 
 
 def test_a_failing_run_is_recorded_and_the_sweep_goes_on(tmp_path: Path) -> None:

@@ -1,0 +1,55 @@
+"""What a sweep's worker needs before its first run, done once per sweep, not once per worker.
+
+The local pool's workers are forked from a ``forkserver`` process (:func:`pool_context`) that
+runs :func:`warm_up` first (it imports :mod:`rig.sweep.preload`). That loads the whole run
+path (the experiment runner, the mock backend, the telemetry writer with rerun and pyarrow,
+and the modules a run imports only when it first needs them) and asks the manifest's two slow
+facts, the git revision and the package versions (both cached per process), so that every
+worker starts with them done.
+
+With the ``spawn`` start method before, each worker paid all of that itself: about 1.4 s of CPU
+time for the imports and 0.3-0.5 s more in its first run (2026-12-17, on the development VM),
+which on a 2-core machine shared with other work is CPU time the runs did not get.
+
+A forked worker has the forkserver's environment variables and imported code, as of the first
+sweep of the process (its working folder and ``sys.path`` are the parent's, as with
+``spawn``): a sweep's job carries everything a run needs (its profiles as read, its values
+and seed), so nothing of the run depends on what changes later in the parent's environment.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+from multiprocessing.context import BaseContext
+
+#: The modules the forkserver imports before it forks a worker (the last one calls
+#: :func:`warm_up`).
+PRELOAD = ("rig.sweep.worker", "rig.sweep.preload")
+
+
+def warm_up() -> None:
+    """Import the run path and fill the per-process caches of the manifest (idempotent)."""
+    import numpy.random  # noqa: F401 - the mock's noise sources
+    import pyarrow.compute  # noqa: F401 - the metrics' reading of the run's table
+
+    import rig.experiments.runner  # noqa: F401 - the run path
+    import rig.hal.mock_backend  # noqa: F401
+    import rig.sweep.worker  # noqa: F401 - what the pool calls
+    from rig.telemetry.run_folder import git_revision, package_versions
+
+    git_revision()
+    package_versions()
+
+
+def pool_context() -> BaseContext:
+    """The start method of a sweep's local pool: ``forkserver``, preloaded with this module.
+
+    Falls back to ``spawn`` where there is no ``forkserver`` (not POSIX). A forkserver that
+    another part of the process started before keeps its own preload (the workers then warm
+    up in :func:`rig.sweep.worker.init_worker`, as with ``spawn``).
+    """
+    if "forkserver" not in multiprocessing.get_all_start_methods():
+        return multiprocessing.get_context("spawn")
+    ctx = multiprocessing.get_context("forkserver")
+    ctx.set_forkserver_preload(list(PRELOAD))
+    return ctx
