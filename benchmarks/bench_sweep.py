@@ -202,16 +202,41 @@ def _warm_runs(points: int, out: Path) -> list[dict[str, Any]]:
     return rows
 
 
+def _start_forkserver() -> tuple[float, float]:
+    """Start the sweeps' forkserver (where the checkout has one); its wall and CPU time.
+
+    It is started once per process and kept, so the first sweep here would pay its start (the
+    run path's imports, once) and the second not: it is started before both, and its cost is
+    added to each sweep's figures (a ``rig sweep`` command pays it once).
+    """
+    try:
+        from rig.sweep.warm import pool_context
+    except ImportError:  # the spawn pool of before: each worker pays its own start
+        return 0.0, 0.0
+    c0 = _children_cpu_s()
+    t0 = time.perf_counter()
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(1, mp_context=pool_context()) as ex:
+        ex.submit(os.getpid).result()
+    return time.perf_counter() - t0, _children_cpu_s() - c0
+
+
 def part_speedup(points: int) -> None:
     print(f"== -j 1 against -j 2: {points} points x 2 laws, steady start ==")
     walls: dict[int, float] = {}
     cpus: dict[int, float] = {}
     in_run: dict[int, tuple[float, float | None]] = {}
+    fs_wall, fs_cpu = _start_forkserver()
+    if fs_wall:
+        print(f"the forkserver's start (once per sweep command; added to both sweeps below): "
+              f"{fs_wall:.2f} s, CPU {fs_cpu:.2f} s")
     with tempfile.TemporaryDirectory() as tmp:
         for j in (1, 2):
             out = Path(tmp) / f"j{j}"
-            wall, rows, cpus[j] = _sweep(points, j, out)
-            walls[j] = wall
+            wall, rows, cpu = _sweep(points, j, out)
+            walls[j] = wall + fs_wall
+            cpus[j] = cpu + fs_cpu
             cpu_in = [r["cpu_s"] for r in rows if r.get("cpu_s") is not None]
             in_run[j] = (statistics.mean(r["wall_s"] for r in rows),
                          statistics.mean(cpu_in) if cpu_in else None)
