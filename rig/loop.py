@@ -150,7 +150,11 @@ def realtime_section(priority: int, cpu: int | None, enabled: bool) -> Iterator[
         enabled: False (lockstep runs) only manages the garbage collector.
     """
     grant = RealtimeGrant()
-    gc.collect()
+    # Real time: a full collection before the loop starts. Lockstep (a sweep's worker runs one
+    # run after another): the young generations only, where the last run's garbage is (the
+    # collector was off during it); the full one walked the imported modules' 100,000 objects,
+    # 60-95 ms of a one-second run, to find a few hundred more.
+    gc.collect() if enabled else gc.collect(1)
     gc.freeze()
     was_enabled = gc.isenabled()
     gc.disable()
