@@ -678,6 +678,9 @@ def _child(data_fd: int, res_fd: int, boot_log: str | None = None,
             boot_log = None
         code = _write_run(cfg, data_fd, say)
         _output_to(None)
+    if boot_log is not None:  # a spare that never got a run: it ends cleanly, without a trace
+        with contextlib.suppress(OSError):
+            os.unlink(boot_log)
     with contextlib.suppress(OSError, ValueError):
         res.close()
     return 0 if code in (0, _EOF) else code

@@ -358,3 +358,19 @@ def test_the_child_is_out_of_reach_of_the_terminals_ctrl_c_from_its_start(
     pid = w.pid
     assert pid is not None
     assert os.getpgid(pid) != os.getpgid(0) and os.getsid(pid) == pid
+
+
+def test_a_spare_that_never_got_a_run_leaves_no_scratch_file(tmp_path: Path) -> None:
+    from rig.telemetry import process_writer as pw
+
+    pw.release_spare()
+    pw.prestart(0)
+    spare = pw._spare
+    assert spare is not None
+    assert spare.boot_log.exists()
+    pw._spare = None
+    os.close(spare.data_w)  # as when this process ends: the child reads the pipe's end
+    spare.data_w = -1
+    assert spare.proc.wait(timeout=30) == 0
+    spare.results.close()
+    assert not spare.boot_log.exists()
