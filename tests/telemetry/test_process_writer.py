@@ -40,6 +40,23 @@ def _wait(cond: Callable[[], object], timeout_s: float = 20.0) -> None:
         time.sleep(0.01)
 
 
+def _reports(w: ProcessTelemetryWriter, ring: TelemetryRing, row: np.ndarray,
+             text: str) -> Callable[[], bool]:
+    """A condition for :func:`_wait`: push ``row`` (as the loop would), True once ``check()``
+    raises, with ``text`` in its message."""
+
+    def reported() -> bool:
+        ring.push(row)
+        try:
+            w.check()
+        except TelemetryWriterError as err:
+            assert text in str(err)
+            return True
+        return False
+
+    return reported
+
+
 def test_rows_and_events_reach_every_file(tmp_path: Path) -> None:
     n = 1500
     rows = synthetic_rows(n)
@@ -95,16 +112,7 @@ def test_a_dead_child_is_reported_by_check_and_the_table_is_kept(tmp_path: Path)
     assert w.pid is not None
     os.kill(w.pid, signal.SIGKILL)
 
-    def reported() -> bool:
-        ring.push(rows[200])
-        try:
-            w.check()
-        except TelemetryWriterError as err:
-            assert "writer process" in str(err)
-            return True
-        return False
-
-    _wait(reported)
+    _wait(_reports(w, ring, rows[200], "writer process"))
     with pytest.raises(TelemetryWriterError, match="may be incomplete"):
         w.close()
     table = pq.read_table(run / "telemetry.parquet")  # written here, from the stream
@@ -311,16 +319,7 @@ def test_without_waiting_a_child_that_cannot_open_the_files_is_reported_by_check
     w.start(wait=False)  # returns at once: a lockstep run goes on meanwhile
     rows = synthetic_rows(2000)
 
-    def reported() -> bool:
-        ring.push(rows[0])
-        try:
-            w.check()
-        except TelemetryWriterError as err:
-            assert "cannot open the telemetry files" in str(err)
-            return True
-        return False
-
-    _wait(reported)
+    _wait(_reports(w, ring, rows[0], "cannot open the telemetry files"))
     with pytest.raises(TelemetryWriterError):
         w.close()
 
