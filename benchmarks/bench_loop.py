@@ -41,6 +41,7 @@ is the CPU the devices' process used meanwhile (user + system, of one core).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import os
@@ -132,13 +133,20 @@ def part_run(duration_s: float, devices: str = "inprocess") -> None:
         duration=duration_s, seed=0, out=out, view=False, serve=False, bind="127.0.0.1",
         faults=[], devices=devices,
     )
+    if CPU is not None:  # the loop pinned there; the devices' process keeps off it
+        loop = req.rig.loop.model_copy(update={"cpu": CPU})
+        req = dataclasses.replace(req, rig=req.rig.model_copy(update={"loop": loop}))
     stolen = steal_s()
     res = run_request(req, echo=lambda s: None)[0]
     stolen = steal_s() - stolen
-    m = json.loads((res.run_dir / "manifest.json").read_text())["metrics"]
+    manifest = json.loads((res.run_dir / "manifest.json").read_text())
+    m = manifest["metrics"]
     period = 1.0 / req.rig.loop.rate_hz
+    io = manifest.get("backend_details", {}).get("devices_io")
     print(f"real-time mock run, pi/dsr, devices {devices}, profile {duration_s:g} s, "
-          f"{req.rig.loop.rate_hz:g} Hz "
+          f"{req.rig.loop.rate_hz:g} Hz, loop "
+          f"{'not pinned' if CPU is None else f'on CPU {CPU}'}"
+          f"{'' if io is None else f', devices I/O thread {io}'} "
           f"(outcome: {res.outcome}{'' if res.reason is None else ', ' + res.reason})")
     print(f"  whole run ({m.get('late_p50_s') is not None and 'all phases'}):")
     print(f"  tick lateness  p50 {m['late_p50_s'] * 1e6:8.1f} µs   p99 {m['late_p99_s'] * 1e6:8.1f}"
@@ -315,8 +323,8 @@ def main() -> None:
     ap.add_argument("--priority", type=int, default=None,
                     help="loop.realtime_priority for part 2 (default: the rig profile's)")
     ap.add_argument("--cpu", type=int, default=None,
-                    help="loop.cpu for part 2 and its floor: the loop pinned to that CPU (the "
-                         "devices' process then keeps off it); default: not pinned")
+                    help="loop.cpu for both parts and their floors: the loop pinned to that "
+                         "CPU (the devices' process then keeps off it); default: not pinned")
     ap.add_argument("--devices", choices=["inprocess", "process", "both"], default="inprocess",
                     help="the mock's devices in the loop's process, in their own, or both "
                          "one after the other")

@@ -293,6 +293,13 @@ def run_one(req: RunRequest, controller: str, echo: Echo | Terminal,
             stack.callback(end.quietly("the emergency stop", lambda: None if end.completed
                                        else backend.emergency_stop()))
             backend.open()
+            # What the backend learnt when it opened (the devices' process: its scheduling).
+            manifest["backend_details"] = dict(backend.info.details)
+            io = manifest["backend_details"].get("devices_io", "")
+            if "not granted" in io:
+                term.line(f"  [{label}] note: the mock devices' I/O thread runs under {io}; on "
+                          "a machine with few cores their frames can be late enough to stop "
+                          "the run (docs/performance-notes.md)", "warning")
             _preflight(backend.preflight(), manifest)
             backend.configure()
             backend.arm()

@@ -75,7 +75,9 @@ class ProcessMockBackend(DriverBackend):
                          "a child process, CAN over udp_multicast on loopback, serial over "
                          f"{self.serial_link} pairs"),
             details={"seed": str(self.seed), "serial_link": self.serial_link,
-                     "devices": "process"},
+                     "devices": "process",
+                     **({"devices_io": self.devices.io_scheduling}
+                        if self.devices is not None and self.devices.io_scheduling else {})},
         )
 
     def _open_transports(self) -> Transports:

@@ -148,6 +148,9 @@ class DeviceProcess:
         self._pid: int | None = None
         #: The child's exit code once it ended (None while it runs).
         self.exitcode: int | None = None
+        #: The scheduling its I/O thread got, as the child said when ready (``SCHED_FIFO 1``,
+        #: or the policy it kept and why); empty before.
+        self.io_scheduling = ""
         self._bus: LoopbackCanBus | None = None
         self._ports: dict[str, tuple[str, int | None]] = {}
         self._send_lock = threading.Lock()
@@ -191,6 +194,7 @@ class DeviceProcess:
         self._pid = proc.pid
         try:
             info = self._wait_ready()
+            self.io_scheduling = str(info.get("io", ""))
             for name in ("vesc", "encoder"):
                 path = str(info[name])
                 fd = recv_handle(parent_conn) if self.serial_link == "socket" else None
@@ -454,6 +458,38 @@ def _no_wakeup_preemption() -> None:
                 os.sched_setscheduler(int(task), batch, os.sched_param(0))
 
 
+#: The ``SCHED_FIFO`` priority the I/O thread asks for: the lowest, so that a control loop that
+#: asks for real-time priority itself (``loop.realtime_priority``) stays above its devices.
+IO_PRIORITY = 1
+
+
+def _io_scheduling(priority: int = IO_PRIORITY) -> str:
+    """Ask for ``SCHED_FIFO`` at ``priority`` for the calling thread; say what it runs under.
+
+    A device has its own CPU: its cyclic messages leave on its clock whatever the control
+    computer does. Here the I/O thread must get a CPU as soon as it is woken, and a thread of the
+    fair scheduler does not: a woken thread queued behind one that computes (the loop's spin,
+    the writer's conversion) waits for the scheduler's tick, not for the other thread to block.
+    On this VM's kernel (HZ 250, no preemption) that was 2-5 ms each time, in about one
+    advance in 200 (2026-12-17, 500 Hz runs of 30 s: 250-980 advances more than 2 ms apart,
+    the longest 6-16 ms, 80 % of each gap spent queued), and three encoder estimates in a row
+    missed stopped the run (``drive.stale_after_s``). A real-time thread preempts at once: the
+    same runs had 4-7 such gaps, none over 3.2 ms. Granted to root, or with ``RLIMIT_RTPRIO``
+    (``ulimit -r``, ``limits.conf``'s ``rtprio``) at least ``priority``; else the thread keeps
+    the process's policy (``SCHED_BATCH``) and the returned text says why.
+    """
+    fifo = getattr(os, "SCHED_FIFO", None)
+    if fifo is None or not hasattr(os, "sched_setscheduler"):
+        return "the default policy (no SCHED_FIFO here)"
+    try:
+        os.sched_setscheduler(0, fifo, os.sched_param(priority))
+    except OSError as err:
+        batch = getattr(os, "SCHED_BATCH", None)
+        policy = "SCHED_BATCH" if os.sched_getscheduler(0) == batch else "SCHED_OTHER"
+        return f"{policy} (SCHED_FIFO {priority} not granted: {err.strerror})"
+    return f"SCHED_FIFO {priority}"
+
+
 def child_main(args: _ChildArgs, conn: Connection, block: Any) -> None:
     """The child process: the mock rig, its links, until ``stop`` or the parent is gone."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent's Ctrl-C runs the safe stop
@@ -482,6 +518,11 @@ class _Child:
         self.sim_end: Any = None
         self.threads: list[threading.Thread] = []
         self.frames_lost = 0
+        #: Set by the I/O thread once its scheduling is settled (``io_scheduling``).
+        self.io_ready = threading.Event()
+        self.io_scheduling = ""
+        #: Set when the parent says ``go``: the I/O thread waits for it.
+        self.go = threading.Event()
 
     def send(self, msg: tuple[Any, ...]) -> None:
         with self.send_lock:
@@ -514,8 +555,14 @@ class _Child:
         # out as datagrams at once.
         self.sim_end = SimBus(rig.can_channel, self._to_host)
         ports = {name: rig.open_port(name) for name in ("vesc", "encoder")}
+        # Started now, so that the parent learns its scheduling with ``ready``; it waits for
+        # ``go`` before it touches anything.
+        t = threading.Thread(target=self._io, name="mock-io", daemon=True)
+        self.threads.append(t)
+        t.start()
+        self.io_ready.wait(5.0)
         self.send(("ready", {"vesc": rig.vesc_port_path, "encoder": rig.encoder_port_path,
-                             "pid": os.getpid()}))
+                             "pid": os.getpid(), "io": self.io_scheduling}))
         if a.serial_link == "socket":
             for name in ("vesc", "encoder"):
                 send_handle(self.conn, ports[name].fileno(), a.parent_pid)
@@ -530,9 +577,7 @@ class _Child:
         gc.disable()
         sys.setswitchinterval(1e-4)
         self._control(wait_for_go=True)
-        t = threading.Thread(target=self._io, name="mock-io", daemon=True)
-        self.threads.append(t)
-        t.start()
+        self.go.set()
         self._control(wait_for_go=False)
 
     def _control(self, *, wait_for_go: bool) -> None:
@@ -599,8 +644,14 @@ class _Child:
         plant time that lags, the watchdog would expire at the next advance). The serial bytes
         are handled as the simulators' reader threads do (``PtySim._run``: one ``read``, then
         ``_handle_chunk`` under the rig lock). ``select``, not ``poll``/``epoll``: their
-        timeouts are whole milliseconds, the advance period is 0.5 ms.
+        timeouts are whole milliseconds, the advance period is 0.5 ms. The thread runs under
+        ``SCHED_FIFO`` where that is granted (:func:`_io_scheduling`).
         """
+        self.io_scheduling = _io_scheduling()
+        self.io_ready.set()
+        while not self.go.wait(0.25):
+            if self.stop.is_set():
+                return
         rig, block, bus, sim_end = self.rig, self.block, self.bus, self.sim_end
         assert bus is not None
         now = SharedClock(self.args.epoch_s).now

@@ -202,6 +202,8 @@ def test_a_short_realtime_run_with_the_devices_in_a_process_completes(
     assert r.outcome == "completed", r.reason
     m = json.loads((r.run_dir / "manifest.json").read_text())
     assert m["clock"] == "realtime" and m["backend_details"]["devices"] == "process"
+    io = m["backend_details"]["devices_io"]  # what the I/O thread got, granted or not
+    assert io == "SCHED_FIFO 1" or "SCHED_FIFO 1 not granted" in io
     run = load_run(r.run_dir)
     ticks = run.columns["tick"]
     assert ticks.size == m["telemetry"]["rows"] > 100
@@ -460,11 +462,68 @@ def test_the_child_keeps_off_the_loops_cpu_and_never_preempts_on_wake_up() -> No
         dev.start()
         tasks = list(Path(f"/proc/{dev.pid}/task").iterdir())
         assert len(tasks) >= 2  # its main thread and the I/O thread
+        policies = []
         for task in tasks:
             allowed = os.sched_getaffinity(int(task.name))
             assert cpu not in allowed and allowed == os.sched_getaffinity(0) - {cpu}
-            assert os.sched_getscheduler(int(task.name)) == os.SCHED_BATCH
+            policies.append(os.sched_getscheduler(int(task.name)))
+        # The I/O thread real time where granted (as root), every other thread SCHED_BATCH.
+        fifo = policies.count(os.SCHED_FIFO)
+        assert fifo == (1 if dev.io_scheduling == "SCHED_FIFO 1" else 0)
+        assert policies.count(os.SCHED_BATCH) == len(tasks) - fifo
     finally:
         dev.close()
     assert os.sched_getaffinity(0) >= {cpu}  # this process is left as it was
     assert os.sched_getscheduler(0) != os.SCHED_BATCH
+
+
+def _in_a_thread(fn: Any) -> Any:
+    """``fn()`` on a new thread (its scheduling is the thread's own), its result."""
+    out: list[Any] = []
+    t = threading.Thread(target=lambda: out.append(fn()))
+    t.start()
+    t.join()
+    return out[0]
+
+
+def test_the_io_thread_asks_for_real_time_and_says_what_it_got(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    def check() -> tuple[str, int, int]:
+        text = mock_process._io_scheduling()
+        return text, os.sched_getscheduler(0), os.sched_getparam(0).sched_priority
+
+    text, policy, priority = _in_a_thread(check)
+    if text == "SCHED_FIFO 1":
+        assert policy == os.SCHED_FIFO and priority == 1
+    else:
+        assert "SCHED_FIFO 1 not granted" in text and policy != os.SCHED_FIFO
+
+    def refuse(pid: int, policy: int, param: Any) -> None:
+        raise PermissionError(1, "Operation not permitted")
+
+    monkeypatch.setattr(os, "sched_setscheduler", refuse)
+    text, policy, priority = _in_a_thread(check)
+    assert text == "SCHED_OTHER (SCHED_FIFO 1 not granted: Operation not permitted)"
+    assert policy == os.SCHED_OTHER
+    assert os.sched_getscheduler(0) == os.SCHED_OTHER  # the test's own thread untouched
+
+
+def test_a_run_says_when_the_devices_io_thread_got_no_real_time(
+        tmp_path: Path, children: list[Any], monkeypatch: pytest.MonkeyPatch) -> None:
+    refused = "SCHED_BATCH (SCHED_FIFO 1 not granted: Operation not permitted)"
+    wait_ready = mock_process.DeviceProcess._wait_ready
+
+    def as_if_refused(self: mock_process.DeviceProcess) -> dict[str, Any]:
+        return {**wait_ready(self), "io": refused}
+
+    monkeypatch.setattr(mock_process.DeviceProcess, "_wait_ready", as_if_refused)
+    prof, path = _profile(tmp_path)
+    lines: list[str] = []
+    plan = JogPlan.from_options(prof, to_deg=None, by_deg=None, rate_deg_s=5.0, for_s=0.3)
+    r = run_procedure(Jog(plan), prof, path, out=tmp_path / "logs", echo=lines.append,
+                      lockstep=False)
+    assert r.outcome == "completed", r.reason
+    m = json.loads((r.run_dir / "manifest.json").read_text())
+    assert m["backend_details"]["devices_io"] == refused
+    note = [ln for ln in lines if "devices' I/O thread" in ln]
+    assert len(note) == 1 and refused in note[0] and "docs/performance-notes.md" in note[0]
