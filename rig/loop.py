@@ -13,8 +13,10 @@ import contextlib
 import gc
 import os
 import sys
+import threading
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -136,6 +138,42 @@ class RealtimeGrant:
     notes: list[str] = field(default_factory=list)
 
 
+def _keep_others_off(cpu: int) -> list[tuple[int, set[int]]]:
+    """Keep this process's other threads and its children's off ``cpu``; what to restore.
+
+    Pinned alone, the loop still shares its CPU with whatever the scheduler puts there: the
+    writer's child, the telemetry threads, the mock devices' other threads. A thread of the fair
+    scheduler queued on a CPU where the loop spins runs only at the scheduler's next tick, and
+    then for a whole slice (on this VM's kernel, HZ 250 without preemption: milliseconds, the
+    loop's compute p99 4.2 ms and a drive watchdog stop in a 60 s run with the mock's devices in
+    their own process). So the rest of the run keeps to the other CPUs (``allowed`` without
+    ``cpu``), as a real-time setup's isolated CPU would; a task allowed only ``cpu`` is left.
+    Children: the processes whose parent is
+    this one, found in ``/proc``; a thread started later inherits the mask of the thread that
+    starts it. Linux only (``/proc``); elsewhere, nothing.
+    """
+    me = threading.get_native_id()
+    tasks: list[int] = []
+    with contextlib.suppress(OSError):
+        tasks += [int(t) for t in os.listdir("/proc/self/task") if int(t) != me]
+        pid = str(os.getpid())
+        for entry in os.listdir("/proc"):
+            if not entry.isdigit():
+                continue
+            with contextlib.suppress(OSError, IndexError):
+                stat = Path(f"/proc/{entry}/stat").read_text()
+                if stat.rsplit(")", 1)[1].split()[1] == pid:
+                    tasks += [int(t) for t in os.listdir(f"/proc/{entry}/task")]
+    moved: list[tuple[int, set[int]]] = []
+    for task in tasks:
+        with contextlib.suppress(OSError):
+            mask = os.sched_getaffinity(task)
+            if cpu in mask and mask - {cpu}:
+                os.sched_setaffinity(task, mask - {cpu})
+                moved.append((task, mask))
+    return moved
+
+
 @contextlib.contextmanager
 def realtime_section(priority: int, cpu: int | None, enabled: bool) -> Iterator[RealtimeGrant]:
     """Make the calling thread as real-time as the process is allowed, then undo it.
@@ -181,6 +219,7 @@ def realtime_section(priority: int, cpu: int | None, enabled: bool) -> Iterator[
                                    "running with normal scheduling")
         else:
             grant.notes.append("SCHED_FIFO not available on this platform")
+    moved: list[tuple[int, set[int]]] = []
     if enabled and cpu is not None and hasattr(os, "sched_setaffinity"):
         try:
             old_affinity = os.sched_getaffinity(0)
@@ -189,9 +228,16 @@ def realtime_section(priority: int, cpu: int | None, enabled: bool) -> Iterator[
         except (PermissionError, OSError, ValueError) as err:
             old_affinity = None
             grant.notes.append(f"CPU affinity {cpu} not granted ({err})")
+        if old_affinity is not None and len(old_affinity - {cpu}) > 0:
+            moved = _keep_others_off(cpu)
+            grant.notes.append(f"the run's other threads and processes ({len(moved)}) kept off "
+                               f"CPU {cpu}")
     try:
         yield grant
     finally:
+        for task, mask in moved:
+            with contextlib.suppress(OSError):
+                os.sched_setaffinity(task, mask)
         if old_policy is not None:
             with contextlib.suppress(OSError):
                 os.sched_setscheduler(0, old_policy[0], old_policy[1])

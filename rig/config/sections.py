@@ -298,7 +298,8 @@ class LoopSection(_Model):
             ``rig-mock.toml``, whose simulators a real-time thread starves; ``rig.toml`` asks
             for 50).
         cpu: CPU to pin the control thread to (None = do not pin; up to 1023, Linux's
-            ``CPU_SETSIZE``).
+            ``CPU_SETSIZE``). The run's other threads and child processes then keep off it
+            (``rig.loop.realtime_section``).
         spin_s: The last part of each wait is a busy-wait of this length (real time only):
             waking from ``time.sleep`` is 50-250 µs late, and a core that slept the whole period
             runs the next tick slower (cold caches, clock scaling). Up to the whole period: the
