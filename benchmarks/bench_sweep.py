@@ -182,24 +182,109 @@ def part_sweep(points: int) -> None:
               f"{cpu / 2:.1f} s)")
 
 
-def _warm_runs(points: int, out: Path) -> list[dict[str, Any]]:
-    """The sweep's own jobs (same values, seeds, keep, steady start) run here, one by one.
+def _timed_job(job: Any, sweep_dir: Path, **kw: Any) -> dict[str, Any]:
+    """:func:`rig.sweep.worker.run_job` with the worker's pid and the run's start and end.
 
-    After one run not counted (this process's first run pays its lazy imports, as a worker's
-    first run did before the forkserver). Each row has the run's ``wall_s`` and ``cpu_s``.
+    The benchmark's sweeps call this instead (``time.monotonic`` is the machine's clock, the
+    same in every process), so that the time a worker spends outside its runs can be split
+    into the wait for its first run, the gaps between runs and the wait after its last one.
+    The extra keys (``bench_*``) go to the benchmark's scratch sweep folder only.
     """
     from rig.sweep.worker import run_job
 
+    t0 = time.monotonic()
+    row = run_job(job, sweep_dir, **kw)
+    row.update(bench_pid=float(os.getpid()), bench_t0=t0, bench_t1=time.monotonic())
+    return row
+
+
+@dataclasses.dataclass
+class SweepCost:
+    """One sweep's time, and where its workers' time went outside the runs (per run, s)."""
+
+    workers: int
+    runs: int
+    wall_s: float
+    cpu_s: float  # every process of the sweep: this one, the forkserver, the workers
+    in_run_s: float  # the runs' own wall time (run_job in the worker), mean
+    in_run_cpu_s: float
+    first_s: float  # worker-s from the sweep's start to each worker's first run, per run
+    gaps_s: float  # worker-s between one run's end and the next run's start, per run
+    tail_s: float  # worker-s from each worker's last run to the sweep's end, per run
+
+    @property
+    def outside_s(self) -> float:
+        """Worker-s per run not spent inside a run (the wall time x workers, less the runs)."""
+        return self.wall_s * self.workers / self.runs - self.in_run_s
+
+    @property
+    def outside_cpu_s(self) -> float:
+        """CPU s per run of all the sweep's processes outside the runs."""
+        return self.cpu_s / self.runs - self.in_run_cpu_s
+
+
+def _timed_sweep(points: int, workers: int, out: Path) -> SweepCost:
+    """A sweep of the benchmark's jobs, its workers' timeline taken apart."""
+    from unittest import mock
+
+    import rig.sweep.execute as execute
+
+    plan = make_plan(_sweep_spec(points))
+    c0 = _children_cpu_s()
+    p0 = time.process_time()
+    m0 = time.monotonic()
+    with mock.patch.object(execute, "run_job", _timed_job):
+        res = run_sweep(plan, out, Terminal(_drop), workers=workers, keep="metrics")
+    m1 = time.monotonic()
+    parent_cpu = time.process_time() - p0
+    rows = res.rows
+    n = len(rows)
+    by_pid: dict[float, list[tuple[float, float]]] = {}
+    for r in rows:
+        by_pid.setdefault(r["bench_pid"], []).append((r["bench_t0"], r["bench_t1"]))
+    first = gaps = tail = 0.0
+    for spans in by_pid.values():
+        spans.sort()
+        first += spans[0][0] - m0
+        gaps += sum(b[0] - a[1] for a, b in zip(spans, spans[1:], strict=False))
+        tail += m1 - spans[-1][1]
+    # Workers that ran nothing (a sweep of fewer runs than workers) idled the whole sweep.
+    idle = (workers - len(by_pid)) * (m1 - m0)
+    return SweepCost(workers, n, m1 - m0, _children_cpu_s() - c0 + parent_cpu,
+                     statistics.mean(r["wall_s"] for r in rows),
+                     statistics.mean(r["cpu_s"] for r in rows),
+                     first / n, gaps / n, (tail + idle) / n)
+
+
+def _paired_runs(points: int, out: Path) -> list[tuple[dict[str, Any], dict[str, Any]]]:
+    """Each of the benchmark's jobs in a forked worker and here, in turn: (worker, here) rows.
+
+    The worker is a one-process pool of the sweep's own kind (forked from the forkserver,
+    :func:`rig.sweep.warm.pool_context`, after :func:`~rig.sweep.worker.init_worker`); the
+    runs alternate one by one, so that the host's drift (10-20 % between batches of a few
+    seconds here) falls on both alike. One run each side first, not counted (this process's
+    first run pays its lazy imports; the worker's, its copy-on-write pages). ``cpu_s`` here
+    adds this process's reaped children (none with ``--keep metrics``).
+    """
+    from concurrent.futures import ProcessPoolExecutor
+
+    from rig.sweep.warm import pool_context
+    from rig.sweep.worker import init_worker, run_job
+
     plan = make_plan(_sweep_spec(points))
     kw: dict[str, Any] = {"steady_start": True, "duration_s": None, "keep": "metrics"}
-    run_job(plan.jobs[0], out / "warm-up", **kw)
-    rows = []
-    for job in plan.jobs:
-        c0 = time.process_time()
-        row = run_job(job, out, **kw)
-        row.setdefault("cpu_s", time.process_time() - c0)  # a checkout without cpu_s
-        rows.append(row)
-    return rows
+    pairs = []
+    with ProcessPoolExecutor(1, mp_context=pool_context(), initializer=init_worker) as ex:
+        ex.submit(run_job, plan.jobs[0], out / "warm-up-worker", **kw).result()
+        run_job(plan.jobs[0], out / "warm-up-here", **kw)
+        for job in plan.jobs:
+            w = ex.submit(run_job, job, out / "worker", **kw).result()
+            ru0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+            h = run_job(job, out / "here", **kw)
+            ru1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+            h["cpu_s"] += (ru1.ru_utime + ru1.ru_stime) - (ru0.ru_utime + ru0.ru_stime)
+            pairs.append((w, h))
+    return pairs
 
 
 def _start_forkserver() -> tuple[float, float]:
@@ -223,40 +308,73 @@ def _start_forkserver() -> tuple[float, float]:
 
 
 def part_speedup(points: int) -> None:
+    """``-j 1`` against ``-j 2``, and the sweep's own overhead per run, like with like.
+
+    The overhead of a sweep with ``-j J`` (J workers, n runs), as a share of a lone run (the
+    same job run here, in this process, alternating with the paired runs in a worker):
+
+    * outside the runs: the sweep's wall time x J / n, less a run's own wall time in that
+      sweep (``run_job`` in the worker) — the wait for each worker's first run, the gaps
+      between runs (a job's and a row's trip through the pool) and the wait after each
+      worker's last run (the other worker's last run, the result, ``sweep.parquet``); taken
+      from the same sweep, so the host's drift does not enter;
+    * inside the runs: a run in a forked worker against the same run here (the paired runs;
+      copy-on-write after the fork and whatever else a worker does differently);
+    * the forkserver's start (once per ``rig sweep`` command) x J / n.
+
+    With the CPU time the same, of every process (this one, the forkserver, the workers and
+    any child of theirs: a ``--keep metrics`` run has no writer child) against a lone run's
+    CPU time (this process's and its children's). Both sides have one run in flight per
+    worker; with ``-j 2`` the two runs also share the machine's two vCPUs (and a lone run's
+    helper threads no longer have a free core): a run's own time in the ``-j 2`` sweep against
+    the ``-j 1`` one is printed beside it, the machine's cost, not the sweep's.
+    """
     print(f"== -j 1 against -j 2: {points} points x 2 laws, steady start ==")
-    walls: dict[int, float] = {}
-    cpus: dict[int, float] = {}
-    in_run: dict[int, tuple[float, float | None]] = {}
     fs_wall, fs_cpu = _start_forkserver()
     if fs_wall:
         print(f"the forkserver's start (once per sweep command; added to both sweeps below): "
               f"{fs_wall:.2f} s, CPU {fs_cpu:.2f} s")
+    costs: dict[int, SweepCost] = {}
     with tempfile.TemporaryDirectory() as tmp:
         for j in (1, 2):
             out = Path(tmp) / f"j{j}"
-            wall, rows, cpu = _sweep(points, j, out)
-            walls[j] = wall + fs_wall
-            cpus[j] = cpu + fs_cpu
-            cpu_in = [r["cpu_s"] for r in rows if r.get("cpu_s") is not None]
-            in_run[j] = (statistics.mean(r["wall_s"] for r in rows),
-                         statistics.mean(cpu_in) if cpu_in else None)
+            costs[j] = _timed_sweep(points, j, out)
             shutil.rmtree(out)
-        warm = _warm_runs(points, Path(tmp) / "here")
-    bare = statistics.mean(r["wall_s"] for r in warm)
-    bare_cpu = statistics.mean(r["cpu_s"] for r in warm)
-    n = 2 * points
+        pairs = _paired_runs(points, Path(tmp) / "pairs")
+    walls = {j: c.wall_s + fs_wall for j, c in costs.items()}
     print(f"-j 1: {walls[1]:.1f} s; -j 2: {walls[2]:.1f} s; speed-up {walls[1] / walls[2]:.2f}x "
           "(goal >= 1.7x)")
-    print(f"the same {n} runs here, one by one after a warm-up run: {bare:.2f} s a run, "
-          f"CPU {bare_cpu:.2f} s")
-    for j in (1, 2):
-        share = walls[j] * j / n / bare - 1.0
-        w_in, c_in = in_run[j]
-        inside = (f"{w_in:.2f} s" if c_in is None else f"{w_in:.2f} s, CPU {c_in:.2f} s")
-        print(f"-j {j}: {walls[j] * j / n:.2f} s of a worker per run against {bare:.2f} s "
-              f"here: overhead {share:+.0%} (goal <= 10 %); CPU {cpus[j] / n:.2f} s a run "
-              f"(workers and forkserver) against {bare_cpu:.2f} s here: "
-              f"{cpus[j] / n / bare_cpu - 1.0:+.0%}; the run inside the worker {inside}")
+    lone = statistics.mean(h["wall_s"] for _, h in pairs)
+    lone_cpu = statistics.mean(h["cpu_s"] for _, h in pairs)
+    d_wall = [w["wall_s"] - h["wall_s"] for w, h in pairs]
+    d_cpu = [w["cpu_s"] - h["cpu_s"] for w, h in pairs]
+    inside, inside_cpu = statistics.mean(d_wall), statistics.mean(d_cpu)
+    q = statistics.quantiles(d_wall, n=4) if len(d_wall) > 1 else [inside] * 3
+    print(f"{len(pairs)} runs alternating between a forked worker and here: here {lone:.3f} s, "
+          f"CPU {lone_cpu:.3f} s a run; in the worker {inside * 1e3:+.0f} ms "
+          f"(quartiles {q[0] * 1e3:+.0f} / {q[1] * 1e3:+.0f} / {q[2] * 1e3:+.0f} ms), "
+          f"CPU {inside_cpu * 1e3:+.0f} ms")
+    print("the sweep's own overhead per run, like with like (the definition: "
+          "bench_sweep.part_speedup's docstring):")
+    for j, c in costs.items():
+        start = fs_wall * j / c.runs
+        total = c.outside_s + inside + start
+        total_cpu = c.outside_cpu_s + inside_cpu + fs_cpu / c.runs
+        print(f"  -j {j}: {total * 1e3:+.0f} ms = {total / lone:+.1%} of a lone run "
+              f"(goal <= 10 %): outside the runs {c.outside_s * 1e3:.0f} ms (first run "
+              f"{c.first_s * 1e3:.0f}, gaps {c.gaps_s * 1e3:.0f}, after the last "
+              f"{c.tail_s * 1e3:.0f}), in the worker {inside * 1e3:+.0f}, the forkserver's "
+              f"start {start * 1e3:.0f}; CPU {total_cpu * 1e3:+.0f} ms = "
+              f"{total_cpu / lone_cpu:+.1%} (outside the runs {c.outside_cpu_s * 1e3:.0f} ms)")
+    c1, c2 = costs[1], costs[2]
+    print(f"  a run's own time in the -j 2 sweep against the -j 1 sweep (two runs on two vCPUs; "
+          f"not interleaved): {c2.in_run_s / c1.in_run_s - 1.0:+.0%} wall, "
+          f"{c2.in_run_cpu_s / c1.in_run_cpu_s - 1.0:+.0%} CPU "
+          f"({c1.in_run_s:.2f} / {c2.in_run_s:.2f} s)")
+    for j, c in costs.items():
+        naive = walls[j] * j / c.runs / lone - 1.0
+        print(f"  -j {j} as measured before (the sweep's wall time x workers / runs against "
+              f"the lone runs, another moment of the host's): {naive:+.0%}")
 
 
 def main() -> None:

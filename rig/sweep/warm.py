@@ -23,8 +23,11 @@ import multiprocessing
 from multiprocessing.context import BaseContext
 
 #: The modules the forkserver imports before it forks a worker (the last one calls
-#: :func:`warm_up`).
-PRELOAD = ("rig.sweep.worker", "rig.sweep.preload")
+#: :func:`warm_up`). ``__main__``: the parent's main script (``rig``'s console script, a
+#: benchmark), which every worker forked without it runs again before its first run (as
+#: ``__mp_main__``: 0.05-0.1 s of CPU a worker for ``rig``'s, which imports ``rig.cli``); the
+#: forkserver runs it once instead, and a ``python -m`` main is not run at all.
+PRELOAD = ("__main__", "rig.sweep.worker", "rig.sweep.preload")
 
 
 def warm_up() -> None:
@@ -53,3 +56,20 @@ def pool_context() -> BaseContext:
     ctx = multiprocessing.get_context("forkserver")
     ctx.set_forkserver_preload(list(PRELOAD))
     return ctx
+
+
+def start_pool() -> None:
+    """Start the local pool's forkserver now, so that its imports overlap the caller's work.
+
+    The forkserver imports the run path before it forks the first worker (1.2-1.6 s of one
+    core here, 2026-12-17); ``rig sweep`` calls this before it validates the sweep's points
+    (1.3 s for 100 runs), so that the two share the machine's cores instead of following one
+    another. Returns at once (the first fork waits for the imports); idempotent; nothing where
+    the pool is not a forkserver's.
+    """
+    ctx = pool_context()
+    if ctx.get_start_method() != "forkserver":
+        return
+    from multiprocessing import forkserver
+
+    forkserver.ensure_running()

@@ -24,6 +24,7 @@ from rig.errors import ConfigError
 from rig.sweep.cli import build_spec
 from rig.sweep.execute import SweepResult, _executor, read_rows, run_sweep
 from rig.sweep.spec import Job, SweepSpec, make_plan, parse_axis
+from rig.sweep.warm import start_pool
 from rig.sweep.worker import run_job
 from rig.terminal import Terminal
 
@@ -182,6 +183,22 @@ def test_the_local_pool_forks_warm_workers_from_one_forkserver() -> None:
     assert all(s["preloaded"] and s["runner"] for s in states)
     assert {s["ppid"] for s in states} != {os.getpid()}
     assert len({s["ppid"] for s in states}) == 1  # one forkserver for every worker
+
+
+def test_start_pool_starts_the_forkserver_the_sweeps_workers_are_forked_from() -> None:
+    # `rig sweep` starts it before it validates the points, so that its imports overlap them.
+    from multiprocessing import forkserver
+
+    start_pool()
+    pid = forkserver._forkserver._forkserver_pid  # type: ignore[attr-defined]
+    assert pid is not None
+    start_pool()  # idempotent: the same forkserver
+    assert forkserver._forkserver._forkserver_pid == pid  # type: ignore[attr-defined]
+    executor, _ = _executor(1, None)
+    with executor:
+        state = executor.submit(_worker_state).result()
+    assert state["ppid"] == pid
+    assert state["preloaded"]
 
 
 def test_a_failing_run_is_recorded_and_the_sweep_goes_on(tmp_path: Path) -> None:
