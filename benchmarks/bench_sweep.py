@@ -32,6 +32,7 @@ import os
 import resource
 import shutil
 import statistics
+import subprocess
 import sys
 import tempfile
 import time
@@ -256,6 +257,43 @@ def _timed_sweep(points: int, workers: int, out: Path) -> SweepCost:
                      first / n, gaps / n, (tail + idle) / n)
 
 
+@dataclasses.dataclass
+class CommandCost:
+    """One whole ``rig sweep`` command (a new process) on the benchmark's sweep."""
+
+    wall_s: float  # the interpreter's start, rig.cli, the plan, the pool, the runs, the table
+    in_run_s: float  # the mean of its runs' own wall time (wall_s of rows.jsonl)
+    runs: int
+    to_first_s: float  # from the command's start to its first run's (the manifest's start)
+    after_last_s: float  # from its last run's end to the command's end
+
+
+def command_sweep(points: int, workers: int, out: Path,
+                  env: dict[str, str] | None = None) -> CommandCost:
+    """The whole ``rig sweep`` command on the benchmark's sweep, in a new process."""
+    import datetime as dt
+    import json
+
+    rig_cmd = Path(sys.executable).parent / "rig"
+    cmd = [str(rig_cmd) if rig_cmd.is_file() else "rig", "sweep", "pi", "--controller", "dsr,sw",
+           "--set", f"mock.plant.gimbal.coulomb_nm=0:0.3:{points}", "--steady-start",
+           "--keep", "metrics", "-j", str(workers), "--out", str(out)]
+    u0 = time.time()
+    t0 = time.perf_counter()
+    subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, env=env)
+    wall = time.perf_counter() - t0
+    u1 = time.time()
+    (log,) = out.glob("sweep_*/rows.jsonl")
+    rows = [json.loads(line) for line in log.read_text().splitlines()]
+    spans = []
+    for r in rows:
+        m = json.loads((log.parent / r["run_dir"] / "manifest.json").read_text())
+        t = dt.datetime.fromisoformat(m["started_utc"]).timestamp()
+        spans.append((t, t + r["wall_s"]))
+    return CommandCost(wall, statistics.mean(r["wall_s"] for r in rows), len(rows),
+                       min(a for a, _ in spans) - u0, u1 - max(b for _, b in spans))
+
+
 def _paired_runs(points: int, out: Path) -> list[tuple[dict[str, Any], dict[str, Any]]]:
     """Each of the benchmark's jobs in a forked worker and here, in turn: (worker, here) rows.
 
@@ -340,6 +378,7 @@ def part_speedup(points: int) -> None:
             out = Path(tmp) / f"j{j}"
             costs[j] = _timed_sweep(points, j, out)
             shutil.rmtree(out)
+        commands = {j: command_sweep(points, j, Path(tmp) / f"cmd{j}") for j in (1, 2)}
         pairs = _paired_runs(points, Path(tmp) / "pairs")
     walls = {j: c.wall_s + fs_wall for j, c in costs.items()}
     print(f"-j 1: {walls[1]:.1f} s; -j 2: {walls[2]:.1f} s; speed-up {walls[1] / walls[2]:.2f}x "
@@ -366,6 +405,14 @@ def part_speedup(points: int) -> None:
               f"{c.tail_s * 1e3:.0f}), in the worker {inside * 1e3:+.0f}, the forkserver's "
               f"start {start * 1e3:.0f}; CPU {total_cpu * 1e3:+.0f} ms = "
               f"{total_cpu / lone_cpu:+.1%} (outside the runs {c.outside_cpu_s * 1e3:.0f} ms)")
+    for j, cmd in commands.items():
+        outside = cmd.wall_s * j / cmd.runs - cmd.in_run_s
+        total = outside + inside
+        print(f"  the whole `rig sweep -j {j}` command, {cmd.wall_s:.1f} s for {cmd.runs} runs: "
+              f"{total * 1e3:+.0f} ms = {total / lone:+.1%} of a lone run: outside the runs "
+              f"{outside * 1e3:.0f} ms, in the worker {inside * 1e3:+.0f}; its first run "
+              f"started {cmd.to_first_s:.2f} s after the command (the interpreter, rig.cli, the "
+              f"plan, the forkserver), it ended {cmd.after_last_s:.2f} s after its last run")
     c1, c2 = costs[1], costs[2]
     print(f"  a run's own time in the -j 2 sweep against the -j 1 sweep (two runs on two vCPUs; "
           f"not interleaved): {c2.in_run_s / c1.in_run_s - 1.0:+.0%} wall, "

@@ -145,9 +145,12 @@ def sweep_cmd(
     from rig.cli import _guarded
 
     def go() -> None:
+        from rig.sweep.warm import start_pool
+
+        if dask is None:  # its imports overlap ours, the profiles' loading and the points' checks
+            start_pool()
         from rig.sweep.execute import run_sweep
         from rig.sweep.spec import make_plan
-        from rig.sweep.warm import start_pool
         from rig.terminal import Terminal
 
         if jobs is not None and not 1 <= jobs <= 256:
@@ -156,8 +159,6 @@ def sweep_cmd(
             experiment, controller=controller, sets=set_ or [], seeds=seeds,
             random_n=random_n, random_seed=random_seed, steady_start=steady_start,
             duration=duration, rig=rig, max_runs=max_runs, keep=keep)
-        if dask is None:  # its imports overlap the points' validation (rig.sweep.warm)
-            start_pool()
         plan = make_plan(spec)
         term = Terminal.for_stdout(typer.echo)
         if description:

@@ -62,10 +62,12 @@ def start_pool() -> None:
     """Start the local pool's forkserver now, so that its imports overlap the caller's work.
 
     The forkserver imports the run path before it forks the first worker (1.2-1.6 s of one
-    core here, 2026-12-17); ``rig sweep`` calls this before it validates the sweep's points
-    (1.3 s for 100 runs), so that the two share the machine's cores instead of following one
-    another. Returns at once (the first fork waits for the imports); idempotent; nothing where
-    the pool is not a forkserver's.
+    core here, 2026-12-17); ``rig sweep`` calls this before it loads the profiles and
+    validates the sweep's points (0.5 s, and 1.3 s more for 100 runs), so that the two share
+    the machine's cores instead of following one another. Bad input then leaves a forkserver
+    that finishes its imports and exits (it sees the command's end once they are done).
+    Returns at once (the first fork waits for the imports); idempotent; nothing where the
+    pool is not a forkserver's.
     """
     ctx = pool_context()
     if ctx.get_start_method() != "forkserver":
