@@ -11,9 +11,12 @@ Three parts (``--part``, default all):
 * ``sweep``: a sweep of ``pi`` from the steady start, ``--points`` values of the gimbal's
   Coulomb friction × SW and DSR (100 runs by default), with ``-j 2``; the goal: ≤ 60 s.
 * ``speedup``: the same sweep of ``--speedup-points`` points with ``-j 1`` and ``-j 2`` (the
-  goal: ≥ 1.7×), and the sweep's overhead per run: the sweep's wall time × workers / runs
-  against the same runs (the same jobs: values, seeds, ``--keep metrics``, steady start) run
-  one by one in this process after a warm-up run (goal: ≤ 10 %).
+  goal: ≥ 1.7×), and the sweep's own overhead per run (goal: ≤ 10 %), like with like: the
+  workers' time outside their runs (from the same sweep), a run in a forked worker against the
+  same run in this process (the two alternating run by run, so the host's drift falls on both
+  alike), and the forkserver's start, as a share of the lone run; the CPU time of every
+  process the same way; and the whole ``rig sweep`` command's (a new process: its start-up
+  before the first run, its end). The definition in :func:`part_speedup`.
 
     python benchmarks/bench_sweep.py [--part run|sweep|speedup] [--points 50] [--repeat 1]
 
