@@ -145,6 +145,10 @@ def sweep_cmd(
     from rig.cli import _guarded
 
     def go() -> None:
+        from rig.sweep.warm import start_pool
+
+        if dask is None:  # its imports overlap ours, the profiles' loading and the points' checks
+            start_pool()
         from rig.sweep.execute import run_sweep
         from rig.sweep.spec import make_plan
         from rig.terminal import Terminal
