@@ -299,7 +299,8 @@ def run_one(req: RunRequest, controller: str, echo: Echo | Terminal,
             if "not granted" in io:
                 term.line(f"  [{label}] note: the mock devices' I/O thread runs under {io}; on "
                           "a machine with few cores their frames can be late enough to stop "
-                          "the run (docs/performance-notes.md)", "warning")
+                          "the run: allow real-time scheduling (an rtprio limit of 1 or more, "
+                          "limits.conf) to avoid it (docs/performance-notes.md)", "warning")
             _preflight(backend.preflight(), manifest)
             backend.configure()
             backend.arm()
