@@ -148,9 +148,8 @@ def _keep_others_off(cpu: int) -> list[tuple[int, set[int]]]:
     loop's compute p99 4.2 ms and a drive watchdog stop in a 60 s run with the mock's devices in
     their own process). So the rest of the run keeps to the other CPUs (``allowed`` without
     ``cpu``), as a real-time setup's isolated CPU would; a task allowed only ``cpu`` is left.
-    Children: the processes whose parent is
-    this one, found in ``/proc``; a thread started later inherits the mask of the thread that
-    starts it. Linux only (``/proc``); elsewhere, nothing.
+    Children: the processes whose parent is this one, found in ``/proc``; a thread started later
+    inherits the mask of the thread that starts it. Linux only (``/proc``); elsewhere, nothing.
     """
     me = threading.get_native_id()
     tasks: list[int] = []

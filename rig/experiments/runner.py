@@ -294,13 +294,10 @@ def run_one(req: RunRequest, controller: str, echo: Echo | Terminal,
                                        else backend.emergency_stop()))
             backend.open()
             # What the backend learnt when it opened (the devices' process: its scheduling).
-            manifest["backend_details"] = dict(backend.info.details)
-            io = manifest["backend_details"].get("devices_io", "")
-            if "not granted" in io:
-                term.line(f"  [{label}] note: the mock devices' I/O thread runs under {io}; on "
-                          "a machine with few cores their frames can be late enough to stop "
-                          "the run: allow real-time scheduling (an rtprio limit of 1 or more, "
-                          "limits.conf) to avoid it (docs/performance-notes.md)", "warning")
+            opened = backend.info
+            manifest["backend_details"] = dict(opened.details)
+            for text in opened.warnings:
+                term.line(f"  [{label}] note: {text}", "warning")
             _preflight(backend.preflight(), manifest)
             backend.configure()
             backend.arm()

@@ -185,6 +185,9 @@ class BackendInfo:
     kind: str
     description: str
     details: dict[str, str] = field(default_factory=dict)
+    #: What the user should know about this backend as it runs (one line each; the run prints
+    #: them as warnings once the backend is open).
+    warnings: list[str] = field(default_factory=list)
 
 
 class Backend(ABC):

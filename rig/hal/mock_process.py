@@ -68,16 +68,19 @@ class ProcessMockBackend(DriverBackend):
 
     @property
     def info(self) -> BackendInfo:
-        """What this backend is."""
+        """What this backend is; once open, what its devices' I/O thread runs under."""
+        io = "" if self.devices is None else self.devices.io_scheduling
         return BackendInfo(
             kind="mock",
             description=("real drivers; byte-exact ODrive/VESC/AMT21 simulators and the plant in "
                          "a child process, CAN over udp_multicast on loopback, serial over "
                          f"{self.serial_link} pairs"),
             details={"seed": str(self.seed), "serial_link": self.serial_link,
-                     "devices": "process",
-                     **({"devices_io": self.devices.io_scheduling}
-                        if self.devices is not None and self.devices.io_scheduling else {})},
+                     "devices": "process", **({"devices_io": io} if io else {})},
+            warnings=[f"the mock devices' I/O thread runs under {io}; on a machine with few "
+                      "cores their frames can be late enough to stop the run: allow real-time "
+                      "scheduling (an rtprio limit of 1 or more, limits.conf) to avoid it "
+                      "(docs/performance-notes.md)"] if "not granted" in io else [],
         )
 
     def _open_transports(self) -> Transports:
