@@ -21,10 +21,11 @@ if TYPE_CHECKING:
         TelemetryWriterError,
         ViewerUnavailableError,
     )
+    from rig.telemetry.live_types import LiveOptions, LiveStats
     from rig.telemetry.process_writer import ProcessTelemetryWriter
     from rig.telemetry.report import write_report
     from rig.telemetry.rerun_blueprint import make_blueprint
-    from rig.telemetry.rerun_live import LiveOptions, LiveSink, LiveStats
+    from rig.telemetry.rerun_live import LiveSink
     from rig.telemetry.ring import TelemetryRing
     from rig.telemetry.run_folder import Run, load_run
     from rig.telemetry.viewer import ViewerHandle, open_runs, serve_runs
@@ -38,9 +39,9 @@ _WHERE = {
     "ViewerUnavailableError": "errors",
     "ProcessTelemetryWriter": "process_writer",
     "write_report": "report",
-    "LiveOptions": "rerun_live",
+    "LiveOptions": "live_types",
     "LiveSink": "rerun_live",
-    "LiveStats": "rerun_live",
+    "LiveStats": "live_types",
     "make_blueprint": "rerun_blueprint",
     "TelemetryRing": "ring",
     "Run": "run_folder",

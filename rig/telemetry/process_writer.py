@@ -552,7 +552,7 @@ class ProcessTelemetryWriter(WriterFrontEnd):
         self._closed = True
 
     def _take_stats(self, d: Mapping[str, Any]) -> None:
-        from rig.telemetry.rerun_live import LiveStats
+        from rig.telemetry.live_types import LiveStats
 
         s = self._stats
         for name in ("rows_written", "batches_written", "max_flush_s", "events", "live_error"):

@@ -27,21 +27,23 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import TracebackType
-from typing import IO, Any, Self
+from typing import IO, TYPE_CHECKING, Any, Self
 
 import numpy as np
 import pyarrow.parquet as pq
-import rerun as rr
 
 from rig.telemetry.errors import TelemetryOverflowError, TelemetryWriterError
 from rig.telemetry.files import ARROWS_NAME, EVENTS_NAME, PARQUET_NAME, RRD_NAME
 from rig.telemetry.ipc import ArrowStreamWriter, make_schema, read_arrow_stream
+from rig.telemetry.live_types import LiveStats
 from rig.telemetry.pacer import TickPacer
-from rig.telemetry.rerun_blueprint import TIMELINE
-from rig.telemetry.rerun_file import RerunFileSink
-from rig.telemetry.rerun_live import LiveSink, LiveStats
 from rig.telemetry.ring import FloatArray, TelemetryRing
 from rig.telemetry.run_folder import load_run
+
+if TYPE_CHECKING:
+    # rerun (half a second to import) only where a recording is written or a viewer fed.
+    from rig.telemetry.rerun_file import RerunFileSink
+    from rig.telemetry.rerun_live import LiveSink
 
 #: rerun's names of the :mod:`logging` levels that differ (``rr.TextLogLevel``).
 RERUN_LEVELS = {"WARNING": "WARN"}
@@ -261,6 +263,8 @@ class TelemetryWriter(WriterFrontEnd):
                 fsync_period_s=self._fsync_period_s,
             )
             if self._recording:
+                from rig.telemetry.rerun_file import RerunFileSink
+
                 self._rrd = RerunFileSink(
                     self.paths["rrd"],
                     columns,
@@ -404,6 +408,10 @@ class TelemetryWriter(WriterFrontEnd):
             self._stats.events += 1
             if self._rrd is None:
                 continue
+            import rerun as rr  # imported with the recording's sink
+
+            from rig.telemetry.rerun_blueprint import TIMELINE
+
             self._rrd.rec.send_columns(
                 "/events",
                 indexes=[rr.TimeColumn(TIMELINE, duration=np.array([t_s]))],
@@ -476,6 +484,8 @@ def rebuild_recording(run_dir: Path, path: Path | None = None, *, chunk_rows: in
     columns = list(run.columns)
     rows = np.column_stack([run[c] for c in columns]) if columns else np.empty((0, 0))
     recording_id = str(run.meta.get("recording_id") or uuid.uuid4().hex)
+    from rig.telemetry.rerun_file import RerunFileSink
+
     sink = RerunFileSink(tmp, columns, run.meta, recording_id=recording_id)
     try:
         for start in range(0, rows.shape[0], chunk_rows):
