@@ -173,6 +173,37 @@ def _keep_others_off(cpu: int) -> list[tuple[int, set[int]]]:
     return moved
 
 
+#: SCHED_FIFO priority of the process's other Python threads while the loop has real time.
+HELPER_PRIORITY = 1
+
+
+def _raise_helpers(priority: int) -> list[tuple[int, int, os.sched_param]]:
+    """Give this process's other Python threads SCHED_FIFO ``priority``; what to restore.
+
+    They share the loop's interpreter lock. A thread of the fair scheduler that holds it when the
+    real-time loop wakes on its CPU is preempted there holding it; the loop then waits for the
+    lock until that thread runs again, and on a CPU where another process computes that took
+    20-36 ms (``perf sched`` on the 2-vCPU VM with one busy process, 2026-12-17: the loop woke
+    every 100 µs, the switch interval, to find the lock still taken). At real-time priority 1 the
+    thread preempts any ordinary process wherever it is queued, so it gives the lock back within
+    a switch interval; the loop's higher priority still preempts it. Threads of the process that
+    Python did not start (rerun's, jemalloc's) do not take the lock and are left alone.
+    """
+    me = threading.get_native_id()
+    raised: list[tuple[int, int, os.sched_param]] = []
+    for t in threading.enumerate():
+        tid = t.native_id
+        if tid is None or tid == me or not t.is_alive():
+            continue
+        with contextlib.suppress(OSError):
+            old = (os.sched_getscheduler(tid), os.sched_getparam(tid))
+            if old[0] == os.SCHED_FIFO or old[0] == os.SCHED_RR:
+                continue  # already real time: its own choice
+            os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
+            raised.append((tid, *old))
+    return raised
+
+
 @contextlib.contextmanager
 def realtime_section(priority: int, cpu: int | None, enabled: bool) -> Iterator[RealtimeGrant]:
     """Make the calling thread as real-time as the process is allowed, then undo it.
@@ -187,6 +218,7 @@ def realtime_section(priority: int, cpu: int | None, enabled: bool) -> Iterator[
         enabled: False (lockstep runs) only manages the garbage collector.
     """
     grant = RealtimeGrant()
+    raised: list[tuple[int, int, os.sched_param]] = []
     # Real time: a full collection before the loop starts. Lockstep (a sweep's worker runs one
     # run after another): the young generations only, where the last run's garbage is (the
     # collector was off during it); the full one walked the imported modules' 100,000 objects,
@@ -212,6 +244,11 @@ def realtime_section(priority: int, cpu: int | None, enabled: bool) -> Iterator[
                 old_policy = (os.sched_getscheduler(0), os.sched_getparam(0))
                 os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
                 grant.notes.append(f"SCHED_FIFO priority {priority} granted")
+                if priority > HELPER_PRIORITY:
+                    raised = _raise_helpers(HELPER_PRIORITY)
+                    grant.notes.append(f"the process's other Python threads ({len(raised)}) at "
+                                       f"SCHED_FIFO {HELPER_PRIORITY}: they share the "
+                                       "interpreter lock")
             except (PermissionError, OSError) as err:
                 old_policy = None
                 grant.notes.append(f"SCHED_FIFO not granted ({err.strerror or err}); "
@@ -234,6 +271,9 @@ def realtime_section(priority: int, cpu: int | None, enabled: bool) -> Iterator[
     try:
         yield grant
     finally:
+        for tid, policy, param in raised:
+            with contextlib.suppress(OSError):
+                os.sched_setscheduler(tid, policy, param)
         for task, mask in moved:
             with contextlib.suppress(OSError):
                 os.sched_setaffinity(task, mask)

@@ -72,3 +72,75 @@ def test_a_pinned_loop_keeps_the_runs_other_threads_and_children_off_its_cpu() -
         go.set()
         child.kill()
         child.wait()
+
+
+def _fifo_allowed() -> bool:
+    try:
+        before = (os.sched_getscheduler(0), os.sched_getparam(0))
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
+    except (AttributeError, PermissionError, OSError):
+        return False
+    os.sched_setscheduler(0, *before)
+    return True
+
+
+class _Waiting:
+    """A Python thread of this process that waits until told to go."""
+
+    def __init__(self) -> None:
+        self.ready, self.go = threading.Event(), threading.Event()
+        self.thread = threading.Thread(target=self._run, daemon=True)
+        self.thread.start()
+        self.ready.wait(10.0)
+
+    def _run(self) -> None:
+        self.ready.set()
+        self.go.wait(10.0)
+
+    def policy(self) -> tuple[int, int]:
+        tid = self.thread.native_id
+        assert tid is not None
+        return os.sched_getscheduler(tid), os.sched_getparam(tid).sched_priority
+
+    def stop(self) -> None:
+        self.go.set()
+        self.thread.join(10.0)
+
+
+@pytest.mark.skipif(not _fifo_allowed(), reason="SCHED_FIFO is not granted here")
+def test_real_time_gives_the_processs_other_python_threads_priority_1_and_restores_them() -> None:
+    """They share the interpreter lock: one that holds it must not be queued behind another
+    process while the loop waits for it."""
+    helper = _Waiting()
+    before = helper.policy()
+    try:
+        with realtime_section(50, None, enabled=True) as grant:
+            assert os.sched_getscheduler(0) == os.SCHED_FIFO
+            assert helper.policy() == (os.SCHED_FIFO, 1)
+        assert any(n.startswith("the process's other Python threads (") and "SCHED_FIFO 1" in n
+                   for n in grant.notes)
+        assert helper.policy() == before
+        assert os.sched_getscheduler(0) != os.SCHED_FIFO
+    finally:
+        helper.stop()
+
+
+def test_refused_real_time_leaves_the_other_threads_alone(monkeypatch: pytest.MonkeyPatch) -> None:
+    if not hasattr(os, "sched_setscheduler"):
+        pytest.skip("no sched_setscheduler on this platform")
+    helper = _Waiting()
+    before = helper.policy()
+
+    def refuse(*_args: object) -> None:
+        raise PermissionError(1, "Operation not permitted")
+
+    try:
+        monkeypatch.setattr(os, "sched_setscheduler", refuse)
+        with realtime_section(50, None, enabled=True) as grant:
+            assert helper.policy() == before
+        monkeypatch.undo()
+        assert any(n.startswith("SCHED_FIFO not granted (Operation not permitted)")
+                   for n in grant.notes)
+        assert not any("other Python threads" in n for n in grant.notes)
+    finally:
+        helper.stop()
