@@ -8,7 +8,8 @@ Part 2 (``--part rates``): the highest loop rate the mock sustains without overr
 ≥ 2 kHz): the whole tick (mock advance ahead of the deadline, drivers, estimator, DSR step,
 telemetry push) at increasing rates for a few seconds each, with the rotor held at speed. The
 encoder's reply timeout is set to a quarter of the period (the profile's 1 ms is two periods at
-2 kHz), as one would configure a rig for such a rate.
+2 kHz), and the loop's spin keeps the profile's share of the period (``--spin`` sets it), as one
+would configure a rig for such a rate.
 
 Next to each figure, the machine's floor: the same loop (same clock, same wait, same
 scheduling) with an empty tick, for as long; and on a virtual machine the vCPU time its host
@@ -108,7 +109,8 @@ class RunClock:
         return count
 
 
-def floor(rate: float, seconds: float, spin_s: float, priority: int) -> dict[str, float]:
+def floor(rate: float, seconds: float, spin_s: float, priority: int,
+          spin_fallback_s: float | None = None) -> dict[str, float]:
     """The loop with an empty tick: what the machine alone does to lateness and overruns."""
     clock = RealtimeClock.for_loop(rate, spin_s=spin_s)
     n = int(rate * seconds)
@@ -119,7 +121,8 @@ def floor(rate: float, seconds: float, spin_s: float, priority: int) -> dict[str
         marks.mark(t_start)
         return True
 
-    with realtime_section(priority, CPU, enabled=True):
+    with realtime_section(priority, CPU, enabled=True) as grant:
+        clock.spin_s = grant.spin_s(spin_s, spin_fallback_s)  # as rig run does
         loop.run(tick, max_ticks=n)
     out = loop.stats.summary()
     out["host_overruns"] = float(marks.host_overruns(loop.stats.late_s, 1.0 / rate))
@@ -148,6 +151,8 @@ def part_run(duration_s: float, devices: str = "inprocess") -> None:
           f"{'not pinned' if CPU is None else f'on CPU {CPU}'}"
           f"{'' if io is None else f', devices I/O thread {io}'} "
           f"(outcome: {res.outcome}{'' if res.reason is None else ', ' + res.reason})")
+    print("  loop: " + "; ".join(n for n in manifest.get("realtime", [])
+                                 if "SCHED_FIFO" in n or "busy-waiting" in n))
     print(f"  whole run ({m.get('late_p50_s') is not None and 'all phases'}):")
     print(f"  tick lateness  p50 {m['late_p50_s'] * 1e6:8.1f} µs   p99 {m['late_p99_s'] * 1e6:8.1f}"
           f" µs   max {m['late_max_s'] * 1e6:8.1f} µs   (goal p99 ≤ 100 µs)")
@@ -159,7 +164,7 @@ def part_run(duration_s: float, devices: str = "inprocess") -> None:
           "time meanwhile (both vCPUs, the whole run)")
     stolen = steal_s()
     f = floor(req.rig.loop.rate_hz, duration_s, req.rig.loop.spin_s,
-              req.rig.loop.realtime_priority)
+              req.rig.loop.realtime_priority, req.rig.loop.spin_fallback_s)
     stolen = steal_s() - stolen
     print(f"  machine floor, empty tick, {duration_s:g} s: lateness p99 "
           f"{f['late_p99_s'] * 1e6:.1f} µs, max {f['late_max_s'] * 1e6:.1f} µs, "
@@ -195,10 +200,18 @@ def _one_rate(rate: float, seconds: float, devices: str = "inprocess") -> dict[s
         data["loop"]["realtime_priority"] = PRIORITY
     if CPU is not None:  # the loop pinned there; the devices' process keeps off it
         data["loop"]["cpu"] = CPU
-    # At most the whole period; 90 % of it under SCHED_FIFO (the profile's rule).
+    # The profile's spin keeps its share of the period (0.3 ms of rig-mock.toml's 2 ms: 75 µs at
+    # 2 kHz; a real-time loop busy the whole period starves the other tasks on its CPU, and the
+    # kernel then gives them 50 ms at once, a stall of 50 ms: 53.8 ms at 2 kHz with 0.3 ms);
+    # without real time its fallback (the whole period), as rig run does. At most the whole
+    # period; half of it under SCHED_FIFO (the profile's rule).
     priority = data["loop"].get("realtime_priority", rig.loop.realtime_priority)
-    spin_max = (0.9 if priority > 0 else 1.0) / rate
-    data["loop"]["spin_s"] = min(rig.loop.spin_s if SPIN_S is None else SPIN_S, spin_max)
+    spin_max = (0.5 if priority > 0 else 1.0) / rate
+    share = rig.loop.rate_hz / rate
+    data["loop"]["spin_s"] = min(rig.loop.spin_s * share if SPIN_S is None else SPIN_S, spin_max)
+    fallback = rig.loop.spin_fallback_s
+    data["loop"]["spin_fallback_s"] = (None if SPIN_S is not None or fallback is None
+                                       else min(fallback * share, 1.0 / rate))
     data["backend"] = dict(data.get("backend") or {"kind": "mock"})
     data["backend"]["plant"] = dict(data["backend"].get("plant") or {})
     data["backend"]["plant"]["initial"] = {"gamma_rad": 3.0, "omega_rad_s": 419.0}
@@ -239,7 +252,8 @@ def _one_rate(rate: float, seconds: float, devices: str = "inprocess") -> dict[s
         return True
 
     try:
-        with realtime_section(rig.loop.realtime_priority, rig.loop.cpu, enabled=True):
+        with realtime_section(rig.loop.realtime_priority, rig.loop.cpu, enabled=True) as grant:
+            clock.spin_s = grant.spin_s(rig.loop.spin_s, rig.loop.spin_fallback_s)
             loop.run(tick, max_ticks=warm)
             loop.stats = measured
             pid = backend.devices.pid if isinstance(backend, ProcessMockBackend) \
@@ -267,7 +281,8 @@ def _one_rate(rate: float, seconds: float, devices: str = "inprocess") -> dict[s
     out["child_share"] = child_s / seconds if devices == "process" else math.nan
     out["steal_s"] = stolen
     floor_stolen = steal_s()
-    fl = floor(rate, seconds, rig.loop.spin_s, rig.loop.realtime_priority)
+    fl = floor(rate, seconds, rig.loop.spin_s, rig.loop.realtime_priority,
+               rig.loop.spin_fallback_s)
     out["floor_steal_s"] = steal_s() - floor_stolen
     out["floor_overruns"] = fl["overruns"]
     out["floor_host_overruns"] = fl["host_overruns"]

@@ -85,6 +85,8 @@ def main() -> None:
     print(f"compute  p50 {us('compute_p50_s')}  p99 {us('compute_p99_s')}  "
           f"max {us('compute_max_s')}")
     print(f"overruns {mt.get('overruns')}; run folder {manifests[-1].parent}")
+    print("loop: " + "; ".join(n for n in m.get("realtime", [])
+                               if "SCHED_FIFO" in n or "busy-waiting" in n))
 
 
 if __name__ == "__main__":

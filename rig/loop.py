@@ -136,6 +136,17 @@ class RealtimeGrant:
     """What the operating system granted the control thread (written to the run log)."""
 
     notes: list[str] = field(default_factory=list)
+    #: SCHED_FIFO was asked for and granted.
+    fifo: bool = False
+
+    def spin_s(self, spin_s: float, fallback_s: float | None) -> float:
+        """The loop's busy-wait: ``spin_s`` under SCHED_FIFO, else ``fallback_s`` if set.
+
+        ``loop.spin_fallback_s``: a thread of the normal scheduler that sleeps through most of
+        the period is woken late on a busy kernel (the development VM's p99 lateness: 19-28 µs
+        spinning the whole period, 0.7 ms spinning 0.3 ms); a real-time one is not.
+        """
+        return spin_s if self.fifo or fallback_s is None else fallback_s
 
 
 def _keep_others_off(cpu: int) -> list[tuple[int, set[int]]]:
@@ -243,6 +254,7 @@ def realtime_section(priority: int, cpu: int | None, enabled: bool) -> Iterator[
             try:
                 old_policy = (os.sched_getscheduler(0), os.sched_getparam(0))
                 os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+                grant.fifo = True
                 grant.notes.append(f"SCHED_FIFO priority {priority} granted")
                 if priority > HELPER_PRIORITY:
                     raised = _raise_helpers(HELPER_PRIORITY)

@@ -294,9 +294,9 @@ class LoopSection(_Model):
             loop no longer keeps its rate. Fewer are counted, shown and reported, not fatal:
             a late tick on a busy lab PC sends its setpoint late, the drive holds the last one.
         overrun_window_s: The sliding window of ``overrun_share_max``.
-        realtime_priority: SCHED_FIFO priority to ask for (0 = do not ask; the default, as in
-            ``rig-mock.toml``, whose simulators a real-time thread starves; ``rig.toml`` asks
-            for 50).
+        realtime_priority: SCHED_FIFO priority to ask for (0 = do not ask; 50, the default,
+            as in ``rig-mock.toml`` and ``rig.toml``). Granted to root or to a user with an
+            ``rtprio`` limit (docs/hardware.md); the run log says whether it was.
         cpu: CPU to pin the control thread to (None = do not pin; up to 1023, Linux's
             ``CPU_SETSIZE``). The run's other threads and child processes then keep off it
             (``rig.loop.realtime_section``).
@@ -305,16 +305,25 @@ class LoopSection(_Model):
             runs the next tick slower (cold caches, clock scaling). Up to the whole period: the
             control thread then never sleeps (it still yields the interpreter lock to the
             writer threads every 100 µs). Not with ``realtime_priority``: a SCHED_FIFO thread
-            that never sleeps starves the kernel's work on its CPU and is throttled by the
-            kernel (``sched_rt_runtime_us``), so at most 90 % of the period then.
+            busy the whole period starves the other tasks on its CPU, and the kernel then runs
+            them for up to 50 ms at once (``sched_rt_runtime_us``; a 54 ms stall at 2 kHz with
+            0.3 ms of spin on the development VM), so at most half the period then (the tick's
+            own work needs the rest).
+        spin_fallback_s: The busy-wait instead of ``spin_s`` whenever the loop runs without
+            SCHED_FIFO (not asked for, or not granted: no ``rtprio`` limit); None = ``spin_s``.
+            Up to the whole period (longer: the whole period).
+            A thread of the normal scheduler that sleeps most of the period is woken late on a
+            busy kernel, a real-time one is not: ``rig-mock.toml`` spins 0.3 ms under
+            SCHED_FIFO and the whole period without it.
     """
 
     rate_hz: float = Field(500.0, ge=10, le=10_000)
     stall_max_s: float = Field(0.02, gt=0, le=1.0)
     overrun_share_max: float = Field(0.1, gt=0, le=1.0)
     overrun_window_s: float = Field(1.0, gt=0, le=60.0)
-    spin_s: float = Field(0.002, ge=0, le=0.1)
-    realtime_priority: int = Field(0, ge=0, le=99)
+    spin_s: float = Field(0.0003, ge=0, le=0.1)
+    spin_fallback_s: float | None = Field(0.002, ge=0, le=0.1)
+    realtime_priority: int = Field(50, ge=0, le=99)
     cpu: int | None = Field(None, ge=0, le=1023)
 
     @model_validator(mode="before")
@@ -334,11 +343,12 @@ class LoopSection(_Model):
             raise _field_error("rate_hz", self.rate_hz,
                                "the period 1/rate_hz must be a whole number of microseconds "
                                "(e.g. 250, 500, 1000, 2000)")
-        spin_max = 0.9 * period_us * 1e-6
+        spin_max = 0.5 * period_us * 1e-6
         if self.realtime_priority > 0 and self.spin_s > spin_max + 1e-12:
             raise _field_error("spin_s", self.spin_s,
-                               f"with realtime_priority > 0 the loop must sleep part of each "
-                               f"period: allowed 0 to {spin_max:g} s (90 % of 1/rate_hz), or "
+                               f"with realtime_priority = {self.realtime_priority} (SCHED_FIFO; "
+                               f"50 by default) the loop must sleep part of each "
+                               f"period: allowed 0 to {spin_max:g} s (half of 1/rate_hz), or "
                                "set realtime_priority = 0")
         return self
 

@@ -310,6 +310,12 @@ def run_one(req: RunRequest, controller: str, echo: Echo | Terminal,
             with realtime_section(rig.loop.realtime_priority, rig.loop.cpu,
                                   enabled=not req.lockstep) as grant:
                 grant_notes = grant.notes
+                if isinstance(clock, RealtimeClock):
+                    spin = grant.spin_s(rig.loop.spin_s, rig.loop.spin_fallback_s)
+                    if spin != clock.spin_s:
+                        clock.spin_s = spin
+                        grant.notes.append(f"busy-waiting {spin * 1e3:g} ms of each period "
+                                           "without real time (loop.spin_fallback_s)")
                 for note in grant.notes:
                     if "not granted" in note or "not available" in note:
                         term.line(f"  [{label}] note: {note}", "warning")

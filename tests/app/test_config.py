@@ -67,8 +67,9 @@ def _write(tmp_path: Path, text: str, name: str = "rig-bad.toml") -> Path:
         ("[loop]\nrate_hz = 3000\n", "key loop.rate_hz = 3000.0: the period"),
         ("[esc]\npoll_rate_hz = 300\n", "key esc.poll_rate_hz = 300.0: must divide"),
         ("[loop]\nrealtime_priority = 50\nspin_s = 0.002\n",
-         "key loop.spin_s = 0.002: with realtime_priority > 0 the loop must sleep part of each "
-         "period: allowed 0 to 0.0018 s"),
+         "key loop.spin_s = 0.002: with realtime_priority = 50 (SCHED_FIFO; 50 by default) the "
+         "loop must sleep part of each "
+         "period: allowed 0 to 0.001 s (half of 1/rate_hz)"),
         ("[drive]\nnode = 3\n", "unknown key drive.node (allowed: bitrate"),
         ("[drive]\nnode_id = 64\n",
          "key drive.node_id = 64: Input should be less than or equal to 63"),

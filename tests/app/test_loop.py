@@ -10,7 +10,7 @@ import threading
 
 import pytest
 
-from rig.loop import realtime_section
+from rig.loop import RealtimeGrant, realtime_section
 
 
 def test_priority_zero_is_noted_and_everything_is_restored():
@@ -144,3 +144,9 @@ def test_refused_real_time_leaves_the_other_threads_alone(monkeypatch: pytest.Mo
         assert not any("other Python threads" in n for n in grant.notes)
     finally:
         helper.stop()
+
+
+def test_the_loop_spins_its_fallback_only_without_real_time() -> None:
+    assert RealtimeGrant(fifo=True).spin_s(3e-4, 2e-3) == 3e-4
+    assert RealtimeGrant(fifo=False).spin_s(3e-4, 2e-3) == 2e-3
+    assert RealtimeGrant(fifo=False).spin_s(3e-4, None) == 3e-4

@@ -539,6 +539,15 @@ def test_realtime_run_stops_safely_with_the_writer_in_its_own_process(tmp_path: 
     assert cols["tick"].size == m["telemetry"]["rows"] > 0
     assert (r.run_dir / "recording.rrd").stat().st_size > 0
     assert not (r.run_dir / "telemetry-writer.log").exists()
+    # rig-mock.toml asks for SCHED_FIFO 50: granted (root, an rtprio limit), the run's other
+    # Python threads get priority 1; refused, the loop spins the whole period instead.
+    notes = m["realtime"]
+    if "SCHED_FIFO priority 50 granted" in notes:
+        assert any(n.startswith("the process's other Python threads (") for n in notes)
+        assert not any("busy-waiting" in n for n in notes)
+    else:
+        assert any(n.startswith("SCHED_FIFO not granted") for n in notes)
+        assert "busy-waiting 2 ms of each period without real time (loop.spin_fallback_s)" in notes
 
 
 def test_a_writer_that_fails_to_finish_still_leaves_a_finished_manifest(
