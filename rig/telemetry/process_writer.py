@@ -657,7 +657,8 @@ def _child(data_fd: int, res_fd: int, boot_log: str | None = None,
             res.write(json.dumps(msg, default=_json_default) + "\n")
 
     # What every run needs, imported before the first CONFIG arrives (a spare child).
-    from rig.telemetry.rerun_live import LiveOptions, LiveSink  # noqa: F401
+    from rig.telemetry.live_types import LiveOptions  # noqa: F401
+    from rig.telemetry.rerun_live import LiveSink  # noqa: F401
     from rig.telemetry.writer import TelemetryWriter  # noqa: F401
 
     code = 0
@@ -707,7 +708,8 @@ def _output_to(path: Path | None) -> None:
 
 def _write_run(cfg: dict[str, Any], data_fd: int, say: Any) -> int:
     """One run's files, from its CONFIG to its CLOSE: 0, 1 (could not open them) or _EOF."""
-    from rig.telemetry.rerun_live import LiveOptions, LiveSink
+    from rig.telemetry.live_types import LiveOptions
+    from rig.telemetry.rerun_live import LiveSink
     from rig.telemetry.writer import TelemetryWriter
 
     columns = cfg["columns"]

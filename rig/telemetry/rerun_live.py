@@ -37,7 +37,8 @@ from rig.telemetry._process import (
     url_host,
 )
 from rig.telemetry.errors import ViewerUnavailableError
-from rig.telemetry.live_types import LiveOptions, LiveStats
+from rig.telemetry.live_types import LiveOptions as LiveOptions  # re-exported
+from rig.telemetry.live_types import LiveStats as LiveStats  # re-exported
 from rig.telemetry.pacer import TickPacer
 from rig.telemetry.rerun_blueprint import (
     APPLICATION_ID,

@@ -402,16 +402,16 @@ class TelemetryWriter(WriterFrontEnd):
     def _write_events(self) -> None:
         if self._events_file is None:
             return
+        if self._rrd is not None:  # rerun is imported with the recording's sink
+            import rerun as rr
+
+            from rig.telemetry.rerun_blueprint import TIMELINE
         while self._events:
             t_s, level, text = self._events.popleft()
             self._events_file.write(json.dumps({"t": t_s, "level": level, "text": text}) + "\n")
             self._stats.events += 1
             if self._rrd is None:
                 continue
-            import rerun as rr  # imported with the recording's sink
-
-            from rig.telemetry.rerun_blueprint import TIMELINE
-
             self._rrd.rec.send_columns(
                 "/events",
                 indexes=[rr.TimeColumn(TIMELINE, duration=np.array([t_s]))],
