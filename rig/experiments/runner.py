@@ -37,6 +37,7 @@ from rig.experiments.request import CheckOptions, RunOptions, RunRequest, bind_w
 from rig.experiments.rotor import coast_time_s, describe_duration
 from rig.experiments.session import Fail, Phase, Session
 from rig.experiments.states import phase_names
+from rig.experiments.steal import StealWatch
 from rig.hal import make_backend
 from rig.hal.base import CheckResult
 from rig.loop import FixedRateLoop, realtime_section
@@ -304,6 +305,12 @@ def run_one(req: RunRequest, controller: str, echo: Echo | Terminal,
             session = Session(rig, exp, law, backend, ring.push, checks, loop.stats, clock.now,
                               req.duration_s,
                               handlers=None if procedure is None else procedure.handlers())
+            if not req.lockstep:
+                # A stall on a virtual machine: how much of it the host took (a note).
+                watch = StealWatch(session, clock.now, loop.deadline)
+                if watch.available:
+                    watch.start()
+                    stack.callback(end.quietly("stopping the steal watch", watch.stop))
             progress = RunProgress(session, term, label, writer.event, t_now, lengths, bars,
                                    procedure=procedure)
             progress.start()
