@@ -264,7 +264,8 @@ def realtime_section(priority: int, cpu: int | None, enabled: bool) -> Iterator[
             except (PermissionError, OSError) as err:
                 old_policy = None
                 grant.notes.append(f"SCHED_FIFO not granted ({err.strerror or err}); "
-                                   "running with normal scheduling")
+                                   "running with normal scheduling (root or an rtprio limit "
+                                   "grants it: docs/hardware.md)")
         else:
             grant.notes.append("SCHED_FIFO not available on this platform")
     moved: list[tuple[int, set[int]]] = []
