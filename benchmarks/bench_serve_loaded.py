@@ -87,6 +87,8 @@ def main() -> None:
     print(f"overruns {mt.get('overruns')}; run folder {manifests[-1].parent}")
     print("loop: " + "; ".join(n for n in m.get("realtime", [])
                                if "SCHED_FIFO" in n or "busy-waiting" in n))
+    for note in m.get("notes", []):  # e.g. the host's share of a stall (rig.experiments.steal)
+        print(f"note at t={note['t']:.3f} s: {note['text']}")
 
 
 if __name__ == "__main__":
