@@ -10,7 +10,9 @@ def steal_s() -> float:
 
     Linux: the ``steal`` column of ``/proc/stat`` (NaN where there is none). A stolen vCPU runs
     nothing: a loop on it is stalled for as long, whatever the program does. Counted in the
-    kernel's clock ticks, so short runs see it in steps of 1/``SC_CLK_TCK`` s.
+    kernel's clock ticks, so short runs see it in steps of 1/``SC_CLK_TCK`` s. The runs' own
+    reader is :func:`rig.experiments.steal.read_steal_s`; this copy stays so that
+    ``bench_mock.py --baseline`` can time a checkout that has no such module.
     """
     try:
         with open("/proc/stat") as f:
