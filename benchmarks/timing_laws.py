@@ -7,8 +7,8 @@ the cases:
 * ``ideal``, ``typical``, ``worst``: the presets of :class:`rig.config.mock.TimingParams`;
 * ``age-2ms``, ``age-5ms``, ``age-10ms``: the ``ideal`` links except that the drive's frames
   reach the host that much later (``can_to_host.latency_s``): the gimbal rate γ̇ the law gets
-  is 2, 5 or 10 ms old (the encoder's γ stays fresh); the drive's stale limit is raised by as
-  much (:func:`profile_for`);
+  is 2, 5 or 10 ms old (the encoder's γ a period old, as on ``ideal``); the drive's stale
+  limit is raised by as much (:func:`profile_for`);
 * ``age-5ms-vel``, ``age-10ms-vel``: as ``age-5ms``, ``age-10ms``, with the drive in velocity
   control (``[drive] control_mode = "velocity"``: γ̇_ref to the ODrive's own velocity loop);
 * ``supply``: the ``typical`` links with a weak bench supply (``current_limit_a``,

@@ -7,9 +7,12 @@ gimbal-side SI units (rad, rad/s, N m); the drive speaks motor turns and motor t
 Per tick, :meth:`read` drains the CAN bus and the ESC's serial buffer and collects the encoder
 reply to the request sent at the end of the previous tick (so the adapter's latency, about 1 ms
 for an FTDI cable at latency_timer 1, overlaps the wait for the next deadline instead of
-blocking the tick). The angle was sampled when the encoder answered, up to one period before the
-tick; ``age_encoder_s`` counts from when the driver took the reply off the port, so it is about
-zero whenever the reading succeeded and grows only while readings fail. :meth:`write` sends
+blocking the tick). The encoder latches its count when the request reaches it (a 3 µs
+turnaround), so the angle was sampled about one period before the tick that reads it, however
+late its reply sat in the adapter: ``age_encoder_s`` (and the pendulum's ``age_theta_s``, and the
+times θ̇ is differentiated over) count from the clock's reading just before the request was
+written, an upper bound of the sample's age by the adapter's write latency. A reading that
+succeeds is about one period old; the age grows while readings fail. :meth:`write` sends
 one CAN setpoint (which feeds the ODrive watchdog), the next encoder request and, every
 ``loop.rate_hz / esc.poll_rate_hz`` ticks, one coalesced serial write to the ESC: its speed (or
 brake) command plus a selective GET_VALUES poll. A failing device never raises out of
@@ -123,9 +126,13 @@ class DriverBackend(Backend):
         self._theta_tau = 1.0 / (2.0 * math.pi * pe.rate_cutoff_hz)
         self._theta_errors = 0
         self._theta_requested = False
-        self._theta_prev: tuple[float, float] | None = None  # (t_rx, θ) of the last good one
+        self._theta_prev: tuple[float, float] | None = None  # (t asked, θ) of the last good one
         self._theta_dot = 0.0
-        self._gamma_rx: float | None = None  # when the gimbal's last good reply was read
+        #: When the gimbal's and the pendulum's pending requests were written (the clock just
+        #: before the write: when the encoder latched its count, to within the write latency).
+        self._gamma_asked = math.nan
+        self._theta_asked = math.nan
+        self._gamma_t: float | None = None  # when the gimbal's last good reading was sampled
         self._esc_link_ok = True
         self._drive_link_ok = True
         self._link_error = ""
@@ -430,6 +437,7 @@ class DriverBackend(Backend):
             try:
                 pos = enc.receive_position(gimbal, self._encoder_timeout_s)
                 m.gamma = self._gamma_from_count(pos.rad)
+                self._gamma_t = self._gamma_asked
                 m.encoder_ok = True
                 self._encoder_errors = 0
             except DriverError as err:  # timeout, check bits, echo, link
@@ -437,12 +445,8 @@ class DriverBackend(Backend):
                 self._link_error = str(err)
         else:
             self._encoder_errors += 1
-        if self._pendulum is not None:  # stamped by _read_both (saves the driver's lookup)
-            t_rx = self._gamma_rx
-            m.age_encoder_s = math.inf if t_rx is None else now - t_rx
-        else:
-            s = enc.latest(gimbal)
-            m.age_encoder_s = math.inf if s is None else now - s.t_rx_s
+        t_sampled = self._gamma_t
+        m.age_encoder_s = math.inf if t_sampled is None else now - t_sampled
         m.encoder_errors = self._encoder_errors
         g = self._gear
         # The drive's entries as stored (od.latest_encoder() & co. would build a Sample each,
@@ -563,12 +567,14 @@ class DriverBackend(Backend):
         if enc is None or self._encoder_pending:
             return
         try:
+            t_ask = self.clock.now()
             if enc.pending:
                 # The pendulum's request went out at the start of the tick; its exchange (18 µs
                 # on the wire) ended long before: ask the gimbal behind it, keeping its reply.
                 enc.queue_position_request(self.profile.encoder.gimbal_address)
             else:
                 enc.send_position_request(self.profile.encoder.gimbal_address)
+            self._gamma_asked = t_ask
             self._encoder_pending = True
         except DriverError as err:
             self._link_error = str(err)
@@ -595,10 +601,10 @@ class DriverBackend(Backend):
                     self._link_error = str(r)
                 elif address == gimbal:
                     m.gamma = self._gamma_from_count(r.rad)
-                    self._gamma_rx = now
+                    self._gamma_t = self._gamma_asked
                     got_gamma = True
                 else:
-                    self._theta_from_count(m, r.rad, now)
+                    self._theta_from_count(m, r.rad, self._theta_asked)
                     got_theta = True
         except DriverError as err:  # a reply missing, a late one in front, the link
             self._link_error = str(err)
@@ -618,24 +624,30 @@ class DriverBackend(Backend):
         m.age_theta_s = math.inf if prev is None else now - prev[0]
         m.theta_dot = self._theta_dot
         try:
+            t_ask = self.clock.now()
             if clean:  # everything that arrived was read: nothing to flush
                 enc.queue_position_request(pend)
             else:
                 enc.send_position_request(pend)
+            self._theta_asked = t_ask
             self._theta_requested = True
         except DriverError as err:
             self._link_error = str(err)
 
-    def _theta_from_count(self, m: Measurements, rad_raw: float, t_rx: float) -> None:
-        """θ (0 upright, wrapped to ±π) and θ̇ (differentiated, low-passed) from a reading."""
+    def _theta_from_count(self, m: Measurements, rad_raw: float, t_sampled: float) -> None:
+        """θ (0 upright, wrapped to ±π) and θ̇ (differentiated, low-passed) from a reading.
+
+        ``t_sampled``: when its request was written (the times θ̇ is differentiated over are the
+        samples', not those of the replies' arrival, which the adapter's latency scatters).
+        """
         th = self._theta_dir * rad_raw + self._theta_offset
         th = (th + math.pi) % TWO_PI - math.pi
         prev = self._theta_prev
-        if prev is not None and t_rx > prev[0]:
-            dt = t_rx - prev[0]
+        if prev is not None and t_sampled > prev[0]:
+            dt = t_sampled - prev[0]
             raw = ((th - prev[1] + math.pi) % TWO_PI - math.pi) / dt
             self._theta_dot += dt / (self._theta_tau + dt) * (raw - self._theta_dot)
-        self._theta_prev = (t_rx, th)
+        self._theta_prev = (t_sampled, th)
         m.theta = th
 
     def service(self) -> None:

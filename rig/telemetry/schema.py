@@ -78,7 +78,7 @@ COLUMNS: tuple[Column, ...] = (
     _c("tick_late_s", "s", "how late the tick started after its deadline (0 in lockstep)"),
     _c("tick_compute_s", "s", "time the tick took, read to push, on the run clock (0 in "
        "lockstep, where that clock is virtual)"),
-    _c("age_encoder_s", "s", "age of the encoder's γ at the read"),
+    _c("age_encoder_s", "s", "age of the encoder's γ at the read, counted from its request"),
     _c("age_drive_s", "s", "age of the drive's rate estimate at the read"),
     _c("age_esc_s", "s", "age of the ESC's Ω at the read"),
     _c("gamma_true", "rad", "mock only: the plant's true γ (NaN on hardware)"),
@@ -89,7 +89,8 @@ COLUMNS: tuple[Column, ...] = (
        "without one)"),
     _c("theta_dot", "rad/s", "pendulum rate: the encoder's angle differentiated, low-passed "
        "(0 when clamped)"),
-    _c("age_theta_s", "s", "age of the pendulum encoder's θ at the read (inf: none fitted)"),
+    _c("age_theta_s", "s", "age of the pendulum encoder's θ at the read, counted from its "
+       "request (inf: none fitted)"),
     _c("theta_true", "rad", "mock only: the plant's true θ (NaN on hardware)"),
     _c("theta_dot_true", "rad/s", "mock only: the plant's true θ̇ (NaN on hardware)"),
     _c("M_demand", "N m", "the balance loop's moment before its clip to M_max (while it runs)"),

@@ -66,8 +66,10 @@ def _stale(m: Measurements, profile: RigProfile) -> list[str]:
     """What in ``m`` is not fresh: ages beyond the profile's limits, failed reads, lost links."""
     period_s = 1.0 / profile.loop.rate_hz
     limits = [
-        # The encoder is asked every tick: its reading must be this tick's.
-        ("encoder", m.age_encoder_s, period_s),
+        # The encoder is asked at the end of every tick and read at the start of the next: its
+        # reading must answer the last request (sampled about a period ago, counted from the
+        # request), not an older one.
+        ("encoder", m.age_encoder_s, 2.0 * period_s),
         ("drive estimates", m.age_drive_s, profile.drive.stale_after_s),
         ("drive heartbeat", m.age_heartbeat_s, profile.drive.heartbeat_lost_s),
         ("ESC values", m.age_esc_s, profile.esc.stale_after_s),
