@@ -170,7 +170,7 @@ def sweep_cmd(
                   f"{res.ran} ran now in {res.wall_s:.1f} s; table "
                   f"{res.folder / 'sweep.parquet'}; figures: rig report {res.folder}",
                   "warning" if res.interrupted else "ok")
-        if res.interrupted:
-            raise typer.Exit(130)
+        if res.interrupted:  # the shell's codes for a stop by SIGINT and by SIGTERM
+            raise typer.Exit(143 if res.signal == "SIGTERM" else 130)
 
     _guarded(ctx, go)

@@ -17,6 +17,13 @@ the run path once for the whole sweep, :mod:`rig.sweep.warm`) or, with ``--dask 
 Dask cluster's (``distributed.Client(ADDRESS).get_executor()``). At most two runs per worker
 are in flight, so that Ctrl-C leaves little to cancel: the runs already going finish (a second
 Ctrl-C abandons them), and the next invocation runs only the points without a row.
+
+SIGTERM (``kill``, a batch scheduler ending the job, ``timeout``) stops a sweep as Ctrl-C does,
+while :func:`run_sweep` runs on the main thread: the runs under way finish and are recorded,
+``sweep.parquet`` is written, and the command exits with 143 (130 after Ctrl-C). The pool's
+workers ignore SIGTERM, so that a signal to the whole process group (as ``scancel`` sends
+it) does not cut short the runs the sweep waits for; a second SIGTERM or Ctrl-C to the command
+ends them (SIGKILL to its own workers).
 """
 
 from __future__ import annotations
@@ -25,8 +32,11 @@ import concurrent.futures as cf
 import contextlib
 import json
 import os
+import signal
+import threading
 import time
 from collections.abc import Iterator
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -34,10 +44,13 @@ from typing import Any, Literal
 from rig.errors import ConfigError, RigError
 from rig.sweep.spec import Plan
 from rig.sweep.warm import pool_context
-from rig.sweep.worker import init_worker, run_job
+from rig.sweep.worker import init_worker, run_job, worker_of
 from rig.terminal import Terminal
 
 Keep = Literal["all", "metrics"]
+
+#: A run in flight on this many pools that broke (none of them by its worker's death) fails.
+BROKEN_MAX = 3
 
 #: The leading columns of sweep.parquet (the swept keys follow ``seed``).
 LEAD = ("index", "experiment", "controller", "seed")
@@ -54,7 +67,8 @@ class SweepResult:
         rows: Every finished run's row, in plan order.
         ran: Runs done by this invocation.
         resumed: Runs found done from an earlier one.
-        interrupted: Stopped by Ctrl-C before every run was done.
+        interrupted: Stopped by Ctrl-C or SIGTERM before every run was done.
+        signal: Which stopped it (``"SIGINT"``, ``"SIGTERM"``), or None.
         wall_s: Wall time of this invocation's runs.
     """
 
@@ -63,6 +77,7 @@ class SweepResult:
     ran: int = 0
     resumed: int = 0
     interrupted: bool = False
+    signal: str | None = None
     wall_s: float = 0.0
     outcomes: dict[str, int] = field(default_factory=dict)
 
@@ -119,6 +134,30 @@ def write_parquet(folder: Path, rows: list[dict[str, Any]], keys: list[str]) -> 
     return path
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised where Ctrl-C's KeyboardInterrupt would be (the same stop follows)."""
+
+
+@contextlib.contextmanager
+def sigterm_as_interrupt() -> Iterator[None]:
+    """While inside, SIGTERM raises :class:`Terminated` on the main thread; restored after.
+
+    Elsewhere than on the main thread (where Python runs signal handlers) it does nothing.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def _term(_signum: int, _frame: object) -> None:
+        raise Terminated
+
+    previous = signal.signal(signal.SIGTERM, _term)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
 def _executor(workers: int, dask: str | None) -> tuple[cf.Executor, Any]:
     """The executor, and the Dask client to close (None for the local pool)."""
     if dask is None:
@@ -137,7 +176,7 @@ def _executor(workers: int, dask: str | None) -> tuple[cf.Executor, Any]:
 
 
 def _kill(executor: cf.Executor) -> None:
-    """End a local pool's worker processes (ours, by their pids) after a second Ctrl-C."""
+    """SIGKILL a local pool's worker processes: after a second Ctrl-C, or a broken pool."""
     procs = getattr(executor, "_processes", None) or {}
     for p in list(procs.values()):
         with contextlib.suppress(Exception):
@@ -191,7 +230,8 @@ def run_sweep(plan: Plan, out: Path, term: Terminal, *, workers: int | None = No
     if pending:
         t0 = time.perf_counter()
         try:
-            _run_pending(plan, pending, folder, term, rows, result, n_workers, dask, keep)
+            with sigterm_as_interrupt():
+                _run_pending(plan, pending, folder, term, rows, result, n_workers, dask, keep)
         finally:
             result.wall_s = time.perf_counter() - t0
             result.rows = [rows[i] for i in sorted(rows)]
@@ -217,6 +257,7 @@ def _run_pending(plan: Plan, pending: list[Any], folder: Path, term: Terminal,
     log_path = folder / "rows.jsonl"
     cut = log_path.is_file() and log_path.stat().st_size > 0 and \
         not log_path.read_bytes().endswith(b"\n")
+    broke: dict[int, int] = {}  # per run: how often a pool broke while it was in flight
     log = log_path.open("a", encoding="utf-8")
     if cut:  # a line cut short by a kill: end it, so that the next row starts a line
         log.write("\n")
@@ -243,41 +284,65 @@ def _run_pending(plan: Plan, pending: list[Any], folder: Path, term: Terminal,
         with _closing(executor, client), term.progress(refresh_hz=2.0):
             bar = term.add_bar("sweep", total)
             term.update_bar(bar, len(rows), total, left_s=None, phase="")
+            def finish(row: dict[str, Any]) -> None:
+                record(row)
+                _say(term, row, len(rows), total, eta())
+                term.update_bar(bar, len(rows), total, left_s=eta(),
+                                phase=f"{row['controller']} {row['outcome']}")
+
             submit()
             while running:
                 finished, _ = cf.wait(list(running), return_when=cf.FIRST_COMPLETED)
+                lost: list[Any] = []  # runs on a pool that broke: whose worker died, below
                 for fut in finished:
                     job = running.pop(fut)
                     try:
                         row = fut.result()
-                    except Exception as err:  # noqa: BLE001 - a worker that died: a failed run
-                        row = {"index": job.index, "experiment": job.target.name,
-                               "controller": job.controller, "seed": job.seed, **job.values,
-                               "outcome": "failed", "run_dir": None, "wall_s": None,
-                               "cpu_s": None,
-                               "reason": f"worker: {type(err).__name__}: {err}"}
-                    record(row)
-                    _say(term, row, len(rows), total, eta())
-                    term.update_bar(bar, len(rows), total, left_s=eta(),
-                                    phase=f"{row['controller']} {row['outcome']}")
+                    except BrokenProcessPool:
+                        lost.append(job)
+                        continue
+                    except Exception as err:  # noqa: BLE001 - e.g. Dask's worker lost
+                        row = _failed_row(job, f"worker: {type(err).__name__}: {err}")
+                    finish(row)
                 if isinstance(executor, cf.ProcessPoolExecutor) and _broken(executor):
-                    # A worker died (its runs are recorded as failed): a new pool for the rest.
+                    # A worker died: the pool is broken, and fails every run on it. The run
+                    # whose worker it was is recorded as failed; the others run again on a new
+                    # pool. The pool SIGTERMs its other workers, which ignore it (init_worker):
+                    # they are alive until killed here (or the pool would wait for them for
+                    # ever), which is how the dead one is told apart.
+                    ended = _ended_workers(executor)
+                    _kill(executor)
                     executor.shutdown(wait=False, cancel_futures=True)
-                    for fut, job in list(running.items()):
-                        running.pop(fut)
-                        queue.insert(0, job)
+                    lost += running.values()
+                    running.clear()
+                    for job in reversed(lost):
+                        pid = worker_of(folder, job.index, forget=True)
+                        broke[job.index] = broke.get(job.index, 0) + 1
+                        if pid is not None and pid in ended:
+                            finish(_failed_row(job, f"its worker process (pid {pid}) ended: "
+                                                    f"{_exit_text(ended[pid])}"))
+                        elif broke[job.index] >= BROKEN_MAX:
+                            finish(_failed_row(job, f"worker: its pool broke {BROKEN_MAX} "
+                                                    "times while it was in flight"))
+                        else:
+                            queue.insert(0, job)
                     executor, client = _executor(n_workers, dask)
+                else:
+                    for job in lost:  # not from a local pool: nothing to tell them apart by
+                        finish(_failed_row(job, "worker: BrokenProcessPool"))
                 submit()
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as stop:
         result.interrupted = True
+        result.signal = "SIGTERM" if isinstance(stop, Terminated) else "SIGINT"
+        what = "terminated (SIGTERM)" if isinstance(stop, Terminated) else "interrupted"
         queue.clear()
         for fut in list(running):
             if fut.cancel():
                 running.pop(fut)
         if running:
-            term.line(f"interrupted: waiting for the {len(running)} runs under way (Ctrl-C "
-                      "again to abandon them); the next `rig sweep` with the same options "
-                      "resumes", "warning")
+            term.line(f"{what}: waiting for the {len(running)} runs under way (Ctrl-C or "
+                      "SIGTERM again to abandon them); the next `rig sweep` with the same "
+                      "options resumes", "warning")
             try:
                 for fut in cf.as_completed(list(running)):
                     with contextlib.suppress(Exception):
@@ -285,10 +350,39 @@ def _run_pending(plan: Plan, pending: list[Any], folder: Path, term: Terminal,
             except KeyboardInterrupt:
                 _kill(executor)
         else:
-            term.line("interrupted; the next `rig sweep` with the same options resumes",
-                      "warning")
+            term.line(f"{what}; the next `rig sweep` with the same options resumes", "warning")
     finally:
         log.close()
+
+
+def _failed_row(job: Any, reason: str) -> dict[str, Any]:
+    """The row of a run that did not return one (its worker failed)."""
+    return {"index": job.index, "experiment": job.target.name, "controller": job.controller,
+            "seed": job.seed, **job.values, "outcome": "failed", "run_dir": None,
+            "wall_s": None, "cpu_s": None, "reason": reason}
+
+
+def _ended_workers(executor: cf.ProcessPoolExecutor) -> dict[int, int]:
+    """The exit code of each of the pool's worker processes that have ended, by pid."""
+    out: dict[int, int] = {}
+    for p in list((getattr(executor, "_processes", None) or {}).values()):
+        with contextlib.suppress(Exception):
+            code = p.exitcode
+            if code is not None and p.pid is not None:
+                out[p.pid] = code
+    return out
+
+
+def _exit_text(code: int) -> str:
+    """``killed by SIGKILL`` (the kernel's out-of-memory killer sends it), ``exit code 3``."""
+    if code < 0:
+        try:
+            name = signal.Signals(-code).name
+        except ValueError:
+            name = f"signal {-code}"
+        hint = " (the kernel's out-of-memory killer sends it)" if -code == signal.SIGKILL else ""
+        return f"killed by {name}{hint}"
+    return f"exit code {code}"
 
 
 def _broken(executor: cf.ProcessPoolExecutor) -> bool:

@@ -8,11 +8,15 @@ stops a sweep. A run that aborts (its safe stop) is ``aborted``, as in ``rig log
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
 import dataclasses
 import json
 import math
+import os
 import shutil
 import signal
+import sys
 import time
 import traceback
 from pathlib import Path
@@ -20,25 +24,70 @@ from typing import Any
 
 from rig.sweep.spec import BackpackTarget, ExperimentTarget, Job
 
+#: Linux's prctl option that sends a signal to a process when its parent ends.
+_PR_SET_PDEATHSIG = 1
 #: What a run folder keeps with ``--keep metrics``.
 KEPT_WITH_METRICS = ("manifest.json", "events.jsonl")
 
 
 def init_worker() -> None:
-    """A local pool's worker: Ctrl-C is the parent's (it stops the sweep); warm up once.
+    """A local pool's worker: Ctrl-C and SIGTERM are the parent's (they stop the sweep); warm up.
 
-    A worker forked from the sweep's forkserver has the run path imported already
-    (:mod:`rig.sweep.warm`); one started otherwise imports it here, before its first run.
+    The sweep waits for the runs under way when it stops, so a signal to the whole process group
+    must not end them (the parent SIGKILLs its workers on a second signal). A worker forked from
+    the sweep's forkserver has the run path imported already (:mod:`rig.sweep.warm`); one
+    started otherwise imports it here, before its first run.
     """
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    _die_with_parent()
     from rig.sweep.warm import warm_up
 
     warm_up()
 
 
+def _die_with_parent() -> None:
+    """SIGKILL this worker when its parent ends (Linux; elsewhere nothing).
+
+    The parent is the forkserver, which ends when the sweep's command does, also when that is
+    killed outright (SIGKILL): a worker ignores SIGTERM and would otherwise wait for work on
+    its queue for ever.
+    """
+    if not sys.platform.startswith("linux"):
+        return
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(_PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
+    except (OSError, AttributeError):
+        return
+    if os.getppid() == 1:  # the parent ended before the request took effect
+        os._exit(1)
+
+
 def job_dir(sweep_dir: Path, index: int) -> Path:
     """The folder of run ``index``'s run folder (emptied when the run starts again)."""
     return sweep_dir / "runs" / f"{index:06d}"
+
+
+#: In a run's :func:`job_dir` while it runs: the pid of the worker process running it, so that
+#: when a worker dies the sweep can tell whose run took it down (removed when the run ends).
+WORKER_PID = "worker.pid"
+
+
+def worker_of(sweep_dir: Path, index: int, forget: bool = False) -> int | None:
+    """The pid of the worker process running run ``index`` (None: not started, or ended).
+
+    ``forget``: remove the note too (the run's worker will not).
+    """
+    path = job_dir(sweep_dir, index) / WORKER_PID
+    try:
+        pid = int(path.read_text(encoding="ascii"))
+    except (OSError, ValueError):
+        return None
+    if forget:
+        with contextlib.suppress(OSError):
+            path.unlink()
+    return pid
 
 
 def run_job(job: Job, sweep_dir: Path, *, steady_start: bool, duration_s: float | None,
@@ -63,6 +112,7 @@ def run_job(job: Job, sweep_dir: Path, *, steady_start: bool, duration_s: float 
         if parent.exists():  # an interrupted earlier attempt: its folder is not a result
             shutil.rmtree(parent)
         parent.mkdir(parents=True)
+        (parent / WORKER_PID).write_text(str(os.getpid()), encoding="ascii")
         target = job.target
         if isinstance(target, ExperimentTarget):
             outcome, reason, run_dir, metrics = _run_experiment(
@@ -80,6 +130,8 @@ def run_job(job: Job, sweep_dir: Path, *, steady_start: bool, duration_s: float 
     except Exception as err:  # noqa: BLE001 - recorded as the run's failure
         row["reason"] = f"{type(err).__name__}: {err}"
         row["traceback"] = traceback.format_exc(limit=6)
+    with contextlib.suppress(OSError):
+        (job_dir(sweep_dir, job.index) / WORKER_PID).unlink()
     row["wall_s"] = time.perf_counter() - t0
     row["cpu_s"] = time.process_time() - c0  # the worker's threads: steadier than wall_s
     for k, v in metrics.items():

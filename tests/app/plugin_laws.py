@@ -119,3 +119,28 @@ class BuildsNothing:
 
     def step(self) -> None:
         return None
+
+
+class KillsItsProcess(GreedyLaw):
+    """SIGKILLs the process it runs in: a sweep's worker that dies (tests/app/test_sweep.py).
+
+    Its first step (the check of a plugin law makes one, at rest) is the greedy law's; the
+    next ends the process: only for a sweep's worker, a run of it anywhere else ends that
+    process.
+    """
+
+    name = "kills-its-process"
+
+    def __init__(self, params: ControlParams, geometry: CmgGeometry) -> None:
+        super().__init__(params, geometry)
+        self.steps = 0
+
+    def step(self, state: CmgState, M_ref: FloatArray,
+             out: AllocationResult | None = None) -> AllocationResult:
+        self.steps += 1
+        if self.steps > 1:
+            import os
+            import signal
+
+            os.kill(os.getpid(), signal.SIGKILL)
+        return super().step(state, M_ref, out)

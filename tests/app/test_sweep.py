@@ -9,7 +9,9 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import re
 import sys
+import threading
 from pathlib import Path
 from typing import Any
 
@@ -25,7 +27,7 @@ from rig.sweep.cli import build_spec
 from rig.sweep.execute import SweepResult, _executor, read_rows, run_sweep
 from rig.sweep.spec import Job, SweepSpec, make_plan, parse_axis
 from rig.sweep.warm import start_pool
-from rig.sweep.worker import run_job
+from rig.sweep.worker import WORKER_PID, run_job
 from rig.terminal import Terminal
 
 
@@ -215,6 +217,38 @@ def test_a_failing_run_is_recorded_and_the_sweep_goes_on(tmp_path: Path) -> None
     row = run_job(bad, tmp_path / "direct", steady_start=True, duration_s=0.2, keep="all")
     assert row["outcome"] == "failed"
     assert "coulomb_nm" in row["reason"]
+
+
+def _pool_threads() -> list[threading.Thread]:
+    return [t for t in threading.enumerate()
+            if type(t).__name__ == "_ExecutorManagerThread" and t.is_alive()]
+
+
+def test_a_worker_that_dies_fails_its_run_only_and_the_sweep_goes_on(tmp_path: Path) -> None:
+    # The plugin law SIGKILLs its worker in each of its runs: the pool breaks, and fails every
+    # run on it. Those runs are failed with the dead worker's reason; the DSR runs that were in
+    # flight beside them run again on a new pool and complete. The broken pool's other workers
+    # ignore the SIGTERM it sends them (a sweep's workers do): the sweep kills them, so that
+    # nothing of that pool is left waiting (its manager thread would wait for them for ever,
+    # and the interpreter's exit with it).
+    before = set(_pool_threads())
+    spec = _spec("mock.plant.gimbal.coulomb_nm=0,0.1,0.2",
+                 controller="tests.app.plugin_laws:KillsItsProcess,dsr")
+    res = run_sweep(make_plan(spec), tmp_path, Terminal(_drop), workers=2)
+    rows = pq.read_table(res.folder / "sweep.parquet").to_pylist()
+    assert [r["index"] for r in rows] == list(range(6))
+    for r in rows:
+        if r["controller"] == "dsr":
+            assert r["outcome"] == "completed", r
+        else:
+            assert r["outcome"] == "failed"
+            assert re.fullmatch(r"its worker process \(pid \d+\) ended: killed by SIGKILL "
+                                r"\(the kernel's out-of-memory killer sends it\)",
+                                r["reason"]), r["reason"]
+    assert not list((res.folder / "runs").glob(f"*/{WORKER_PID}"))  # the runs' markers
+    for t in set(_pool_threads()) - before:
+        t.join(60.0)
+        assert not t.is_alive(), "a broken pool still waits for its workers"
 
 
 def test_sweep_on_a_dask_local_cluster(tmp_path: Path) -> None:

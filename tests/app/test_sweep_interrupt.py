@@ -1,10 +1,11 @@
-"""``rig sweep``: Ctrl-C in the middle of a sweep, then the same command again, resumes it.
+"""``rig sweep``: Ctrl-C or SIGTERM in the middle of a sweep; the same command again resumes it.
 
 The sweep runs as a user runs it: the ``rig`` command in its own process group, its worker
-pool under it, and the interrupt is a SIGINT to the whole group, as a terminal's Ctrl-C sends
-it. The signal goes out once the first run's row is on disk, with most of the sweep still to
-run (every run is a lockstep run, so what each run computes does not depend on when the signal
-lands; only how many runs finished before it does, and the test asserts no number there).
+pool under it, and the stop is a signal to the whole group: SIGINT, as a terminal's Ctrl-C
+sends it, or SIGTERM, as a batch scheduler ending the job (``scancel``) sends it. The signal
+goes out once the first run's row is on disk, with most of the sweep still to run (every run is
+a lockstep run, so what each run computes does not depend on when the signal lands; only how
+many runs finished before it does, and the test asserts no number there).
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 import pyarrow.parquet as pq
+import pytest
 
 POINTS = 5
 ARGS = ["sweep", "pi", "--controller", "dsr", "--set",
@@ -38,7 +40,12 @@ def _rows(folder: Path) -> list[dict[str, Any]]:
             if line.endswith("}")]
 
 
-def test_ctrl_c_then_the_same_command_resumes(tmp_path: Path) -> None:
+@pytest.mark.parametrize(("signum", "code", "said"), [
+    (signal.SIGINT, 130, "interrupted"),       # Ctrl-C at the terminal
+    (signal.SIGTERM, 143, "terminated (SIGTERM)"),  # kill, timeout, a batch scheduler
+], ids=["ctrl-c", "sigterm"])
+def test_a_stop_then_the_same_command_resumes(tmp_path: Path, signum: int, code: int,
+                                              said: str) -> None:
     env = {**os.environ, "NO_COLOR": "1"}
     env.pop("RIG_LOGS", None)
     proc = subprocess.Popen(_rig(tmp_path), stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
@@ -53,14 +60,14 @@ def test_ctrl_c_then_the_same_command_resumes(tmp_path: Path) -> None:
                 break
             time.sleep(0.02)
         assert folder is not None, "no run finished"
-        os.killpg(proc.pid, signal.SIGINT)  # Ctrl-C: the whole foreground group
+        os.killpg(proc.pid, signum)  # the whole group: the command and its workers
         out, _ = proc.communicate(timeout=300)
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait()
-    assert proc.returncode == 130, out
-    assert "interrupted" in out and "resumes" in out
+    assert proc.returncode == code, out
+    assert said in out and "resumes" in out
     assert "Traceback" not in out
     first = _rows(folder)
     done_first = {r["index"] for r in first}
