@@ -9,6 +9,7 @@ tables are aligned plain text with an ASCII rule under the header.
 from __future__ import annotations
 
 import contextlib
+import errno
 import io
 import os
 import sys
@@ -99,6 +100,9 @@ class Terminal:
         self.echo = echo
         self.console = console
         self._bars: Progress | None = None
+        #: True once a write failed because the terminal hung up (or the pipe closed): the
+        #: lines after it are dropped (a run's record is in its folder, not on the terminal).
+        self.gone = False
 
     @classmethod
     def for_stdout(cls, echo: Echo) -> Terminal:
@@ -118,15 +122,26 @@ class Terminal:
         ``shorten``: on a terminal, cut at its width with ``…`` instead of wrapping (for
         descriptions; plain output always has the whole line).
         """
-        if self.console is None:
-            self.echo(text)
-        elif shorten:
-            self.console.print(text, style=STYLES[level], markup=False, highlight=False,
-                               no_wrap=True,
-                               overflow="ellipsis", crop=True)
-        else:
-            self.console.print(text, style=STYLES[level], markup=False, highlight=False,
-                               soft_wrap=True)
+        if self.gone:
+            return
+        try:
+            if self.console is None:
+                self.echo(text)
+            elif shorten:
+                self.console.print(text, style=STYLES[level], markup=False, highlight=False,
+                                   no_wrap=True,
+                                   overflow="ellipsis", crop=True)
+            else:
+                self.console.print(text, style=STYLES[level], markup=False, highlight=False,
+                                   soft_wrap=True)
+        except OSError as err:
+            self._lost(err)
+
+    def _lost(self, err: OSError) -> None:
+        """A write failed: a terminal that hung up, a pipe closed: print nothing more."""
+        if err.errno not in _GONE:
+            raise err
+        self.gone = True
 
     # ------------------------------------------------------------------ tables
 
@@ -136,11 +151,16 @@ class Terminal:
         On a terminal rich fits it to the width (wrapping the columns marked ``wrap``); plain
         tables are never wrapped and have no trailing blanks.
         """
-        if self.console is None:
-            for text in plain_table(columns, rows):
-                self.echo(text)
-        else:
-            self.console.print(_table(columns, rows, plain=False))
+        if self.gone:
+            return
+        try:
+            if self.console is None:
+                for text in plain_table(columns, rows):
+                    self.echo(text)
+            else:
+                self.console.print(_table(columns, rows, plain=False))
+        except OSError as err:
+            self._lost(err)
 
     # ------------------------------------------------------------------ progress bars
 
@@ -161,8 +181,14 @@ class Terminal:
             console=self.console, transient=True, refresh_per_second=refresh_hz)
         self._bars = bars
         try:
-            with bars:
+            bars.start()
+            try:
                 yield
+            finally:
+                try:
+                    bars.stop()
+                except OSError as err:
+                    self._lost(err)
         finally:
             self._bars = None
 
@@ -184,6 +210,43 @@ class Terminal:
         """Remove a bar."""
         if self._bars is not None and bar is not None:
             self._bars.remove_task(bar)
+
+
+#: Write errors of a terminal that is gone (hung up: EIO) or of a closed pipe (EPIPE).
+_GONE = (errno.EIO, errno.EPIPE)
+
+
+def terminal_fds() -> tuple[int, ...]:
+    """Which of standard output and error are a terminal.
+
+    Ask before it can hang up: after, ``isatty`` says no.
+    """
+    out = []
+    for fd in (1, 2):
+        with contextlib.suppress(OSError, ValueError):
+            if os.isatty(fd):
+                out.append(fd)
+    return tuple(out)
+
+
+def detach_from_terminal(fds: Sequence[int]) -> None:
+    """Point ``fds`` (from :func:`terminal_fds`) at ``/dev/null``.
+
+    For after SIGHUP (the terminal, or the SSH session it was in, is gone): every write to it
+    would fail with EIO, in the middle of a safe stop or of writing the logs. Output that goes to
+    a file or a pipe is not among ``fds`` and stays as it is. The run's record is in its folder
+    (events.jsonl, the manifest), not on the terminal.
+    """
+    try:
+        null = os.open(os.devnull, os.O_WRONLY)
+    except OSError:
+        return
+    try:
+        for fd in fds:
+            with contextlib.suppress(OSError):
+                os.dup2(null, fd)
+    finally:
+        os.close(null)
 
 
 def format_left(seconds: float | None) -> str:

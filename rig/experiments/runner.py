@@ -87,21 +87,38 @@ class RunResult:
 # ---------------------------------------------------------------------------------- signals
 
 
+#: The signals that stop a run safely: Ctrl-C, SIGTERM, and SIGHUP (the terminal closed: an SSH
+#: session that dropped; by default it would end the process with no safe stop and no log).
+STOP_SIGNALS = tuple(getattr(signal, n) for n in ("SIGINT", "SIGTERM", "SIGHUP")
+                     if hasattr(signal, n))
+
+
 class _StopFlag:
-    """Operator stop requests (SIGINT, SIGTERM) as a flag the loop reads every tick.
+    """Operator stop requests (:data:`STOP_SIGNALS`) as a flag the loop reads every tick.
 
     The handler only records the request; the safe stop runs in the loop, and a second Ctrl-C
-    during it changes nothing (it cannot skip the stop).
+    during it changes nothing (it cannot skip the stop). On SIGHUP the terminal is gone: output
+    that went to it goes to ``/dev/null`` from then on (:func:`rig.terminal.detach_from_terminal`),
+    so that the stop and the logs are not cut short by a write that fails.
     """
 
     def __init__(self) -> None:
+        from rig.terminal import terminal_fds
+
         self.reason: str | None = None
         self.count = 0
+        self._ttys = terminal_fds()  # asked now: after a hang-up isatty says no
 
     def handler(self, signum: int, frame: FrameType | None) -> None:
         self.count += 1
+        hangup = signum == getattr(signal, "SIGHUP", None)
+        if hangup:
+            from rig.terminal import detach_from_terminal
+
+            detach_from_terminal(self._ttys)
         if self.reason is None:
-            self.reason = f"operator: {signal.Signals(signum).name}"
+            self.reason = f"operator: {signal.Signals(signum).name}" + \
+                (" (the terminal hung up)" if hangup else "")
 
 
 @contextlib.contextmanager
@@ -109,7 +126,7 @@ def _signals(flag: _StopFlag) -> Iterator[None]:
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-    old = {s: signal.signal(s, flag.handler) for s in (signal.SIGINT, signal.SIGTERM)}
+    old = {s: signal.signal(s, flag.handler) for s in STOP_SIGNALS}
     try:
         yield
     finally:

@@ -36,7 +36,7 @@ on the rig: the drivers, on a CAN bus and two serial ports.
   thread sees a failure without a system call (:meth:`DeviceProcess.check`; it asks the OS
   whether the child still lives about five times a second).
 * **Shutdown.** :meth:`DeviceProcess.close` says ``stop``, waits, and kills what did not end. The
-  child ignores SIGINT and SIGTERM (the control process's Ctrl-C and SIGTERM run the safe stop,
+  child ignores SIGINT, SIGTERM and SIGHUP (the control process's handlers run the safe stop,
   which needs the devices to answer) and ends by itself when the pipe breaks or its parent is
   gone (its parent pid changes), so it never outlives the run. (*Spawn* also starts
   multiprocessing's resource tracker, once per session: a helper of the parent's that ends
@@ -385,22 +385,29 @@ class DeviceProcess:
 
 
 def _start_shielded(proc: multiprocessing.process.BaseProcess) -> None:
-    """Start ``proc`` with SIGINT and SIGTERM ignored in it from its first instruction.
+    """Start ``proc`` with SIGINT, SIGTERM and SIGHUP ignored in it from its first instruction.
 
-    The child ignores both once :func:`child_main` runs, but a spawned interpreter first
+    The child ignores them once :func:`child_main` runs, but a spawned interpreter first
     imports for about a second, with Python's default handlers: a Ctrl-C at the terminal (sent
     to the whole process group) would end it there, and the run with "ended before it was
     ready" instead of the operator's stop. An ignored signal stays ignored across ``exec``, so
-    both are ignored here while the child is started (and blocked meanwhile: one that comes in
+    they are ignored here while the child is started (and blocked meanwhile: one that comes in
     that window stays pending and reaches this process's own handler afterwards). The resource
-    tracker is started first: its start unblocks the two signals when it is done. Off the main
+    tracker is started first: its start unblocks SIGINT and SIGTERM when it is done. Off the main
     thread (no handlers can be set there) the child is started as it is.
     """
     if threading.current_thread() is not threading.main_thread():
         proc.start()
         return
-    resource_tracker.ensure_running()
-    shield = (signal.SIGINT, signal.SIGTERM)
+    hup = getattr(signal, "SIGHUP", None)  # the tracker ignores SIGINT and SIGTERM, not SIGHUP
+    previous = None if hup is None else signal.signal(hup, signal.SIG_IGN)
+    try:
+        resource_tracker.ensure_running()
+    finally:
+        if hup is not None:
+            signal.signal(hup, signal.SIG_DFL if previous is None else previous)
+    shield = tuple(getattr(signal, n) for n in ("SIGINT", "SIGTERM", "SIGHUP")
+                   if hasattr(signal, n))
     mask = signal.pthread_sigmask(signal.SIG_BLOCK, shield)
     handlers = [signal.signal(s, signal.SIG_IGN) for s in shield]
     try:
@@ -494,6 +501,8 @@ def child_main(args: _ChildArgs, conn: Connection, block: Any) -> None:
     """The child process: the mock rig, its links, until ``stop`` or the parent is gone."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent's Ctrl-C runs the safe stop
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    if hasattr(signal, "SIGHUP"):  # the terminal closed: the parent stops the run
+        signal.signal(signal.SIGHUP, signal.SIG_IGN)
     _keep_off(args.loop_cpu)
     _no_wakeup_preemption()
     child = _Child(args, conn, block)

@@ -6,6 +6,7 @@ It parses the options (and a sweep profile), then makes the plan and runs it
 
 from __future__ import annotations
 
+import signal
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -170,7 +171,7 @@ def sweep_cmd(
                   f"{res.ran} ran now in {res.wall_s:.1f} s; table "
                   f"{res.folder / 'sweep.parquet'}; figures: rig report {res.folder}",
                   "warning" if res.interrupted else "ok")
-        if res.interrupted:  # the shell's codes for a stop by SIGINT and by SIGTERM
-            raise typer.Exit(143 if res.signal == "SIGTERM" else 130)
+        if res.interrupted:  # the shell's code for a stop by a signal: 128 + its number
+            raise typer.Exit(128 + signal.Signals[res.signal or "SIGINT"].value)
 
     _guarded(ctx, go)

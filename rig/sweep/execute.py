@@ -18,12 +18,13 @@ Dask cluster's (``distributed.Client(ADDRESS).get_executor()``). At most two run
 are in flight, so that Ctrl-C leaves little to cancel: the runs already going finish (a second
 Ctrl-C abandons them), and the next invocation runs only the points without a row.
 
-SIGTERM (``kill``, a batch scheduler ending the job, ``timeout``) stops a sweep as Ctrl-C does,
-while :func:`run_sweep` runs on the main thread: the runs under way finish and are recorded,
-``sweep.parquet`` is written, and the command exits with 143 (130 after Ctrl-C). The pool's
-workers ignore SIGTERM, so that a signal to the whole process group (as ``scancel`` sends
-it) does not cut short the runs the sweep waits for; a second SIGTERM or Ctrl-C to the command
-ends them (SIGKILL to its own workers).
+SIGTERM (``kill``, a batch scheduler ending the job, ``timeout``) and SIGHUP (the terminal
+closed) stop a sweep as Ctrl-C does, while :func:`run_sweep` runs on the main thread: the runs
+under way finish and are recorded, ``sweep.parquet`` is written, and the command exits with
+128 + the signal's number (143, 129; 130 after Ctrl-C). The pool's forkserver and workers ignore
+both, so that a signal to the whole process group (as ``scancel`` sends it) does not cut short
+the runs the sweep waits for; a second signal or Ctrl-C to the command ends them (SIGKILL to
+its own workers).
 """
 
 from __future__ import annotations
@@ -44,12 +45,12 @@ from typing import Any, Literal
 from rig.errors import ConfigError, RigError
 from rig.sweep.spec import Plan
 from rig.sweep.warm import pool_context
-from rig.sweep.worker import init_worker, run_job, worker_of
+from rig.sweep.worker import init_worker, run_job, sweep_leftovers, worker_of
 from rig.terminal import Terminal
 
 Keep = Literal["all", "metrics"]
 
-#: A run in flight on this many pools that broke (none of them by its worker's death) fails.
+#: A run that was running on this many pools that broke (none by its own worker's end) fails.
 BROKEN_MAX = 3
 
 #: The leading columns of sweep.parquet (the swept keys follow ``seed``).
@@ -67,8 +68,8 @@ class SweepResult:
         rows: Every finished run's row, in plan order.
         ran: Runs done by this invocation.
         resumed: Runs found done from an earlier one.
-        interrupted: Stopped by Ctrl-C or SIGTERM before every run was done.
-        signal: Which stopped it (``"SIGINT"``, ``"SIGTERM"``), or None.
+        interrupted: Stopped by Ctrl-C, SIGTERM or SIGHUP before every run was done.
+        signal: Which stopped it (``"SIGINT"``, ``"SIGTERM"``, ``"SIGHUP"``), or None.
         wall_s: Wall time of this invocation's runs.
     """
 
@@ -134,28 +135,48 @@ def write_parquet(folder: Path, rows: list[dict[str, Any]], keys: list[str]) -> 
     return path
 
 
+#: Signals that stop a sweep as Ctrl-C does: SIGTERM, and SIGHUP (its terminal closed).
+TERM_SIGNALS = tuple(getattr(signal, n) for n in ("SIGTERM", "SIGHUP") if hasattr(signal, n))
+
+
 class Terminated(KeyboardInterrupt):
-    """SIGTERM, raised where Ctrl-C's KeyboardInterrupt would be (the same stop follows)."""
+    """SIGTERM or SIGHUP, raised where Ctrl-C's KeyboardInterrupt would be (the same stop).
+
+    Args:
+        signum: The signal.
+    """
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signum)
+        self.signum = signum
 
 
 @contextlib.contextmanager
 def sigterm_as_interrupt() -> Iterator[None]:
-    """While inside, SIGTERM raises :class:`Terminated` on the main thread; restored after.
+    """While inside, :data:`TERM_SIGNALS` raise :class:`Terminated` on the main thread.
 
-    Elsewhere than on the main thread (where Python runs signal handlers) it does nothing.
+    The handlers before are restored after. On SIGHUP the output that went to the terminal goes
+    to ``/dev/null`` from then on (the writes would fail). Elsewhere than on the main thread
+    (where Python runs signal handlers) it does nothing.
     """
     if threading.current_thread() is not threading.main_thread():
         yield
         return
+    from rig.terminal import detach_from_terminal, terminal_fds
 
-    def _term(_signum: int, _frame: object) -> None:
-        raise Terminated
+    ttys = terminal_fds()  # asked now: after a hang-up isatty says no
 
-    previous = signal.signal(signal.SIGTERM, _term)
+    def _term(signum: int, _frame: object) -> None:
+        if signum == getattr(signal, "SIGHUP", None):
+            detach_from_terminal(ttys)
+        raise Terminated(signum)
+
+    previous = {s: signal.signal(s, _term) for s in TERM_SIGNALS}
     try:
         yield
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        for s, h in previous.items():
+            signal.signal(s, h)
 
 
 def _executor(workers: int, dask: str | None) -> tuple[cf.Executor, Any]:
@@ -233,6 +254,7 @@ def run_sweep(plan: Plan, out: Path, term: Terminal, *, workers: int | None = No
             with sigterm_as_interrupt():
                 _run_pending(plan, pending, folder, term, rows, result, n_workers, dask, keep)
         finally:
+            sweep_leftovers(folder)
             result.wall_s = time.perf_counter() - t0
             result.rows = [rows[i] for i in sorted(rows)]
             write_parquet(folder, result.rows, plan.keys)
@@ -310,6 +332,7 @@ def _run_pending(plan: Plan, pending: list[Any], folder: Path, term: Terminal,
                     # pool. The pool SIGTERMs its other workers, which ignore it (init_worker):
                     # they are alive until killed here (or the pool would wait for them for
                     # ever), which is how the dead one is told apart.
+                    pids = _worker_pids(executor)
                     ended = _ended_workers(executor)
                     _kill(executor)
                     executor.shutdown(wait=False, cancel_futures=True)
@@ -317,14 +340,17 @@ def _run_pending(plan: Plan, pending: list[Any], folder: Path, term: Terminal,
                     running.clear()
                     for job in reversed(lost):
                         pid = worker_of(folder, job.index, forget=True)
-                        broke[job.index] = broke.get(job.index, 0) + 1
                         if pid is not None and pid in ended:
                             finish(_failed_row(job, f"its worker process (pid {pid}) ended: "
                                                     f"{_exit_text(ended[pid])}"))
-                        elif broke[job.index] >= BROKEN_MAX:
-                            finish(_failed_row(job, f"worker: its pool broke {BROKEN_MAX} "
-                                                    "times while it was in flight"))
-                        else:
+                            continue
+                        if pid is not None and pid in pids:  # it ran on that pool: a suspect
+                            broke[job.index] = broke.get(job.index, 0) + 1
+                        if broke.get(job.index, 0) >= BROKEN_MAX:
+                            finish(_failed_row(job, f"worker: it was running on {BROKEN_MAX} "
+                                                    "pools that broke, though its own worker "
+                                                    "did not end"))
+                        else:  # again; one that had not started yet is not a suspect
                             queue.insert(0, job)
                     executor, client = _executor(n_workers, dask)
                 else:
@@ -333,8 +359,10 @@ def _run_pending(plan: Plan, pending: list[Any], folder: Path, term: Terminal,
                 submit()
     except KeyboardInterrupt as stop:
         result.interrupted = True
-        result.signal = "SIGTERM" if isinstance(stop, Terminated) else "SIGINT"
-        what = "terminated (SIGTERM)" if isinstance(stop, Terminated) else "interrupted"
+        result.signal = signal.Signals(stop.signum).name if isinstance(stop, Terminated) \
+            else "SIGINT"
+        what = f"terminated ({result.signal})" if isinstance(stop, Terminated) \
+            else "interrupted"
         queue.clear()
         for fut in list(running):
             if fut.cancel():
@@ -360,6 +388,12 @@ def _failed_row(job: Any, reason: str) -> dict[str, Any]:
     return {"index": job.index, "experiment": job.target.name, "controller": job.controller,
             "seed": job.seed, **job.values, "outcome": "failed", "run_dir": None,
             "wall_s": None, "cpu_s": None, "reason": reason}
+
+
+def _worker_pids(executor: cf.ProcessPoolExecutor) -> set[int]:
+    """The pids of the pool's worker processes (ended or not)."""
+    return {p.pid for p in list((getattr(executor, "_processes", None) or {}).values())
+            if p.pid is not None}
 
 
 def _ended_workers(executor: cf.ProcessPoolExecutor) -> dict[int, int]:

@@ -20,6 +20,8 @@ and seed), so nothing of the run depends on what changes later in the parent's e
 from __future__ import annotations
 
 import multiprocessing
+import signal
+import threading
 from multiprocessing.context import BaseContext
 
 #: The modules the forkserver imports before it forks a worker (the last one calls
@@ -68,10 +70,25 @@ def start_pool() -> None:
     that finishes its imports and exits (it sees the command's end once they are done).
     Returns at once (the first fork waits for the imports); idempotent; nothing where the
     pool is not a forkserver's.
+
+    The forkserver and multiprocessing's resource tracker are started with SIGHUP ignored (a
+    disposition that survives ``exec``): the terminal's closing (SIGHUP to the whole foreground
+    group) stops the sweep as SIGTERM does, and must not end them under the runs it waits for
+    (the tracker ignores SIGINT and SIGTERM itself, not SIGHUP; a new one would print
+    tracebacks about the resources it never saw).
     """
     ctx = pool_context()
     if ctx.get_start_method() != "forkserver":
         return
-    from multiprocessing import forkserver
+    from multiprocessing import forkserver, resource_tracker
 
-    forkserver.ensure_running()
+    hup = getattr(signal, "SIGHUP", None)
+    if hup is None or threading.current_thread() is not threading.main_thread():
+        forkserver.ensure_running()
+        return
+    previous = signal.signal(hup, signal.SIG_IGN)
+    try:
+        resource_tracker.ensure_running()
+        forkserver.ensure_running()
+    finally:
+        signal.signal(hup, previous)

@@ -26,20 +26,23 @@ from rig.sweep.spec import BackpackTarget, ExperimentTarget, Job
 
 #: Linux's prctl option that sends a signal to a process when its parent ends.
 _PR_SET_PDEATHSIG = 1
+#: Marks an earlier attempt's folder on its way out (``runs/000003.stale-4711``).
+STALE = ".stale-"
 #: What a run folder keeps with ``--keep metrics``.
 KEPT_WITH_METRICS = ("manifest.json", "events.jsonl")
 
 
 def init_worker() -> None:
-    """A local pool's worker: Ctrl-C and SIGTERM are the parent's (they stop the sweep); warm up.
+    """A local pool's worker: Ctrl-C, SIGTERM, SIGHUP are the parent's (they stop the sweep).
 
     The sweep waits for the runs under way when it stops, so a signal to the whole process group
-    must not end them (the parent SIGKILLs its workers on a second signal). A worker forked from
-    the sweep's forkserver has the run path imported already (:mod:`rig.sweep.warm`); one
-    started otherwise imports it here, before its first run.
+    must not end them (the parent SIGKILLs its workers on a second signal). Then the warm-up: a
+    worker forked from the sweep's forkserver has the run path imported already
+    (:mod:`rig.sweep.warm`); one started otherwise imports it here, before its first run.
     """
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    for name in ("SIGINT", "SIGTERM", "SIGHUP"):
+        if hasattr(signal, name):
+            signal.signal(getattr(signal, name), signal.SIG_IGN)
     _die_with_parent()
     from rig.sweep.warm import warm_up
 
@@ -110,7 +113,7 @@ def run_job(job: Job, sweep_dir: Path, *, steady_start: bool, duration_s: float 
     try:
         parent = job_dir(sweep_dir, job.index)
         if parent.exists():  # an interrupted earlier attempt: its folder is not a result
-            shutil.rmtree(parent)
+            _discard(parent)
         parent.mkdir(parents=True)
         (parent / WORKER_PID).write_text(str(os.getpid()), encoding="ascii")
         target = job.target
@@ -139,6 +142,29 @@ def run_job(job: Job, sweep_dir: Path, *, steady_start: bool, duration_s: float 
             continue
         row[k] = float(v) if math.isfinite(v) else None
     return row
+
+
+def _discard(folder: Path) -> None:
+    """Remove an earlier attempt's folder, though something may still write into it.
+
+    A worker killed in the middle of a run leaves its telemetry writer (a process of its own)
+    finishing the files for a moment: the folder is renamed out of the way first (the writer's
+    open files go with it), then removed; what the writer adds meanwhile :func:`sweep_leftovers`
+    removes at the sweep's end.
+    """
+    stale = folder.with_name(f"{folder.name}{STALE}{os.getpid()}")
+    try:
+        folder.rename(stale)
+    except OSError:
+        stale = folder
+    shutil.rmtree(stale, ignore_errors=True)
+
+
+def sweep_leftovers(sweep_dir: Path) -> None:
+    """Remove what :func:`_discard` could not (the sweep's end; never raises)."""
+    with contextlib.suppress(OSError):
+        for p in (sweep_dir / "runs").glob(f"*{STALE}*"):
+            shutil.rmtree(p, ignore_errors=True)
 
 
 def _run_experiment(target: ExperimentTarget, job: Job, parent: Path, steady_start: bool,

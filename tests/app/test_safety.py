@@ -7,10 +7,12 @@ ticks, and the safe stop itself (torque zero, drive idled, rotor spun down, log 
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import json
 import math
 import os
+import select
 import signal
 import subprocess
 import sys
@@ -488,6 +490,61 @@ def test_signal_safe_stop(tmp_path: Path, sig: signal.Signals, times: int) -> No
     # The safe stop ran to its end: the rotor was braked down, not abandoned mid-stop.
     assert cols["Omega"][-1] < 0.05 * 419.0 or cols["Omega"][-1] < 20.0
     assert "Traceback" not in out
+
+
+@pytest.mark.xdist_group("wall-clock")  # paced by the wall clock: tests/conftest.py
+@pytest.mark.skipif(not hasattr(os, "openpty"), reason="needs a pseudo-terminal")
+def test_the_terminal_hanging_up_is_a_safe_stop(tmp_path: Path) -> None:
+    # The run on a terminal of its own (a pty, its controlling terminal, as an SSH session
+    # gives one); the terminal then closes: the kernel sends the run SIGHUP, and every write
+    # to the terminal fails from then on. The run must stop safely and write its logs anyway.
+    import pty
+
+    cmd = [sys.executable, "-c", "from rig.cli import main; main()", "run", "experiment", "pi",
+           "--controller", "dsr", "--duration", "120", "--out", str(tmp_path)]
+    pid, master = pty.fork()
+    if pid == 0:  # pragma: no cover - the child
+        try:
+            os.chdir(tmp_path)
+            os.execv(sys.executable, cmd)
+        finally:
+            os._exit(127)
+    seen = bytearray()
+    status: int | None = None
+    try:
+        def spinning() -> bool:  # reading keeps the pty's buffer from filling up
+            with contextlib.suppress(OSError):
+                while select.select([master], [], [], 0)[0]:
+                    chunk = os.read(master, 65536)
+                    if not chunk:
+                        break
+                    seen.extend(chunk)
+            return _rows_in(tmp_path) > 4000  # rotor spinning up
+
+        _wait_for(spinning)
+        os.close(master)  # the terminal hangs up
+        master = -1
+        t_end = time.monotonic() + 120.0
+        while (done := os.waitpid(pid, os.WNOHANG))[0] == 0 and time.monotonic() < t_end:
+            time.sleep(0.05)
+        status = done[1] if done[0] else None
+    finally:
+        if master >= 0:
+            os.close(master)
+        if status is None:  # not reaped: still running (or the test failed before)
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGKILL)
+            with contextlib.suppress(ChildProcessError):
+                os.waitpid(pid, 0)
+    assert status is not None, "the run did not end after the hang-up"
+    assert os.waitstatus_to_exitcode(status) == 3, seen.decode(errors="replace")
+    run_dir = _run_dir(tmp_path)
+    m = json.loads((run_dir / "manifest.json").read_text())
+    assert m["outcome"] == "aborted"
+    assert m["reason"] == "operator: SIGHUP (the terminal hung up)"
+    assert [p["phase"] for p in m["phases"]][-2:] == ["SAFE_STOP", "DONE"]
+    cols = _table(run_dir)  # the Parquet table written after the stop
+    assert cols["Omega"][-1] < 0.05 * 419.0 or cols["Omega"][-1] < 20.0
 
 
 @pytest.mark.xdist_group("wall-clock")  # paced by the wall clock: tests/conftest.py

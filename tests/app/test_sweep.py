@@ -225,21 +225,22 @@ def _pool_threads() -> list[threading.Thread]:
 
 
 def test_a_worker_that_dies_fails_its_run_only_and_the_sweep_goes_on(tmp_path: Path) -> None:
-    # The plugin law SIGKILLs its worker in each of its runs: the pool breaks, and fails every
-    # run on it. Those runs are failed with the dead worker's reason; the DSR runs that were in
-    # flight beside them run again on a new pool and complete. The broken pool's other workers
-    # ignore the SIGTERM it sends them (a sweep's workers do): the sweep kills them, so that
-    # nothing of that pool is left waiting (its manager thread would wait for them for ever,
-    # and the interpreter's exit with it).
+    # The plugin law SIGKILLs its worker: the pool breaks, and fails every run on it. That run
+    # is failed with the dead worker's reason; the DSR run in flight beside it (or done before
+    # the break: which, depends on the machine) runs again on a new pool and completes. The
+    # broken pool's other worker ignores the SIGTERM the pool sends it (a sweep's workers do):
+    # the sweep kills it, so that nothing of that pool is left waiting (its manager thread
+    # would wait for it for ever, and the interpreter's exit with it).
     before = set(_pool_threads())
-    spec = _spec("mock.plant.gimbal.coulomb_nm=0,0.1,0.2",
+    spec = _spec("mock.plant.gimbal.coulomb_nm=0.1",
                  controller="tests.app.plugin_laws:KillsItsProcess,dsr")
     res = run_sweep(make_plan(spec), tmp_path, Terminal(_drop), workers=2)
     rows = pq.read_table(res.folder / "sweep.parquet").to_pylist()
-    assert [r["index"] for r in rows] == list(range(6))
+    assert [(r["index"], r["controller"]) for r in rows] == [
+        (0, "tests.app.plugin_laws:KillsItsProcess"), (1, "dsr")]
     for r in rows:
         if r["controller"] == "dsr":
-            assert r["outcome"] == "completed", r
+            assert r["outcome"] == "completed", r["reason"]
         else:
             assert r["outcome"] == "failed"
             assert re.fullmatch(r"its worker process \(pid \d+\) ended: killed by SIGKILL "

@@ -2,7 +2,8 @@
 
 The sweep runs as a user runs it: the ``rig`` command in its own process group, its worker
 pool under it, and the stop is a signal to the whole group: SIGINT, as a terminal's Ctrl-C
-sends it, or SIGTERM, as a batch scheduler ending the job (``scancel``) sends it. The signal
+sends it, SIGTERM, as a batch scheduler ending the job (``scancel``) sends it, or SIGHUP, as
+the terminal's closing sends it (here without a terminal: the output is a pipe). The signal
 goes out once the first run's row is on disk, with most of the sweep still to run (every run is
 a lockstep run, so what each run computes does not depend on when the signal lands; only how
 many runs finished before it does, and the test asserts no number there).
@@ -43,7 +44,8 @@ def _rows(folder: Path) -> list[dict[str, Any]]:
 @pytest.mark.parametrize(("signum", "code", "said"), [
     (signal.SIGINT, 130, "interrupted"),       # Ctrl-C at the terminal
     (signal.SIGTERM, 143, "terminated (SIGTERM)"),  # kill, timeout, a batch scheduler
-], ids=["ctrl-c", "sigterm"])
+    (signal.SIGHUP, 129, "terminated (SIGHUP)"),  # the terminal closed
+], ids=["ctrl-c", "sigterm", "sighup"])
 def test_a_stop_then_the_same_command_resumes(tmp_path: Path, signum: int, code: int,
                                               said: str) -> None:
     env = {**os.environ, "NO_COLOR": "1"}
