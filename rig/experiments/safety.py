@@ -12,8 +12,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import numpy as np
-
 from rig.config import RigProfile
 from rig.experiments.states import Phase
 from rig.hal.base import Measurements
@@ -98,13 +96,17 @@ class SafetyLimits:
 class OverrunWindow:
     """Overruns in a sliding window of ticks, in O(1) a tick and without allocation.
 
+    The counts are kept in a plain list (a NumPy array's item access costs about three times
+    as much, every tick).
+
     Args:
         ticks: The window's length in ticks.
         period_s: The loop period (a tick later than this is an overrun, as the loop counts).
     """
 
     def __init__(self, ticks: int, period_s: float) -> None:
-        self._after = np.zeros(ticks, dtype=np.int64)  # overruns up to tick j, at j % ticks
+        self._after = [0] * ticks  # overruns up to tick j, at j % ticks
+        self._n = ticks
         self._period_s = period_s
 
     def update(self, k: int, before: int, late_s: float) -> int:
@@ -116,9 +118,10 @@ class OverrunWindow:
             late_s: This tick's lateness.
         """
         after = before + (1 if late_s > self._period_s else 0)
-        i = k % self._after.shape[0]
-        window = after - int(self._after[i])
-        self._after[i] = after
+        counts = self._after
+        i = k % self._n
+        window = after - counts[i]
+        counts[i] = after
         return window
 
 
