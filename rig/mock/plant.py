@@ -11,6 +11,7 @@ after the mechanical step, over the same sub-step, with the drives' power held.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 from rig.config.mock import PlantParams
@@ -228,6 +229,31 @@ def _rk4_free_rigid(
     return (th, thd, g, gd, g, gd, phi, om)
 
 
+def _moment_x_held_rigid(x: State, tau: tuple[float, float], rotor_locked: bool,
+                         k: PlantConstants) -> float:
+    """M_x of :func:`~rig.mock.dynamics.cmg_moment` for a held pendulum and a rigid gear.
+
+    The same arithmetic, operation for operation, as :func:`~rig.mock.dynamics.dynamics` (its
+    held, rigid branch: Ω̇) followed by ``cmg_moment(...)[0]``, without the general derivative,
+    the input record or the y and z components (what every telemetry row needs).
+    """
+    gd, om, thd = x[GAMMA_DOT], x[OMEGA], x[THETA_DOT]
+    # dynamics(): Ω̇ = (τ_r − rotor_friction(Ω)) / J_Ws, 0 when locked (γ̈ enters only M_z).
+    if rotor_locked:
+        omd = 0.0
+    else:
+        omd = (tau[1] - (k.b_r * om + k.F_r * math.tanh(om / k.v_r))) / k.J_Ws
+    # cmg_moment(): M_x = m_s ĝ_s,x + m_t ĝ_t,x with ĝ_s = (c, s, 0), ĝ_t = (−s, c, 0).
+    gamma = x[GAMMA]
+    s, c = math.sin(gamma), math.cos(gamma)
+    w_s, w_t = thd * c, -thd * s
+    a_s = (k.J_Ts - k.J_Tt + k.J_Tg) * w_t
+    a_t = (k.J_Ts - k.J_Tt - k.J_Tg) * w_s + k.J_Ws * om
+    m_s = a_s * gd + k.J_Ws * omd
+    m_t = a_t * gd
+    return m_s * c + m_t * -s
+
+
 class Plant:
     """Stateful RK4 integrator of :func:`~rig.mock.dynamics.dynamics`, electrics in the loop.
 
@@ -332,6 +358,37 @@ class Plant:
             sup.advance(h)
         self.t += h
 
+    def steps(self, n: int, h: float, motor_current: Callable[[float], float],
+              rotor_current: Callable[[float], float]) -> None:
+        """``n`` :meth:`step` calls of ``h``, the currents asked for just before each.
+
+        ``motor_current(h)`` and ``rotor_current(h)`` are the drives' controllers (they read
+        the plant as the last sub-step left it). The same result as the calls one by one, bit
+        for bit; the held pendulum on a rigid gear with the static supply (the default rig)
+        takes them without :meth:`step`'s dispatch at every sub-step.
+        """
+        if (self.supply is not None or self._pushes or not self._fast
+                or self.pendulum_torque_nm != 0.0):
+            step = self.step
+            for _ in range(n):
+                step(h, motor_current(h), rotor_current(h))
+            return
+        k = self.k
+        locked = self.rotor_locked
+        kt_m, kt_r = k.kt_m, k.kt_r
+        t = self.t
+        tau_m, tau_r = self._tau
+        for _ in range(n):
+            x = self.x
+            e = electrical(x, motor_current(h), rotor_current(h), k, locked)
+            self.elec = e
+            tau_m = kt_m * e[0]  # e.motor_current_a
+            tau_r = kt_r * e[1]  # e.rotor_current_a
+            self.x = _rk4_held_rigid(x, tau_m, tau_r, locked, h, k)
+            t += h
+        self._tau = (tau_m, tau_r)
+        self.t = t
+
     @property
     def last_input(self) -> PlantInput:
         """The inputs of the last step (actual torques after the electrics)."""
@@ -366,10 +423,14 @@ class Plant:
         :class:`Truth` to build for it.
         """
         k, x = self.k, self.x
-        xd = dynamics(self.t, x, self.last_input, k)
         om = x[OMEGA]
-        moment = cmg_moment(x[GAMMA], x[GAMMA_DOT], xd[GAMMA_DOT], om, xd[OMEGA], x[THETA_DOT], k)
-        return x[THETA], x[THETA_DOT], x[GAMMA], x[GAMMA_DOT], om, moment[0]
+        if self._fast:
+            m_x = _moment_x_held_rigid(x, self._tau, self.rotor_locked, k)
+        else:
+            xd = dynamics(self.t, x, self.last_input, k)
+            m_x = cmg_moment(x[GAMMA], x[GAMMA_DOT], xd[GAMMA_DOT], om, xd[OMEGA], x[THETA_DOT],
+                             k)[0]
+        return x[THETA], x[THETA_DOT], x[GAMMA], x[GAMMA_DOT], om, m_x
 
     def truth(self) -> Truth:
         """Snapshot of the plant (accelerations from :func:`~rig.mock.dynamics.dynamics` here)."""

@@ -369,18 +369,17 @@ class MockRig:
             n = max(1, math.ceil(dt / self._h_max - 1e-9))
             h = dt / n
             od, ve = self.odrive, self.vesc
-            step = plant.step
             if self.timed:
                 # Timed links: the drive's frames arrive, and its cyclic messages fall due,
                 # between the sub-steps too.
+                step = plant.step
                 service = od.service
                 for i in range(n):
                     if i:
                         service(plant.t)
                     step(h, od.motor_current(h), ve.rotor_current(h))
             else:
-                for _ in range(n):
-                    step(h, od.motor_current(h), ve.rotor_current(h))
+                plant.steps(n, h, od.motor_current, ve.rotor_current)
             plant.t = t
             w1 = time.perf_counter()
             self.time_plant_s += w1 - w0
