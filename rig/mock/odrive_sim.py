@@ -346,9 +346,19 @@ class OdriveSim:
             self.service(t)
             return
         now_us = round(t * 1e6)
+        bus = self._bus
+        # No fault holding frames back, no link timing (returned above): each frame goes to
+        # the bus as _send() and _transmit() would send it, without their layers.
+        direct = not self.drop_frames and not self.delay_ticks
         for c in self._cyclic:
             if now_us >= c.next_us:
-                self._send(self._device_message(c.cmd, t), t)
+                msg = self._device_message(c.cmd, t)
+                if direct and bus is not None:
+                    msg.timestamp = t
+                    bus.send(msg)
+                    self.frames_sent += 1
+                else:
+                    self._send(msg, t)
                 c.next_us += c.period_us
                 if c.next_us <= now_us:  # fell behind (real time): skip, never burst
                     c.next_us = (now_us // c.period_us + 1) * c.period_us
@@ -562,8 +572,9 @@ class OdriveSim:
         except OverflowError:
             data = _F32X2.pack(*(math.copysign(math.inf, v) if abs(v) > _F32_MAX else v
                                  for v in (a, b)))
-        return can.Message(arbitration_id=self._arbitration_ids[cmd], is_extended_id=False,
-                           data=data, dlc=8)
+        # Positional (timestamp, arbitration_id, is_extended_id, is_remote_frame,
+        # is_error_frame, channel, dlc, data): half the cost of keywords.
+        return can.Message(0.0, self._arbitration_ids[cmd], False, False, False, None, 8, data)
 
     def _device_message(self, cmd: int, t: float) -> can.Message:
         """Encode the current value of device message ``cmd``.

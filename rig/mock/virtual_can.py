@@ -121,8 +121,9 @@ class SimBus(VirtualBus):
         """
         self._check_if_open()
         first = True
-        for q in list(self.channel):
-            if q is self.queue:
+        own = self.queue
+        for q in self.channel:  # not copied: as VirtualBus.send iterates it
+            if q is own:
                 continue
             if first:
                 copy = msg
@@ -135,7 +136,7 @@ class SimBus(VirtualBus):
                 )
             copy.channel = self.channel_id
             copy.is_rx = True
-            q.put(copy, block=True, timeout=timeout)
+            q.put(copy, True, timeout)
 
 
 class _FrameQueue(queue.Queue[can.Message]):
@@ -234,16 +235,14 @@ class DriverBus(VirtualBus):
         for q in self.channel:
             if q is self.queue and not self.receive_own_messages:
                 continue
+            # Positional (the constructor's documented order): half the cost of keywords.
             copy = can.Message(
-                timestamp=timestamp, arbitration_id=msg.arbitration_id,
-                is_extended_id=msg.is_extended_id, is_remote_frame=msg.is_remote_frame,
-                is_error_frame=msg.is_error_frame, channel=self.channel_id, dlc=msg.dlc,
-                data=bytearray(msg.data), is_fd=msg.is_fd, is_rx=q is not self.queue,
-                bitrate_switch=msg.bitrate_switch,
-                error_state_indicator=msg.error_state_indicator,
+                timestamp, msg.arbitration_id, msg.is_extended_id, msg.is_remote_frame,
+                msg.is_error_frame, self.channel_id, msg.dlc, bytearray(msg.data), msg.is_fd,
+                q is not self.queue, msg.bitrate_switch, msg.error_state_indicator,
             )
             try:
-                q.put(copy, block=True, timeout=timeout)
+                q.put(copy, True, timeout)
             except queue.Full:
                 all_sent = False
         if not all_sent:
@@ -255,12 +254,19 @@ class DriverBus(VirtualBus):
             return super().recv(timeout)
         self._check_if_open()
         q = self.queue
-        if not q.queue:  # a frame being put right now is simply read at the next poll
+        frames = q.queue
+        if not frames:  # a frame being put right now is simply read at the next poll
             return None
-        try:
-            msg = q.get_nowait()
-        except queue.Empty:  # taken by another reader meanwhile
-            return None
+        if q.maxsize > 0:
+            try:
+                msg = q.get_nowait()
+            except queue.Empty:  # taken by another reader meanwhile
+                return None
+        else:  # _FrameQueue.get_nowait, inline
+            with q.mutex:
+                if not frames:  # taken by another reader meanwhile
+                    return None
+                msg = frames.popleft()
         if _BUS_LOG.isEnabledFor(self.RECV_LOGGING_LEVEL):
             _BUS_LOG.log(self.RECV_LOGGING_LEVEL, "Received: %s", msg)
         return msg
