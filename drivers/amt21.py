@@ -27,7 +27,7 @@ from __future__ import annotations
 import logging
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from enum import IntEnum
 
@@ -43,6 +43,7 @@ from drivers.base import (
     close_port_quietly,
     io_failed,
     never_wait_in_write,
+    record_maker,
     try_low_latency,
     write_all,
     yield_cpu,
@@ -161,9 +162,14 @@ def decode_word(data: bytes, what: str = "reply") -> int:
     if len(data) != 2:
         raise ProtocolError(f"AMT21: {what} must be 2 bytes, got {len(data)}", data)
     word = data[0] | (data[1] << 8)
-    if not check_bits_ok(word):
+    d = word & _DATA_MASK
+    # check_bits_ok(word), inline (every reply): K0 and K1 make the even and the odd data bits'
+    # parities odd.
+    k0 = 1 ^ ((d & _EVEN_BITS).bit_count() & 1)
+    k1 = 1 ^ ((d & _ODD_BITS).bit_count() & 1)
+    if word >> 14 != k0 | (k1 << 1):
         raise ProtocolError(f"AMT21: check-bit failure in {what} (word 0x{word:04x})", data)
-    return word & _DATA_MASK
+    return d
 
 
 # ---------------------------------------------------------------------------------------------
@@ -249,6 +255,8 @@ def decode_position_reply(data: bytes, bits: int = 14) -> int:
     Raises:
         ProtocolError: Check-bit failure or wrong length.
     """
+    if bits == 14:  # _check_bits, for the usual resolution
+        return decode_word(data, "position reply")
     return decode_word(data, "position reply") >> (14 - _check_bits(bits))
 
 
@@ -319,6 +327,9 @@ class Position:
         """Position [rad], [0, 2pi)."""
         return self.count * (2.0 * math.pi) / (1 << self.bits)
 
+
+#: Builds a :class:`Position` (:func:`~drivers.base.record_maker`: the same, cheaper).
+_make_position: Callable[[int, int, int], Position] = record_maker(Position)
 
 _SERIAL_ERRORS = SERIAL_ERRORS
 
@@ -534,7 +545,10 @@ class Amt21Bus(DeviceBase):
     @property
     def pending(self) -> tuple[int, ...]:
         """Addresses of the requests sent and not yet answered, oldest first."""
-        return tuple(a for a, _ in self._pending)
+        pending = self._pending
+        if not pending:  # the usual case where the loop asks
+            return ()
+        return tuple([a for a, _ in pending])
 
     def receive_all(self, timeout_s: float | None = None) -> list[Position | ProtocolError]:
         """The replies to every pending request, oldest first, read in one go.
@@ -598,7 +612,7 @@ class Amt21Bus(DeviceBase):
                 self.rx_error_count += 1
                 out.append(ProtocolError(f"{self._label(spec)}: {err}", reply))
                 continue
-            pos = Position(address, count, spec.bits)
+            pos = _make_position(address, count, spec.bits)
             self._latest[address] = Stamped(pos, now)
             out.append(pos)
         return out
@@ -652,7 +666,7 @@ class Amt21Bus(DeviceBase):
         except ProtocolError as err:
             self.rx_error_count += 1
             raise ProtocolError(f"{self._label(spec)}: {err}") from err
-        pos = Position(spec.address, count, spec.bits)
+        pos = _make_position(spec.address, count, spec.bits)
         self._latest[spec.address] = Stamped(pos, self._time_fn())
         return pos
 

@@ -49,7 +49,16 @@ from typing import TypeVar
 
 import can
 
-from drivers.base import DeviceBase, Sample, Stamped, Tap, TimeFn, deadline, remaining
+from drivers.base import (
+    DeviceBase,
+    Sample,
+    Stamped,
+    Tap,
+    TimeFn,
+    deadline,
+    record_maker,
+    remaining,
+)
 from drivers.errors import (
     DeviceFaultError,
     DeviceTimeoutError,
@@ -758,12 +767,11 @@ def _cmd_name(cmd: int, fw: Firmware) -> str:
 
 
 def _msg(node_id: int, cmd: int, data: bytes) -> can.Message:
-    return can.Message(
-        arbitration_id=make_arbitration_id(node_id, cmd),
-        is_extended_id=False,
-        data=data,
-        dlc=len(data),
-    )
+    # Positional, in the constructor's documented order (timestamp, arbitration_id,
+    # is_extended_id, is_remote_frame, is_error_frame, channel, dlc, data): the same message
+    # as with keywords, at half the cost (one a tick, at least).
+    return can.Message(0.0, make_arbitration_id(node_id, cmd), False, False, False, None,
+                       len(data), data)
 
 
 def _finite(name: str, value: float) -> float:
@@ -1508,14 +1516,15 @@ def _shutdown_quietly(bus: can.BusABC) -> None:
 
 _FAST_CMDS = frozenset({Cmd.GET_ENCODER_ESTIMATES, Cmd.GET_TORQUES, Cmd.GET_IQ})
 
-#: The decoders of the device messages of two float32 values, and their records.
+#: The decoders of the device messages of two float32 values, and their records' constructors
+#: (:func:`~drivers.base.record_maker`: the same records, cheaper to build).
 _F32_PAIR_RECORDS: dict[_Decoder, Callable[[float, float], Record]] = {
-    decode_encoder_estimates: EncoderEstimates,
-    decode_iq: Iq,
-    decode_bus_voltage_current: BusVoltageCurrent,
-    decode_torques: Torques,
-    decode_temperature: Temperature,
-    decode_powers: Powers,
+    decode_encoder_estimates: record_maker(EncoderEstimates),
+    decode_iq: record_maker(Iq),
+    decode_bus_voltage_current: record_maker(BusVoltageCurrent),
+    decode_torques: record_maker(Torques),
+    decode_temperature: record_maker(Temperature),
+    decode_powers: record_maker(Powers),
 }
 
 
