@@ -397,6 +397,8 @@ class Amt21Bus(DeviceBase):
         self.timeout_s = timeout_s
         self.stale_after_s = stale_after_s
         self._latest: dict[int, Stamped[Position]] = {}
+        #: Each address's position request, encoded once (the bytes of every tick).
+        self._position_requests: dict[int, bytes] = {}
         #: Requests sent and not yet answered, oldest first (:meth:`queue_position_request`).
         self._pending: list[tuple[int, bytes]] = []
         #: Check-bit failures and echo mismatches seen.
@@ -504,6 +506,12 @@ class Amt21Bus(DeviceBase):
 
     # -- position ----------------------------------------------------------------------------
 
+    def _position_request(self, address: int) -> bytes:
+        request = self._position_requests.get(address)
+        if request is None:
+            request = self._position_requests[address] = encode_position_request(address)
+        return request
+
     def send_position_request(self, address: int | None = None) -> None:
         """Send the position request to one encoder; pair with :meth:`receive_position`.
 
@@ -512,7 +520,7 @@ class Amt21Bus(DeviceBase):
             LinkLostError: The port failed.
         """
         spec = self._spec(address)
-        request = encode_position_request(spec.address)
+        request = self._position_request(spec.address)
         self._pending = []
         self._write(request)
         self._pending = [(spec.address, request)]
@@ -532,7 +540,7 @@ class Amt21Bus(DeviceBase):
             LinkLostError: The port failed.
         """
         spec = self._spec(address)
-        request = encode_position_request(spec.address)
+        request = self._position_request(spec.address)
         self._check_open()
         try:
             write_all(self._port, request, self.name)

@@ -938,6 +938,10 @@ def decode_set_controller_mode(msg: can.Message, *, fw: Firmware = Firmware.V0_6
 decode_controller_mode = decode_set_controller_mode
 
 
+# The set points' ids, looked up once (an enum member's lookup costs about 0.1 µs: one a tick).
+_SET_INPUT_VEL, _SET_INPUT_TORQUE = int(Cmd.SET_INPUT_VEL), int(Cmd.SET_INPUT_TORQUE)
+
+
 def encode_set_input_vel(
     node_id: int, vel_rev_s: float, torque_ff_nm: float = 0.0, *, fw: Firmware = Firmware.V0_6
 ) -> can.Message:
@@ -948,7 +952,7 @@ def encode_set_input_vel(
     """
     del fw
     data = _pack_f32x2(_finite("vel_rev_s", vel_rev_s), _finite("torque_ff_nm", torque_ff_nm))
-    return _msg(node_id, Cmd.SET_INPUT_VEL, data)
+    return _msg(node_id, _SET_INPUT_VEL, data)
 
 
 def decode_set_input_vel(msg: can.Message, *, fw: Firmware = Firmware.V0_6) -> InputVel:
@@ -970,7 +974,7 @@ def encode_set_input_torque(
         ValueError: A non-finite or float32-overflowing value.
     """
     del fw
-    return _msg(node_id, Cmd.SET_INPUT_TORQUE, _pack_f32(_finite("torque_nm", torque_nm)))
+    return _msg(node_id, _SET_INPUT_TORQUE, _pack_f32(_finite("torque_nm", torque_nm)))
 
 
 def decode_set_input_torque(msg: can.Message, *, fw: Firmware = Firmware.V0_6) -> InputTorque:

@@ -125,6 +125,9 @@ class OverrunWindow:
         return window
 
 
+# Looked up once (an enum member's lookup costs about 0.1 µs here, every tick).
+_ARM, _PROFILE = Phase.ARM, Phase.PROFILE
+
 #: What to try when the loop cannot keep its rate (in both loop messages).
 LOOP_HINT = ("try --lockstep (virtual time: no deadline to miss), a quieter machine, or the rig "
              "profile's [loop] stall_max_s / overrun_share_max (docs/safety.md)")
@@ -173,7 +176,7 @@ def check(m: Measurements, limits: SafetyLimits, phase: Phase, *,
         reason = _check_pendulum(m, lim, phase, prev_theta)
         if reason is not None:
             return reason
-    if phase == Phase.ARM:
+    if phase == _ARM:
         return None
     if m.age_drive_s > lim.drive_stale_after_s:
         return (f"drive: encoder estimates stale ({m.age_drive_s * 1e3:.1f} ms "
@@ -197,7 +200,7 @@ def check(m: Measurements, limits: SafetyLimits, phase: Phase, *,
     if m.Omega > lim.rotor_speed_max_rad_s:
         return (f"ESC: rotor overspeed {m.Omega:.0f} rad/s "
                 f"(limit {lim.rotor_speed_max_rad_s:g} rad/s)")
-    if phase == Phase.PROFILE and m.Omega < lim.rotor_speed_min_rad_s:
+    if phase == _PROFILE and m.Omega < lim.rotor_speed_min_rad_s:
         return (f"ESC: rotor speed {m.Omega:.0f} rad/s below the window "
                 f"({lim.rotor_speed_min_rad_s:g} rad/s): stall?")
     if abs(m.gamma_dot) > GIMBAL_RATE_TRIP_FACTOR * lim.gimbal_rate_max_rad_s:

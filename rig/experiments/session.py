@@ -38,6 +38,10 @@ from rig.telemetry.schema import COLUMNS
 
 __all__ = ["Fail", "Fault", "FaultDetectedError", "Phase", "Session"]
 
+# The phases a tick compares with, looked up once (an enum member's lookup costs about 0.1 µs
+# here, a few times a tick).
+_ARM, _SAFE_STOP, _DONE = Phase.ARM, Phase.SAFE_STOP, Phase.DONE
+
 
 class Session:
     """The tick function of one run (:meth:`tick`) and what it leaves behind.
@@ -148,7 +152,7 @@ class Session:
         cmd = ctx.cmd
         try:
             backend.read(m)
-            if phase != Phase.SAFE_STOP:
+            if phase != _SAFE_STOP:
                 self._checks()
                 self._check(m, phase, k, t_start - t_deadline)
                 self._handlers[phase].step(ctx, t)
@@ -160,7 +164,7 @@ class Session:
             backend.write(cmd)
             backend.service()
         except FaultDetectedError as err:
-            if ctx.phase != Phase.SAFE_STOP:
+            if ctx.phase != _SAFE_STOP:
                 self._fault(str(err), k, t)
                 # The safe command goes out in the same tick the fault was seen.
                 backend.write(ctx.cmd)
@@ -171,7 +175,7 @@ class Session:
                  law=ctx.law if ctx.law_ran else None, est=ctx.estimate)
         row[COMPUTE] = self._now() - t_start
         self._push(row)
-        return ctx.phase != Phase.DONE
+        return ctx.phase != _DONE
 
     def _safe_stop_tick(self, t: float) -> None:
         """One tick of the safe stop: it runs to its end whatever else keeps failing.
@@ -201,7 +205,7 @@ class Session:
             self._prev_gamma = m.gamma
         if reason is None and m.theta_ok:
             self._prev_theta = m.theta
-        if reason is None and phase != Phase.ARM and self.stop_request is not None:
+        if reason is None and phase != _ARM and self.stop_request is not None:
             reason = self.stop_request
         if reason is not None:
             raise Fail(reason)

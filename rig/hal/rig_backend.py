@@ -68,6 +68,8 @@ _ENCODER_ESTIMATES, _TORQUES, _TEMPERATURE = (int(Cmd.GET_ENCODER_ESTIMATES),
                                               int(Cmd.GET_TORQUES), int(Cmd.GET_TEMPERATURE))
 _IQ, _BUS_VOLTAGE_CURRENT, _HEARTBEAT = (int(Cmd.GET_IQ), int(Cmd.GET_BUS_VOLTAGE_CURRENT),
                                          int(Cmd.HEARTBEAT))
+# Looked up once (an enum member's lookup costs about 0.1 µs here, every tick).
+_V0_6, _CLOSED_LOOP = Firmware.V0_6, int(AxisState.CLOSED_LOOP_CONTROL)
 
 #: Fields of the ESC's fast selective poll (22-byte reply).
 ESC_POLL_MASK = int(ValuesField.CURRENT_MOTOR | ValuesField.RPM | ValuesField.V_IN
@@ -453,7 +455,7 @@ class DriverBackend(Backend):
             m.gamma_drive = enc_v.pos_rev * TWO_PI / g
             m.gamma_dot = enc_v.vel_rev_s * TWO_PI / g
             m.age_drive_s = now - es.t_rx_s
-        if self._fw is Firmware.V0_6:
+        if self._fw is _V0_6:
             tq = latest(_TORQUES)
             if tq is not None and isinstance(tq_v := tq.value, Torques):
                 m.torque_meas = tq_v.torque_estimate_nm * g
@@ -479,7 +481,7 @@ class DriverBackend(Backend):
                     self._axis_state_name = AxisState(state).name
                 except ValueError:
                     self._axis_state_name = f"UNKNOWN_STATE_{state}"
-            m.drive_armed = state == AxisState.CLOSED_LOOP_CONTROL
+            m.drive_armed = state == _CLOSED_LOOP
             m.drive_state = self._axis_state_name
             error = hb.axis_error
             if error != self._axis_error:

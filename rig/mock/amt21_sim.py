@@ -33,6 +33,19 @@ from rig.mock.plant import Plant
 from rig.mock.serial_sim import PtySim
 
 
+def _position_reply(count: int, bits: int) -> bytes:
+    """:func:`~drivers.amt21.encode_position_reply` for a count known to be in range.
+
+    The same two bytes (the tests hold it to the codec), without the codec's checks and calls:
+    the reply of every tick.
+    """
+    d = count << (14 - bits)
+    k0 = 1 ^ ((d & 0x1555).bit_count() & 1)  # odd parity of the even data bits
+    k1 = 1 ^ ((d & 0x2AAA).bit_count() & 1)  # of the odd ones
+    word = d | (k0 << 14) | (k1 << 15)
+    return bytes((word & 0xFF, word >> 8))
+
+
 class _Encoder:
     """Runtime state of one encoder."""
 
@@ -117,6 +130,15 @@ class Amt21Sim(PtySim):
         raw = x[GAMMA] if enc.p.measures == "gimbal" else x[THETA]
         return enc.p.direction * raw + enc.p.offset_rad - enc.zero_rad
 
+    def _position_count(self, enc: _Encoder) -> int:
+        """The position count of the present reading (``_counts(enc)[0]``, the same number)."""
+        p = enc.p
+        x = self.plant.x if self._latched is None else self._latched[1]
+        raw = x[GAMMA] if p.measures == "gimbal" else x[THETA]
+        n = 1 << p.bits
+        c = (p.direction * raw + p.offset_rad - enc.zero_rad) / TWO_PI * n + enc.noise.sample()
+        return math.floor(c) % n
+
     def _counts(self, enc: _Encoder) -> tuple[int, int]:
         """(position count, turns) of the present reading."""
         n = 1 << enc.p.bits
@@ -134,7 +156,7 @@ class Amt21Sim(PtySim):
                     and enc.bad_checkbits == 0):
                 self.requests += 1
                 enc.replies += 1
-                return am.encode_position_reply(self._counts(enc)[0], enc.p.bits)
+                return _position_reply(self._position_count(enc), enc.p.bits)
         out = bytearray()
         for b in data:
             if self.params.echo:

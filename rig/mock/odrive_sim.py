@@ -74,6 +74,10 @@ _ENCODER_ESTIMATES = int(oc.Cmd.GET_ENCODER_ESTIMATES)
 _TORQUES = int(oc.Cmd.GET_TORQUES)
 _IQ = int(oc.Cmd.GET_IQ)
 _BUS_VOLTAGE_CURRENT = int(oc.Cmd.GET_BUS_VOLTAGE_CURRENT)
+_HEARTBEAT = int(oc.Cmd.HEARTBEAT)
+# The firmware lines, looked up once (an enum member's lookup costs about 0.1 µs here, on every
+# frame).
+_V0_5, _V0_6 = oc.Firmware.V0_5, oc.Firmware.V0_6
 
 
 def _decode_set_vel_gains(msg: can.Message) -> tuple[float, float]:
@@ -335,7 +339,7 @@ class OdriveSim:
             wd = self.params.watchdog_timeout_s
             if wd > 0 and t - self._last_feed > wd + 1e-9:
                 self._disarm(self._code("WATCHDOG_TIMER_EXPIRED"))
-            elif (self.fw is oc.Firmware.V0_6
+            elif (self.fw is _V0_6
                   and self.plant.elec.bus_voltage_v < self.params.undervoltage_trip_v):
                 self._disarm(int(oc.ODriveError.DC_BUS_UNDER_VOLTAGE))
         while self._delayed_rx and self._delayed_rx[0][0] <= t + 1e-12:
@@ -447,7 +451,7 @@ class OdriveSim:
     def _handle(self, msg: can.Message, t: float) -> None:
         cmd = msg.arbitration_id & oc.CMD_ID_MAX
         fw = self.fw
-        if fw is oc.Firmware.V0_5:
+        if fw is _V0_5:
             self._last_feed = t  # 0.5 feeds the watchdog on every frame for the axis
         if cmd == _SET_INPUT_TORQUE and not msg.is_remote_frame and len(msg.data) >= 4:
             # The set point of every tick: decoded here without the generic path's layers.
@@ -587,9 +591,9 @@ class OdriveSim:
         if cmd == _ENCODER_ESTIMATES:
             pos, vel = self.estimates()
             return self._f32_pair(cmd, pos, vel)
-        if cmd == oc.Cmd.HEARTBEAT:
+        if cmd == _HEARTBEAT:
             err = self.active_errors
-            if fw is oc.Firmware.V0_6:
+            if fw is _V0_6:
                 hb = oc.Heartbeat(err | self.disarm_reason, self.axis_state,
                                   self.procedure_result, True)
             else:
@@ -597,7 +601,7 @@ class OdriveSim:
             return oc.encode_heartbeat(n, hb, fw=fw)
         armed = self.axis_state == CLOSED_LOOP
         armed_current = e.motor_current_a if armed else 0.0
-        if cmd == _TORQUES and fw is oc.Firmware.V0_6:
+        if cmd == _TORQUES and fw is _V0_6:
             return self._f32_pair(cmd, self.torque_setpoint_nm, armed_current * self._kt)
         if cmd == _IQ:
             sp = self.torque_setpoint_nm / self._kt
@@ -605,7 +609,7 @@ class OdriveSim:
         if cmd == _BUS_VOLTAGE_CURRENT:
             return self._f32_pair(cmd, e.bus_voltage_v,
                                   e.odrive_bus_current_a if armed else 0.0)
-        if fw is oc.Firmware.V0_6:
+        if fw is _V0_6:
             if cmd == oc.Cmd.GET_ERROR:
                 return oc.encode_error_status(
                     n, oc.ErrorStatus(self.active_errors, self.disarm_reason), fw=fw)

@@ -365,11 +365,13 @@ class Plant:
         ``motor_current(h)`` and ``rotor_current(h)`` are the drives' controllers (they read
         the plant as the last sub-step left it). The same result as the calls one by one, bit
         for bit; the held pendulum on a rigid gear with the static supply (the default rig)
-        takes them without :meth:`step`'s dispatch at every sub-step.
+        takes them without :meth:`step`'s dispatch at every sub-step (unless :meth:`step` was
+        replaced, by a subclass or a test).
         """
+        step = self.step
         if (self.supply is not None or self._pushes or not self._fast
-                or self.pendulum_torque_nm != 0.0):
-            step = self.step
+                or self.pendulum_torque_nm != 0.0
+                or getattr(step, "__func__", None) is not Plant.step):  # replaced: call it
             for _ in range(n):
                 step(h, motor_current(h), rotor_current(h))
             return

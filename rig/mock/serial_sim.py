@@ -268,7 +268,7 @@ class MemorySerial(CountingSerial):
         if not self.is_open:
             raise serial.PortNotOpenError()
         sim = self._sim
-        if sim.disconnected or sim.closed:
+        if sim.disconnected or sim._closed:
             raise serial.SerialException(
                 "device reports readiness to read but returned no data (device disconnected "
                 "or multiple access on port?)")
