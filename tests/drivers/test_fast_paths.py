@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+from typing import Any
 
 import can
 import pytest
@@ -19,7 +20,7 @@ from drivers.base import Sample, Stamped, record_maker
     (a.Position, (0x54, 1234, 14)),
     (Sample, ("x", 1.0, 0.5, True)),
 ])
-def test_record_maker_builds_the_same_record(cls: type, values: tuple[object, ...]) -> None:
+def test_record_maker_builds_the_same_record(cls: Any, values: tuple[object, ...]) -> None:
     made: object = record_maker(cls)(*values)
     plain = cls(*values)
     assert type(made) is cls
