@@ -21,12 +21,13 @@ from drivers.base import Sample, Stamped, record_maker
     (Sample, ("x", 1.0, 0.5, True)),
 ])
 def test_record_maker_builds_the_same_record(cls: Any, values: tuple[object, ...]) -> None:
+    first = dataclasses.fields(cls)[0].name
     made: object = record_maker(cls)(*values)
     plain = cls(*values)
     assert type(made) is cls
     assert made == plain and hash(made) == hash(plain) and repr(made) == repr(plain)
     with pytest.raises(dataclasses.FrozenInstanceError):
-        made.__setattr__(dataclasses.fields(cls)[0].name, values[0])
+        made.__setattr__(first, values[0])
 
 
 def test_record_maker_refuses_what_it_cannot_build() -> None:
