@@ -283,8 +283,12 @@ class MemorySerial(CountingSerial):
         """Up to ``size`` bytes of what the simulator wrote (counted)."""
         self._check()
         buf = self._sim._to_driver
-        data = bytes(buf[:size])
-        del buf[:size]
+        if size >= len(buf):  # all of it (the usual read): no slice to copy first
+            data = bytes(buf)
+            buf.clear()
+        else:
+            data = bytes(buf[:size])
+            del buf[:size]
         self.read_count += len(data)
         return data
 

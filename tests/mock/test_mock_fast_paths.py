@@ -2,11 +2,41 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
+import pytest
+
 from drivers import amt21 as am
+from rig.config.mock import PlantParams
 from rig.mock.amt21_sim import _position_reply
+from rig.mock.plant import Plant
 
 
 def test_position_reply_is_the_codecs_for_every_count() -> None:
     for bits in (12, 14):
         for count in range(1 << bits):
             assert _position_reply(count, bits) == am.encode_position_reply(count, bits)
+
+
+@pytest.mark.parametrize("locked", [False, True])
+@pytest.mark.parametrize(("i_m", "i_r"), [(0.0, 0.0), (3.0, 40.0), (-60.0, -80.0), (0.5, 0.0)])
+def test_plant_steps_equal_step_by_step(locked: bool, i_m: float, i_r: float) -> None:
+    """Plant.steps (inline RK4 of the held pendulum) against step() (_rk4_held_rigid)."""
+    a, b = Plant(PlantParams()), Plant(PlantParams())
+    for p in (a, b):
+        p.set_state(Omega=500.0, gamma_dot=0.4, gamma=0.3)
+        p.rotor_locked = locked
+    assert a._fast
+
+    def motor(p: Plant) -> Callable[[float], float]:
+        return lambda h: i_m * (1.0 + p.x[3])  # depends on the state, as the drive's does
+
+    def rotor(p: Plant) -> Callable[[float], float]:
+        return lambda h: i_r * (1.0 - 1e-3 * p.x[7]) + p.elec.bus_voltage_v * 1e-3
+
+    for _ in range(200):
+        a.steps(4, 0.0005, motor(a), rotor(a))
+        for _ in range(4):
+            b.step(0.0005, motor(b)(0.0005), rotor(b)(0.0005))
+        assert a.t == b.t and a.x == b.x and a.elec == b.elec and a.last_input == b.last_input
+        assert a.row_truth() == b.row_truth()
