@@ -1691,12 +1691,20 @@ class OdriveCan(DeviceBase):
             LinkLostError: The bus failed or is closed.
         """
         n = 0
+        # _recv(0.0), inline (a call less per frame, every tick).
+        self._check_open()
+        recv, tap, ingest = self._bus.recv, self._tap, self._ingest
         while n < max_frames:
-            msg = self._recv(0.0)
+            try:
+                msg: can.Message | None = recv(0.0)
+            except can.CanError as err:
+                raise self._translate(err, "receive") from err
             if msg is None:
                 break
+            if tap is not None:
+                tap("rx", msg)
             n += 1
-            self._ingest(msg)
+            ingest(msg)
         return n
 
     def set_input_torque(self, torque_nm: float) -> None:

@@ -250,6 +250,7 @@ def encode_frame(payload: bytes) -> bytes:
 
 
 _OK, _NEED, _BAD_FRAMING, _BAD_CRC = 0, 1, 2, 3
+_STARTS = frozenset((START_SHORT, START_LONG, START_XLONG))  # what _next_start looks for
 
 
 def _try_frame(buf: bytes | bytearray, i: int, max_len: int) -> tuple[int, int, int]:
@@ -360,6 +361,10 @@ class FrameDecoder:
         self._buf.clear()
 
     def _next_start(self, buf: bytearray, i: int) -> int:
+        if i >= len(buf):
+            return -1
+        if buf[i] in _STARTS:  # a frame starts right here (the usual case): no search
+            return i
         best = -1
         for b in (b"\x02", b"\x03", b"\x04"):
             j = buf.find(b, i)

@@ -37,13 +37,14 @@ class LoopStats:
     def __init__(self, capacity: int) -> None:
         self.late_s = np.zeros(capacity)
         self.compute_s = np.zeros(capacity)
+        self._capacity = capacity
         self.n = 0
         self.overruns = 0
         self.skipped = 0
 
     def record(self, late_s: float, compute_s: float) -> None:
         """Store one tick's figures."""
-        i = self.n % self.late_s.shape[0]
+        i = self.n % self._capacity
         self.late_s[i] = late_s
         self.compute_s[i] = compute_s
         self.n += 1

@@ -329,15 +329,21 @@ class MockRig:
                 port.settle_on_read(self._sim(name), limit)
         self._advance(t, latched_encoders=True)
 
-    def _pump_latched_encoders(self) -> None:
-        t0 = time.perf_counter()
+    def _pump_latched_encoders(self, t0: float) -> float:
+        """Handle the latched encoder requests; their time from ``t0`` is settling time.
+
+        Returns:
+            When it ended (``time.perf_counter``), for the caller's next span.
+        """
         enc = self.encoders
         try:
             enc.pump(self._ports.get("encoder"), self.params.settle_timeout_s, strict=True,
                      replies=False)
         finally:
             enc.release()
-        self.time_settle_s += time.perf_counter() - t0
+        t1 = time.perf_counter()
+        self.time_settle_s += t1 - t0
+        return t1
 
     def advance_to(self, t: float) -> None:
         """Advance the plant and the simulators to time ``t`` [s] (no-op if ``t`` is not later).
@@ -384,8 +390,7 @@ class MockRig:
             w1 = time.perf_counter()
             self.time_plant_s += w1 - w0
             if latched_encoders:
-                self._pump_latched_encoders()
-                w1 = time.perf_counter()
+                w1 = self._pump_latched_encoders(w1)
             for spec, edge in self.schedule.due(t):
                 self._fault_log.append((t, spec, edge))
                 sim = self._apply_fault(spec, edge)
@@ -439,6 +444,8 @@ class MockRig:
         Raises:
             HardwareError: Naming the thread's exception (chained).
         """
+        if self._error is None and self.vesc.error is None and self.encoders.error is None:
+            return  # every tick: no tuple of pairs to build
         for what, err in (("advance thread", self._error), ("vesc simulator", self.vesc.error),
                           ("encoder simulator", self.encoders.error)):
             if err is not None:
