@@ -81,6 +81,16 @@ class RunContext:
     nonfinite_ticks: int = 0
     pendulum: bool = False
     unmet_since: float | None = None
+    # The rig's figures read every tick, as plain attributes (a pydantic field costs about
+    # four times as much to read, in CPython 3.11); the profile is frozen.
+    _J_Tg: float = field(init=False, repr=False)
+    _hold_bandwidth_hz: float = field(init=False, repr=False)
+    _Omega_rad_s: float = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        self._J_Tg = self.rig.cmg.J_Tg
+        self._hold_bandwidth_hz = self.rig.sequence.hold_bandwidth_hz
+        self._Omega_rad_s = self.rig.cmg.Omega_rad_s
 
     def enter(self, phase: Phase, t: float) -> None:
         """Begin ``phase`` at ``t``."""
@@ -100,8 +110,7 @@ class RunContext:
         """Hold the gimbal at an angle (and rate) with the PD hold."""
         m = self.meas
         self.set_gimbal(*hold_setpoints(self.guard, m.gamma, m.gamma_dot, gamma_target,
-                                        rate_target, self.rig.cmg.J_Tg,
-                                        self.rig.sequence.hold_bandwidth_hz))
+                                        rate_target, self._J_Tg, self._hold_bandwidth_hz))
 
     def spin_down_rotor(self) -> None:
         """The rotor command of a spin-down: brake, or ramp the speed reference to zero."""
@@ -117,7 +126,7 @@ class RunContext:
         """Below this speed the rotor counts as stopped."""
         seq = self.rig.sequence
         return max(seq.rotor_stopped_min_rad_s,
-                   seq.rotor_stopped_fraction * self.rig.cmg.Omega_rad_s)
+                   seq.rotor_stopped_fraction * self._Omega_rad_s)
 
 
 class PhaseHandler:
@@ -194,7 +203,7 @@ class SpinUp(PhaseHandler):
         """See the class."""
         m, rig = ctx.meas, ctx.rig
         ctx.hold_gimbal(ctx.hold, 0.0)
-        target = rig.cmg.Omega_rad_s
+        target = ctx._Omega_rad_s
         ctx.omega_ref = min(target, ctx.omega_ref + rig.esc.spin_up_rate_rad_s2 * ctx.dt)
         ctx.cmd.rotor_mode = "speed"
         ctx.cmd.rotor_speed_rad_s = ctx.omega_ref
@@ -284,7 +293,7 @@ def step_law(ctx: RunContext, tp: float) -> LawAdapter:
                        f"limit {limit}): check its gains")
     ctx.set_gimbal(law.u_cmd, law.gamma_dot_ref)
     ctx.cmd.rotor_mode = "speed"
-    ctx.cmd.rotor_speed_rad_s = ctx.rig.cmg.Omega_rad_s
+    ctx.cmd.rotor_speed_rad_s = ctx._Omega_rad_s
     return law
 
 

@@ -114,6 +114,9 @@ class DriverBackend(Backend):
         self._fw = fw
         self._gear = profile.drive.gear_ratio
         self._poll_every = max(1, round(profile.loop.rate_hz / profile.esc.poll_rate_hz))
+        #: Read every tick: a plain attribute (a pydantic field costs about four times as much
+        #: to read, in CPython 3.11; the profile is frozen).
+        self._pole_pairs = profile.esc.pole_pairs
         self._tick = 0
         self._gamma_unwrapped = math.nan
         self._encoder_errors = 0
@@ -493,7 +496,7 @@ class DriverBackend(Backend):
         if vals is not None:
             v = vals.value
             if v.erpm is not None:
-                m.Omega = rad_s_from_erpm(v.erpm, self.profile.esc.pole_pairs)
+                m.Omega = rad_s_from_erpm(v.erpm, self._pole_pairs)
             if v.v_in_v is not None:
                 m.esc_v = v.v_in_v
             if v.current_motor_a is not None:

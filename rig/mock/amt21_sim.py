@@ -51,6 +51,12 @@ class _Encoder:
 
     def __init__(self, p: Amt21EncoderParams, noise: NoiseStream) -> None:
         self.p = p
+        # What every reply reads, as plain attributes (a pydantic field costs about four
+        # times as much to read, in CPython 3.11).
+        self.bits = p.bits
+        self.gimbal = p.measures == "gimbal"
+        self.direction = p.direction
+        self.offset_rad = p.offset_rad
         self.noise = noise
         self.zero_rad = 0.0
         self.silent_until = -math.inf
@@ -78,6 +84,7 @@ class Amt21Sim(PtySim):
                  noise_rng: Any, link: str = "pty") -> None:
         super().__init__("amt21", lock, link)
         self.params = params
+        self._echo = params.echo  # a plain attribute: read for every request
         self.plant = plant
         noise = NoiseSource(noise_rng)  # the encoders share the generator
         self.encoders = {e.address: _Encoder(e, NoiseStream(noise, e.noise_counts))
@@ -132,11 +139,11 @@ class Amt21Sim(PtySim):
 
     def _position_count(self, enc: _Encoder) -> int:
         """The position count of the present reading (``_counts(enc)[0]``, the same number)."""
-        p = enc.p
         x = self.plant.x if self._latched is None else self._latched[1]
-        raw = x[GAMMA] if p.measures == "gimbal" else x[THETA]
-        n = 1 << p.bits
-        c = (p.direction * raw + p.offset_rad - enc.zero_rad) / TWO_PI * n + enc.noise.sample()
+        raw = x[GAMMA] if enc.gimbal else x[THETA]
+        n = 1 << enc.bits
+        c = ((enc.direction * raw + enc.offset_rad - enc.zero_rad) / TWO_PI * n
+             + enc.noise.sample())
         return math.floor(c) % n
 
     def _counts(self, enc: _Encoder) -> tuple[int, int]:
@@ -149,14 +156,14 @@ class Amt21Sim(PtySim):
     def handle(self, data: bytes) -> bytes:
         """Answer the requests in ``data`` (echo first, if the lines are tied)."""
         t = self.plant.t if self._latched is None else self._latched[0]
-        if len(data) == 1 and self._pending_ext is None and not self.params.echo:
+        if len(data) == 1 and self._pending_ext is None and not self._echo:
             # The request of every tick: one encoder's position, answered without the loop.
             enc = self._by_position_request.get(data[0])
             if (enc is not None and not enc.missing and t >= enc.silent_until
                     and enc.bad_checkbits == 0):
                 self.requests += 1
                 enc.replies += 1
-                return _position_reply(self._position_count(enc), enc.p.bits)
+                return _position_reply(self._position_count(enc), enc.bits)
         out = bytearray()
         for b in data:
             if self.params.echo:

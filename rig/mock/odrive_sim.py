@@ -137,6 +137,12 @@ class OdriveSim:
         self._turns_per_rad = plant.k.N / TWO_PI
         self._torque_lim_param = params.torque_limit_nm
         self._torque_mode_vel_limit = params.enable_torque_mode_vel_limit
+        # What every advance reads, as plain attributes: a (frozen) pydantic model's field
+        # costs about four times as much to read, in CPython 3.11.
+        self._watchdog_s = params.watchdog_timeout_s
+        self._undervoltage_v = params.undervoltage_trip_v
+        self._pos_offset_rev = params.pos_offset_rev
+        self._cpr = params.encoder_cpr
         # Axis and controller state.
         self.axis_state = IDLE
         self.active_errors = 0
@@ -336,11 +342,11 @@ class OdriveSim:
                 self._last_feed = t
                 self.vel_integrator_nm = 0.0
         if self.axis_state == CLOSED_LOOP:
-            wd = self.params.watchdog_timeout_s
+            wd = self._watchdog_s
             if wd > 0 and t - self._last_feed > wd + 1e-9:
                 self._disarm(self._code("WATCHDOG_TIMER_EXPIRED"))
             elif (self.fw is _V0_6
-                  and self.plant.elec.bus_voltage_v < self.params.undervoltage_trip_v):
+                  and self.plant.elec.bus_voltage_v < self._undervoltage_v):
                 self._disarm(int(oc.ODriveError.DC_BUS_UNDER_VOLTAGE))
         while self._delayed_rx and self._delayed_rx[0][0] <= t + 1e-12:
             self._handle(self._delayed_rx.popleft()[1], t)
@@ -557,8 +563,8 @@ class OdriveSim:
     def estimates(self) -> tuple[float, float]:
         """Position [rev] and velocity [rev/s] estimates, motor side, as the ODrive reports."""
         x = self.plant.x
-        pos = x[GAMMA_M] * self._turns_per_rad + self.params.pos_offset_rev
-        cpr = self.params.encoder_cpr
+        pos = x[GAMMA_M] * self._turns_per_rad + self._pos_offset_rev
+        cpr = self._cpr
         if cpr:
             pos = math.floor(pos * cpr) / cpr
         vel = x[GAMMA_M_DOT] * self._turns_per_rad + self._vel_noise.sample()

@@ -90,6 +90,9 @@ class MockRig:
         serial_link: Literal["pty", "socket", "memory"] | None = None,
     ) -> None:
         self.params = params or MockRigParams()
+        #: ``params.settle_timeout_s`` as a plain attribute (read every tick; a pydantic
+        #: field costs about four times as much to read, in CPython 3.11).
+        self._settle_timeout_s = self.params.settle_timeout_s
         link = serial_link or self.params.serial_link
         #: The serial link of both simulators (``pty``, ``socket`` or ``memory``).
         self.serial_link = "pty" if link == "auto" else link
@@ -319,7 +322,7 @@ class MockRig:
         """
         if self._state != "started":
             return
-        limit = self.params.settle_timeout_s
+        limit = self._settle_timeout_s
         t0 = time.perf_counter()
         self.vesc.pump(self._ports.get("vesc"), limit, strict=True, replies=False)
         self.time_settle_s += time.perf_counter() - t0
@@ -337,7 +340,7 @@ class MockRig:
         """
         enc = self.encoders
         try:
-            enc.pump(self._ports.get("encoder"), self.params.settle_timeout_s, strict=True,
+            enc.pump(self._ports.get("encoder"), self._settle_timeout_s, strict=True,
                      replies=False)
         finally:
             enc.release()

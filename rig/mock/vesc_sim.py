@@ -81,6 +81,14 @@ class VescSim(PtySim):
         self._kp20 = params.speed_kp / 20.0
         self._ki20 = params.speed_ki / 20.0
         self._kd20 = params.speed_kd / 20.0
+        # What every sub-step and advance reads, as plain attributes: a (frozen) pydantic
+        # model's field costs about four times as much to read, in CPython 3.11.
+        self._ramp_erpm_s = params.speed_ramp_erpm_s
+        self._i_max = params.current_max_a
+        self._i_min = params.current_min_a
+        self._in_i_max = params.in_current_max_a
+        self._timeout_on = params.timeout_ms > 0
+        self._timeout_s = params.timeout_ms / 1000.0 + 1e-9
         self.last_reset_s = 0.0
         self.timed_out = False
         self.fault = 0
@@ -113,7 +121,7 @@ class VescSim(PtySim):
         if mode == "rpm":
             # The set point ramps towards the target (s_pid_ramp_erpms_s).
             sp, target = self._setpoint_erpm, self.target_erpm
-            ramp = p.speed_ramp_erpm_s * h
+            ramp = self._ramp_erpm_s * h
             if ramp <= 0 or abs(target - sp) <= ramp:
                 sp = target
             else:
@@ -132,7 +140,7 @@ class VescSim(PtySim):
                 out += (err - self._prev_err) * self._kd20 / h
             self._prev_err = err
             out = 1.0 if out > 1.0 else (-1.0 if out < -1.0 else out)
-            i = out * p.current_max_a
+            i = out * self._i_max
         elif mode == "current":
             i = self.target_current_a
         elif mode == "brake":
@@ -143,18 +151,18 @@ class VescSim(PtySim):
             k = plant.k
             v = self.target_duty * plant.elec.bus_voltage_v
             i = (v - k.kt_r * omega) / k.R_r
-        i_hi = p.current_max_a
+        i_hi = self._i_max
         if i > i_hi:
             i = i_hi
         else:
-            i_lo = p.current_min_a
+            i_lo = self._i_min
             if i < i_lo:
                 i = i_lo
         # Input current limit: i ≤ I_in,max·V / |R·i + Kt·ω| (one fixed-point step).
         k = plant.k
         v_motor = abs(k.R_r * i + k.kt_r * omega)
         if v_motor > 1e-9:
-            i_max = p.in_current_max_a * plant.elec.bus_voltage_v / v_motor
+            i_max = self._in_i_max * plant.elec.bus_voltage_v / v_motor
             if i > i_max:
                 i = i_max
             elif i < -i_max:
@@ -166,9 +174,8 @@ class VescSim(PtySim):
 
     def after_advance(self, t: float, dt: float) -> None:
         """The command timeout and the charge/energy/tachometer counters at ``t``."""
-        p = self.params
-        if (p.timeout_ms > 0 and not self.timed_out and self.mode != "released"
-                and t - self.last_reset_s > p.timeout_ms / 1000.0 + 1e-9):
+        if (self._timeout_on and not self.timed_out and self.mode != "released"
+                and t - self.last_reset_s > self._timeout_s):
             self.timed_out = True
             self._i_term = 0.0
         e = self.plant.elec
