@@ -108,10 +108,11 @@ class FixedRateLoop:
         """
         clock = self.clock
         period = self.period_s
+        t0 = self.t0
         ran = 0
         while max_ticks is None or ran < max_ticks:
             k = self.k
-            deadline = self.deadline(k)
+            deadline = t0 + k * period  # self.deadline(k), inline
             clock.sleep_until(deadline)
             t_start = clock.now()
             late = t_start - deadline

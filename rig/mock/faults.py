@@ -93,6 +93,9 @@ class FaultSchedule:
         edges.sort(key=lambda e: (e[0], e[1], e[2] == "start"))
         self._edges = edges
         self._next = 0
+        #: When the next edge :meth:`due` will return falls (inf: none left); a caller that
+        #: asks every tick skips the call while ``next_t <= t + 1e-12`` is false.
+        self.next_t = edges[0][0] if edges else math.inf
 
     def due(self, t: float) -> list[tuple[FaultSpec, FaultEdge]]:
         """Edges whose time is ≤ ``t`` and that were not returned before, in time order."""
@@ -102,6 +105,7 @@ class FaultSchedule:
             _, _, edge, spec = edges[self._next]
             out.append((spec, edge))
             self._next += 1
+        self.next_t = edges[self._next][0] if self._next < len(edges) else math.inf
         return out
 
     def __len__(self) -> int:

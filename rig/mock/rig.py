@@ -394,11 +394,13 @@ class MockRig:
             self.time_plant_s += w1 - w0
             if latched_encoders:
                 w1 = self._pump_latched_encoders(w1)
-            for spec, edge in self.schedule.due(t):
-                self._fault_log.append((t, spec, edge))
-                sim = self._apply_fault(spec, edge)
-                if sim is not None:
-                    disconnect.append(sim)
+            schedule = self.schedule
+            if schedule.next_t <= t + 1e-12:  # an edge is due (else no call)
+                for spec, edge in schedule.due(t):
+                    self._fault_log.append((t, spec, edge))
+                    sim = self._apply_fault(spec, edge)
+                    if sim is not None:
+                        disconnect.append(sim)
             od.after_advance(t)
             ve.after_advance(t, dt)
             self.encoders.after_advance(t)
