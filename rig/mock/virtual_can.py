@@ -220,8 +220,18 @@ class DriverBus(VirtualBus):
     """
 
     def __init__(self, channel: str, **kwargs: Any) -> None:
+        self._unfiltered = True  # kept by set_filters (BusABC.__init__ calls it)
         super().__init__(channel=channel, **kwargs)
         _replace_queue(self, _FrameQueue(self.queue.maxsize))
+
+    def set_filters(self, filters: can.typechecking.CanFilters | None = None) -> None:
+        """As :meth:`can.BusABC.set_filters` (the ``filters`` property sets them here too).
+
+        Also notes whether any are set: :meth:`recv` asks at every poll, and the ``filters``
+        property costs a call each time.
+        """
+        super().set_filters(filters)
+        self._unfiltered = self.filters is None
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         """Deliver a copy of ``msg`` to every other bus on the channel (as VirtualBus does).
@@ -250,7 +260,7 @@ class DriverBus(VirtualBus):
 
     def recv(self, timeout: float | None = None) -> can.Message | None:
         """As :meth:`can.BusABC.recv`; ``timeout=0`` without filters takes the short way."""
-        if timeout != 0 or self.filters is not None:
+        if timeout != 0 or not self._unfiltered:
             return super().recv(timeout)
         self._check_if_open()
         q = self.queue

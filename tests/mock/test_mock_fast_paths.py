@@ -4,12 +4,14 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
+import can
 import pytest
 
 from drivers import amt21 as am
 from rig.config.mock import PlantParams
 from rig.mock.amt21_sim import _position_reply
 from rig.mock.plant import Plant
+from rig.mock.virtual_can import DriverBus
 
 
 def test_position_reply_is_the_codecs_for_every_count() -> None:
@@ -40,3 +42,22 @@ def test_plant_steps_equal_step_by_step(locked: bool, i_m: float, i_r: float) ->
             b.step(0.0005, motor(b)(0.0005), rotor(b)(0.0005))
         assert a.t == b.t and a.x == b.x and a.elec == b.elec and a.last_input == b.last_input
         assert a.row_truth() == b.row_truth()
+
+
+def test_driver_bus_poll_sees_filters_set_any_way() -> None:
+    """DriverBus.recv's short way is taken only while no filter is set (however it was set)."""
+    sender = can.Bus(interface="virtual", channel="fast-paths-filters")
+    bus = DriverBus("fast-paths-filters", can_filters=[{"can_id": 0x10, "can_mask": 0x7FF}])
+    try:
+        sender.send(can.Message(arbitration_id=0x11, is_extended_id=False, data=b"\x01"))
+        assert bus.recv(0) is None  # filtered out: python-can's own path
+        bus.filters = None
+        sender.send(can.Message(arbitration_id=0x11, is_extended_id=False, data=b"\x02"))
+        msg = bus.recv(0)
+        assert msg is not None and bytes(msg.data) == b"\x02"
+        bus.filters = [{"can_id": 0x10, "can_mask": 0x7FF}]
+        sender.send(can.Message(arbitration_id=0x11, is_extended_id=False, data=b"\x03"))
+        assert bus.recv(0) is None
+    finally:
+        bus.shutdown()
+        sender.shutdown()
