@@ -86,11 +86,20 @@ class RunContext:
     _J_Tg: float = field(init=False, repr=False)
     _hold_bandwidth_hz: float = field(init=False, repr=False)
     _Omega_rad_s: float = field(init=False, repr=False)
+    _spin_up_rate_rad_s2: float = field(init=False, repr=False)
+    _rotor_stopped_rad_s: float = field(init=False, repr=False)
+    _steady_start: bool = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
-        self._J_Tg = self.rig.cmg.J_Tg
-        self._hold_bandwidth_hz = self.rig.sequence.hold_bandwidth_hz
-        self._Omega_rad_s = self.rig.cmg.Omega_rad_s
+        rig = self.rig
+        self._J_Tg = rig.cmg.J_Tg
+        self._hold_bandwidth_hz = rig.sequence.hold_bandwidth_hz
+        self._Omega_rad_s = rig.cmg.Omega_rad_s
+        self._spin_up_rate_rad_s2 = rig.esc.spin_up_rate_rad_s2
+        seq = rig.sequence
+        self._rotor_stopped_rad_s = max(seq.rotor_stopped_min_rad_s,
+                                        seq.rotor_stopped_fraction * rig.cmg.Omega_rad_s)
+        self._steady_start = bool(getattr(rig.backend, "steady_start", False))
 
     def enter(self, phase: Phase, t: float) -> None:
         """Begin ``phase`` at ``t``."""
@@ -118,15 +127,13 @@ class RunContext:
         if esc.spin_down == "brake":
             self.cmd.rotor_mode = "brake"
         else:
-            self.omega_ref = max(0.0, self.omega_ref - esc.spin_up_rate_rad_s2 * self.dt)
+            self.omega_ref = max(0.0, self.omega_ref - self._spin_up_rate_rad_s2 * self.dt)
             self.cmd.rotor_mode = "speed"
             self.cmd.rotor_speed_rad_s = self.omega_ref
 
     def rotor_stopped_rad_s(self) -> float:
         """Below this speed the rotor counts as stopped."""
-        seq = self.rig.sequence
-        return max(seq.rotor_stopped_min_rad_s,
-                   seq.rotor_stopped_fraction * self._Omega_rad_s)
+        return self._rotor_stopped_rad_s
 
 
 class PhaseHandler:
@@ -185,7 +192,7 @@ class Move(PhaseHandler):
         ctx.hold_gimbal(g_ref, r_ref)
         ctx.cmd.rotor_mode = "coast"
         settle = exp.settle_time_s
-        if getattr(ctx.rig.backend, "steady_start", False):
+        if ctx._steady_start:
             # The mock's steady start: held as long as a spin-up would let it settle (roughly).
             settle += getattr(ctx.rig.backend, "steady_start_hold_s", 0.0)
         if tau >= 1.0 and (t - ctx.phase_t0) >= self._T + settle:
@@ -204,7 +211,7 @@ class SpinUp(PhaseHandler):
         m, rig = ctx.meas, ctx.rig
         ctx.hold_gimbal(ctx.hold, 0.0)
         target = ctx._Omega_rad_s
-        ctx.omega_ref = min(target, ctx.omega_ref + rig.esc.spin_up_rate_rad_s2 * ctx.dt)
+        ctx.omega_ref = min(target, ctx.omega_ref + ctx._spin_up_rate_rad_s2 * ctx.dt)
         ctx.cmd.rotor_mode = "speed"
         ctx.cmd.rotor_speed_rad_s = ctx.omega_ref
         if ctx.phase == _SPINUP and ctx.omega_ref >= target:
@@ -376,7 +383,7 @@ class SpinDown(PhaseHandler):
     def step(self, ctx: RunContext, t: float) -> None:
         """See the class."""
         m = ctx.meas
-        if getattr(ctx.rig.backend, "steady_start", False):
+        if ctx._steady_start:
             # The mock's steady start (rig sweep): the run ends with the rotor at speed, as it
             # began; the spin-down changes no metric of the profile.
             ctx.note(t, "steady start (mock only): spin-down skipped, the simulated rotor is "
