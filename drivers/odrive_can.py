@@ -715,6 +715,7 @@ Record = (
 
 _F32X2 = struct.Struct("<ff")
 _F32 = struct.Struct("<f")
+_F32_PAD4 = struct.Struct("<f4x")  # _F32.pack(a) + _ZERO4
 _U32X2 = struct.Struct("<II")
 _U32 = struct.Struct("<I")
 _U64 = struct.Struct("<Q")
@@ -789,7 +790,7 @@ def _pack_f32x2(a: float, b: float) -> bytes:
 
 def _pack_f32(a: float) -> bytes:
     try:
-        return _F32.pack(a) + _ZERO4
+        return _F32_PAD4.pack(a)  # the float and four zero bytes, in one go
     except (OverflowError, struct.error) as err:
         raise ValueError(f"ODrive: {a!r} does not fit in float32") from err
 
@@ -1632,7 +1633,7 @@ class OdriveCan(DeviceBase):
         """
         self._check_open()
         try:
-            self._bus.send(msg, timeout=self._send_timeout_s)
+            self._bus.send(msg, self._send_timeout_s)  # BusABC.send(msg, timeout)
         except can.CanError as err:
             raise self._translate(err, "send") from err
         if self._tap is not None:
