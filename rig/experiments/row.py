@@ -8,6 +8,8 @@ ring's preallocated array, filled in place; a column with nothing to say this ti
 from __future__ import annotations
 
 import math
+from collections.abc import MutableSequence
+from typing import cast
 
 import numpy as np
 import numpy.typing as npt
@@ -61,54 +63,57 @@ def fill_row(row: FloatArray, *, t: float, tick: int, phase: int, t_profile0: fl
         est: The estimate, when the estimator ran this tick, else None.
     """
     row.fill(math.nan)
-    row[_T] = t
-    row[_T_PROFILE] = (t - t_profile0) if t_profile0 is not None else math.nan
-    row[_PHASE] = float(phase)
-    row[_TICK] = float(tick)
+    # The values go in through a memoryview of the row: the same float64 bits, at two thirds
+    # of the cost of NumPy's item assignment (about 40 a tick).
+    r = cast("MutableSequence[float]", row.data)  # its memoryview, format "d": float items
+    r[_T] = t
+    r[_T_PROFILE] = (t - t_profile0) if t_profile0 is not None else math.nan
+    r[_PHASE] = float(phase)
+    r[_TICK] = float(tick)
     if law is not None:
-        row[_M_REF] = law.M_ref
-        row[_GDR] = law.gamma_dot_ref
-        row[_D_O] = law.delta_O
-        row[_D_SAT] = law.delta_sat
-        row[_D_UNS] = law.delta_uns
-        row[_D_SR] = law.delta_SR
-        row[_W_SAT_INV] = law.w_sat_inv
-        row[_W_UNS] = law.W_uns
-        row[_LIMIT] = 1.0 if law.limit_active else 0.0
+        r[_M_REF] = law.M_ref
+        r[_GDR] = law.gamma_dot_ref
+        r[_D_O] = law.delta_O
+        r[_D_SAT] = law.delta_sat
+        r[_D_UNS] = law.delta_uns
+        r[_D_SR] = law.delta_SR
+        r[_W_SAT_INV] = law.w_sat_inv
+        r[_W_UNS] = law.W_uns
+        r[_LIMIT] = 1.0 if law.limit_active else 0.0
         src = law.source
         if isinstance(src, BalanceSource):
             bl = src.loop
-            row[_M_DEMAND] = bl.M_demand
-            row[_M_AVAIL] = bl.M_avail
-            row[_H_X] = bl.h_x
-            row[_UNMET] = 1.0 if bl.unmet else 0.0
+            r[_M_DEMAND] = bl.M_demand
+            r[_M_AVAIL] = bl.M_avail
+            r[_H_X] = bl.h_x
+            r[_UNMET] = 1.0 if bl.unmet else 0.0
         if est is not None:
-            row[_GDDF] = est.gamma_ddot_f
+            r[_GDDF] = est.gamma_ddot_f
     if est is not None:
-        row[_M_EST] = est.M_est
-        row[_U_EST] = est.u_est
-        row[_P_EST] = est.p_est
-    row[_GAMMA] = m.gamma
-    row[_GAMMA_DOT] = m.gamma_dot
-    row[_OMEGA] = m.Omega
-    row[_OMEGA_REF] = omega_ref
-    row[_U_MEAS] = m.torque_meas
-    row[_BUS_V] = m.bus_v
-    row[_IQ_A] = m.iq_a
-    row[_G_DRIVE] = m.gamma_drive
-    row[_ESC_I] = m.esc_current_a
-    row[_AGE_ENC] = m.age_encoder_s
-    row[_AGE_DRIVE] = m.age_drive_s
-    row[_AGE_ESC] = m.age_esc_s
-    row[_U_CMD] = cmd.gimbal_torque_nm
-    row[_P_CMD] = cmd.gimbal_torque_nm * m.gamma_dot
-    row[_LATE] = late_s
-    row[_G_TRUE] = m.gamma_true
-    row[_GD_TRUE] = m.gamma_dot_true
-    row[_O_TRUE] = m.Omega_true
-    row[_M_TRUE] = m.M_true
-    row[_THETA] = m.theta
-    row[_THETA_DOT] = m.theta_dot
-    row[_AGE_THETA] = m.age_theta_s
-    row[_TH_TRUE] = m.theta_true
-    row[_THD_TRUE] = m.theta_dot_true
+        r[_M_EST] = est.M_est
+        r[_U_EST] = est.u_est
+        r[_P_EST] = est.p_est
+    r[_GAMMA] = m.gamma
+    r[_GAMMA_DOT] = m.gamma_dot
+    r[_OMEGA] = m.Omega
+    r[_OMEGA_REF] = omega_ref
+    r[_U_MEAS] = m.torque_meas
+    r[_BUS_V] = m.bus_v
+    r[_IQ_A] = m.iq_a
+    r[_G_DRIVE] = m.gamma_drive
+    r[_ESC_I] = m.esc_current_a
+    r[_AGE_ENC] = m.age_encoder_s
+    r[_AGE_DRIVE] = m.age_drive_s
+    r[_AGE_ESC] = m.age_esc_s
+    r[_U_CMD] = cmd.gimbal_torque_nm
+    r[_P_CMD] = cmd.gimbal_torque_nm * m.gamma_dot
+    r[_LATE] = late_s
+    r[_G_TRUE] = m.gamma_true
+    r[_GD_TRUE] = m.gamma_dot_true
+    r[_O_TRUE] = m.Omega_true
+    r[_M_TRUE] = m.M_true
+    r[_THETA] = m.theta
+    r[_THETA_DOT] = m.theta_dot
+    r[_AGE_THETA] = m.age_theta_s
+    r[_TH_TRUE] = m.theta_true
+    r[_THD_TRUE] = m.theta_dot_true
