@@ -49,7 +49,16 @@ from typing import TypeVar
 
 import can
 
-from drivers.base import DeviceBase, Sample, Stamped, Tap, TimeFn, deadline, remaining
+from drivers.base import (
+    DeviceBase,
+    Sample,
+    Stamped,
+    Tap,
+    TimeFn,
+    deadline,
+    record_maker,
+    remaining,
+)
 from drivers.errors import (
     DeviceFaultError,
     DeviceTimeoutError,
@@ -706,6 +715,7 @@ Record = (
 
 _F32X2 = struct.Struct("<ff")
 _F32 = struct.Struct("<f")
+_F32_PAD4 = struct.Struct("<f4x")  # _F32.pack(a) + _ZERO4
 _U32X2 = struct.Struct("<II")
 _U32 = struct.Struct("<I")
 _U64 = struct.Struct("<Q")
@@ -758,12 +768,11 @@ def _cmd_name(cmd: int, fw: Firmware) -> str:
 
 
 def _msg(node_id: int, cmd: int, data: bytes) -> can.Message:
-    return can.Message(
-        arbitration_id=make_arbitration_id(node_id, cmd),
-        is_extended_id=False,
-        data=data,
-        dlc=len(data),
-    )
+    # Positional, in the constructor's documented order (timestamp, arbitration_id,
+    # is_extended_id, is_remote_frame, is_error_frame, channel, dlc, data): the same message
+    # as with keywords, at half the cost (one a tick, at least).
+    return can.Message(0.0, make_arbitration_id(node_id, cmd), False, False, False, None,
+                       len(data), data)
 
 
 def _finite(name: str, value: float) -> float:
@@ -781,7 +790,7 @@ def _pack_f32x2(a: float, b: float) -> bytes:
 
 def _pack_f32(a: float) -> bytes:
     try:
-        return _F32.pack(a) + _ZERO4
+        return _F32_PAD4.pack(a)  # the float and four zero bytes, in one go
     except (OverflowError, struct.error) as err:
         raise ValueError(f"ODrive: {a!r} does not fit in float32") from err
 
@@ -930,6 +939,10 @@ def decode_set_controller_mode(msg: can.Message, *, fw: Firmware = Firmware.V0_6
 decode_controller_mode = decode_set_controller_mode
 
 
+# The set points' ids, looked up once (an enum member's lookup costs about 0.1 µs: one a tick).
+_SET_INPUT_VEL, _SET_INPUT_TORQUE = int(Cmd.SET_INPUT_VEL), int(Cmd.SET_INPUT_TORQUE)
+
+
 def encode_set_input_vel(
     node_id: int, vel_rev_s: float, torque_ff_nm: float = 0.0, *, fw: Firmware = Firmware.V0_6
 ) -> can.Message:
@@ -940,7 +953,7 @@ def encode_set_input_vel(
     """
     del fw
     data = _pack_f32x2(_finite("vel_rev_s", vel_rev_s), _finite("torque_ff_nm", torque_ff_nm))
-    return _msg(node_id, Cmd.SET_INPUT_VEL, data)
+    return _msg(node_id, _SET_INPUT_VEL, data)
 
 
 def decode_set_input_vel(msg: can.Message, *, fw: Firmware = Firmware.V0_6) -> InputVel:
@@ -962,7 +975,7 @@ def encode_set_input_torque(
         ValueError: A non-finite or float32-overflowing value.
     """
     del fw
-    return _msg(node_id, Cmd.SET_INPUT_TORQUE, _pack_f32(_finite("torque_nm", torque_nm)))
+    return _msg(node_id, _SET_INPUT_TORQUE, _pack_f32(_finite("torque_nm", torque_nm)))
 
 
 def decode_set_input_torque(msg: can.Message, *, fw: Firmware = Firmware.V0_6) -> InputTorque:
@@ -1508,14 +1521,15 @@ def _shutdown_quietly(bus: can.BusABC) -> None:
 
 _FAST_CMDS = frozenset({Cmd.GET_ENCODER_ESTIMATES, Cmd.GET_TORQUES, Cmd.GET_IQ})
 
-#: The decoders of the device messages of two float32 values, and their records.
+#: The decoders of the device messages of two float32 values, and their records' constructors
+#: (:func:`~drivers.base.record_maker`: the same records, cheaper to build).
 _F32_PAIR_RECORDS: dict[_Decoder, Callable[[float, float], Record]] = {
-    decode_encoder_estimates: EncoderEstimates,
-    decode_iq: Iq,
-    decode_bus_voltage_current: BusVoltageCurrent,
-    decode_torques: Torques,
-    decode_temperature: Temperature,
-    decode_powers: Powers,
+    decode_encoder_estimates: record_maker(EncoderEstimates),
+    decode_iq: record_maker(Iq),
+    decode_bus_voltage_current: record_maker(BusVoltageCurrent),
+    decode_torques: record_maker(Torques),
+    decode_temperature: record_maker(Temperature),
+    decode_powers: record_maker(Powers),
 }
 
 
@@ -1619,7 +1633,7 @@ class OdriveCan(DeviceBase):
         """
         self._check_open()
         try:
-            self._bus.send(msg, timeout=self._send_timeout_s)
+            self._bus.send(msg, self._send_timeout_s)  # BusABC.send(msg, timeout)
         except can.CanError as err:
             raise self._translate(err, "send") from err
         if self._tap is not None:
@@ -1678,12 +1692,20 @@ class OdriveCan(DeviceBase):
             LinkLostError: The bus failed or is closed.
         """
         n = 0
+        # _recv(0.0), inline (a call less per frame, every tick).
+        self._check_open()
+        recv, tap, ingest = self._bus.recv, self._tap, self._ingest
         while n < max_frames:
-            msg = self._recv(0.0)
+            try:
+                msg: can.Message | None = recv(0.0)
+            except can.CanError as err:
+                raise self._translate(err, "receive") from err
             if msg is None:
                 break
+            if tap is not None:
+                tap("rx", msg)
             n += 1
-            self._ingest(msg)
+            ingest(msg)
         return n
 
     def set_input_torque(self, torque_nm: float) -> None:

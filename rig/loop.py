@@ -37,13 +37,14 @@ class LoopStats:
     def __init__(self, capacity: int) -> None:
         self.late_s = np.zeros(capacity)
         self.compute_s = np.zeros(capacity)
+        self._capacity = capacity
         self.n = 0
         self.overruns = 0
         self.skipped = 0
 
     def record(self, late_s: float, compute_s: float) -> None:
         """Store one tick's figures."""
-        i = self.n % self.late_s.shape[0]
+        i = self.n % self._capacity
         self.late_s[i] = late_s
         self.compute_s[i] = compute_s
         self.n += 1
@@ -107,10 +108,11 @@ class FixedRateLoop:
         """
         clock = self.clock
         period = self.period_s
+        t0 = self.t0
         ran = 0
         while max_ticks is None or ran < max_ticks:
             k = self.k
-            deadline = self.deadline(k)
+            deadline = t0 + k * period  # self.deadline(k), inline
             clock.sleep_until(deadline)
             t_start = clock.now()
             late = t_start - deadline

@@ -22,6 +22,9 @@ from rig.experiments.moment_source import BalanceSource
 from rig.experiments.states import Fail, Phase
 from rig.hal.base import Command, Measurements
 
+# Looked up once (an enum member's lookup costs about 0.1 µs here, every tick of a spin-up).
+_SPINUP, _STEADY = Phase.SPINUP, Phase.STEADY
+
 
 @dataclass
 class RunContext:
@@ -78,6 +81,25 @@ class RunContext:
     nonfinite_ticks: int = 0
     pendulum: bool = False
     unmet_since: float | None = None
+    # The rig's figures read every tick, as plain attributes (a pydantic field costs about
+    # four times as much to read, in CPython 3.11); the profile is frozen.
+    _J_Tg: float = field(init=False, repr=False)
+    _hold_bandwidth_hz: float = field(init=False, repr=False)
+    _Omega_rad_s: float = field(init=False, repr=False)
+    _spin_up_rate_rad_s2: float = field(init=False, repr=False)
+    _rotor_stopped_rad_s: float = field(init=False, repr=False)
+    _steady_start: bool = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        rig = self.rig
+        self._J_Tg = rig.cmg.J_Tg
+        self._hold_bandwidth_hz = rig.sequence.hold_bandwidth_hz
+        self._Omega_rad_s = rig.cmg.Omega_rad_s
+        self._spin_up_rate_rad_s2 = rig.esc.spin_up_rate_rad_s2
+        seq = rig.sequence
+        self._rotor_stopped_rad_s = max(seq.rotor_stopped_min_rad_s,
+                                        seq.rotor_stopped_fraction * rig.cmg.Omega_rad_s)
+        self._steady_start = bool(getattr(rig.backend, "steady_start", False))
 
     def enter(self, phase: Phase, t: float) -> None:
         """Begin ``phase`` at ``t``."""
@@ -97,8 +119,7 @@ class RunContext:
         """Hold the gimbal at an angle (and rate) with the PD hold."""
         m = self.meas
         self.set_gimbal(*hold_setpoints(self.guard, m.gamma, m.gamma_dot, gamma_target,
-                                        rate_target, self.rig.cmg.J_Tg,
-                                        self.rig.sequence.hold_bandwidth_hz))
+                                        rate_target, self._J_Tg, self._hold_bandwidth_hz))
 
     def spin_down_rotor(self) -> None:
         """The rotor command of a spin-down: brake, or ramp the speed reference to zero."""
@@ -106,15 +127,13 @@ class RunContext:
         if esc.spin_down == "brake":
             self.cmd.rotor_mode = "brake"
         else:
-            self.omega_ref = max(0.0, self.omega_ref - esc.spin_up_rate_rad_s2 * self.dt)
+            self.omega_ref = max(0.0, self.omega_ref - self._spin_up_rate_rad_s2 * self.dt)
             self.cmd.rotor_mode = "speed"
             self.cmd.rotor_speed_rad_s = self.omega_ref
 
     def rotor_stopped_rad_s(self) -> float:
         """Below this speed the rotor counts as stopped."""
-        seq = self.rig.sequence
-        return max(seq.rotor_stopped_min_rad_s,
-                   seq.rotor_stopped_fraction * self.rig.cmg.Omega_rad_s)
+        return self._rotor_stopped_rad_s
 
 
 class PhaseHandler:
@@ -173,7 +192,7 @@ class Move(PhaseHandler):
         ctx.hold_gimbal(g_ref, r_ref)
         ctx.cmd.rotor_mode = "coast"
         settle = exp.settle_time_s
-        if getattr(ctx.rig.backend, "steady_start", False):
+        if ctx._steady_start:
             # The mock's steady start: held as long as a spin-up would let it settle (roughly).
             settle += getattr(ctx.rig.backend, "steady_start_hold_s", 0.0)
         if tau >= 1.0 and (t - ctx.phase_t0) >= self._T + settle:
@@ -191,13 +210,13 @@ class SpinUp(PhaseHandler):
         """See the class."""
         m, rig = ctx.meas, ctx.rig
         ctx.hold_gimbal(ctx.hold, 0.0)
-        target = rig.cmg.Omega_rad_s
-        ctx.omega_ref = min(target, ctx.omega_ref + rig.esc.spin_up_rate_rad_s2 * ctx.dt)
+        target = ctx._Omega_rad_s
+        ctx.omega_ref = min(target, ctx.omega_ref + ctx._spin_up_rate_rad_s2 * ctx.dt)
         ctx.cmd.rotor_mode = "speed"
         ctx.cmd.rotor_speed_rad_s = ctx.omega_ref
-        if ctx.phase == Phase.SPINUP and ctx.omega_ref >= target:
+        if ctx.phase == _SPINUP and ctx.omega_ref >= target:
             ctx.enter(Phase.STEADY, t)
-        if ctx.phase != Phase.STEADY:
+        if ctx.phase != _STEADY:
             return
         if abs(m.Omega - target) <= rig.esc.steady_tolerance * target:
             if self._steady_since is None:
@@ -281,7 +300,7 @@ def step_law(ctx: RunContext, tp: float) -> LawAdapter:
                        f"limit {limit}): check its gains")
     ctx.set_gimbal(law.u_cmd, law.gamma_dot_ref)
     ctx.cmd.rotor_mode = "speed"
-    ctx.cmd.rotor_speed_rad_s = ctx.rig.cmg.Omega_rad_s
+    ctx.cmd.rotor_speed_rad_s = ctx._Omega_rad_s
     return law
 
 
@@ -364,7 +383,7 @@ class SpinDown(PhaseHandler):
     def step(self, ctx: RunContext, t: float) -> None:
         """See the class."""
         m = ctx.meas
-        if getattr(ctx.rig.backend, "steady_start", False):
+        if ctx._steady_start:
             # The mock's steady start (rig sweep): the run ends with the rotor at speed, as it
             # began; the spin-down changes no metric of the profile.
             ctx.note(t, "steady start (mock only): spin-down skipped, the simulated rotor is "

@@ -12,8 +12,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import numpy as np
-
 from rig.config import RigProfile
 from rig.experiments.states import Phase
 from rig.hal.base import Measurements
@@ -98,13 +96,17 @@ class SafetyLimits:
 class OverrunWindow:
     """Overruns in a sliding window of ticks, in O(1) a tick and without allocation.
 
+    The counts are kept in a plain list (a NumPy array's item access costs about three times
+    as much, every tick).
+
     Args:
         ticks: The window's length in ticks.
         period_s: The loop period (a tick later than this is an overrun, as the loop counts).
     """
 
     def __init__(self, ticks: int, period_s: float) -> None:
-        self._after = np.zeros(ticks, dtype=np.int64)  # overruns up to tick j, at j % ticks
+        self._after = [0] * ticks  # overruns up to tick j, at j % ticks
+        self._n = ticks
         self._period_s = period_s
 
     def update(self, k: int, before: int, late_s: float) -> int:
@@ -116,11 +118,15 @@ class OverrunWindow:
             late_s: This tick's lateness.
         """
         after = before + (1 if late_s > self._period_s else 0)
-        i = k % self._after.shape[0]
-        window = after - int(self._after[i])
-        self._after[i] = after
+        counts = self._after
+        i = k % self._n
+        window = after - counts[i]
+        counts[i] = after
         return window
 
+
+# Looked up once (an enum member's lookup costs about 0.1 µs here, every tick).
+_ARM, _PROFILE = Phase.ARM, Phase.PROFILE
 
 #: What to try when the loop cannot keep its rate (in both loop messages).
 LOOP_HINT = ("try --lockstep (virtual time: no deadline to miss), a quieter machine, or the rig "
@@ -170,7 +176,7 @@ def check(m: Measurements, limits: SafetyLimits, phase: Phase, *,
         reason = _check_pendulum(m, lim, phase, prev_theta)
         if reason is not None:
             return reason
-    if phase == Phase.ARM:
+    if phase == _ARM:
         return None
     if m.age_drive_s > lim.drive_stale_after_s:
         return (f"drive: encoder estimates stale ({m.age_drive_s * 1e3:.1f} ms "
@@ -194,7 +200,7 @@ def check(m: Measurements, limits: SafetyLimits, phase: Phase, *,
     if m.Omega > lim.rotor_speed_max_rad_s:
         return (f"ESC: rotor overspeed {m.Omega:.0f} rad/s "
                 f"(limit {lim.rotor_speed_max_rad_s:g} rad/s)")
-    if phase == Phase.PROFILE and m.Omega < lim.rotor_speed_min_rad_s:
+    if phase == _PROFILE and m.Omega < lim.rotor_speed_min_rad_s:
         return (f"ESC: rotor speed {m.Omega:.0f} rad/s below the window "
                 f"({lim.rotor_speed_min_rad_s:g} rad/s): stall?")
     if abs(m.gamma_dot) > GIMBAL_RATE_TRIP_FACTOR * lim.gimbal_rate_max_rad_s:

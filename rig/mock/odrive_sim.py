@@ -74,6 +74,10 @@ _ENCODER_ESTIMATES = int(oc.Cmd.GET_ENCODER_ESTIMATES)
 _TORQUES = int(oc.Cmd.GET_TORQUES)
 _IQ = int(oc.Cmd.GET_IQ)
 _BUS_VOLTAGE_CURRENT = int(oc.Cmd.GET_BUS_VOLTAGE_CURRENT)
+_HEARTBEAT = int(oc.Cmd.HEARTBEAT)
+# The firmware lines, looked up once (an enum member's lookup costs about 0.1 µs here, on every
+# frame).
+_V0_5, _V0_6 = oc.Firmware.V0_5, oc.Firmware.V0_6
 
 
 def _decode_set_vel_gains(msg: can.Message) -> tuple[float, float]:
@@ -133,6 +137,12 @@ class OdriveSim:
         self._turns_per_rad = plant.k.N / TWO_PI
         self._torque_lim_param = params.torque_limit_nm
         self._torque_mode_vel_limit = params.enable_torque_mode_vel_limit
+        # What every advance reads, as plain attributes: a (frozen) pydantic model's field
+        # costs about four times as much to read, in CPython 3.11.
+        self._watchdog_s = params.watchdog_timeout_s
+        self._undervoltage_v = params.undervoltage_trip_v
+        self._pos_offset_rev = params.pos_offset_rev
+        self._cpr = params.encoder_cpr
         # Axis and controller state.
         self.axis_state = IDLE
         self.active_errors = 0
@@ -332,11 +342,11 @@ class OdriveSim:
                 self._last_feed = t
                 self.vel_integrator_nm = 0.0
         if self.axis_state == CLOSED_LOOP:
-            wd = self.params.watchdog_timeout_s
+            wd = self._watchdog_s
             if wd > 0 and t - self._last_feed > wd + 1e-9:
                 self._disarm(self._code("WATCHDOG_TIMER_EXPIRED"))
-            elif (self.fw is oc.Firmware.V0_6
-                  and self.plant.elec.bus_voltage_v < self.params.undervoltage_trip_v):
+            elif (self.fw is _V0_6
+                  and self.plant.elec.bus_voltage_v < self._undervoltage_v):
                 self._disarm(int(oc.ODriveError.DC_BUS_UNDER_VOLTAGE))
         while self._delayed_rx and self._delayed_rx[0][0] <= t + 1e-12:
             self._handle(self._delayed_rx.popleft()[1], t)
@@ -346,9 +356,19 @@ class OdriveSim:
             self.service(t)
             return
         now_us = round(t * 1e6)
+        bus = self._bus
+        # No fault holding frames back, no link timing (returned above): each frame goes to
+        # the bus as _send() and _transmit() would send it, without their layers.
+        direct = not self.drop_frames and not self.delay_ticks
         for c in self._cyclic:
             if now_us >= c.next_us:
-                self._send(self._device_message(c.cmd, t), t)
+                msg = self._device_message(c.cmd, t)
+                if direct and bus is not None:
+                    msg.timestamp = t
+                    bus.send(msg)
+                    self.frames_sent += 1
+                else:
+                    self._send(msg, t)
                 c.next_us += c.period_us
                 if c.next_us <= now_us:  # fell behind (real time): skip, never burst
                     c.next_us = (now_us // c.period_us + 1) * c.period_us
@@ -437,7 +457,7 @@ class OdriveSim:
     def _handle(self, msg: can.Message, t: float) -> None:
         cmd = msg.arbitration_id & oc.CMD_ID_MAX
         fw = self.fw
-        if fw is oc.Firmware.V0_5:
+        if fw is _V0_5:
             self._last_feed = t  # 0.5 feeds the watchdog on every frame for the axis
         if cmd == _SET_INPUT_TORQUE and not msg.is_remote_frame and len(msg.data) >= 4:
             # The set point of every tick: decoded here without the generic path's layers.
@@ -543,8 +563,8 @@ class OdriveSim:
     def estimates(self) -> tuple[float, float]:
         """Position [rev] and velocity [rev/s] estimates, motor side, as the ODrive reports."""
         x = self.plant.x
-        pos = x[GAMMA_M] * self._turns_per_rad + self.params.pos_offset_rev
-        cpr = self.params.encoder_cpr
+        pos = x[GAMMA_M] * self._turns_per_rad + self._pos_offset_rev
+        cpr = self._cpr
         if cpr:
             pos = math.floor(pos * cpr) / cpr
         vel = x[GAMMA_M_DOT] * self._turns_per_rad + self._vel_noise.sample()
@@ -562,8 +582,9 @@ class OdriveSim:
         except OverflowError:
             data = _F32X2.pack(*(math.copysign(math.inf, v) if abs(v) > _F32_MAX else v
                                  for v in (a, b)))
-        return can.Message(arbitration_id=self._arbitration_ids[cmd], is_extended_id=False,
-                           data=data, dlc=8)
+        # Positional (timestamp, arbitration_id, is_extended_id, is_remote_frame,
+        # is_error_frame, channel, dlc, data): half the cost of keywords.
+        return can.Message(0.0, self._arbitration_ids[cmd], False, False, False, None, 8, data)
 
     def _device_message(self, cmd: int, t: float) -> can.Message:
         """Encode the current value of device message ``cmd``.
@@ -576,9 +597,9 @@ class OdriveSim:
         if cmd == _ENCODER_ESTIMATES:
             pos, vel = self.estimates()
             return self._f32_pair(cmd, pos, vel)
-        if cmd == oc.Cmd.HEARTBEAT:
+        if cmd == _HEARTBEAT:
             err = self.active_errors
-            if fw is oc.Firmware.V0_6:
+            if fw is _V0_6:
                 hb = oc.Heartbeat(err | self.disarm_reason, self.axis_state,
                                   self.procedure_result, True)
             else:
@@ -586,7 +607,7 @@ class OdriveSim:
             return oc.encode_heartbeat(n, hb, fw=fw)
         armed = self.axis_state == CLOSED_LOOP
         armed_current = e.motor_current_a if armed else 0.0
-        if cmd == _TORQUES and fw is oc.Firmware.V0_6:
+        if cmd == _TORQUES and fw is _V0_6:
             return self._f32_pair(cmd, self.torque_setpoint_nm, armed_current * self._kt)
         if cmd == _IQ:
             sp = self.torque_setpoint_nm / self._kt
@@ -594,7 +615,7 @@ class OdriveSim:
         if cmd == _BUS_VOLTAGE_CURRENT:
             return self._f32_pair(cmd, e.bus_voltage_v,
                                   e.odrive_bus_current_a if armed else 0.0)
-        if fw is oc.Firmware.V0_6:
+        if fw is _V0_6:
             if cmd == oc.Cmd.GET_ERROR:
                 return oc.encode_error_status(
                     n, oc.ErrorStatus(self.active_errors, self.disarm_reason), fw=fw)

@@ -11,6 +11,7 @@ after the mechanical step, over the same sub-step, with the drives' power held.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 from rig.config.mock import PlantParams
@@ -228,6 +229,31 @@ def _rk4_free_rigid(
     return (th, thd, g, gd, g, gd, phi, om)
 
 
+def _moment_x_held_rigid(x: State, tau: tuple[float, float], rotor_locked: bool,
+                         k: PlantConstants) -> float:
+    """M_x of :func:`~rig.mock.dynamics.cmg_moment` for a held pendulum and a rigid gear.
+
+    The same arithmetic, operation for operation, as :func:`~rig.mock.dynamics.dynamics` (its
+    held, rigid branch: Ω̇) followed by ``cmg_moment(...)[0]``, without the general derivative,
+    the input record or the y and z components (what every telemetry row needs).
+    """
+    gd, om, thd = x[GAMMA_DOT], x[OMEGA], x[THETA_DOT]
+    # dynamics(): Ω̇ = (τ_r − rotor_friction(Ω)) / J_Ws, 0 when locked (γ̈ enters only M_z).
+    if rotor_locked:
+        omd = 0.0
+    else:
+        omd = (tau[1] - (k.b_r * om + k.F_r * math.tanh(om / k.v_r))) / k.J_Ws
+    # cmg_moment(): M_x = m_s ĝ_s,x + m_t ĝ_t,x with ĝ_s = (c, s, 0), ĝ_t = (−s, c, 0).
+    gamma = x[GAMMA]
+    s, c = math.sin(gamma), math.cos(gamma)
+    w_s, w_t = thd * c, -thd * s
+    a_s = (k.J_Ts - k.J_Tt + k.J_Tg) * w_t
+    a_t = (k.J_Ts - k.J_Tt - k.J_Tg) * w_s + k.J_Ws * om
+    m_s = a_s * gd + k.J_Ws * omd
+    m_t = a_t * gd
+    return m_s * c + m_t * -s
+
+
 class Plant:
     """Stateful RK4 integrator of :func:`~rig.mock.dynamics.dynamics`, electrics in the loop.
 
@@ -332,6 +358,70 @@ class Plant:
             sup.advance(h)
         self.t += h
 
+    def steps(self, n: int, h: float, motor_current: Callable[[float], float],
+              rotor_current: Callable[[float], float]) -> None:
+        """``n`` :meth:`step` calls of ``h``, the currents asked for just before each.
+
+        ``motor_current(h)`` and ``rotor_current(h)`` are the drives' controllers (they read
+        the plant as the last sub-step left it). The same result as the calls one by one, bit
+        for bit; the held pendulum on a rigid gear with the static supply (the default rig)
+        takes them without :meth:`step`'s dispatch at every sub-step (unless :meth:`step` was
+        replaced, by a subclass or a test).
+        """
+        step = self.step
+        if (self.supply is not None or self._pushes or not self._fast
+                or self.pendulum_torque_nm != 0.0
+                or getattr(step, "__func__", None) is not Plant.step):  # replaced: call it
+            for _ in range(n):
+                step(h, motor_current(h), rotor_current(h))
+            return
+        k = self.k
+        locked = self.rotor_locked
+        kt_m, kt_r = k.kt_m, k.kt_r
+        # _rk4_held_rigid, inline, its constants looked up once for all the sub-steps: the
+        # same arithmetic in the same order (tests/mock/test_mock_fast_paths.py holds the two
+        # to each other).
+        N, b_g, F_g, v_g, J_g = k.N, k.b_g, k.F_g, k.v_g, k.J_g
+        b_r, F_r, v_r, J_r = k.b_r, k.F_r, k.v_r, k.J_Ws
+        hh = 0.5 * h
+        h6 = h / 6.0
+        tanh = math.tanh
+        t = self.t
+        tau_m, tau_r = self._tau
+        for _ in range(n):
+            x = self.x
+            e = electrical(x, motor_current(h), rotor_current(h), k, locked)
+            self.elec = e
+            tau_m = kt_m * e[0]  # e.motor_current_a
+            tau_r = kt_r * e[1]  # e.rotor_current_a
+            theta, _, gamma, w1, _, _, phi, o1 = x
+            drive = N * tau_m
+            a1 = (drive - b_g * w1 - F_g * tanh(w1 / v_g)) / J_g
+            w2 = w1 + hh * a1
+            a2 = (drive - b_g * w2 - F_g * tanh(w2 / v_g)) / J_g
+            w3 = w1 + hh * a2
+            a3 = (drive - b_g * w3 - F_g * tanh(w3 / v_g)) / J_g
+            w4 = w1 + h * a3
+            a4 = (drive - b_g * w4 - F_g * tanh(w4 / v_g)) / J_g
+            g = gamma + h6 * (w1 + 2.0 * w2 + 2.0 * w3 + w4)
+            gd = w1 + h6 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
+            if locked:
+                om = 0.0
+            else:
+                c1 = (tau_r - b_r * o1 - F_r * tanh(o1 / v_r)) / J_r
+                o2 = o1 + hh * c1
+                c2 = (tau_r - b_r * o2 - F_r * tanh(o2 / v_r)) / J_r
+                o3 = o1 + hh * c2
+                c3 = (tau_r - b_r * o3 - F_r * tanh(o3 / v_r)) / J_r
+                o4 = o1 + h * c3
+                c4 = (tau_r - b_r * o4 - F_r * tanh(o4 / v_r)) / J_r
+                phi = phi + h6 * (o1 + 2.0 * o2 + 2.0 * o3 + o4)
+                om = o1 + h6 * (c1 + 2.0 * c2 + 2.0 * c3 + c4)
+            self.x = (theta, 0.0, g, gd, g, gd, phi, om)
+            t += h
+        self._tau = (tau_m, tau_r)
+        self.t = t
+
     @property
     def last_input(self) -> PlantInput:
         """The inputs of the last step (actual torques after the electrics)."""
@@ -366,10 +456,14 @@ class Plant:
         :class:`Truth` to build for it.
         """
         k, x = self.k, self.x
-        xd = dynamics(self.t, x, self.last_input, k)
         om = x[OMEGA]
-        moment = cmg_moment(x[GAMMA], x[GAMMA_DOT], xd[GAMMA_DOT], om, xd[OMEGA], x[THETA_DOT], k)
-        return x[THETA], x[THETA_DOT], x[GAMMA], x[GAMMA_DOT], om, moment[0]
+        if self._fast:
+            m_x = _moment_x_held_rigid(x, self._tau, self.rotor_locked, k)
+        else:
+            xd = dynamics(self.t, x, self.last_input, k)
+            m_x = cmg_moment(x[GAMMA], x[GAMMA_DOT], xd[GAMMA_DOT], om, xd[OMEGA], x[THETA_DOT],
+                             k)[0]
+        return x[THETA], x[THETA_DOT], x[GAMMA], x[GAMMA_DOT], om, m_x
 
     def truth(self) -> Truth:
         """Snapshot of the plant (accelerations from :func:`~rig.mock.dynamics.dynamics` here)."""

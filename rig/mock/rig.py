@@ -90,6 +90,9 @@ class MockRig:
         serial_link: Literal["pty", "socket", "memory"] | None = None,
     ) -> None:
         self.params = params or MockRigParams()
+        #: ``params.settle_timeout_s`` as a plain attribute (read every tick; a pydantic
+        #: field costs about four times as much to read, in CPython 3.11).
+        self._settle_timeout_s = self.params.settle_timeout_s
         link = serial_link or self.params.serial_link
         #: The serial link of both simulators (``pty``, ``socket`` or ``memory``).
         self.serial_link = "pty" if link == "auto" else link
@@ -319,7 +322,7 @@ class MockRig:
         """
         if self._state != "started":
             return
-        limit = self.params.settle_timeout_s
+        limit = self._settle_timeout_s
         t0 = time.perf_counter()
         self.vesc.pump(self._ports.get("vesc"), limit, strict=True, replies=False)
         self.time_settle_s += time.perf_counter() - t0
@@ -329,15 +332,21 @@ class MockRig:
                 port.settle_on_read(self._sim(name), limit)
         self._advance(t, latched_encoders=True)
 
-    def _pump_latched_encoders(self) -> None:
-        t0 = time.perf_counter()
+    def _pump_latched_encoders(self, t0: float) -> float:
+        """Handle the latched encoder requests; their time from ``t0`` is settling time.
+
+        Returns:
+            When it ended (``time.perf_counter``), for the caller's next span.
+        """
         enc = self.encoders
         try:
-            enc.pump(self._ports.get("encoder"), self.params.settle_timeout_s, strict=True,
+            enc.pump(self._ports.get("encoder"), self._settle_timeout_s, strict=True,
                      replies=False)
         finally:
             enc.release()
-        self.time_settle_s += time.perf_counter() - t0
+        t1 = time.perf_counter()
+        self.time_settle_s += t1 - t0
+        return t1
 
     def advance_to(self, t: float) -> None:
         """Advance the plant and the simulators to time ``t`` [s] (no-op if ``t`` is not later).
@@ -369,29 +378,29 @@ class MockRig:
             n = max(1, math.ceil(dt / self._h_max - 1e-9))
             h = dt / n
             od, ve = self.odrive, self.vesc
-            step = plant.step
             if self.timed:
                 # Timed links: the drive's frames arrive, and its cyclic messages fall due,
                 # between the sub-steps too.
+                step = plant.step
                 service = od.service
                 for i in range(n):
                     if i:
                         service(plant.t)
                     step(h, od.motor_current(h), ve.rotor_current(h))
             else:
-                for _ in range(n):
-                    step(h, od.motor_current(h), ve.rotor_current(h))
+                plant.steps(n, h, od.motor_current, ve.rotor_current)
             plant.t = t
             w1 = time.perf_counter()
             self.time_plant_s += w1 - w0
             if latched_encoders:
-                self._pump_latched_encoders()
-                w1 = time.perf_counter()
-            for spec, edge in self.schedule.due(t):
-                self._fault_log.append((t, spec, edge))
-                sim = self._apply_fault(spec, edge)
-                if sim is not None:
-                    disconnect.append(sim)
+                w1 = self._pump_latched_encoders(w1)
+            schedule = self.schedule
+            if schedule.next_t <= t + 1e-12:  # an edge is due (else no call)
+                for spec, edge in schedule.due(t):
+                    self._fault_log.append((t, spec, edge))
+                    sim = self._apply_fault(spec, edge)
+                    if sim is not None:
+                        disconnect.append(sim)
             od.after_advance(t)
             ve.after_advance(t, dt)
             self.encoders.after_advance(t)
@@ -440,6 +449,8 @@ class MockRig:
         Raises:
             HardwareError: Naming the thread's exception (chained).
         """
+        if self._error is None and self.vesc.error is None and self.encoders.error is None:
+            return  # every tick: no tuple of pairs to build
         for what, err in (("advance thread", self._error), ("vesc simulator", self.vesc.error),
                           ("encoder simulator", self.encoders.error)):
             if err is not None:

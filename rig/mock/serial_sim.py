@@ -268,7 +268,7 @@ class MemorySerial(CountingSerial):
         if not self.is_open:
             raise serial.PortNotOpenError()
         sim = self._sim
-        if sim.disconnected or sim.closed:
+        if sim.disconnected or sim._closed:
             raise serial.SerialException(
                 "device reports readiness to read but returned no data (device disconnected "
                 "or multiple access on port?)")
@@ -283,8 +283,12 @@ class MemorySerial(CountingSerial):
         """Up to ``size`` bytes of what the simulator wrote (counted)."""
         self._check()
         buf = self._sim._to_driver
-        data = bytes(buf[:size])
-        del buf[:size]
+        if size >= len(buf):  # all of it (the usual read): no slice to copy first
+            data = bytes(buf)
+            buf.clear()
+        else:
+            data = bytes(buf[:size])
+            del buf[:size]
         self.read_count += len(data)
         return data
 

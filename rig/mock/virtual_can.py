@@ -121,8 +121,9 @@ class SimBus(VirtualBus):
         """
         self._check_if_open()
         first = True
-        for q in list(self.channel):
-            if q is self.queue:
+        own = self.queue
+        for q in self.channel:  # not copied: as VirtualBus.send iterates it
+            if q is own:
                 continue
             if first:
                 copy = msg
@@ -135,7 +136,7 @@ class SimBus(VirtualBus):
                 )
             copy.channel = self.channel_id
             copy.is_rx = True
-            q.put(copy, block=True, timeout=timeout)
+            q.put(copy, True, timeout)
 
 
 class _FrameQueue(queue.Queue[can.Message]):
@@ -219,8 +220,18 @@ class DriverBus(VirtualBus):
     """
 
     def __init__(self, channel: str, **kwargs: Any) -> None:
+        self._unfiltered = True  # kept by set_filters (BusABC.__init__ calls it)
         super().__init__(channel=channel, **kwargs)
         _replace_queue(self, _FrameQueue(self.queue.maxsize))
+
+    def set_filters(self, filters: can.typechecking.CanFilters | None = None) -> None:
+        """As :meth:`can.BusABC.set_filters` (the ``filters`` property sets them here too).
+
+        Also notes whether any are set: :meth:`recv` asks at every poll, and the ``filters``
+        property costs a call each time.
+        """
+        super().set_filters(filters)
+        self._unfiltered = self.filters is None
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         """Deliver a copy of ``msg`` to every other bus on the channel (as VirtualBus does).
@@ -234,16 +245,14 @@ class DriverBus(VirtualBus):
         for q in self.channel:
             if q is self.queue and not self.receive_own_messages:
                 continue
+            # Positional (the constructor's documented order): half the cost of keywords.
             copy = can.Message(
-                timestamp=timestamp, arbitration_id=msg.arbitration_id,
-                is_extended_id=msg.is_extended_id, is_remote_frame=msg.is_remote_frame,
-                is_error_frame=msg.is_error_frame, channel=self.channel_id, dlc=msg.dlc,
-                data=bytearray(msg.data), is_fd=msg.is_fd, is_rx=q is not self.queue,
-                bitrate_switch=msg.bitrate_switch,
-                error_state_indicator=msg.error_state_indicator,
+                timestamp, msg.arbitration_id, msg.is_extended_id, msg.is_remote_frame,
+                msg.is_error_frame, self.channel_id, msg.dlc, bytearray(msg.data), msg.is_fd,
+                q is not self.queue, msg.bitrate_switch, msg.error_state_indicator,
             )
             try:
-                q.put(copy, block=True, timeout=timeout)
+                q.put(copy, True, timeout)
             except queue.Full:
                 all_sent = False
         if not all_sent:
@@ -251,16 +260,23 @@ class DriverBus(VirtualBus):
 
     def recv(self, timeout: float | None = None) -> can.Message | None:
         """As :meth:`can.BusABC.recv`; ``timeout=0`` without filters takes the short way."""
-        if timeout != 0 or self.filters is not None:
+        if timeout != 0 or not self._unfiltered:
             return super().recv(timeout)
         self._check_if_open()
         q = self.queue
-        if not q.queue:  # a frame being put right now is simply read at the next poll
+        frames = q.queue
+        if not frames:  # a frame being put right now is simply read at the next poll
             return None
-        try:
-            msg = q.get_nowait()
-        except queue.Empty:  # taken by another reader meanwhile
-            return None
+        if q.maxsize > 0:
+            try:
+                msg = q.get_nowait()
+            except queue.Empty:  # taken by another reader meanwhile
+                return None
+        else:  # _FrameQueue.get_nowait, inline
+            with q.mutex:
+                if not frames:  # taken by another reader meanwhile
+                    return None
+                msg = frames.popleft()
         if _BUS_LOG.isEnabledFor(self.RECV_LOGGING_LEVEL):
             _BUS_LOG.log(self.RECV_LOGGING_LEVEL, "Received: %s", msg)
         return msg
