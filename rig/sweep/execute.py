@@ -279,7 +279,7 @@ def _run_pending(plan: Plan, pending: list[Any], folder: Path, term: Terminal,
     log_path = folder / "rows.jsonl"
     cut = log_path.is_file() and log_path.stat().st_size > 0 and \
         not log_path.read_bytes().endswith(b"\n")
-    broke: dict[int, int] = {}  # per run: how often a pool broke while it was in flight
+    broke: dict[int, int] = {}  # per run: how many pools broke while it was running on them
     log = log_path.open("a", encoding="utf-8")
     if cut:  # a line cut short by a kill: end it, so that the next row starts a line
         log.write("\n")
@@ -306,6 +306,7 @@ def _run_pending(plan: Plan, pending: list[Any], folder: Path, term: Terminal,
         with _closing(executor, client), term.progress(refresh_hz=2.0):
             bar = term.add_bar("sweep", total)
             term.update_bar(bar, len(rows), total, left_s=None, phase="")
+
             def finish(row: dict[str, Any]) -> None:
                 record(row)
                 _say(term, row, len(rows), total, eta())
