@@ -12,11 +12,14 @@ turnaround), so the angle was sampled about one period before the tick that read
 late its reply sat in the adapter: ``age_encoder_s`` (and the pendulum's ``age_theta_s``, and the
 times θ̇ is differentiated over) count from the clock's reading just before the request was
 written, an upper bound of the sample's age by the adapter's write latency. A reading that
-succeeds is about one period old; the age grows while readings fail. :meth:`write` sends
-one CAN setpoint (which feeds the ODrive watchdog), the next encoder request and, every
-``loop.rate_hz / esc.poll_rate_hz`` ticks, one coalesced serial write to the ESC: its speed (or
-brake) command plus a selective GET_VALUES poll. A failing device never raises out of
-:meth:`read` or :meth:`write`: its link flag and error counters in
+succeeds is about one period old; the age grows while readings fail. The ESC's ``age_esc_s``
+counts the same way from the poll its reply answers (the VESC reads its values when it handles
+the request): a reply is taken for the answer to the first poll since the previous reply, which
+overstates the age by a poll period when a poll went unanswered, and does not understate it.
+:meth:`write` sends one CAN setpoint (which feeds the ODrive watchdog), the next encoder
+request and, every ``loop.rate_hz / esc.poll_rate_hz`` ticks, one coalesced serial write to the
+ESC: its speed (or brake) command plus a selective GET_VALUES poll. A failing device never
+raises out of :meth:`read` or :meth:`write`: its link flag and error counters in
 :class:`~rig.hal.base.Measurements` tell the loop, which stops safely.
 """
 
@@ -138,6 +141,13 @@ class DriverBackend(Backend):
         self._gamma_asked = math.nan
         self._theta_asked = math.nan
         self._gamma_t: float | None = None  # when the gimbal's last good reading was sampled
+        #: The ESC's polls: the first since the last reply was read (None: none since), the
+        #: latest, the reply last seen (its receive stamp) and when the values it carries were
+        #: sampled (the poll it answers: the VESC reads them when it handles the request).
+        self._esc_first_ask: float | None = None
+        self._esc_last_ask: float | None = None
+        self._esc_seen_rx = math.nan
+        self._esc_sampled = math.nan
         self._esc_link_ok = True
         self._drive_link_ok = True
         self._link_error = ""
@@ -515,7 +525,14 @@ class DriverBackend(Backend):
                 self._esc_fault_text = fault_name(fault) if fault else ""
             m.esc_fault = fault
             m.esc_fault_text = self._esc_fault_text
-            m.age_esc_s = now - vals.t_rx_s
+            t_rx = vals.t_rx_s
+            if t_rx != self._esc_seen_rx:  # a reply read since the last tick: whose poll?
+                self._esc_seen_rx = t_rx
+                asked = self._esc_first_ask if self._esc_first_ask is not None \
+                    else self._esc_last_ask
+                self._esc_sampled = t_rx if asked is None or asked > t_rx else asked
+                self._esc_first_ask = None
+            m.age_esc_s = now - self._esc_sampled
         m.drive_link_ok = self._drive_link_ok
         m.esc_link_ok = self._esc_link_ok
         m.link_error = self._link_error
@@ -562,10 +579,17 @@ class DriverBackend(Backend):
             self._rotor_released = True
         frames.append(encode_get_values_selective(self.esc_poll_mask))
         try:
+            t_ask = self.clock.now()
             vesc.send_frames(frames)
         except DriverError as err:
             self._esc_link_ok = False
             self._link_error = str(err)
+            return
+        # A reply is taken for the answer to the first poll since the last reply (its age an
+        # upper bound when a poll went unanswered), or to the latest one when that came before.
+        if self._esc_first_ask is None:
+            self._esc_first_ask = t_ask
+        self._esc_last_ask = t_ask
 
     def _request_encoder(self) -> None:
         enc = self.encoders

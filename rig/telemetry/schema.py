@@ -80,7 +80,7 @@ COLUMNS: tuple[Column, ...] = (
        "lockstep, where that clock is virtual)"),
     _c("age_encoder_s", "s", "age of the encoder's γ at the read, counted from its request"),
     _c("age_drive_s", "s", "age of the drive's rate estimate at the read"),
-    _c("age_esc_s", "s", "age of the ESC's Ω at the read"),
+    _c("age_esc_s", "s", "age of the ESC's Ω at the read, counted from its poll"),
     _c("gamma_true", "rad", "mock only: the plant's true γ (NaN on hardware)"),
     _c("gamma_dot_true", "rad/s", "mock only: the plant's true γ̇ (NaN on hardware)"),
     _c("Omega_true", "rad/s", "mock only: the plant's true Ω (NaN on hardware)"),

@@ -83,5 +83,15 @@ def test_a_typical_run_completes_and_its_ages_show_the_usb_frames(tmp_path: Path
     # Delivered in USB frames, not at the tick: the drive's age at the read varies (the ideal
     # mock's is exactly 0 at every tick), and stays inside the stale limit (6 ms).
     assert np.ptp(age) > 0.0005 and np.max(age) < 0.006
+    # The serial devices' ages count from the requests their replies answer: the encoder's γ
+    # is read a tick after its request (the reply within the tick: 18 µs + a USB frame), the
+    # ESC's Ω at least the VESC's 2.3 ms turnaround and transfer after its poll (the reply is
+    # read one or two ticks later: the first read after a reply shows 4 or 6 ms, never the
+    # receive time's 0).
+    enc = cols["age_encoder_s"][prof]
+    np.testing.assert_allclose(enc, 0.002, atol=1e-9)
+    esc = cols["age_esc_s"][prof]
+    fresh = esc[1:][np.diff(esc) < 0]  # the first read after each new reply
+    assert fresh.size > 100 and np.min(fresh) >= 0.0023, np.unique(np.round(fresh, 4))
     manifest = json.loads((r.run_dir / "manifest.json").read_text())
     assert manifest["outcome"] == "completed"
