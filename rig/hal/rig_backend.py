@@ -530,8 +530,11 @@ class DriverBackend(Backend):
                 self._esc_seen_rx = t_rx
                 asked = self._esc_first_ask if self._esc_first_ask is not None \
                     else self._esc_last_ask
-                self._esc_sampled = t_rx if asked is None or asked > t_rx else asked
-                self._esc_first_ask = None
+                if asked is None or asked > t_rx:  # a reply to a poll before ours (preflight)
+                    self._esc_sampled = t_rx
+                else:
+                    self._esc_sampled = asked
+                    self._esc_first_ask = None
             m.age_esc_s = now - self._esc_sampled
         m.drive_link_ok = self._drive_link_ok
         m.esc_link_ok = self._esc_link_ok
