@@ -378,14 +378,6 @@ class Plant:
         k = self.k
         locked = self.rotor_locked
         kt_m, kt_r = k.kt_m, k.kt_r
-        # _rk4_held_rigid, inline, its constants looked up once for all the sub-steps: the
-        # same arithmetic in the same order (tests/mock/test_mock_fast_paths.py holds the two
-        # to each other).
-        N, b_g, F_g, v_g, J_g = k.N, k.b_g, k.F_g, k.v_g, k.J_g
-        b_r, F_r, v_r, J_r = k.b_r, k.F_r, k.v_r, k.J_Ws
-        hh = 0.5 * h
-        h6 = h / 6.0
-        tanh = math.tanh
         t = self.t
         tau_m, tau_r = self._tau
         for _ in range(n):
@@ -394,30 +386,7 @@ class Plant:
             self.elec = e
             tau_m = kt_m * e[0]  # e.motor_current_a
             tau_r = kt_r * e[1]  # e.rotor_current_a
-            theta, _, gamma, w1, _, _, phi, o1 = x
-            drive = N * tau_m
-            a1 = (drive - b_g * w1 - F_g * tanh(w1 / v_g)) / J_g
-            w2 = w1 + hh * a1
-            a2 = (drive - b_g * w2 - F_g * tanh(w2 / v_g)) / J_g
-            w3 = w1 + hh * a2
-            a3 = (drive - b_g * w3 - F_g * tanh(w3 / v_g)) / J_g
-            w4 = w1 + h * a3
-            a4 = (drive - b_g * w4 - F_g * tanh(w4 / v_g)) / J_g
-            g = gamma + h6 * (w1 + 2.0 * w2 + 2.0 * w3 + w4)
-            gd = w1 + h6 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
-            if locked:
-                om = 0.0
-            else:
-                c1 = (tau_r - b_r * o1 - F_r * tanh(o1 / v_r)) / J_r
-                o2 = o1 + hh * c1
-                c2 = (tau_r - b_r * o2 - F_r * tanh(o2 / v_r)) / J_r
-                o3 = o1 + hh * c2
-                c3 = (tau_r - b_r * o3 - F_r * tanh(o3 / v_r)) / J_r
-                o4 = o1 + h * c3
-                c4 = (tau_r - b_r * o4 - F_r * tanh(o4 / v_r)) / J_r
-                phi = phi + h6 * (o1 + 2.0 * o2 + 2.0 * o3 + o4)
-                om = o1 + h6 * (c1 + 2.0 * c2 + 2.0 * c3 + c4)
-            self.x = (theta, 0.0, g, gd, g, gd, phi, om)
+            self.x = _rk4_held_rigid(x, tau_m, tau_r, locked, h, k)
             t += h
         self._tau = (tau_m, tau_r)
         self.t = t

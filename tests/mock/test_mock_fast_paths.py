@@ -23,7 +23,7 @@ def test_position_reply_is_the_codecs_for_every_count() -> None:
 @pytest.mark.parametrize("locked", [False, True])
 @pytest.mark.parametrize(("i_m", "i_r"), [(0.0, 0.0), (3.0, 40.0), (-60.0, -80.0), (0.5, 0.0)])
 def test_plant_steps_equal_step_by_step(locked: bool, i_m: float, i_r: float) -> None:
-    """Plant.steps (inline RK4 of the held pendulum) against step() (_rk4_held_rigid)."""
+    """Plant.steps (the held pendulum's sub-steps without step()'s dispatch) against step()."""
     a, b = Plant(PlantParams()), Plant(PlantParams())
     for p in (a, b):
         p.set_state(Omega=500.0, gamma_dot=0.4, gamma=0.3)
