@@ -63,6 +63,7 @@ from rig.hal.base import Command, Measurements
 from rig.hal.mock_backend import MockBackend
 from rig.hal.mock_process import ProcessMockBackend
 from rig.loop import FixedRateLoop, realtime_section
+from rig.memory import resident_zeros
 from rig.telemetry.ring import TelemetryRing
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -77,9 +78,9 @@ class RunClock:
     """The loop thread's CPU time and context switches at every tick's start (preallocated)."""
 
     def __init__(self, capacity: int) -> None:
-        self.wall = np.zeros(capacity)
-        self.cpu = np.zeros(capacity)
-        self.switches = np.zeros(capacity)
+        self.wall = resident_zeros(capacity)  # mapped now, not in a tick (rig.memory)
+        self.cpu = resident_zeros(capacity)
+        self.switches = resident_zeros(capacity)
         self.n = 0
 
     def mark(self, t_start: float) -> None:
@@ -230,19 +231,23 @@ def _one_rate(rate: float, seconds: float, devices: str = "inprocess") -> dict[s
     row = np.zeros(35)
     meas = Measurements()
     cmd = Command(rotor_mode="speed", rotor_speed_rad_s=419.0)
-    loop = FixedRateLoop(clock, rate)
     n_ticks = int(seconds * rate)
     warm = int(0.5 * rate)
+    # The warm-up and the measured run on loops of their own: the measured one's time line
+    # starts after the bookkeeping between them (reading /proc), which would otherwise make its
+    # first tick late (half a period and more at 2 kHz: an overrun that is the benchmark's).
+    loop = FixedRateLoop(clock, rate, stats_capacity=warm + 10)
+    measured = FixedRateLoop(clock, rate, stats_capacity=n_ticks + 10)
     marks = RunClock(n_ticks + 10)
-    measured = type(loop.stats)(n_ticks + 10)
+    marking = [False]
 
     def tick(k: int, deadline: float, t_start: float) -> bool:
-        if loop.stats is measured:  # one mark per tick of the measured run, as in its stats
+        if marking[0]:  # one mark per tick of the measured run, as in its stats
             marks.mark(t_start)
         backend.read(meas)
-        if k >= warm:
+        if marking[0]:  # the law from the measured run's first tick (k counts from 0 there)
             e = est.update(meas.gamma, meas.gamma_dot, meas.Omega)
-            law.step((k - warm) / rate, meas.gamma, meas.gamma_dot, meas.Omega)
+            law.step(k / rate, meas.gamma, meas.gamma_dot, meas.Omega)
             cmd.gimbal_torque_nm = law.u_cmd
             row[0] = e.M_est
             row[1] = law.u_cmd
@@ -255,12 +260,12 @@ def _one_rate(rate: float, seconds: float, devices: str = "inprocess") -> dict[s
         with realtime_section(rig.loop.realtime_priority, rig.loop.cpu, enabled=True) as grant:
             clock.spin_s = grant.spin_s(rig.loop.spin_s, rig.loop.spin_fallback_s)
             loop.run(tick, max_ticks=warm)
-            loop.stats = measured
             pid = backend.devices.pid if isinstance(backend, ProcessMockBackend) \
                 and backend.devices is not None else None
             child0 = _child_cpu_s(pid)
             stolen = steal_s()
-            loop.run(tick, max_ticks=n_ticks)
+            marking[0] = True
+            measured.run(tick, max_ticks=n_ticks)
             stolen = steal_s() - stolen
             child_s = _child_cpu_s(pid) - child0
         if isinstance(backend, MockBackend):
@@ -273,8 +278,8 @@ def _one_rate(rate: float, seconds: float, devices: str = "inprocess") -> dict[s
     finally:
         backend.disarm()
         backend.close()
-    out = loop.stats.summary()
-    out["host_overruns"] = float(marks.host_overruns(loop.stats.late_s, 1.0 / rate))
+    out = measured.stats.summary()
+    out["host_overruns"] = float(marks.host_overruns(measured.stats.late_s, 1.0 / rate))
     # The mock's own work per tick (plant, simulators, serial pump), on the loop's thread
     # before each deadline; not part of the tick's compute time.
     out["mock_s"] = mock_s / max(ticks0, 1)

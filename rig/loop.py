@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from rig.clock import Clock
+from rig.memory import resident_zeros
 
 #: ``tick(k, t_deadline, t_start) -> keep_going``.
 TickFn = Callable[[int, float, float], bool]
@@ -35,8 +36,8 @@ class LoopStats:
     """
 
     def __init__(self, capacity: int) -> None:
-        self.late_s = np.zeros(capacity)
-        self.compute_s = np.zeros(capacity)
+        self.late_s = resident_zeros(capacity)  # mapped now, not in a tick (rig.memory)
+        self.compute_s = resident_zeros(capacity)
         self._capacity = capacity
         self.n = 0
         self.overruns = 0

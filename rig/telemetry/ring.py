@@ -36,6 +36,8 @@ from types import MappingProxyType
 import numpy as np
 import numpy.typing as npt
 
+from rig.memory import resident_zeros
+
 FloatArray = npt.NDArray[np.float64]
 
 
@@ -80,7 +82,8 @@ class TelemetryRing:
         self._capacity = int(capacity_rows)
         self._shape = (len(cols),)
         self._ncols = len(cols)
-        self._buf: FloatArray = np.zeros((self._capacity, len(cols)), dtype=np.float64)
+        # Every page mapped now, not by the loop's first row in it (rig.memory).
+        self._buf: FloatArray = resident_zeros((self._capacity, len(cols)))
         self._write = 0  # rows accepted; stored by the producer only, after the copy
         self._read = 0  # rows consumed; stored by the consumer only, after the copy
         self._overflow_rows = 0  # producer only
