@@ -33,11 +33,14 @@ class LoopStats:
     Args:
         capacity: Ticks to keep; later ticks overwrite the oldest (the statistics then cover
             the most recent ``capacity`` ticks; the telemetry files keep every tick).
+        resident: Map the arrays' pages now (:func:`rig.memory.resident_zeros`), not in a
+            tick: for a real-time loop.
     """
 
-    def __init__(self, capacity: int) -> None:
-        self.late_s = resident_zeros(capacity)  # mapped now, not in a tick (rig.memory)
-        self.compute_s = resident_zeros(capacity)
+    def __init__(self, capacity: int, *, resident: bool = True) -> None:
+        zeros = resident_zeros if resident else np.zeros
+        self.late_s = zeros(capacity)
+        self.compute_s = zeros(capacity)
         self._capacity = capacity
         self.n = 0
         self.overruns = 0
@@ -83,7 +86,8 @@ class FixedRateLoop:
         self.clock = clock
         self.rate_hz = rate_hz
         self.period_s = 1.0 / rate_hz
-        self.stats = LoopStats(stats_capacity)
+        # Virtual time has no tick to spare from a page fault; real time maps them now.
+        self.stats = LoopStats(stats_capacity, resident=not clock.virtual)
         self.k = 0
         self._t0: float | None = None
 

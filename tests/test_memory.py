@@ -1,49 +1,41 @@
 """The loop's preallocated arrays are resident before the loop runs (rig.memory).
 
-Each is checked in ``/proc/self/smaps``: the mapping that holds the array must have as many
-kilobytes resident as the array is long. ``np.zeros`` alone leaves them unmapped (the control
-case below), so a tick would map each page, and with transparent huge pages zero 2 MiB, on its
-first write.
+Each array's pages are asked with ``mincore(2)``: all of them must be resident. ``np.zeros``
+alone leaves them unmapped (the control case below), so a tick would map each page, and with
+transparent huge pages zero 2 MiB, on its first write.
 """
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
+import mmap
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-from rig.loop import LoopStats
+from rig.clock import LockstepClock, RealtimeClock
+from rig.loop import FixedRateLoop, LoopStats
 from rig.memory import resident_zeros
 from rig.telemetry.ring import TelemetryRing
 
-pytestmark = pytest.mark.skipif(not Path("/proc/self/smaps").exists() or sys.platform != "linux",
-                                reason="reads /proc/self/smaps (Linux)")
+pytestmark = pytest.mark.skipif(sys.platform != "linux", reason="mincore(2) as Linux has it")
 
 MB = 1 << 20
 
 
 def _resident_bytes(a: np.ndarray) -> int:
-    """Bytes resident (``Rss``) of the mappings that hold ``a``'s data.
-
-    NumPy's ``madvise(MADV_HUGEPAGE)`` splits an array's mapping in two or three, so every
-    mapping that overlaps the array counts (the parts outside it are a page or two).
-    """
-    lo_a = a.__array_interface__["data"][0]
-    hi_a = lo_a + a.nbytes
-    total, inside, covered = 0, False, 0
-    for line in Path("/proc/self/smaps").read_text().splitlines():
-        head = line.split()
-        if "-" in head[0] and not head[0].endswith(":"):
-            lo, hi = (int(x, 16) for x in head[0].split("-"))
-            inside = lo < hi_a and lo_a < hi
-            if inside:
-                covered += min(hi, hi_a) - max(lo, lo_a)
-        elif inside and head[0] == "Rss:":
-            total += int(head[1]) * 1024
-    assert covered == a.nbytes, f"mappings cover {covered} of the array's {a.nbytes} bytes"
-    return total
+    """Bytes of ``a``'s pages that are resident (``mincore``; whole pages, the ends included)."""
+    libc = ctypes.CDLL(ctypes.util.find_library("c"), use_errno=True)
+    page = mmap.PAGESIZE
+    lo = a.__array_interface__["data"][0]
+    start = lo - lo % page
+    n = (lo + a.nbytes - start + page - 1) // page
+    vec = (ctypes.c_ubyte * n)()
+    if libc.mincore(ctypes.c_void_p(start), ctypes.c_size_t(n * page), vec) != 0:
+        raise OSError(ctypes.get_errno(), "mincore")
+    return int(sum(v & 1 for v in vec)) * page
 
 
 def test_np_zeros_alone_is_not_resident() -> None:
@@ -66,3 +58,13 @@ def test_the_telemetry_ring_and_the_loop_statistics_are_resident() -> None:
     stats = LoopStats(600_000)  # the loop's default capacity: 4.8 MB per array
     for a in (stats.late_s, stats.compute_s):
         assert _resident_bytes(a) >= a.nbytes
+
+
+def test_lockstep_leaves_them_to_the_first_write() -> None:
+    # Virtual time has no deadline to miss: no 37 MB mapped ahead in each of a sweep's runs.
+    ring = TelemetryRing([f"c{i}" for i in range(46)], 100_000, resident=False)
+    assert _resident_bytes(ring._buf) < ring._buf.nbytes // 2
+    loop = FixedRateLoop(LockstepClock(), 500.0, stats_capacity=5_000_000)  # 40 MB per array
+    assert _resident_bytes(loop.stats.late_s) < loop.stats.late_s.nbytes // 2
+    loop = FixedRateLoop(RealtimeClock(), 500.0)
+    assert _resident_bytes(loop.stats.late_s) >= loop.stats.late_s.nbytes

@@ -209,7 +209,9 @@ def run_one(req: RunRequest, controller: str, echo: Echo | Terminal,
         manifest["procedure"] = procedure.describe()
     write_start_manifest(run_dir, manifest)  # ConfigError (full disk ...): nothing started yet
     rate = rig.loop.rate_hz
-    ring = TelemetryRing(NAMES, int((req.duration_s + 180.0) * rate))
+    # In real time every page of the ring is mapped before the loop starts (rig.memory): a
+    # tick's first row in a fresh 2 MiB huge page took the kernel up to 2.8 ms here.
+    ring = TelemetryRing(NAMES, int((req.duration_s + 180.0) * rate), resident=not clock.virtual)
     # The writer's child process writes the traffic logs with the telemetry (a thread here
     # formatting ASC lines competed with the loop for the interpreter: late ticks in real time,
     # a fifth of a lockstep run's wall time). ``keep = "metrics"`` (a sweep's lockstep runs): no

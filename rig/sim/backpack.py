@@ -215,7 +215,8 @@ def _simulate_logged(
 
     cols = columns_for(backpack_geometry().N)
     n_rows = int(round(config.duration_s * config.rate_hz)) + 1
-    ring = TelemetryRing(cols, n_rows + 8)  # holds the whole run: never refuses a row
+    # Holds the whole run (never refuses a row); no real time, so nothing to map ahead.
+    ring = TelemetryRing(cols, n_rows + 8, resident=False)
     su = setup(config)
     writer = TelemetryWriter(ring, run_dir, meta=_meta(su), live=live)
     writer.start()

@@ -47,6 +47,9 @@ class TelemetryRing:
     Args:
         columns: Channel names, one per column, fixed for the run (e.g. ``("t", "gamma", ...)``).
         capacity_rows: How many rows the ring holds before the producer is refused (>= 2).
+        resident: Map every page of the ring now (:func:`rig.memory.resident_zeros`), so that
+            no :meth:`push` maps one: for a real-time loop. ``False`` (a lockstep run, a
+            simulation) leaves that to the first push into each page.
 
     Raises:
         ValueError: ``columns`` is empty or has duplicates or non-string names, or
@@ -66,7 +69,8 @@ class TelemetryRing:
         "_write",
     )
 
-    def __init__(self, columns: Sequence[str], capacity_rows: int) -> None:
+    def __init__(self, columns: Sequence[str], capacity_rows: int, *,
+                 resident: bool = True) -> None:
         cols = tuple(columns)
         if not cols:
             raise ValueError("TelemetryRing: columns is empty")
@@ -82,8 +86,9 @@ class TelemetryRing:
         self._capacity = int(capacity_rows)
         self._shape = (len(cols),)
         self._ncols = len(cols)
-        # Every page mapped now, not by the loop's first row in it (rig.memory).
-        self._buf: FloatArray = resident_zeros((self._capacity, len(cols)))
+        shape = (self._capacity, len(cols))
+        self._buf: FloatArray = (resident_zeros(shape) if resident
+                                 else np.zeros(shape, dtype=np.float64))
         self._write = 0  # rows accepted; stored by the producer only, after the copy
         self._read = 0  # rows consumed; stored by the consumer only, after the copy
         self._overflow_rows = 0  # producer only
