@@ -21,16 +21,24 @@ Part 2 also tells each overrun's cause. Between two tick starts the loop thread'
 (``time.thread_time``, which a KVM guest's steal clock keeps from advancing while the host runs
 something else on the vCPU) falls behind the wall clock only when the thread did not run. That is
 the host's doing if the guest switched to no other task meanwhile: the thread's context switch
-counts (``getrusage``) did not move, so it neither slept (with the profile's ``spin_s`` it spins
-up to every deadline) nor was preempted. An overrun is **the host's** when, without that time,
-the tick would have started less than a period late; the others are the tick's own. The two
-calls cost about 1 µs a tick, in the full tick and in the floor alike.
+counts (``getrusage``) did not move, so it neither slept nor was preempted. When the thread slept
+(the loop sleeps until ``spin_s`` before each deadline), the guest's share of the time between
+the two starts is what the thread ran, what it waited in the run queue behind the guest's other
+tasks (``/proc/thread-self/schedstat``) and the sleep the loop asked for; the rest is the
+wake-up coming late while the guest had nothing else to run on that CPU (traced with ``perf``:
+the sleep's timer expiring 0.2-1.1 ms after its time, the CPU idle in between; docs/
+performance-notes.md, "Late wake-ups, traced") or stolen time. This needs one wait per tick, so
+it is used with the devices in their own process and in the floor (in the loop's process the
+clock waits twice, around the mock's advance). An overrun is **the host's** when, without the
+host's time, the tick would have started less than a period late; the others are the tick's
+own. The three reads cost about 3 µs a tick, in the full tick and in the floor alike.
 
     python benchmarks/bench_loop.py                 # both parts
     python benchmarks/bench_loop.py --part rates --seconds 5
     python benchmarks/bench_loop.py --part rates --priority 50   # ask for SCHED_FIFO 50
     python benchmarks/bench_loop.py --part rates --devices process --cpu 0  # loop on CPU 0
     python benchmarks/bench_loop.py --devices both  # the devices in their own process too
+    python benchmarks/bench_loop.py --part rates --explain  # each overrun, and whose it is
 
 ``--devices`` (``inprocess``, ``process`` or ``both``): where the mock's simulators and plant
 run (``[backend] devices``). In process, the loop's thread does only what it does on the rig
@@ -70,43 +78,79 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from machine import steal_s  # noqa: E402
 
 SPIN_S: float | None = None
+EXPLAIN = False
 PRIORITY: int | None = None
 CPU: int | None = None
 
 
 class RunClock:
-    """The loop thread's CPU time and context switches at every tick's start (preallocated)."""
+    """The loop thread's CPU time, run-queue wait and context switches at every tick's start
+    (preallocated)."""
 
     def __init__(self, capacity: int) -> None:
         self.wall = resident_zeros(capacity)  # mapped now, not in a tick (rig.memory)
         self.cpu = resident_zeros(capacity)
+        self.delay = resident_zeros(capacity)
         self.switches = resident_zeros(capacity)
         self.n = 0
+        self._schedstat: int | None = None  # the loop thread's own, opened on its first mark
 
     def mark(self, t_start: float) -> None:
         """Record at the start of a tick (``t_start``: the loop's clock)."""
         i = self.n
         if i < self.wall.shape[0]:
+            if self._schedstat is None:
+                self._schedstat = os.open("/proc/thread-self/schedstat", os.O_RDONLY)
             ru = resource.getrusage(resource.RUSAGE_THREAD)
             self.wall[i] = t_start
             # Not ru_utime + ru_stime: those are scheduler-tick samples (4 ms steps here).
             self.cpu[i] = time.thread_time()
+            # schedstat: run time, time runnable but waiting for the CPU (ns), slices.
+            self.delay[i] = int(os.pread(self._schedstat, 80, 0).split()[1]) * 1e-9
             self.switches[i] = ru.ru_nvcsw + ru.ru_nivcsw
         self.n = i + 1
 
-    def host_overruns(self, late_s: np.ndarray, period: float) -> int:
+    def close(self) -> None:
+        if self._schedstat is not None:
+            os.close(self._schedstat)
+            self._schedstat = None
+
+    def host_overruns(self, late_s: np.ndarray, compute_s: np.ndarray, period: float,
+                      spin_s: float, one_wait: bool) -> int:
         """Overruns that the host's time alone explains (see the module docstring).
 
-        ``late_s[i]`` must be the lateness of the tick marked ``i``.
+        ``late_s[i]`` and ``compute_s[i]`` must be the lateness and compute time of the tick
+        marked ``i``; ``spin_s`` the loop's busy-wait; ``one_wait``: the clock waits once per
+        tick (no advance hooks), so the sleep it meant to take is known.
         """
         n = min(self.n, late_s.shape[0])
         count = 0
         for i in np.nonzero(late_s[1:n] > period)[0] + 1:
-            if self.switches[i] != self.switches[i - 1]:
-                continue  # the guest ran another task: not provably the host's
-            stolen = (self.wall[i] - self.wall[i - 1]) - (self.cpu[i] - self.cpu[i - 1])
-            if late_s[i] - stolen <= period:
-                count += 1
+            wall = self.wall[i] - self.wall[i - 1]
+            ran = self.cpu[i] - self.cpu[i - 1]
+            waited = asked = math.nan
+            if self.switches[i] == self.switches[i - 1]:
+                host = wall - ran  # it never left the CPU, yet did not run: the host's
+            elif one_wait:
+                # It slept: the guest's share is what the thread ran, what it waited for the
+                # CPU behind the guest's other tasks, and the sleep the loop asked for (until
+                # the deadline less the spin). The rest is a wake-up that came late while the
+                # guest had nothing else to run there (a trace with perf: the timer's expiry
+                # 0.2-1.1 ms after its time, the CPU idle in between), or stolen time.
+                waited = self.delay[i] - self.delay[i - 1]
+                asked = max(0.0, (self.wall[i] - late_s[i]) - spin_s
+                            - (self.wall[i - 1] + compute_s[i - 1]))
+                host = wall - ran - waited - asked
+            else:  # the guest ran another task, or slept twice: not provably the host's
+                host = math.nan
+            verdict = "host" if late_s[i] - host <= period else "own"
+            count += verdict == "host"
+            if EXPLAIN:
+                print(f"    overrun at tick {i}: late {late_s[i] * 1e6:.0f} µs; since the last "
+                      f"start {wall * 1e6:.0f} µs: ran {ran * 1e6:.0f}, waited for the CPU "
+                      f"{waited * 1e6:.0f}, asked to sleep {asked * 1e6:.0f} (the tick before "
+                      f"computed {compute_s[i - 1] * 1e6:.0f}), the rest {host * 1e6:.0f}: "
+                      f"{verdict}")
         return count
 
 
@@ -125,8 +169,10 @@ def floor(rate: float, seconds: float, spin_s: float, priority: int,
     with realtime_section(priority, CPU, enabled=True) as grant:
         clock.spin_s = grant.spin_s(spin_s, spin_fallback_s)  # as rig run does
         loop.run(tick, max_ticks=n)
+    marks.close()
     out = loop.stats.summary()
-    out["host_overruns"] = float(marks.host_overruns(loop.stats.late_s, 1.0 / rate))
+    out["host_overruns"] = float(marks.host_overruns(
+        loop.stats.late_s, loop.stats.compute_s, 1.0 / rate, clock.spin_s, one_wait=True))
     return out
 
 
@@ -278,8 +324,11 @@ def _one_rate(rate: float, seconds: float, devices: str = "inprocess") -> dict[s
     finally:
         backend.disarm()
         backend.close()
+    marks.close()
     out = measured.stats.summary()
-    out["host_overruns"] = float(marks.host_overruns(measured.stats.late_s, 1.0 / rate))
+    out["host_overruns"] = float(marks.host_overruns(
+        measured.stats.late_s, measured.stats.compute_s, 1.0 / rate, clock.spin_s,
+        one_wait=isinstance(backend, ProcessMockBackend)))  # in process: the mock's hook
     # The mock's own work per tick (plant, simulators, serial pump), on the loop's thread
     # before each deadline; not part of the tick's compute time.
     out["mock_s"] = mock_s / max(ticks0, 1)
@@ -348,8 +397,11 @@ def main() -> None:
     ap.add_argument("--devices", choices=["inprocess", "process", "both"], default="inprocess",
                     help="the mock's devices in the loop's process, in their own, or both "
                          "one after the other")
+    ap.add_argument("--explain", action="store_true",
+                    help="part 2: print each overrun's figures and whose it is (host or own)")
     args = ap.parse_args()
-    global SPIN_S, PRIORITY, CPU
+    global SPIN_S, PRIORITY, CPU, EXPLAIN
+    EXPLAIN = args.explain
     SPIN_S = args.spin
     PRIORITY = args.priority
     CPU = args.cpu
