@@ -8,8 +8,8 @@ any large mapping) that first write makes the kernel zero a whole 2 MiB page ins
 Measured on the development VM (docs/performance-notes.md, "Huge pages, touched in the tick"):
 0.18 ms when the guest had used the memory before, **2.5-2.8 ms** when it comes fresh from the
 host; a row of the run's telemetry (46 columns) crosses into a new huge page every 11.4 s at
-500 Hz, the 2 kHz benchmark's every 3.7 s. Each such tick was an overrun at 2 kHz and, fresh from
-the host, at 500 Hz too.
+500 Hz, the 2 kHz benchmark's every 3.7 s. At 2 kHz each such tick made the next one an overrun;
+at 500 Hz, fresh from the host, it started about a millisecond late.
 
 :func:`resident_zeros` writes every page once when the array is made, before the loop arms, so no
 tick pays for it. (``mlockall`` would also keep them from being swapped out, but it locks every
