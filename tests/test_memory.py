@@ -23,6 +23,7 @@ from rig.telemetry.ring import TelemetryRing
 pytestmark = pytest.mark.skipif(sys.platform != "linux", reason="mincore(2) as Linux has it")
 
 MB = 1 << 20
+BIG = 512 * MB  # reserved only, never written: costs no memory
 
 
 def _resident_bytes(a: np.ndarray) -> int:
@@ -39,9 +40,10 @@ def _resident_bytes(a: np.ndarray) -> int:
 
 
 def test_np_zeros_alone_is_not_resident() -> None:
-    # The control: the kernel maps a large np.zeros array only as it is written. Larger than
-    # glibc's largest mmap threshold (32 MB), so it is a fresh mapping, not reused heap.
-    a = np.zeros(64 * MB // 8)
+    # The control: the kernel maps a large np.zeros array only as it is written. Far larger than
+    # what glibc keeps of freed heap memory (its trim threshold grows to 64 MB; a smaller array
+    # can come out of that, resident, in a process that ran other tests), so a fresh mapping.
+    a = np.zeros(BIG // 8)
     assert _resident_bytes(a) < a.nbytes // 2
 
 
@@ -62,9 +64,9 @@ def test_the_telemetry_ring_and_the_loop_statistics_are_resident() -> None:
 
 def test_lockstep_leaves_them_to_the_first_write() -> None:
     # Virtual time has no deadline to miss: no 37 MB mapped ahead in each of a sweep's runs.
-    ring = TelemetryRing([f"c{i}" for i in range(46)], 100_000, resident=False)
+    ring = TelemetryRing([f"c{i}" for i in range(46)], BIG // 8 // 46, resident=False)
     assert _resident_bytes(ring._buf) < ring._buf.nbytes // 2
-    loop = FixedRateLoop(LockstepClock(), 500.0, stats_capacity=5_000_000)  # 40 MB per array
+    loop = FixedRateLoop(LockstepClock(), 500.0, stats_capacity=BIG // 8)
     assert _resident_bytes(loop.stats.late_s) < loop.stats.late_s.nbytes // 2
     loop = FixedRateLoop(RealtimeClock(), 500.0)
     assert _resident_bytes(loop.stats.late_s) >= loop.stats.late_s.nbytes
