@@ -116,12 +116,13 @@ class RunClock:
             self._schedstat = None
 
     def host_overruns(self, late_s: np.ndarray, compute_s: np.ndarray, period: float,
-                      spin_s: float, one_wait: bool) -> int:
+                      spin_s: float, one_wait: bool, what: str = "tick") -> int:
         """Overruns that the host's time alone explains (see the module docstring).
 
         ``late_s[i]`` and ``compute_s[i]`` must be the lateness and compute time of the tick
         marked ``i``; ``spin_s`` the loop's busy-wait; ``one_wait``: the clock waits once per
-        tick (no advance hooks), so the sleep it meant to take is known.
+        tick (no advance hooks), so the sleep it meant to take is known; ``what``: the loop's
+        name in ``--explain``'s lines.
         """
         n = min(self.n, late_s.shape[0])
         count = 0
@@ -146,10 +147,11 @@ class RunClock:
             verdict = "host" if late_s[i] - host <= period else "own"
             count += verdict == "host"
             if EXPLAIN:
-                print(f"    overrun at tick {i}: late {late_s[i] * 1e6:.0f} µs; since the last "
-                      f"start {wall * 1e6:.0f} µs: ran {ran * 1e6:.0f}, waited for the CPU "
-                      f"{waited * 1e6:.0f}, asked to sleep {asked * 1e6:.0f} (the tick before "
-                      f"computed {compute_s[i - 1] * 1e6:.0f}), the rest {host * 1e6:.0f}: "
+                print(f"    {what}: overrun at tick {i}: late {late_s[i] * 1e6:.0f} µs; since "
+                      f"the last start {wall * 1e6:.0f} µs: ran {ran * 1e6:.0f}, waited for the "
+                      f"CPU {waited * 1e6:.0f}, asked to sleep {asked * 1e6:.0f} (the tick "
+                      f"before computed {compute_s[i - 1] * 1e6:.0f}), the rest "
+                      f"{host * 1e6:.0f}: "
                       f"{verdict}")
         return count
 
@@ -172,7 +174,8 @@ def floor(rate: float, seconds: float, spin_s: float, priority: int,
     marks.close()
     out = loop.stats.summary()
     out["host_overruns"] = float(marks.host_overruns(
-        loop.stats.late_s, loop.stats.compute_s, 1.0 / rate, clock.spin_s, one_wait=True))
+        loop.stats.late_s, loop.stats.compute_s, 1.0 / rate, clock.spin_s, one_wait=True,
+        what=f"floor {rate:g} Hz"))
     return out
 
 
@@ -328,7 +331,8 @@ def _one_rate(rate: float, seconds: float, devices: str = "inprocess") -> dict[s
     out = measured.stats.summary()
     out["host_overruns"] = float(marks.host_overruns(
         measured.stats.late_s, measured.stats.compute_s, 1.0 / rate, clock.spin_s,
-        one_wait=isinstance(backend, ProcessMockBackend)))  # in process: the mock's hook
+        one_wait=isinstance(backend, ProcessMockBackend),  # in process: the mock's hook
+        what=f"full tick {rate:g} Hz"))
     # The mock's own work per tick (plant, simulators, serial pump), on the loop's thread
     # before each deadline; not part of the tick's compute time.
     out["mock_s"] = mock_s / max(ticks0, 1)
