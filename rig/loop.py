@@ -138,6 +138,79 @@ class FixedRateLoop:
         return ran
 
 
+#: The kernel's preemption models, by what its build configuration says (the first that is set).
+_PREEMPT_CONFIG = (("CONFIG_PREEMPT_RT", "rt"), ("CONFIG_PREEMPT_LAZY", "lazy"),
+                   ("CONFIG_PREEMPT", "full"), ("CONFIG_PREEMPT_VOLUNTARY", "voluntary"),
+                   ("CONFIG_PREEMPT_NONE", "none"))
+
+
+def kernel_preemption(debugfs: str | None, cmdline: str | None, config: str | None) -> str | None:
+    """The running kernel's preemption model: ``none``, ``voluntary``, ``full``, ``lazy``, ``rt``.
+
+    From what Linux tells, in the order of the arguments (PREEMPT_RT first); None if nothing does.
+
+    Args:
+        debugfs: ``/sys/kernel/debug/sched/preempt`` (``none voluntary (full) lazy``: the
+            current one in brackets), when debugfs is mounted and readable.
+        cmdline: ``/proc/cmdline`` (``preempt=full`` chooses the model of a
+            ``PREEMPT_DYNAMIC`` kernel at boot).
+        config: The kernel's build configuration (``/proc/config.gz``, or
+            ``/boot/config-RELEASE``): its default model.
+    """
+    settings = {}
+    for line in (config or "").splitlines():
+        key, _, value = line.partition("=")
+        settings[key.strip()] = value.strip()
+    if settings.get("CONFIG_PREEMPT_RT") == "y":
+        return "rt"
+    if debugfs:
+        for word in debugfs.split():
+            if word.startswith("(") and word.endswith(")"):
+                return word[1:-1]
+    # preempt= counts on a PREEMPT_DYNAMIC kernel (taken as one when the configuration is unknown).
+    dynamic = settings.get("CONFIG_PREEMPT_DYNAMIC") == "y" or config is None
+    for word in (cmdline or "").split():
+        if word.startswith("preempt=") and dynamic:
+            model = word.partition("=")[2]
+            if model in ("none", "voluntary", "full", "lazy"):
+                return model
+    for key, model in _PREEMPT_CONFIG:
+        if settings.get(key) == "y":
+            return model
+    return None
+
+
+def _read_kernel_preemption() -> str | None:
+    """:func:`kernel_preemption` from this machine's files (None where they cannot be read)."""
+    def text(path: str, gz: bool = False) -> str | None:
+        try:
+            if gz:
+                import gzip
+                with gzip.open(path, "rt", encoding="ascii", errors="replace") as f:
+                    return f.read()
+            return Path(path).read_text(encoding="ascii", errors="replace")
+        except (OSError, EOFError, ValueError):
+            return None
+
+    config = text("/proc/config.gz", gz=True) or text(f"/boot/config-{os.uname().release}")
+    return kernel_preemption(text("/sys/kernel/debug/sched/preempt"), text("/proc/cmdline"),
+                             config)
+
+
+def preemption_note(model: str | None) -> str | None:
+    """The run log's note about the kernel's preemption model (None: nothing to say)."""
+    if model is None:
+        return None
+    if model == "none":
+        return ("kernel preemption: none (the loop waits, SCHED_FIFO or not, while another task "
+                "is inside a long system call: 0.6-6.9 ms on the development VM; boot with "
+                "preempt=full or use a low-latency kernel: docs/hardware.md)")
+    if model == "voluntary":
+        return ("kernel preemption: voluntary (preempt=full or a low-latency kernel keeps the "
+                "loop's waits shorter: docs/hardware.md)")
+    return f"kernel preemption: {model}"
+
+
 @dataclass
 class RealtimeGrant:
     """What the operating system granted the control thread (written to the run log)."""
@@ -254,6 +327,10 @@ def realtime_section(priority: int, cpu: int | None, enabled: bool) -> Iterator[
         grant.notes.append("interpreter switch interval 100 µs")
     old_policy: tuple[int, os.sched_param] | None = None
     old_affinity: set[int] | None = None
+    if enabled and sys.platform.startswith("linux"):
+        note = preemption_note(_read_kernel_preemption())
+        if note is not None:
+            grant.notes.append(note)
     if enabled and priority <= 0:
         grant.notes.append("SCHED_FIFO not requested (loop.realtime_priority = 0)")
     if enabled and priority > 0:

@@ -150,3 +150,46 @@ def test_the_loop_spins_its_fallback_only_without_real_time() -> None:
     assert RealtimeGrant(fifo=True).spin_s(3e-4, 2e-3) == 3e-4
     assert RealtimeGrant(fifo=False).spin_s(3e-4, 2e-3) == 2e-3
     assert RealtimeGrant(fifo=False).spin_s(3e-4, None) == 3e-4
+
+
+def test_the_kernels_preemption_model_is_read_from_what_linux_tells() -> None:
+    from rig.loop import kernel_preemption, preemption_note
+
+    dynamic_none = ("CONFIG_PREEMPT_BUILD=y\nCONFIG_PREEMPT_NONE=y\n# CONFIG_PREEMPT is not set\n"
+                    "CONFIG_PREEMPTION=y\nCONFIG_PREEMPT_DYNAMIC=y\n")
+    # The development VM: a PREEMPT_DYNAMIC kernel built with none as its default.
+    assert kernel_preemption(None, "console=ttyS0 reboot=k", dynamic_none) == "none"
+    # Booted with preempt=full, or switched at run time (debugfs, the current one bracketed).
+    assert kernel_preemption(None, "console=ttyS0 preempt=full", dynamic_none) == "full"
+    assert kernel_preemption("none voluntary (full) lazy", "preempt=none", dynamic_none) == "full"
+    # preempt= means nothing to a kernel without PREEMPT_DYNAMIC; PREEMPT_RT wins over all.
+    assert kernel_preemption(None, "preempt=full", "CONFIG_PREEMPT_VOLUNTARY=y\n") == "voluntary"
+    assert kernel_preemption("(none) voluntary full", None,
+                             "CONFIG_PREEMPT_RT=y\nCONFIG_PREEMPT=y\n") == "rt"
+    assert kernel_preemption(None, None, "CONFIG_PREEMPT=y\n") == "full"
+    assert kernel_preemption(None, "preempt=voluntary", None) == "voluntary"  # config unknown
+    assert kernel_preemption(None, "quiet", None) is None
+    assert kernel_preemption(None, None, None) is None
+    # What the run log says: advice for none and voluntary, the model alone otherwise.
+    none = preemption_note("none")
+    assert none is not None and none.startswith("kernel preemption: none (")
+    assert "preempt=full" in none and "docs/hardware.md" in none
+    assert "preempt=full" in (preemption_note("voluntary") or "")
+    assert preemption_note("rt") == "kernel preemption: rt"
+    assert preemption_note(None) is None
+
+
+def test_a_real_time_section_notes_the_kernels_preemption_model_where_linux_tells_it() -> None:
+    import sys
+
+    from rig.loop import _read_kernel_preemption, preemption_note, realtime_section
+
+    with realtime_section(0, None, enabled=True) as grant:
+        pass
+    expected = preemption_note(_read_kernel_preemption()) if sys.platform.startswith("linux") \
+        else None
+    kernel = [n for n in grant.notes if n.startswith("kernel preemption")]
+    assert kernel == ([] if expected is None else [expected])
+    with realtime_section(0, None, enabled=False) as grant:  # lockstep: nothing asked
+        pass
+    assert not any(n.startswith("kernel preemption") for n in grant.notes)
