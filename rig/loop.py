@@ -189,7 +189,7 @@ def _read_kernel_preemption() -> str | None:
                 with gzip.open(path, "rt", encoding="ascii", errors="replace") as f:
                     return f.read()
             return Path(path).read_text(encoding="ascii", errors="replace")
-        except (OSError, EOFError, ValueError):
+        except Exception:  # noqa: BLE001 - a note only: unreadable, corrupt or odd is unknown
             return None
 
     config = text("/proc/config.gz", gz=True) or text(f"/boot/config-{os.uname().release}")
