@@ -216,8 +216,16 @@ class RealtimeGrant:
     """What the operating system granted the control thread (written to the run log)."""
 
     notes: list[str] = field(default_factory=list)
+    #: The notes the operator should see at once (also in :attr:`notes`): what was asked for
+    #: and not granted, and a kernel that does not preempt.
+    warnings: list[str] = field(default_factory=list)
     #: SCHED_FIFO was asked for and granted.
     fifo: bool = False
+
+    def warn(self, note: str) -> None:
+        """Add ``note`` to the notes and to the warnings."""
+        self.notes.append(note)
+        self.warnings.append(note)
 
     def spin_s(self, spin_s: float, fallback_s: float | None) -> float:
         """The loop's busy-wait: ``spin_s`` under SCHED_FIFO, else ``fallback_s`` if set.
@@ -328,9 +336,10 @@ def realtime_section(priority: int, cpu: int | None, enabled: bool) -> Iterator[
     old_policy: tuple[int, os.sched_param] | None = None
     old_affinity: set[int] | None = None
     if enabled and sys.platform.startswith("linux"):
-        note = preemption_note(_read_kernel_preemption())
+        model = _read_kernel_preemption()
+        note = preemption_note(model)
         if note is not None:
-            grant.notes.append(note)
+            (grant.warn if model == "none" else grant.notes.append)(note)
     if enabled and priority <= 0:
         grant.notes.append("SCHED_FIFO not requested (loop.realtime_priority = 0)")
     if enabled and priority > 0:
@@ -347,11 +356,11 @@ def realtime_section(priority: int, cpu: int | None, enabled: bool) -> Iterator[
                                        "interpreter lock")
             except (PermissionError, OSError) as err:
                 old_policy = None
-                grant.notes.append(f"SCHED_FIFO not granted ({err.strerror or err}); "
-                                   "running with normal scheduling (root or an rtprio limit "
-                                   "grants it: docs/hardware.md)")
+                grant.warn(f"SCHED_FIFO not granted ({err.strerror or err}); "
+                           "running with normal scheduling (root or an rtprio limit "
+                           "grants it: docs/hardware.md)")
         else:
-            grant.notes.append("SCHED_FIFO not available on this platform")
+            grant.warn("SCHED_FIFO not available on this platform")
     moved: list[tuple[int, set[int]]] = []
     if enabled and cpu is not None and hasattr(os, "sched_setaffinity"):
         try:
@@ -360,7 +369,7 @@ def realtime_section(priority: int, cpu: int | None, enabled: bool) -> Iterator[
             grant.notes.append(f"pinned to CPU {cpu}")
         except (PermissionError, OSError, ValueError) as err:
             old_affinity = None
-            grant.notes.append(f"CPU affinity {cpu} not granted ({err})")
+            grant.warn(f"CPU affinity {cpu} not granted ({err})")
         if old_affinity is not None and len(old_affinity - {cpu}) > 0:
             moved = _keep_others_off(cpu)
             grant.notes.append(f"the run's other threads and processes ({len(moved)}) kept off "

@@ -342,10 +342,8 @@ def run_one(req: RunRequest, controller: str, echo: Echo | Terminal,
                         clock.spin_s = spin
                         grant.notes.append(f"busy-waiting {spin * 1e3:g} ms of each period "
                                            "without real time (loop.spin_fallback_s)")
-                for note in grant.notes:
-                    if ("not granted" in note or "not available" in note
-                            or note.startswith("kernel preemption: none")):
-                        term.line(f"  [{label}] note: {note}", "warning")
+                for note in grant.warnings:
+                    term.line(f"  [{label}] note: {note}", "warning")
                 loop.run(session.tick)
             if procedure is not None:
                 procedure.finish(session.ctx)

@@ -193,3 +193,14 @@ def test_a_real_time_section_notes_the_kernels_preemption_model_where_linux_tell
     with realtime_section(0, None, enabled=False) as grant:  # lockstep: nothing asked
         pass
     assert not any(n.startswith("kernel preemption") for n in grant.notes)
+
+
+def test_the_grants_warnings_are_its_notes_the_operator_sees_at_once() -> None:
+    from rig.loop import RealtimeGrant
+
+    grant = RealtimeGrant()
+    grant.notes.append("SCHED_FIFO priority 50 granted")
+    grant.warn("CPU affinity 7 not granted ([Errno 22] Invalid argument)")
+    assert grant.notes == ["SCHED_FIFO priority 50 granted",
+                           "CPU affinity 7 not granted ([Errno 22] Invalid argument)"]
+    assert grant.warnings == ["CPU affinity 7 not granted ([Errno 22] Invalid argument)"]
