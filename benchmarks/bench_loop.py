@@ -33,12 +33,22 @@ clock waits twice, around the mock's advance). An overrun is **the host's** when
 host's time, the tick would have started less than a period late; the others are the tick's
 own. The three reads cost about 3 µs a tick, in the full tick and in the floor alike.
 
-    python benchmarks/bench_loop.py                 # both parts
+Part 3 (``--part kernel``, with the devices in their own process): what the kernel alone costs
+the control thread. The same loop and devices' process as part 2, but a tick that only replays
+the drivers' system calls (found with ``strace`` on a real tick: the CAN socket drained, the
+encoder's and, at the ESC's poll rate, the ESC's reply read, the set point sent, the next
+requests written) on their own descriptors with the bytes they send, and no Python of the
+drivers, the law or the telemetry; each call timed. Next to it the full tick of part 2. What
+the replay costs is the floor of this machine's prices for the system calls, below which no
+Python on top can bring the tick.
+
+    python benchmarks/bench_loop.py                 # parts 1 and 2
     python benchmarks/bench_loop.py --part rates --seconds 5
     python benchmarks/bench_loop.py --part rates --priority 50   # ask for SCHED_FIFO 50
     python benchmarks/bench_loop.py --part rates --devices process --cpu 0  # loop on CPU 0
     python benchmarks/bench_loop.py --devices both  # the devices in their own process too
     python benchmarks/bench_loop.py --part rates --explain  # each overrun, and whose it is
+    python benchmarks/bench_loop.py --part kernel --rates 500,2000 --seconds 60
 
 ``--devices`` (``inprocess``, ``process`` or ``both``): where the mock's simulators and plant
 run (``[backend] devices``). In process, the loop's thread does only what it does on the rig
@@ -51,19 +61,26 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import fcntl
 import json
 import math
 import os
 import resource
 import sys
 import tempfile
+import termios
 import time
 from pathlib import Path
 
 import numpy as np
+from can.interfaces.udp_multicast.utils import pack_message
 
+from drivers.amt21 import decode_position_reply, encode_position_request
+from drivers.errors import ProtocolError
+from drivers.odrive_can import encode_set_input_torque
+from drivers.vesc_uart import encode_get_values_selective, encode_set_rpm, erpm_from_rad_s
 from rig.clock import RealtimeClock
-from rig.config import load_experiment, load_rig
+from rig.config import RigProfile, load_experiment, load_rig
 from rig.experiments.estimator import RigEstimator
 from rig.experiments.law_adapter import LawAdapter
 from rig.experiments.runner import RunRequest, run_request
@@ -72,6 +89,7 @@ from rig.hal.mock_backend import MockBackend
 from rig.hal.mock_process import ProcessMockBackend
 from rig.loop import FixedRateLoop, realtime_section
 from rig.memory import resident_zeros
+from rig.mock.process_can import LoopbackCanBus
 from rig.telemetry.ring import TelemetryRing
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -232,8 +250,8 @@ def _child_cpu_s(pid: int | None) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def _one_rate(rate: float, seconds: float, devices: str = "inprocess") -> dict[str, float]:
-    exp, _ = load_experiment("pi")
+def _rate_profile(rate: float, devices: str) -> RigProfile:
+    """The mock rig profile for a run at ``rate`` (see part 2 in the module docstring)."""
     rig, _ = load_rig("mock")
     # Only what the profile sets, plus the changes: a full dump would make the mock's defaults
     # explicit and override what the backend derives from the profile (e.g. its tick).
@@ -266,7 +284,13 @@ def _one_rate(rate: float, seconds: float, devices: str = "inprocess") -> dict[s
     data["backend"]["plant"] = dict(data["backend"].get("plant") or {})
     data["backend"]["plant"]["initial"] = {"gamma_rad": 3.0, "omega_rad_s": 419.0}
     data["backend"]["devices"] = devices
-    rig = type(rig).model_validate(data)
+    return type(rig).model_validate(data)
+
+
+def _one_rate(rate: float, seconds: float, devices: str = "inprocess",
+              with_floor: bool = True) -> dict[str, float]:
+    exp, _ = load_experiment("pi")
+    rig = _rate_profile(rate, devices)
     clock = RealtimeClock.for_loop(rate, spin_s=rig.loop.spin_s)
     backend: MockBackend | ProcessMockBackend = (
         ProcessMockBackend(rig, clock, None) if devices == "process"
@@ -338,6 +362,8 @@ def _one_rate(rate: float, seconds: float, devices: str = "inprocess") -> dict[s
     out["mock_s"] = mock_s / max(ticks0, 1)
     out["child_share"] = child_s / seconds if devices == "process" else math.nan
     out["steal_s"] = stolen
+    if not with_floor:
+        return out
     floor_stolen = steal_s()
     fl = floor(rate, seconds, rig.loop.spin_s, rig.loop.realtime_priority,
                rig.loop.spin_fallback_s)
@@ -346,6 +372,196 @@ def _one_rate(rate: float, seconds: float, devices: str = "inprocess") -> dict[s
     out["floor_host_overruns"] = fl["host_overruns"]
     out["floor_late_p99_s"] = fl["late_p99_s"]
     return out
+
+
+#: The system calls of a tick with the devices in their own process, as the drivers make them
+#: (``strace`` of a real tick): the CAN socket drained (one ``recv`` a frame and one that finds
+#: none), the encoder's reply (``FIONREAD``, ``read``), the set point (``sendto``), the next
+#: encoder request (``FIONREAD`` of the input flush, ``write``), and at the ESC's poll rate its
+#: reply (``FIONREAD``, ``read``) and its command and poll (``write``).
+KERNEL_CALLS = ("recv (a frame)", "recv (none left)", "FIONREAD", "read", "sendto", "write")
+
+
+@dataclasses.dataclass(slots=True)
+class _Replay:
+    """Part 3's tick's state: replies awaited and counted, the tick's number."""
+
+    esc_pending: bool = False
+    enc_pending: bool = False
+    k: int = 0
+    enc_replies: int = 0
+    esc_replies: int = 0
+    enc_last: bytes = b""
+
+
+def _kernel_rate(rate: float, seconds: float) -> dict[str, float]:
+    """A tick of nothing but the system calls a real tick makes, against the devices' process.
+
+    The same profile, loop, scheduling and devices as part 2's full tick with ``--devices
+    process``; the tick replays the drivers' system calls on their own descriptors, with the
+    bytes they send (a zero torque set point, the gimbal's position request, the ESC's speed
+    command and poll), and no Python of the drivers, the law or the telemetry around them: what
+    the kernel and the devices' process alone cost the control thread at this machine's prices.
+    """
+    rig = _rate_profile(rate, "process")
+    clock = RealtimeClock.for_loop(rate, spin_s=rig.loop.spin_s)
+    backend = ProcessMockBackend(rig, clock, None)
+    backend.open()
+    backend.configure()
+    backend.arm()
+    n_ticks = int(seconds * rate)
+    warm = int(0.5 * rate)
+    try:
+        od, vesc, enc = backend.odrive, backend.vesc, backend.encoders
+        assert od is not None and vesc is not None and enc is not None
+        bus = od._bus  # the LoopbackCanBus: its socket and the devices' group
+        assert isinstance(bus, LoopbackCanBus)
+        sock, dest = bus._sock, bus._dest
+        setpoint = pack_message(encode_set_input_torque(od.node_id, 0.0, fw=od.firmware))
+        enc_fd = enc._port.fd
+        request = encode_position_request(rig.encoder.gimbal_address)
+        esc_fd = vesc._port.fd
+        esc_frames = (encode_set_rpm(erpm_from_rad_s(419.0, rig.esc.pole_pairs))
+                      + encode_get_values_selective(backend.esc_poll_mask))
+        poll_every = max(1, round(rate / rig.esc.poll_rate_hz))
+        # Whatever the backend's own start left on the serial links (a reply to arm()'s last
+        # request) goes first: every reply counted below answers a replayed request.
+        clock.sleep_until(clock.now() + 0.05)
+        for fd in (enc_fd, esc_fd):
+            try:
+                while os.read(fd, 4096):
+                    pass
+            except BlockingIOError:
+                pass
+        cap = (n_ticks + warm + 10) * 8
+        samples = {name: resident_zeros(cap) for name in KERNEL_CALLS}
+        count = dict.fromkeys(KERNEL_CALLS, 0)
+        per_tick = resident_zeros(n_ticks + warm + 10)
+        inq = bytearray(4)
+        fionread = termios.FIONREAD
+        pc = time.perf_counter
+        state = _Replay()
+
+        def timed(name: str, t0: float) -> float:
+            t1 = pc()
+            samples[name][count[name]] = t1 - t0
+            count[name] += 1
+            return t1 - t0
+
+        marks = RunClock(n_ticks + 10)
+        marking = [False]
+
+        def tick(k: int, deadline: float, t_start: float) -> bool:
+            if marking[0]:  # as part 2's full tick: the same reads, for the same attribution
+                marks.mark(t_start)
+            spent = 0.0
+            while True:  # OdriveCan.poll
+                t0 = pc()
+                try:
+                    sock.recv(4096)
+                except BlockingIOError:
+                    spent += timed("recv (none left)", t0)
+                    break
+                spent += timed("recv (a frame)", t0)
+            if state.esc_pending:  # VescUart.poll
+                t0 = pc()
+                fcntl.ioctl(esc_fd, fionread, inq)
+                spent += timed("FIONREAD", t0)
+                waiting = int.from_bytes(inq, sys.byteorder)
+                if waiting:
+                    t0 = pc()
+                    os.read(esc_fd, waiting)
+                    spent += timed("read", t0)
+                    state.esc_pending = False
+                    state.esc_replies += 1
+            if state.enc_pending:  # Amt21Bus.receive_position
+                t0 = pc()
+                fcntl.ioctl(enc_fd, fionread, inq)
+                spent += timed("FIONREAD", t0)
+                waiting = int.from_bytes(inq, sys.byteorder)
+                if waiting:
+                    t0 = pc()
+                    state.enc_last = os.read(enc_fd, waiting)
+                    spent += timed("read", t0)
+                    state.enc_replies += 1
+            t0 = pc()  # OdriveCan.set_input_torque
+            sock.sendto(setpoint, dest)
+            spent += timed("sendto", t0)
+            t0 = pc()  # Amt21Bus.send_position_request: the input flush looks first
+            fcntl.ioctl(enc_fd, fionread, inq)
+            spent += timed("FIONREAD", t0)
+            t0 = pc()
+            os.write(enc_fd, request)
+            spent += timed("write", t0)
+            state.enc_pending = True
+            i = state.k
+            if i % poll_every == 0:  # DriverBackend.write at the ESC's poll rate
+                t0 = pc()
+                os.write(esc_fd, esc_frames)
+                spent += timed("write", t0)
+                state.esc_pending = True
+            per_tick[i] = spent
+            state.k = i + 1
+            return True
+
+        loop = FixedRateLoop(clock, rate, stats_capacity=warm + 10)
+        measured = FixedRateLoop(clock, rate, stats_capacity=n_ticks + 10)
+        with realtime_section(rig.loop.realtime_priority, rig.loop.cpu, enabled=True) as grant:
+            clock.spin_s = grant.spin_s(rig.loop.spin_s, rig.loop.spin_fallback_s)
+            loop.run(tick, max_ticks=warm)
+            first = {name: count[name] for name in KERNEL_CALLS}
+            k0 = state.k
+            marking[0] = True
+            measured.run(tick, max_ticks=n_ticks)
+    finally:
+        backend.disarm()
+        backend.close()
+    marks.close()
+    out = measured.stats.summary()
+    out["host_overruns"] = float(marks.host_overruns(
+        measured.stats.late_s, measured.stats.compute_s, 1.0 / rate, clock.spin_s,
+        one_wait=True, what=f"system calls alone {rate:g} Hz"))
+    for name in KERNEL_CALLS:
+        got = samples[name][first[name]:count[name]]
+        out[f"{name} p50"] = float(np.median(got)) if got.size else math.nan
+        out[f"{name} per tick"] = got.size / n_ticks
+    out["syscalls_p50_s"] = float(np.median(per_tick[k0:state.k]))
+    # What the devices made of the replayed bytes: the encoder answered the request with a
+    # reply whose check bits hold, the ESC answered its poll, the drive's frames came in.
+    out["encoder_replies"] = float(state.enc_replies)
+    out["esc_replies"] = float(state.esc_replies)
+    try:
+        decode_position_reply(bytes(state.enc_last), rig.encoder.bits)
+        out["encoder_reply_valid"] = 1.0
+    except ProtocolError:
+        out["encoder_reply_valid"] = 0.0
+    return out
+
+
+def part_kernel(rates: list[float], seconds: float) -> None:
+    """The tick's system calls alone against the full tick, devices in their own process."""
+    print(f"the control thread's system calls alone (the drivers' calls replayed on their "
+          f"descriptors, no Python around them) against the full tick, {seconds:g} s each, "
+          "devices in their own process")
+    for rate in rates:
+        period = 1.0 / rate
+        k = _kernel_rate(rate, seconds)
+        full = _one_rate(rate, seconds, "process", with_floor=False)
+        print(f"  {rate:g} Hz; 3 % of the period (issue 19's goal for the compute p50, at 500 Hz) "
+              f"is {0.03 * period * 1e6:.0f} µs; each call's median × calls a tick:")
+        print("    " + "; ".join(f"{name} {k[name + ' p50'] * 1e6:.1f} µs × "
+                                  f"{k[name + ' per tick']:.2f}" for name in KERNEL_CALLS))
+        print(f"    {'':34} {'compute p50 µs':>15} {'of the period':>14} {'of 3 %':>8}")
+        for what, c in (("system calls alone, in the calls", k["syscalls_p50_s"]),
+                        ("system calls alone, the tick", k["compute_p50_s"]),
+                        ("full tick (drivers, law, ring)", full["compute_p50_s"])):
+            print(f"    {what:34} {c * 1e6:15.1f} {c / period:14.1%} "
+                  f"{c / (0.03 * period):7.2f}×")
+        print(f"    the system calls' share of the full tick: "
+              f"{k['compute_p50_s'] / full['compute_p50_s']:.0%}; overruns (the host's / the "
+              f"tick's own): system calls alone {k['overruns']:.0f} ({k['host_overruns']:.0f} / "
+              f"{k['overruns'] - k['host_overruns']:.0f}), full tick {full['overruns']:.0f} "
+              f"({full['host_overruns']:.0f} / {full['overruns'] - full['host_overruns']:.0f})")
 
 
 def part_rates(rates: list[float], seconds: float, devices: str = "inprocess") -> None:
@@ -387,7 +603,7 @@ def part_rates(rates: list[float], seconds: float, devices: str = "inprocess") -
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    ap.add_argument("--part", choices=["run", "rates", "all"], default="all")
+    ap.add_argument("--part", choices=["run", "rates", "kernel", "all"], default="all")
     ap.add_argument("--duration", type=float, default=60.0, help="profile length of part 1, s")
     ap.add_argument("--seconds", type=float, default=5.0, help="seconds per rate in part 2")
     ap.add_argument("--rates", default="500,1000,2000,2500,4000,5000")
@@ -418,6 +634,8 @@ def main() -> None:
     for devices in modes:
         if args.part in ("rates", "all"):
             part_rates([float(r) for r in args.rates.split(",")], args.seconds, devices)
+    if args.part == "kernel":
+        part_kernel([float(r) for r in args.rates.split(",")], args.seconds)
 
 
 if __name__ == "__main__":

@@ -1,8 +1,10 @@
-"""The loop benchmark's attribution of overruns (synthetic marks; no timing is measured)."""
+"""The loop benchmark: its attribution of overruns (synthetic marks; no timing is measured) and
+its replay of a tick's system calls (what the devices make of the bytes, not how long it took)."""
 
 from __future__ import annotations
 
 import importlib.util
+import sys
 from pathlib import Path
 from types import ModuleType
 
@@ -15,6 +17,7 @@ def _bench() -> ModuleType:
     spec = importlib.util.spec_from_file_location("bench_loop", BENCH)
     assert spec is not None and spec.loader is not None
     mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod  # as importlib's recipe: its dataclasses look their module up
     spec.loader.exec_module(mod)
     return mod
 
@@ -69,3 +72,18 @@ def test_a_late_wake_up_is_the_hosts_a_wait_for_the_cpu_or_a_long_run_is_the_tic
     # Had the loop asked to sleep until the deadline itself (no spin), tick 1 is still the
     # host's: the lateness less the host's time is then exactly zero.
     assert marks.host_overruns(late, compute, period, 0.0, one_wait=True) == 1
+
+
+def test_the_kernel_part_replays_calls_the_devices_answer() -> None:
+    # Part 3's tick is worth its figures only if its system calls are the drivers' own: the
+    # requests it writes must be ones the devices answer, on the descriptors they answer on.
+    # The encoder's reply to the replayed request must pass its check bits, the ESC must answer
+    # its poll, and the drive's cyclic frames must come in on the CAN socket drained. Counts,
+    # not times: a loaded machine makes replies late, not absent, over a second.
+    bl = _bench()
+    out = bl._kernel_rate(500.0, 0.5)
+    assert out["encoder_replies"] > 0 and out["encoder_reply_valid"] == 1.0
+    assert out["esc_replies"] > 0
+    assert out["recv (a frame) per tick"] > 0
+    assert out["sendto per tick"] == 1.0  # one set point a tick
+    assert out["recv (none left) per tick"] == 1.0  # the drain ends once a tick
