@@ -382,16 +382,22 @@ def _one_rate(rate: float, seconds: float, devices: str = "inprocess",
 KERNEL_CALLS = ("recv (a frame)", "recv (none left)", "FIONREAD", "read", "sendto", "write")
 
 
-@dataclasses.dataclass(slots=True)
 class _Replay:
-    """Part 3's tick's state: replies awaited and counted, the tick's number."""
+    """Part 3's tick's state: replies awaited and counted, the tick's number.
 
-    esc_pending: bool = False
-    enc_pending: bool = False
-    k: int = 0
-    enc_replies: int = 0
-    esc_replies: int = 0
-    enc_last: bytes = b""
+    (A plain class: a dataclass needs its module in ``sys.modules``, which a benchmark loaded
+    by path, as the tests load it, is not.)
+    """
+
+    __slots__ = ("enc_last", "enc_pending", "enc_replies", "esc_pending", "esc_replies", "k")
+
+    def __init__(self) -> None:
+        self.esc_pending = False
+        self.enc_pending = False
+        self.k = 0
+        self.enc_replies = 0
+        self.esc_replies = 0
+        self.enc_last = b""
 
 
 def _kernel_rate(rate: float, seconds: float) -> dict[str, float]:
@@ -530,9 +536,12 @@ def _kernel_rate(rate: float, seconds: float) -> dict[str, float]:
     # reply whose check bits hold, the ESC answered its poll, the drive's frames came in.
     out["encoder_replies"] = float(state.enc_replies)
     out["esc_replies"] = float(state.esc_replies)
+    # (A read can hold two replies, the one before having come late: each must hold.)
+    last = state.enc_last
     try:
-        decode_position_reply(bytes(state.enc_last), rig.encoder.bits)
-        out["encoder_reply_valid"] = 1.0
+        for i in range(0, len(last), 2):
+            decode_position_reply(last[i:i + 2], rig.encoder.bits)
+        out["encoder_reply_valid"] = 1.0 if last and len(last) % 2 == 0 else 0.0
     except ProtocolError:
         out["encoder_reply_valid"] = 0.0
     return out

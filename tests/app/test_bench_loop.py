@@ -4,7 +4,6 @@ its replay of a tick's system calls (what the devices make of the bytes, not how
 from __future__ import annotations
 
 import importlib.util
-import sys
 from pathlib import Path
 from types import ModuleType
 
@@ -17,7 +16,6 @@ def _bench() -> ModuleType:
     spec = importlib.util.spec_from_file_location("bench_loop", BENCH)
     assert spec is not None and spec.loader is not None
     mod = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = mod  # as importlib's recipe: its dataclasses look their module up
     spec.loader.exec_module(mod)
     return mod
 
