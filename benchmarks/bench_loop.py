@@ -389,7 +389,8 @@ class _Replay:
     by path, as the tests load it, is not.)
     """
 
-    __slots__ = ("enc_last", "enc_pending", "enc_replies", "esc_pending", "esc_replies", "k")
+    __slots__ = ("enc_last", "enc_pending", "enc_replies", "esc_pending", "esc_replies", "got",
+                 "k")
 
     def __init__(self) -> None:
         self.esc_pending = False
@@ -398,6 +399,7 @@ class _Replay:
         self.enc_replies = 0
         self.esc_replies = 0
         self.enc_last = b""
+        self.got = b""  # the last serial read's bytes
 
 
 def _kernel_rate(rate: float, seconds: float) -> dict[str, float]:
@@ -454,6 +456,20 @@ def _kernel_rate(rate: float, seconds: float) -> dict[str, float]:
             count[name] += 1
             return t1 - t0
 
+        def read_reply(fd: int) -> float:
+            """A serial port's reply as the drivers read it (the count, then what is there):
+            the bytes in ``state.got`` (empty: none yet); returns the time in the calls."""
+            t0 = pc()
+            fcntl.ioctl(fd, fionread, inq)
+            spent = timed("FIONREAD", t0)
+            waiting = int.from_bytes(inq, sys.byteorder)
+            state.got = b""
+            if waiting:
+                t0 = pc()
+                state.got = os.read(fd, waiting)
+                spent += timed("read", t0)
+            return spent
+
         marks = RunClock(n_ticks + 10)
         marking = [False]
 
@@ -470,25 +486,14 @@ def _kernel_rate(rate: float, seconds: float) -> dict[str, float]:
                     break
                 spent += timed("recv (a frame)", t0)
             if state.esc_pending:  # VescUart.poll
-                t0 = pc()
-                fcntl.ioctl(esc_fd, fionread, inq)
-                spent += timed("FIONREAD", t0)
-                waiting = int.from_bytes(inq, sys.byteorder)
-                if waiting:
-                    t0 = pc()
-                    os.read(esc_fd, waiting)
-                    spent += timed("read", t0)
+                spent += read_reply(esc_fd)
+                if state.got:
                     state.esc_pending = False
                     state.esc_replies += 1
             if state.enc_pending:  # Amt21Bus.receive_position
-                t0 = pc()
-                fcntl.ioctl(enc_fd, fionread, inq)
-                spent += timed("FIONREAD", t0)
-                waiting = int.from_bytes(inq, sys.byteorder)
-                if waiting:
-                    t0 = pc()
-                    state.enc_last = os.read(enc_fd, waiting)
-                    spent += timed("read", t0)
+                spent += read_reply(enc_fd)
+                if state.got:
+                    state.enc_last = state.got
                     state.enc_replies += 1
             t0 = pc()  # OdriveCan.set_input_torque
             sock.sendto(setpoint, dest)
