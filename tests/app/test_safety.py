@@ -32,6 +32,8 @@ from rig.experiments.runner import RunRequest, RunResult, run_one
 from rig.experiments.safety import OverrunWindow, SafetyLimits, check
 from rig.experiments.session import Phase, Session
 from rig.hal.base import Command, Measurements
+from rig.telemetry.errors import RunFolderError
+from rig.telemetry.ipc import read_arrow_stream
 from rig.telemetry.schema import COL
 
 FAULT_AT = 16.0
@@ -265,8 +267,21 @@ def test_a_writer_process_that_dies_mid_run_stops_a_lockstep_run_safely(
         writers.append(self)
         original_start(self, wait=wait)
 
+    def stream_rows() -> int:
+        try:
+            return int(read_arrow_stream(writers[0].paths["arrows"]).table.num_rows)
+        except RunFolderError:  # not opened yet, or no schema yet
+            return 0
+
     def tick(self: Any, k: int, t_deadline: float, t_start: float) -> bool:
         if k == 1500:
+            # A lockstep run does not wait for the child (start(wait=False)): on a busy machine
+            # it may not have written a row by tick 1500. Kill it once it has, so that there
+            # are rows to keep (a child killed before its first row leaves none).
+            deadline = time.monotonic() + 30.0
+            while stream_rows() == 0:
+                assert time.monotonic() < deadline, "the writer's child wrote no row in 30 s"
+                time.sleep(0.01)
             pid = writers[0].pid
             assert pid is not None
             os.kill(pid, signal.SIGKILL)
